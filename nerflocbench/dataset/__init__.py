@@ -1,0 +1,1 @@
+"""Dataset builder, HDF5 shards and the torch Dataset over them."""

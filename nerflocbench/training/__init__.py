@@ -1,0 +1,1 @@
+"""Matcher, losses and trainer shared by NeRF-Loc and every baseline."""
