@@ -1,0 +1,351 @@
+"""HDF5 shards: one file per clip, laid out by ``data_specs/shard_schema.yaml``.
+
+The schema file is the single definition: :func:`write_shard` checks what it writes against it,
+:func:`open_shard` refuses files written with an unknown or newer schema version, and
+:func:`validate_shard` (``nerflocbench validate``) reports every deviation.
+
+Storage choices (see ``benchmarks/shard_read.py`` for the measurement):
+
+- ``samples`` are float16 (rgb in [0, 1] loses nothing a network sees; sigma is clamped to
+  ``[0, sigma_max]`` with ``sigma_max`` = 60000 /m, inside float16's range), one HDF5 chunk per
+  view and stream, so reading a view is one chunk read;
+- compression: LZF (fast in both directions; gzip level 1 compresses the mostly-empty samples a
+  little better but decodes several times slower, which the data loader pays every epoch);
+- no pickled objects anywhere: strings are stored as UTF-8 variable-length HDF5 strings.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+from typing import Any, Mapping
+
+import h5py
+import numpy as np
+import yaml
+
+from .. import __version__
+from ..errors import NerfLocBenchError
+
+#: Classes every shard's ``classes`` attribute starts with (alphabetical).
+OBJECTRON_CLASSES = ("bike", "book", "bottle", "camera", "cereal_box", "chair", "cup", "laptop",
+                     "shoe")
+
+#: Sigma is clamped to this before storing as float16 (float16 max is 65504).
+SIGMA_MAX = 60000.0
+
+CONVENTIONS = {
+    "camera": "OpenCV: x right, y down, z forward; intrinsics in pixels, pixel centres at +0.5",
+    "world": "the clip's world frame (ARKit for Objectron: +y up), metres",
+    "box": "9 keypoints: centre, then the 8 unit-cube corners in Objectron order "
+           "(---, --+, -+-, -++, +--, +-+, ++-, +++ for x, y, z)",
+    "sigma": "per metre",
+    "samples": "rays through pixel centres with unit camera-z direction; slice k is the plane z = t_k",
+}
+
+
+class ShardError(NerfLocBenchError):
+    """A shard is missing, malformed, or written with a schema this reader does not know."""
+
+
+@dataclass(frozen=True)
+class Schema:
+    version: int
+    streams: tuple[str, ...]
+    attributes: dict[str, dict]
+    datasets: dict[str, dict]  # expanded: one entry per stream
+
+    def dataset_names(self) -> list[str]:
+        return list(self.datasets)
+
+
+@lru_cache(maxsize=1)
+def load_schema() -> Schema:
+    """The shard schema from ``data_specs/shard_schema.yaml``, with ``{stream}`` expanded."""
+    from ..data_specs import spec_path
+    raw = yaml.safe_load(spec_path("shard_schema.yaml").read_text())
+    streams = tuple(raw["streams"])
+    datasets: dict[str, dict] = {}
+    for name, spec in raw["datasets"].items():
+        for stream in (streams if "{stream}" in name else (None,)):
+            datasets[name.format(stream=stream) if stream else name] = dict(spec)
+    return Schema(int(raw["schema_version"]), streams, dict(raw["attributes"]), datasets)
+
+
+def _dtype_ok(expected: str, actual: np.dtype) -> bool:
+    if expected == "str":
+        return h5py.check_string_dtype(actual) is not None or actual.kind in ("U", "S", "O")
+    return np.dtype(expected) == actual
+
+
+def check_arrays(arrays: Mapping[str, np.ndarray], schema: Schema | None = None) -> dict[str, int]:
+    """Check shapes and dtypes of ``arrays`` against the schema; return the dimension sizes.
+
+    Raises :class:`ShardError` listing every problem.
+    """
+    schema = schema or load_schema()
+    dims: dict[str, int] = {}
+    problems = []
+    for name, spec in schema.datasets.items():
+        if name not in arrays:
+            problems.append(f"missing dataset {name}")
+            continue
+        arr = arrays[name]
+        shape = tuple(arr.shape)
+        want = spec["shape"]
+        if len(shape) != len(want):
+            problems.append(f"{name}: shape {shape}, schema wants {want}")
+            continue
+        for size, sym in zip(shape, want):
+            if isinstance(sym, int):
+                if size != sym:
+                    problems.append(f"{name}: shape {shape}, schema wants {want}")
+            elif dims.setdefault(sym, size) != size:
+                problems.append(f"{name}: dimension {sym} is {size}, elsewhere {dims[sym]}")
+        if not _dtype_ok(spec["dtype"], np.asarray(arr).dtype if not isinstance(arr, h5py.Dataset)
+                         else arr.dtype):
+            problems.append(f"{name}: dtype {arr.dtype}, schema wants {spec['dtype']}")
+    if problems:
+        raise ShardError("; ".join(problems))
+    return dims
+
+
+def _check_attrs(attrs: Mapping[str, Any], schema: Schema) -> list[str]:
+    problems = []
+    for key, spec in schema.attributes.items():
+        if key not in attrs:
+            problems.append(f"missing attribute {key}")
+            continue
+        value = attrs[key]
+        kind = spec["type"]
+        ok = {"int": lambda v: isinstance(v, (int, np.integer)),
+              "float": lambda v: isinstance(v, (float, int, np.floating, np.integer)),
+              "str": lambda v: isinstance(v, (str, bytes)),
+              "str_list": lambda v: len(v) > 0 and all(isinstance(x, (str, bytes)) for x in v),
+              }[kind](value)
+        if not ok:
+            problems.append(f"attribute {key}: {value!r} is not of type {kind}")
+    classes = attrs.get("classes")
+    if classes is not None:
+        head = tuple(c.decode() if isinstance(c, bytes) else str(c)
+                     for c in list(classes)[:len(OBJECTRON_CLASSES)])
+        if head != OBJECTRON_CLASSES:
+            problems.append("attribute classes must start with the nine Objectron classes in "
+                            "alphabetical order")
+    return problems
+
+
+def write_shard(path: str | os.PathLike, arrays: Mapping[str, np.ndarray],
+                attrs: Mapping[str, Any]) -> Path:
+    """Write one shard atomically: to ``path + '.tmp'``, flushed, then renamed into place.
+
+    Args:
+        arrays: every dataset of the schema, by path (``views/fine/samples`` ...). ``samples``
+            may be given as float32; sigma is clamped to [0, SIGMA_MAX] and stored as float16.
+        attrs: every attribute of the schema except ``schema_version`` and ``toolkit_version``,
+            which the writer sets, and ``conventions`` / ``sigma_max`` (defaults provided).
+    """
+    schema = load_schema()
+    path = Path(path)
+    arrays = dict(arrays)
+    for stream in schema.streams:
+        key = f"views/{stream}/samples"
+        if key in arrays:
+            s = np.asarray(arrays[key], dtype=np.float32)
+            s = np.nan_to_num(s, nan=0.0, posinf=SIGMA_MAX)
+            s[..., :3] = np.clip(s[..., :3], 0.0, 1.0)
+            s[..., 3] = np.clip(s[..., 3], 0.0, SIGMA_MAX)
+            arrays[key] = s.astype(np.float16)
+    for name, spec in schema.datasets.items():
+        if name not in arrays:
+            continue
+        if spec["dtype"] == "str":
+            arrays[name] = np.asarray([str(v) for v in arrays[name]], dtype=str)
+        else:
+            arrays[name] = np.asarray(arrays[name]).astype(spec["dtype"], copy=False)
+    dims = check_arrays(arrays, schema)
+    full_attrs = {"conventions": json.dumps(CONVENTIONS, sort_keys=True), "sigma_max": SIGMA_MAX,
+                  **dict(attrs), "schema_version": schema.version,
+                  "toolkit_version": __version__}
+    problems = _check_attrs(full_attrs, schema)
+    if problems:
+        raise ShardError(f"{path.name}: " + "; ".join(problems))
+
+    tmp = path.with_name(path.name + ".tmp")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    str_dtype = h5py.string_dtype(encoding="utf-8")
+    with h5py.File(tmp, "w") as f:
+        for key, value in full_attrs.items():
+            if isinstance(value, (list, tuple)):
+                f.attrs.create(key, [str(v) for v in value], dtype=str_dtype)
+            else:
+                f.attrs[key] = value
+        for name, spec in schema.datasets.items():
+            arr = arrays[name]
+            if spec["dtype"] == "str":
+                f.create_dataset(name, data=[str(v) for v in arr], dtype=str_dtype)
+                continue
+            kwargs = {}
+            if arr.ndim >= 3 and arr.shape[0] > 0 and arr.size > 4096:
+                kwargs = {"chunks": (1,) + arr.shape[1:], "compression": "lzf"}
+            f.create_dataset(name, data=arr, **kwargs)
+        f.flush()
+    with open(tmp, "rb+") as fh:
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+    return path
+
+
+def _attr(value):
+    if isinstance(value, bytes):
+        return value.decode()
+    if isinstance(value, np.ndarray) and value.dtype.kind in ("O", "S", "U"):
+        return [v.decode() if isinstance(v, bytes) else str(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+class Shard:
+    """Read access to one shard; datasets are read lazily (``shard['views/fine/samples'][i]``).
+
+    Attributes:
+        path, attrs (dict, decoded), num_views V, num_objects O, classes (list of str).
+    """
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise ShardError(f"{self.path}: no such shard")
+        try:
+            self.file = h5py.File(self.path, "r")
+        except OSError as exc:
+            raise ShardError(f"{self.path}: not a readable HDF5 file ({exc})") from None
+        self.attrs = {k: _attr(v) for k, v in self.file.attrs.items()}
+        schema = load_schema()
+        version = self.attrs.get("schema_version")
+        if not isinstance(version, int):
+            self.close()
+            raise ShardError(f"{self.path}: no schema_version attribute; not a NeRFLocBench shard")
+        if version > schema.version:
+            self.close()
+            raise ShardError(f"{self.path}: written with shard schema version {version}, newer "
+                             f"than this toolkit's {schema.version}; upgrade nerflocbench")
+        if version < 1:
+            self.close()
+            raise ShardError(f"{self.path}: unknown shard schema version {version}")
+
+    def __getitem__(self, name: str) -> h5py.Dataset:
+        try:
+            return self.file[name]
+        except KeyError:
+            raise ShardError(f"{self.path}: no dataset {name}") from None
+
+    @property
+    def num_views(self) -> int:
+        return int(self.file["views/frame_index"].shape[0])
+
+    @property
+    def num_objects(self) -> int:
+        return int(self.file["objects/instance_id"].shape[0])
+
+    @property
+    def classes(self) -> list[str]:
+        return list(self.attrs["classes"])
+
+    def categories(self) -> list[str]:
+        return [c.decode() if isinstance(c, bytes) else str(c)
+                for c in self.file["objects/category"][()]]
+
+    def read_view(self, i: int, names: list[str] | None = None) -> dict[str, np.ndarray]:
+        """All (or the named) per-view datasets of view ``i`` as numpy arrays."""
+        names = names or [n for n in load_schema().datasets if n.startswith("views/")]
+        out = {}
+        for n in names:
+            ds = self.file[n]
+            out[n] = ds[()] if n.endswith("/t") else ds[i]
+        return out
+
+    def close(self) -> None:
+        try:
+            self.file.close()
+        except Exception:  # noqa: BLE001 - closing a half-open file must not mask the real error
+            pass
+
+    def __enter__(self) -> "Shard":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def open_shard(path: str | os.PathLike) -> Shard:
+    """Open a shard for reading; refuses unknown or newer schema versions with a clear message."""
+    return Shard(path)
+
+
+def validate_shard(path: str | os.PathLike) -> list[str]:
+    """Every deviation of the shard from the schema, as lines (empty when it conforms)."""
+    try:
+        shard = open_shard(path)
+    except ShardError as exc:
+        return [str(exc)]
+    with shard:
+        schema = load_schema()
+        problems = _check_attrs(shard.attrs, schema)
+        present = {}
+        for name in schema.datasets:
+            if name in shard.file:
+                present[name] = shard.file[name]
+        try:
+            check_arrays(present, schema)
+        except ShardError as exc:
+            problems.extend(str(exc).split("; "))
+        if not problems:
+            problems.extend(_check_values(shard, schema))
+    return [f"{Path(path).name}: {p}" for p in problems]
+
+
+def _check_values(shard: Shard, schema: Schema) -> list[str]:
+    """Value-level checks beyond shapes: ids in range, poses rigid, depths ordered."""
+    problems = []
+    classes = shard.classes
+    cid = shard.file["objects/category_id"][()]
+    if cid.size and (cid.min() < 0 or cid.max() >= len(classes)):
+        problems.append("objects/category_id out of range of the classes attribute")
+    elif cid.size:
+        cats = shard.categories()
+        for c, i in zip(cats, cid):
+            if classes[int(i)] != c:
+                problems.append(f"objects/category {c!r} disagrees with category_id {int(i)}")
+                break
+    poses = shard.file["views/cam_to_world"][()]
+    if not np.all(np.isfinite(poses)):
+        problems.append("views/cam_to_world has non-finite values")
+    else:
+        r = poses[:, :3, :3]
+        err = np.abs(r @ np.swapaxes(r, 1, 2) - np.eye(3)).max() if len(r) else 0.0
+        if err > 1e-4:
+            problems.append(f"views/cam_to_world rotations are not orthonormal (error {err:.2e})")
+    for stream in schema.streams:
+        t = shard.file[f"views/{stream}/t"][()]
+        if t.size > 1 and not np.all(np.diff(t) > 0):
+            problems.append(f"views/{stream}/t is not increasing")
+        if t.size and (t[0] < shard.attrs["near"] - 1e-4 or t[-1] > shard.attrs["far"] + 1e-4):
+            problems.append(f"views/{stream}/t leaves [near, far]")
+    vis = shard.file["views/gt_visibility"][()]
+    if vis.size and (np.nanmin(vis) < 0 or np.nanmax(vis) > 1):
+        problems.append("views/gt_visibility outside [0, 1]")
+    return problems
+
+
+_SAFE = re.compile(r"[^A-Za-z0-9._-]+")
+
+
+def shard_filename(clip_id: str) -> str:
+    """File name of a clip's shard: the clip id with path separators as ``__`` (``chair__batch-24__33.h5``)."""
+    return _SAFE.sub("_", clip_id.replace("/", "__")) + ".h5"

@@ -1,0 +1,144 @@
+"""Shard schema round trip, version refusal, validation, splits."""
+
+import h5py
+import numpy as np
+import pytest
+
+from nerflocbench.dataset import shards as sh
+from nerflocbench.dataset.splits import (clip_hash_fraction, parse_fractions, split_of_clip,
+                                         view_in_split)
+
+
+def fake_arrays(v=3, o=2, h=6, w=4, n=5, seed=0):
+    rng = np.random.default_rng(seed)
+    arrays = {
+        "views/frame_index": np.arange(v) * 3,
+        "views/cam_to_world": np.tile(np.eye(4), (v, 1, 1)),
+        "views/is_novel": np.zeros(v, np.uint8),
+        "views/gt_corners": rng.normal(size=(v, o, 9, 3)).astype(np.float32),
+        "views/gt_visibility": rng.uniform(size=(v, o)).astype(np.float32),
+        "objects/category": ["cup", "chair"][:o],
+        "objects/category_id": np.array([6, 5][:o]),
+        "objects/instance_id": np.arange(o),
+        "objects/scale": np.ones((o, 3)),
+    }
+    for s in ("fine", "coarse"):
+        samples = rng.uniform(size=(v, h, w, n, 4)).astype(np.float32)
+        samples[..., 3] *= 1e6  # beyond float16: must be clamped, not inf
+        arrays[f"views/{s}/samples"] = samples
+        arrays[f"views/{s}/K"] = np.tile(np.eye(3), (v, 1, 1))
+        arrays[f"views/{s}/rgb"] = rng.integers(0, 255, size=(v, h, w, 3), dtype=np.uint8)
+        arrays[f"views/{s}/depth"] = rng.uniform(size=(v, h, w))
+        arrays[f"views/{s}/opacity"] = rng.uniform(size=(v, h, w))
+        arrays[f"views/{s}/t"] = np.linspace(0.5, 4.0, n)
+    return arrays
+
+
+ATTRS = {"clip_id": "cup/batch-1/2", "nerf_psnr_heldout": 27.5, "config_hash": "abc",
+         "near": 0.5, "far": 4.2, "classes": list(sh.OBJECTRON_CLASSES),
+         "coarse_focal_divisor": 1.5}
+
+
+def test_round_trip(tmp_path):
+    arrays = fake_arrays()
+    path = sh.write_shard(tmp_path / "a.h5", arrays, ATTRS)
+    assert not (tmp_path / "a.h5.tmp").exists()
+    with sh.open_shard(path) as shard:
+        assert shard.num_views == 3 and shard.num_objects == 2
+        assert shard.categories() == ["cup", "chair"]
+        assert shard.attrs["clip_id"] == "cup/batch-1/2"
+        assert shard.attrs["schema_version"] == sh.load_schema().version
+        assert shard.classes[:9] == list(sh.OBJECTRON_CLASSES)
+        s = shard["views/fine/samples"]
+        assert s.dtype == np.float16 and s.shape == (3, 6, 4, 5, 4)
+        got = s[1].astype(np.float32)
+        want = arrays["views/fine/samples"][1]
+        assert np.allclose(got[..., :3], want[..., :3], atol=1e-3)
+        assert np.all(np.isfinite(got)) and got[..., 3].max() <= sh.SIGMA_MAX
+        view = shard.read_view(2)
+        np.testing.assert_array_equal(view["views/coarse/rgb"], arrays["views/coarse/rgb"][2])
+        np.testing.assert_allclose(view["views/gt_corners"], arrays["views/gt_corners"][2])
+    assert sh.validate_shard(path) == []
+
+
+def test_writer_rejects_wrong_shapes(tmp_path):
+    arrays = fake_arrays()
+    arrays["views/coarse/depth"] = arrays["views/coarse/depth"][:, :, :3]
+    with pytest.raises(sh.ShardError, match="dimension W"):
+        sh.write_shard(tmp_path / "b.h5", arrays, ATTRS)
+    del arrays["views/coarse/depth"]
+    with pytest.raises(sh.ShardError, match="missing dataset views/coarse/depth"):
+        sh.write_shard(tmp_path / "b.h5", arrays, ATTRS)
+    assert not (tmp_path / "b.h5").exists()
+
+
+def test_writer_rejects_bad_classes(tmp_path):
+    with pytest.raises(sh.ShardError, match="nine Objectron classes"):
+        sh.write_shard(tmp_path / "c.h5", fake_arrays(), {**ATTRS, "classes": ["cup", "chair"]})
+
+
+def test_reader_refuses_newer_schema(tmp_path):
+    path = sh.write_shard(tmp_path / "a.h5", fake_arrays(), ATTRS)
+    with h5py.File(path, "r+") as f:
+        f.attrs["schema_version"] = sh.load_schema().version + 1
+    with pytest.raises(sh.ShardError, match="newer than this toolkit"):
+        sh.open_shard(path)
+    assert "newer" in sh.validate_shard(path)[0]
+
+
+def test_validate_finds_problems(tmp_path):
+    path = sh.write_shard(tmp_path / "a.h5", fake_arrays(), ATTRS)
+    with h5py.File(path, "r+") as f:
+        del f["views/gt_visibility"]
+        f.attrs["near"] = "far away"
+    problems = " | ".join(sh.validate_shard(path))
+    assert "missing dataset views/gt_visibility" in problems
+    assert "attribute near" in problems
+    (tmp_path / "junk.h5").write_bytes(b"not hdf5 at all")
+    assert "not a readable HDF5 file" in sh.validate_shard(tmp_path / "junk.h5")[0]
+
+
+def test_validate_value_checks(tmp_path):
+    arrays = fake_arrays()
+    arrays["objects/category_id"] = np.array([6, 6])  # says cup, cup; categories say cup, chair
+    arrays["views/fine/t"] = arrays["views/fine/t"][::-1].copy()
+    path = sh.write_shard(tmp_path / "a.h5", arrays, ATTRS)
+    problems = " | ".join(sh.validate_shard(path))
+    assert "disagrees with category_id" in problems
+    assert "views/fine/t is not increasing" in problems
+
+
+def test_no_pickled_objects(tmp_path):
+    path = sh.write_shard(tmp_path / "a.h5", fake_arrays(), ATTRS)
+    with h5py.File(path, "r") as f:
+        dsets = []
+        f.visititems(lambda n, o: dsets.append(o) if isinstance(o, h5py.Dataset) else None)
+        assert len(dsets) == len(sh.load_schema().datasets)
+        for d in dsets:  # numbers or UTF-8 strings only: nothing opaque, nothing pickled
+            assert d.dtype.kind in "iuf" or h5py.check_string_dtype(d.dtype) is not None, d.name
+        assert h5py.check_string_dtype(f["objects/category"].dtype).encoding == "utf-8"
+
+
+def test_split_hash_is_stable_and_matches_fractions():
+    ids = [f"chair/batch-{i // 50}/{i % 50}" for i in range(3000)]
+    splits = [split_of_clip(c) for c in ids]
+    frac = {s: splits.count(s) / len(ids) for s in ("train", "val", "test-scenes")}
+    assert abs(frac["train"] - 0.7) < 0.03 and abs(frac["val"] - 0.1) < 0.02
+    # documented rule, recomputed independently
+    import hashlib
+    u = int.from_bytes(hashlib.sha256(b"chair/batch-24/33").digest()[:8], "big") / 2 ** 64
+    assert clip_hash_fraction("chair/batch-24/33") == u
+    assert split_of_clip("x", fractions=(1, 0, 0)) == "train"
+    assert split_of_clip("x", fractions=(0, 0, 1)) == "test-scenes"
+    assert split_of_clip("a", public_test_ids=["a"], public_train_ids=["b"]) == "test-scenes"
+    with pytest.raises(ValueError):
+        split_of_clip("c", public_test_ids=["a"], public_train_ids=["b"])
+    assert parse_fractions("70/10/20") == pytest.approx((0.7, 0.1, 0.2))
+
+
+def test_test_views_are_not_in_train():
+    for v in range(20):
+        assert view_in_split("train", "train", v) != view_in_split("test-views", "train", v)
+    assert [v for v in range(10) if view_in_split("test-views", "train", v)] == [4, 9]
+    assert not view_in_split("train", "val", 0)
+    assert view_in_split("val", "val", 4)
