@@ -66,12 +66,79 @@ def synth(out: Path, num_clips: int, seed: int, frames: int, size: str) -> None:
 
 
 @main.command()
+@click.argument("clips", nargs=-1, required=True)
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False, path_type=Path),
+              help="Folder for shards/, fields/ and manifest.json.")
+@click.option("--preset", type=click.Choice(["tiny", "default"]), default="default",
+              show_default=True)
+@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Local worker processes (one clip each).")
+@click.option("--keep-going", is_flag=True,
+              help="Record failed clips in build_failures.json and go on (exit 3 if any failed).")
+@click.option("--input-format", type=click.Choice(["auto", "objectron", "nerfstudio"]),
+              default="auto", show_default=True)
+@click.option("--clip-id", "clip_ids", multiple=True,
+              help="Clip id in the public Objectron layout under the single CLIPS root (repeatable).")
+@click.option("--index", "index_file", type=click.Path(exists=True, dir_okay=False),
+              help="File of clip ids (one per line) under the single CLIPS root.")
+@click.option("--splits", default="70/10/20", show_default=True,
+              help="train/val/test-scenes fractions for the clip-id hash.")
+@click.option("--min-psnr", type=float, default=None,
+              help="Mark clips whose NeRF held-out PSNR is below this (dB) as poor fits.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--device", default="auto", show_default=True, help="auto, cpu or cuda.")
+@click.option("--threads", type=click.IntRange(min=1), default=None,
+              help="torch threads per worker (default: cores / workers).")
+def build(clips, out_dir, preset, workers, keep_going, input_format, clip_ids, index_file, splits,
+          min_psnr, seed, device, threads) -> None:
+    """Build NeRFLocBench shards from CLIPS (clip folders, nerfstudio scenes, or a public-layout root)."""
+    from .dataset.build import build as run_build
+    from .dataset.splits import parse_fractions
+    try:
+        fractions = parse_fractions(splits)
+    except ValueError as exc:
+        raise click.BadParameter(str(exc), param_hint="--splits")
+    result = run_build(list(clips), out_dir, preset=preset, workers=workers, keep_going=keep_going,
+                       input_format=input_format, clip_ids=clip_ids, index_file=index_file,
+                       seed=seed, fractions=fractions, min_psnr=min_psnr, device=device,
+                       threads=threads)
+    click.echo(f"built {result['built']} shard(s); manifest {result['manifest']}")
+    if result["failed"]:
+        for cid, reason in result["failed"].items():
+            click.echo(f"failed: {cid}: {reason}", err=True)
+        click.echo(f"{len(result['failed'])} clip(s) failed; see {out_dir / 'build_failures.json'}",
+                   err=True)
+        sys.exit(3)
+
+
+@main.command()
+@click.argument("path", type=click.Path(exists=True, path_type=Path))
+def validate(path: Path) -> None:
+    """Check a shard (.h5) or a built benchmark folder (manifest + shards) against the schema."""
+    from .dataset.manifest import validate_bench
+    from .dataset.shards import validate_shard
+    problems = validate_bench(path) if path.is_dir() else validate_shard(path)
+    if problems:
+        for line in problems:
+            click.echo(line, err=True)
+        raise click.ClickException(f"{len(problems)} problem(s) in {path}")
+    click.echo(f"{path}: valid")
+
+
+@main.command()
 @click.argument("path", type=click.Path(exists=True, path_type=Path))
 @click.option("--no-video", is_flag=True, help="Read annotation + geometry only (no video.MOV).")
 @click.option("--draw", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Draw the annotated boxes over a few frames into this PNG.")
 def inspect(path: Path, no_video: bool, draw: Path | None) -> None:
-    """Print a summary of a clip (folder, nerfstudio scene)."""
+    """Print a summary of a clip (folder, nerfstudio scene), a shard (.h5) or a benchmark folder."""
+    if path.suffix == ".h5" or (path / "manifest.json").is_file():
+        from .dataset.inspect import bench_summary, shard_summary
+        from .dataset.torch_dataset import load_manifest
+        if draw is not None:
+            raise click.UsageError("--draw applies to clips only")
+        click.echo(shard_summary(path) if path.suffix == ".h5" else bench_summary(load_manifest(path)))
+        return
     from .io import read_clip
     from .io.inspect import clip_summary, draw_clip
     clip = read_clip(path, video=not no_video)

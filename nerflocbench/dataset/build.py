@@ -1,0 +1,391 @@
+"""The NeRFLocBench dataset builder: clips in, one HDF5 shard per clip out.
+
+For each clip: read it, fit its NeRF (saved beside the shard), choose observation views, sample
+and render the fine and coarse streams, put every object's ground truth into each view's
+camera frame, and write the shard atomically. A manifest lists every shard with its split, size
+and checksum.
+
+Per view (see ``data_specs/shard_schema.yaml``):
+
+- the view's pose is a clip frame's pose (every k-th frame, about ``num_views`` per clip), or
+  a jittered copy of one (``novel_views``);
+- the fine camera is the frame's intrinsics rescaled to H x W (focal f), the coarse camera the
+  same pose with focal f / delta and the same principal point (a wider view), delta = 1.5;
+- both streams sample N camera depths t_1..t_N equally spaced in [near, far] along rays through
+  the pixel centres with unit camera-z direction; near and far come from the fitted scene
+  bounds (cameras and capture points, never the annotations), one pair per clip;
+- ground truth: the 9 keypoints of every object of the clip in the view's camera frame;
+  visibility = fraction of the 8 corners in front of the camera and inside the fine image.
+  Objects out of view stay, with visibility 0.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+import traceback
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from .. import __version__
+from ..errors import NerfLocBenchError
+from .shards import OBJECTRON_CLASSES, load_schema, open_shard, shard_filename, write_shard
+from .manifest import FAILURES_NAME, MANIFEST_NAME, file_sha256, write_manifest
+from .splits import split_of_clip
+
+@dataclass(frozen=True)
+class BuildPreset:
+    """Sizes of a build. ``height`` x ``width`` rays (portrait), ``num_samples`` per ray."""
+
+    name: str
+    height: int
+    width: int
+    num_samples: int
+    num_views: int
+    nerf_preset: str
+    coarse_focal_divisor: float = 1.5
+    novel_views: int = 0
+    novel_jitter_m: float = 0.05
+    novel_jitter_deg: float = 5.0
+
+
+PRESETS = {
+    # The paper's: 240 x 180 rays, 64 samples, about 20 views per clip.
+    "default": BuildPreset("default", 240, 180, 64, 20, "default"),
+    # Tests and the demo: the whole field of view at a lower resolution, few samples and views.
+    "tiny": BuildPreset("tiny", 48, 36, 16, 6, "tiny"),
+}
+
+
+@dataclass
+class BuildConfig:
+    preset: BuildPreset
+    seed: int = 0
+    fractions: tuple[float, float, float] = (0.7, 0.1, 0.2)
+    min_psnr: float | None = None
+    device: str = "auto"
+    threads: int | None = None
+
+    def to_json(self) -> dict:
+        d = asdict(self)
+        d.pop("device")
+        d.pop("threads")
+        return d
+
+    def hash(self) -> str:
+        """sha256 of the canonical JSON of everything that changes a shard's content."""
+        text = json.dumps({"config": self.to_json(), "schema": load_schema().version},
+                          sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()
+
+
+def choose_views(num_frames: int, num_views: int) -> np.ndarray:
+    """Indices of about ``num_views`` frames, every k-th with k = max(1, num_frames // num_views)."""
+    k = max(1, num_frames // max(1, num_views))
+    return np.arange(0, num_frames, k)[:num_views]
+
+
+def view_intrinsics(k_frame: np.ndarray, frame_w: int, frame_h: int, width: int, height: int,
+                    divisor: float) -> tuple[np.ndarray, np.ndarray]:
+    """Fine and coarse (3, 3) intrinsics for an H x W view of a frame with intrinsics ``k_frame``.
+
+    Fine: the frame's camera resized to W x H (exact scaling of continuous pixel coordinates).
+    Coarse: the fine camera with both focal lengths divided by ``divisor`` (same centre).
+    """
+    from ..geometry.cameras import scale_intrinsics
+    fine = scale_intrinsics(np.asarray(k_frame, np.float64), width / frame_w, height / frame_h)
+    coarse = fine.copy()
+    coarse[0, 0] /= divisor
+    coarse[1, 1] /= divisor
+    return fine, coarse
+
+
+def corner_visibility(kp_cam: np.ndarray, k: np.ndarray, width: int, height: int) -> np.ndarray:
+    """Fraction of the 8 corners (of (..., 9, 3) camera-frame keypoints) in front and inside the image."""
+    corners = kp_cam[..., 1:, :]
+    z = corners[..., 2]
+    safe_z = np.where(z > 1e-9, z, 1.0)
+    u = (k[0, 0] * corners[..., 0] + k[0, 1] * corners[..., 1]) / safe_z + k[0, 2]
+    v = k[1, 1] * corners[..., 1] / safe_z + k[1, 2]
+    inside = (z > 1e-9) & (u >= 0) & (u <= width) & (v >= 0) & (v <= height)
+    return inside.mean(axis=-1)
+
+
+def _jitter_pose(pose: np.ndarray, rng: np.random.Generator, metres: float, degrees: float):
+    from scipy.spatial.transform import Rotation
+    out = pose.copy()
+    rot = Rotation.from_rotvec(rng.normal(size=3) * np.deg2rad(degrees) / np.sqrt(3)).as_matrix()
+    out[:3, :3] = pose[:3, :3] @ rot
+    out[:3, 3] = pose[:3, 3] + rng.normal(size=3) * metres / np.sqrt(3)
+    return out
+
+
+def build_clip_arrays(clip, field, bounds, preset: BuildPreset, seed: int = 0,
+                      progress=None) -> tuple[dict, dict]:
+    """All datasets of one shard (numpy) and the per-clip attributes ``near``/``far``.
+
+    ``field`` is any radiance field (``query(xyz, dirs)``); ``bounds`` the scene bounds
+    (lo (3,), hi (3,)) from :func:`nerflocbench.nerf.scene_bounds`.
+    """
+    from ..geometry.cameras import world_to_camera
+    from ..nerf import near_far_for_view, render_view
+
+    frames = choose_views(clip.num_frames, preset.num_views)
+    poses = [clip.cam_to_world[i] for i in frames]
+    frame_index = list(frames)
+    novel = [0] * len(frames)
+    rng = np.random.default_rng(seed)
+    for j in range(preset.novel_views):
+        src = int(frames[j % len(frames)])
+        poses.append(_jitter_pose(clip.cam_to_world[src], rng, preset.novel_jitter_m,
+                                  preset.novel_jitter_deg))
+        frame_index.append(src)
+        novel.append(1)
+
+    ks = [view_intrinsics(clip.intrinsics[i], clip.width, clip.height, preset.width,
+                          preset.height, preset.coarse_focal_divisor) for i in frame_index]
+    nf = np.array([near_far_for_view(bounds, p, kc, preset.height, preset.width)
+                   for p, (_, kc) in zip(poses, ks)])
+    near, far = float(nf[:, 0].min()), float(nf[:, 1].max())
+    t = np.linspace(near, far, preset.num_samples, endpoint=False, dtype=np.float64)
+
+    v, o = len(poses), len(clip.objects)
+    out: dict[str, list | np.ndarray] = {f"views/{s}/{k}": [] for s in ("fine", "coarse")
+                                         for k in ("K", "samples", "rgb", "depth", "opacity")}
+    for pose, (kf, kc) in zip(poses, ks):
+        for stream, k in (("fine", kf), ("coarse", kc)):
+            r = render_view(field, k, pose, preset.height, preset.width, t, far)
+            out[f"views/{stream}/K"].append(k)
+            out[f"views/{stream}/samples"].append(np.asarray(r["samples"], np.float16))
+            rgb = np.clip(np.asarray(r["color"], np.float32), 0, 1)
+            out[f"views/{stream}/rgb"].append(np.round(rgb * 255).astype(np.uint8))
+            out[f"views/{stream}/depth"].append(np.asarray(r["depth"], np.float32))
+            out[f"views/{stream}/opacity"].append(np.asarray(r["opacity"], np.float32))
+        if progress is not None:
+            progress()
+    arrays = {k: np.stack(val) for k, val in out.items()}
+    for stream in ("fine", "coarse"):
+        arrays[f"views/{stream}/t"] = t.astype(np.float32)
+
+    kp_world = np.stack([obj.keypoints_world() for obj in clip.objects]) if o else \
+        np.zeros((0, 9, 3))
+    gt = np.zeros((v, o, 9, 3), np.float32)
+    vis = np.zeros((v, o), np.float32)
+    for j, (pose, (kf, _)) in enumerate(zip(poses, ks)):
+        if o:
+            cam = world_to_camera(kp_world, pose)
+            gt[j] = cam
+            vis[j] = corner_visibility(cam, kf, preset.width, preset.height)
+    classes = list(OBJECTRON_CLASSES)
+    cats = [obj.category for obj in clip.objects]
+    for c in cats:
+        if c not in classes:
+            classes.append(c)
+    arrays.update({
+        "views/frame_index": np.asarray(frame_index, np.int32),
+        "views/cam_to_world": np.stack(poses).astype(np.float64),
+        "views/is_novel": np.asarray(novel, np.uint8),
+        "views/gt_corners": gt,
+        "views/gt_visibility": vis,
+        "objects/category": cats,
+        "objects/category_id": np.asarray([classes.index(c) for c in cats], np.int32),
+        "objects/instance_id": np.asarray([obj.object_id for obj in clip.objects], np.int32),
+        "objects/scale": np.asarray([obj.scale for obj in clip.objects], np.float32).reshape(o, 3),
+    })
+    return arrays, {"near": near, "far": far, "classes": classes}
+
+
+# --------------------------------------------------------------------------- one clip
+@dataclass
+class ClipJob:
+    """What a worker needs to build one clip: how to read it, and where to write."""
+
+    source: str
+    clip_id: str | None
+    input_format: str
+    out_dir: str
+    config: BuildConfig
+
+
+def _read_job_clip(job: ClipJob):
+    from ..io import read_clip
+    if job.input_format == "nerfstudio":
+        from ..io import read_nerfstudio
+        return read_nerfstudio(job.source)
+    return read_clip(job.source, clip_id=job.clip_id)
+
+
+def job_clip_id(job: ClipJob) -> str:
+    return job.clip_id or Path(job.source).name
+
+
+def build_one(job: ClipJob) -> dict:
+    """Build one clip's shard (or find it already built). Returns its manifest entry."""
+    out = Path(job.out_dir)
+    cid = job_clip_id(job)
+    shard_path = out / "shards" / shard_filename(cid)
+    if shard_path.exists():
+        return _manifest_entry(shard_path, job.config)
+    cfg = job.config
+    if cfg.threads:
+        import torch
+        torch.set_num_threads(cfg.threads)
+    t0 = time.perf_counter()
+    clip = _read_job_clip(job)
+    from ..nerf import fit_clip, save_field
+    result = fit_clip(clip, cfg.preset.nerf_preset, seed=cfg.seed, device=cfg.device,
+                      threads=cfg.threads, progress=False)
+    field_dir = out / "fields" / shard_path.stem
+    save_field(result, field_dir)
+    (field_dir / "metrics.json").write_text(json.dumps(_jsonable(result.metrics), indent=2))
+    t_fit = time.perf_counter() - t0
+    arrays, attrs = build_clip_arrays(clip, result.field, result.bounds, cfg.preset, seed=cfg.seed)
+    write_shard(shard_path, arrays, {
+        **attrs, "clip_id": clip.clip_id if job.clip_id is None else job.clip_id,
+        "nerf_psnr_heldout": float(result.metrics["psnr_heldout"]),
+        "config_hash": cfg.hash(), "coarse_focal_divisor": cfg.preset.coarse_focal_divisor,
+    })
+    entry = _manifest_entry(shard_path, cfg)
+    entry["seconds"] = {"fit": round(t_fit, 2), "total": round(time.perf_counter() - t0, 2)}
+    return entry
+
+
+def _jsonable(d):
+    if isinstance(d, dict):
+        return {k: _jsonable(v) for k, v in d.items()}
+    if isinstance(d, (list, tuple)):
+        return [_jsonable(v) for v in d]
+    if isinstance(d, np.generic):
+        return d.item()
+    if isinstance(d, np.ndarray):
+        return d.tolist()
+    return d
+
+
+def _manifest_entry(shard_path: Path, cfg: BuildConfig) -> dict:
+    with open_shard(shard_path) as shard:
+        clip_id = shard.attrs["clip_id"]
+        psnr = float(shard.attrs["nerf_psnr_heldout"])
+        entry = {
+            "clip_id": clip_id,
+            "file": f"shards/{shard_path.name}",
+            "split": split_of_clip(clip_id, cfg.fractions),
+            "views": shard.num_views,
+            "objects": shard.num_objects,
+            "categories": shard.categories(),
+            "nerf_psnr_heldout": psnr,
+            "config_hash": shard.attrs["config_hash"],
+        }
+    entry["bytes"] = shard_path.stat().st_size
+    entry["sha256"] = file_sha256(shard_path)
+    entry["poor_fit"] = bool(cfg.min_psnr is not None and psnr < cfg.min_psnr)
+    return entry
+
+
+# --------------------------------------------------------------------------- many clips
+def collect_jobs(inputs: Sequence[str], out_dir: Path, config: BuildConfig,
+                 input_format: str = "auto", clip_ids: Iterable[str] | None = None,
+                 index_file: str | None = None) -> list[ClipJob]:
+    """Turn the command's inputs into jobs.
+
+    ``inputs`` are clip folders (Objectron or nerfstudio) or, with ``clip_ids``/``index_file``,
+    one public-layout root.
+    """
+    ids = list(clip_ids or [])
+    if index_file:
+        for line in Path(index_file).read_text().splitlines():
+            line = line.split("#", 1)[0].strip()
+            if line:
+                ids.append(line)
+    jobs = []
+    if ids:
+        if len(inputs) != 1:
+            raise NerfLocBenchError("with clip ids, give exactly one root folder of the public "
+                                    "Objectron layout")
+        for cid in ids:
+            jobs.append(ClipJob(str(inputs[0]), cid, "objectron", str(out_dir), config))
+        return jobs
+    for src in inputs:
+        p = Path(src)
+        fmt = input_format
+        if fmt == "auto":
+            fmt = "nerfstudio" if (p / "transforms.json").exists() else "objectron"
+        jobs.append(ClipJob(str(p), None, fmt, str(out_dir), config))
+    names = [job_clip_id(j) for j in jobs]
+    dup = {n for n in names if names.count(n) > 1}
+    if dup:
+        raise NerfLocBenchError(f"several inputs share the clip id(s) {sorted(dup)}; "
+                                "rename the folders")
+    return jobs
+
+
+def build(inputs: Sequence[str], out_dir: str | os.PathLike, *, preset: str = "default",
+          workers: int = 1, keep_going: bool = False, input_format: str = "auto",
+          clip_ids: Iterable[str] | None = None, index_file: str | None = None, seed: int = 0,
+          fractions: tuple[float, float, float] = (0.7, 0.1, 0.2),
+          min_psnr: float | None = None, device: str = "auto", threads: int | None = None,
+          progress: bool = True) -> dict:
+    """Build a dataset. Returns ``{"manifest": path, "built": n, "failed": {clip: reason}}``.
+
+    Finished shards are skipped, so a rerun after a crash completes the rest. Without
+    ``keep_going`` the first failure raises :class:`NerfLocBenchError` with its one-line reason.
+    """
+    from ..progress import Progress
+    if preset not in PRESETS:
+        raise NerfLocBenchError(f"unknown preset {preset!r}; choose from {', '.join(PRESETS)}")
+    out = Path(out_dir)
+    (out / "shards").mkdir(parents=True, exist_ok=True)
+    config = BuildConfig(PRESETS[preset], seed=seed, fractions=tuple(fractions),
+                         min_psnr=min_psnr, device=device, threads=threads)
+    jobs = collect_jobs(inputs, out, config, input_format, clip_ids, index_file)
+    if not jobs:
+        raise NerfLocBenchError("no clips to build")
+    if workers > 1 and threads is None:
+        config.threads = max(1, (os.cpu_count() or 1) // workers)
+        jobs = [replace(j, config=config) for j in jobs]
+    entries, failures = [], {}
+
+    def record(job, fut_or_fn):
+        try:
+            entries.append(fut_or_fn())
+        except Exception as exc:  # noqa: BLE001 - every failure becomes one reported line
+            reason = _one_line(exc)
+            failures[job_clip_id(job)] = reason
+            if not keep_going:
+                write_manifest(out, entries, config, failures)
+                raise NerfLocBenchError(f"clip {job_clip_id(job)}: {reason}") from None
+
+    with Progress("building shards", total=len(jobs), enabled=progress) as bar:
+        if workers <= 1:
+            for job in jobs:
+                record(job, lambda job=job: build_one(job))
+                bar.advance(info=job_clip_id(job))
+        else:
+            with ProcessPoolExecutor(max_workers=workers) as pool:
+                futures = {pool.submit(build_one, job): job for job in jobs}
+                for fut in as_completed(futures):
+                    record(futures[fut], fut.result)
+                    bar.advance(info=job_clip_id(futures[fut]))
+    write_manifest(out, entries, config, failures)
+    failures_path = out / FAILURES_NAME
+    if failures:
+        failures_path.write_text(json.dumps(failures, indent=2))
+    elif failures_path.exists():
+        failures_path.unlink()
+    return {"manifest": str(out / MANIFEST_NAME), "built": len(entries), "failed": failures}
+
+
+def _one_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    msg = text[0] if text else ""
+    if not isinstance(exc, NerfLocBenchError):
+        frame = traceback.extract_tb(exc.__traceback__)[-1] if exc.__traceback__ else None
+        where = f" at {Path(frame.filename).name}:{frame.lineno}" if frame else ""
+        msg = f"{type(exc).__name__}: {msg}{where}"
+    return msg

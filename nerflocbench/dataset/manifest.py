@@ -1,0 +1,104 @@
+"""The benchmark manifest: ``manifest.json`` beside ``shards/``, listing every shard.
+
+Keys: ``format`` ("nerflocbench-manifest"), ``schema_version``, ``toolkit_version``,
+``config`` (the build configuration) and ``config_hash``, ``splits`` (train / val /
+test-scenes: clip ids), ``test_views`` (the rule), ``shards`` (one entry per clip: clip_id, file,
+split, views, objects, categories, nerf_psnr_heldout, config_hash, bytes, sha256, poor_fit),
+``poor_fits`` and ``failures`` (clip id -> one-line reason).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+
+from .. import __version__
+from .shards import load_schema, validate_shard
+
+MANIFEST_NAME = "manifest.json"
+FAILURES_NAME = "build_failures.json"
+
+
+def file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def write_manifest(out_dir: Path, entries: list[dict], config,
+                   failures: dict[str, str]) -> Path:
+    """Write ``manifest.json`` (atomically) listing shards, splits, sizes and checksums."""
+    entries = sorted(entries, key=lambda e: e["clip_id"])
+    splits = {s: [e["clip_id"] for e in entries if e["split"] == s]
+              for s in ("train", "val", "test-scenes")}
+    manifest = {
+        "format": "nerflocbench-manifest",
+        "schema_version": load_schema().version,
+        "toolkit_version": __version__,
+        "config": config.to_json(),
+        "config_hash": config.hash(),
+        "splits": splits,
+        "test_views": "every 5th observation view (index % 5 == 4) of the train clips",
+        "shards": entries,
+        "poor_fits": [e["clip_id"] for e in entries if e.get("poor_fit")],
+        "failures": failures,
+    }
+    path = out_dir / MANIFEST_NAME
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(manifest, indent=2))
+    os.replace(tmp, path)
+    return path
+
+
+def manifest_hash(bench_dir: str | os.PathLike) -> str:
+    """sha256 of a dataset's manifest file (recorded by training and scoring)."""
+    return file_sha256(Path(bench_dir) / MANIFEST_NAME)
+
+
+def validate_bench(bench_dir: str | os.PathLike, check_shards: bool = True) -> list[str]:
+    """Every problem of a built benchmark: the manifest's keys, each shard's presence, size,
+    checksum and (``check_shards``) conformance to the shard schema. Empty when all is well."""
+    bench = Path(bench_dir)
+    path = bench / MANIFEST_NAME
+    if not path.is_file():
+        return [f"{bench}: no {MANIFEST_NAME}"]
+    try:
+        manifest = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        return [f"{path}: not valid JSON ({exc})"]
+    problems = []
+    for key in ("format", "schema_version", "splits", "shards", "config_hash"):
+        if key not in manifest:
+            problems.append(f"{MANIFEST_NAME}: missing key {key}")
+    if problems:
+        return problems
+    if manifest["schema_version"] > load_schema().version:
+        return [f"{MANIFEST_NAME}: schema version {manifest['schema_version']} is newer than "
+                f"this toolkit's {load_schema().version}; upgrade nerflocbench"]
+    seen = set()
+    for entry in manifest["shards"]:
+        cid = entry.get("clip_id")
+        f = bench / entry.get("file", "")
+        if cid in seen:
+            problems.append(f"{MANIFEST_NAME}: clip {cid} listed twice")
+        seen.add(cid)
+        if not f.is_file():
+            problems.append(f"{MANIFEST_NAME}: shard {entry.get('file')} of clip {cid} is missing")
+            continue
+        if f.stat().st_size != entry.get("bytes"):
+            problems.append(f"{entry['file']}: size {f.stat().st_size} differs from the "
+                            f"manifest's {entry.get('bytes')}")
+        elif file_sha256(f) != entry.get("sha256"):
+            problems.append(f"{entry['file']}: checksum differs from the manifest's")
+        if check_shards:
+            problems.extend(validate_shard(f))
+    split_ids = [c for ids in manifest["splits"].values() for c in ids]
+    if len(split_ids) != len(set(split_ids)):
+        problems.append(f"{MANIFEST_NAME}: a clip is in more than one split")
+    if set(split_ids) != seen:
+        problems.append(f"{MANIFEST_NAME}: splits and shards list different clips")
+    return problems

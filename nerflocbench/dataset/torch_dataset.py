@@ -1,0 +1,166 @@
+"""A PyTorch ``Dataset`` over the shards of a built benchmark.
+
+Files are opened lazily, once per worker process (h5py handles must not cross a fork), and
+each item reads one view: the datasets its streams and modality need, nothing else.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from ..errors import NerfLocBenchError
+from .manifest import MANIFEST_NAME
+from .shards import open_shard
+from .splits import view_in_split
+
+STREAMS = ("fine", "coarse")
+
+
+def parse_modality(text: str) -> tuple[str, ...]:
+    """``"X+C"`` -> ("X", "C"); any non-empty subset of {X, C, D}, returned in X, C, D order."""
+    parts = {p.strip().upper() for p in text.replace(",", "+").split("+") if p.strip()}
+    if not parts or not parts <= {"X", "C", "D"}:
+        raise NerfLocBenchError(f"modality must be a non-empty subset of X, C, D joined by '+', "
+                                f"got {text!r}")
+    return tuple(m for m in ("X", "C", "D") if m in parts)
+
+
+def load_manifest(bench_dir: str | os.PathLike) -> dict:
+    path = Path(bench_dir) / MANIFEST_NAME
+    if not path.is_file():
+        raise NerfLocBenchError(f"{bench_dir}: no {MANIFEST_NAME}; build the benchmark first")
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise NerfLocBenchError(f"{path}: not valid JSON ({exc})") from None
+
+
+def _pool(arr: np.ndarray, k: int) -> np.ndarray:
+    """Average-pool the leading two (H, W) axes by ``k`` (H and W divisible by k)."""
+    if k == 1:
+        return arr
+    h, w = arr.shape[:2]
+    if h % k or w % k:
+        raise NerfLocBenchError(f"downsample factor {k} does not divide the view size {h}x{w}")
+    return arr.reshape(h // k, k, w // k, k, *arr.shape[2:]).mean(axis=(1, 3))
+
+
+class NeRFLocDataset(Dataset):
+    """Views of one split of a benchmark, as tensors.
+
+    Args:
+        bench_dir: folder with ``manifest.json`` and ``shards/``.
+        split: ``train``, ``val``, ``test-scenes``, ``test-views`` or ``all``.
+        streams: which of ``fine``, ``coarse`` to read.
+        modality: subset of X (samples), C (rendered colour), D (rendered depth).
+        downsample: average-pool factor on H and W (K scaled by 1/k, exact for pixel areas).
+        exclude_poor_fits: drop clips the manifest marks as poor NeRF fits.
+
+    Each item is a dict (per stream s):
+        ``{s}_samples`` (H, W, N, 4) float16 (as stored; cast on the device) rgb + sigma
+        (1/m), if X;
+        ``{s}_rgb`` (H, W, 3) float32 in [0, 1], if C; ``{s}_depth`` (H, W) metres, if D;
+        ``{s}_opacity`` (H, W) with D; ``{s}_K`` (3, 3); ``t`` (N,) sample depths, metres;
+        ``gt_corners`` (O, 9, 3) metres camera frame; ``gt_category_id`` (O,) int64;
+        ``gt_visibility`` (O,); ``shard`` (clip id), ``view`` (index along V).
+    """
+
+    def __init__(self, bench_dir: str | os.PathLike, split: str = "train",
+                 streams: Sequence[str] = STREAMS, modality: str = "X+C+D", downsample: int = 1,
+                 exclude_poor_fits: bool = True):
+        self.bench_dir = Path(bench_dir)
+        self.manifest = load_manifest(bench_dir)
+        self.split = split
+        self.streams = tuple(streams)
+        if not self.streams or not set(self.streams) <= set(STREAMS):
+            raise NerfLocBenchError(f"streams must be fine, coarse or both, got {streams}")
+        self.modality = parse_modality(modality)
+        self.downsample = int(downsample)
+        self.items: list[tuple[str, str, int]] = []  # (file, clip_id, view)
+        self.classes: list[str] | None = None
+        for entry in self.manifest["shards"]:
+            if exclude_poor_fits and entry.get("poor_fit"):
+                continue
+            for v in range(entry["views"]):
+                if view_in_split(split, entry["split"], v):
+                    self.items.append((entry["file"], entry["clip_id"], v))
+        self._handles: dict[str, object] = {}
+        self._pid = None
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def _shard(self, file: str):
+        if self._pid != os.getpid():  # a new worker process: never reuse inherited handles
+            self._handles, self._pid = {}, os.getpid()
+        if file not in self._handles:
+            self._handles[file] = open_shard(self.bench_dir / file)
+        return self._handles[file]
+
+    def __getitem__(self, idx: int) -> dict:
+        file, clip_id, v = self.items[idx]
+        shard = self._shard(file)
+        k = self.downsample
+        item: dict = {"shard": clip_id, "view": v}
+        for s in self.streams:
+            kmat = shard[f"views/{s}/K"][v].copy()
+            kmat[:2] /= k
+            item[f"{s}_K"] = torch.from_numpy(kmat)
+            if "X" in self.modality:
+                samples = shard[f"views/{s}/samples"][v]  # float16, as stored
+                if k > 1:
+                    samples = _pool(samples.astype(np.float32), k).astype(np.float16)
+                item[f"{s}_samples"] = torch.from_numpy(np.ascontiguousarray(samples))
+            if "C" in self.modality:
+                rgb = shard[f"views/{s}/rgb"][v].astype(np.float32) / 255.0
+                item[f"{s}_rgb"] = torch.from_numpy(np.ascontiguousarray(_pool(rgb, k)))
+            if "D" in self.modality:
+                for name in ("depth", "opacity"):
+                    arr = shard[f"views/{s}/{name}"][v].astype(np.float32)
+                    item[f"{s}_{name}"] = torch.from_numpy(np.ascontiguousarray(_pool(arr, k)))
+        item["t"] = torch.from_numpy(shard[f"views/{self.streams[0]}/t"][()].astype(np.float32))
+        item["gt_corners"] = torch.from_numpy(shard["views/gt_corners"][v].astype(np.float32))
+        item["gt_category_id"] = torch.from_numpy(
+            shard["objects/category_id"][()].astype(np.int64))
+        item["gt_visibility"] = torch.from_numpy(shard["views/gt_visibility"][v].astype(np.float32))
+        return item
+
+    def close(self) -> None:
+        for h in self._handles.values():
+            h.close()
+        self._handles = {}
+
+    def __getstate__(self):  # handles never travel to workers
+        state = dict(self.__dict__)
+        state["_handles"], state["_pid"] = {}, None
+        return state
+
+
+def collate_views(items: list[dict]) -> dict:
+    """Stack a list of items; objects are padded to the largest O with ``gt_mask`` (B, O)."""
+    out: dict = {}
+    max_o = max(it["gt_corners"].shape[0] for it in items)
+    for key in items[0]:
+        vals = [it[key] for it in items]
+        if key in ("shard", "view"):
+            out[key] = vals
+        elif key.startswith("gt_"):
+            padded = []
+            for val in vals:
+                pad = max_o - val.shape[0]
+                fill = -1 if key == "gt_category_id" else 0
+                padded.append(torch.cat([val, torch.full((pad, *val.shape[1:]), fill,
+                                                         dtype=val.dtype)]) if pad else val)
+            out[key] = torch.stack(padded)
+        else:
+            out[key] = torch.stack(vals)
+    out["gt_mask"] = torch.stack([
+        torch.arange(max_o) < it["gt_corners"].shape[0] for it in items])
+    return out
