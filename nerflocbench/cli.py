@@ -89,8 +89,10 @@ def synth(out: Path, num_clips: int, seed: int, frames: int, size: str) -> None:
 @click.option("--device", default="auto", show_default=True, help="auto, cpu or cuda.")
 @click.option("--threads", type=click.IntRange(min=1), default=None,
               help="torch threads per worker (default: cores / workers).")
+@click.option("--executor", type=click.Choice(["local", "ray"]), default="local", show_default=True,
+              help="local processes, or one task per clip on a Ray cluster (RAY_ADDRESS, else local).")
 def build(clips, out_dir, preset, workers, keep_going, input_format, clip_ids, index_file, splits,
-          min_psnr, seed, device, threads) -> None:
+          min_psnr, seed, device, threads, executor) -> None:
     """Build NeRFLocBench shards from CLIPS (clip folders, nerfstudio scenes, or a public-layout root)."""
     from .dataset.build import build as run_build
     from .dataset.splits import parse_fractions
@@ -101,7 +103,7 @@ def build(clips, out_dir, preset, workers, keep_going, input_format, clip_ids, i
     result = run_build(list(clips), out_dir, preset=preset, workers=workers, keep_going=keep_going,
                        input_format=input_format, clip_ids=clip_ids, index_file=index_file,
                        seed=seed, fractions=fractions, min_psnr=min_psnr, device=device,
-                       threads=threads)
+                       threads=threads, executor=executor)
     click.echo(f"built {result['built']} shard(s); manifest {result['manifest']}")
     if result["failed"]:
         for cid, reason in result["failed"].items():
@@ -146,6 +148,47 @@ def inspect(path: Path, no_video: bool, draw: Path | None) -> None:
     if draw is not None:
         draw_clip(clip, draw)
         click.echo(f"wrote {draw}")
+
+
+@main.command("train-model")
+@click.option("--method", default="nerfloc", show_default=True,
+              help="Registered method (nerflocbench.training.METHODS).")
+@click.option("--bench", required=True, type=click.Path(exists=True, file_okay=False, path_type=Path),
+              help="Built benchmark folder (manifest.json + shards/).")
+@click.option("--modality", default="X+C+D", show_default=True,
+              help="Non-empty subset of X (samples), C (colour), D (depth), joined by '+'.")
+@click.option("--fusion", type=click.Choice(["attention", "mlp"]), default="attention",
+              show_default=True)
+@click.option("--streams", type=click.Choice(["both", "fine", "coarse"]), default="both",
+              show_default=True)
+@click.option("--head", type=click.Choice(["corners", "box"]), default="corners", show_default=True)
+@click.option("--preset", type=click.Choice(["tiny", "default"]), default="default",
+              show_default=True)
+@click.option("--out", "out_dir", default="runs/nerfloc", show_default=True,
+              type=click.Path(file_okay=False, path_type=Path))
+@click.option("--resume", is_flag=True, help="Continue from OUT/last.pt.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--device", default="auto", show_default=True, help="auto, cpu or cuda.")
+@click.option("--epochs", type=click.IntRange(min=1), default=None, help="Override the preset's.")
+@click.option("--batch-size", type=click.IntRange(min=1), default=None,
+              help="Override the preset's (per process).")
+@click.option("--stop-after", type=click.IntRange(min=1), default=None,
+              help="Stop after this many epochs in this invocation (continue with --resume).")
+def train_model(method, bench, modality, fusion, streams, head, preset, out_dir, resume, seed,
+                device, epochs, batch_size, stop_after) -> None:
+    """Train a localization network on a benchmark (under torchrun: one process per GPU)."""
+    from .dataset.torch_dataset import parse_modality
+    from .training.trainer import TrainConfig, train
+    try:
+        parse_modality(modality)
+    except NerfLocBenchError as exc:
+        raise click.BadParameter(str(exc), param_hint="--modality")
+    result = train(TrainConfig(bench=str(bench), out=str(out_dir), method=method, preset=preset,
+                               modality=modality, fusion=fusion, streams=streams, head=head,
+                               seed=seed, device=device, epochs=epochs, batch_size=batch_size,
+                               resume=resume, stop_after=stop_after), log=click.echo)
+    click.echo(f"checkpoint {result['checkpoint']} (epoch {result['epoch']})")
+
 
 
 if __name__ == "__main__":  # pragma: no cover

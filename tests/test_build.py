@@ -160,3 +160,16 @@ def test_keep_going_records_a_broken_clip(bench, clips, tmp_path):
     result = CliRunner().invoke(main, args)
     assert result.exit_code == 1 and "broken_clip" in result.output
     assert "Traceback" not in result.output
+
+
+def test_ray_executor_matches_local(bench, clips, tmp_path):
+    pytest.importorskip("ray", reason="the ray extra is part of the test install; install nerflocbench[ray]")
+    out = tmp_path / "ray"
+    result = build([str(clips[0])], out, preset="tiny", threads=2, executor="ray", workers=1,
+                   progress=False)
+    assert result["built"] == 1 and not result["failed"]
+    name = json.loads((out / "manifest.json").read_text())["shards"][0]["file"]
+    a, b = _arrays(bench / name), _arrays(out / name)
+    for key in a:
+        if key != "attrs":
+            np.testing.assert_array_equal(a[key], b[key], err_msg=key)

@@ -330,11 +330,15 @@ def build(inputs: Sequence[str], out_dir: str | os.PathLike, *, preset: str = "d
           clip_ids: Iterable[str] | None = None, index_file: str | None = None, seed: int = 0,
           fractions: tuple[float, float, float] = (0.7, 0.1, 0.2),
           min_psnr: float | None = None, device: str = "auto", threads: int | None = None,
-          progress: bool = True) -> dict:
+          executor: str = "local", progress: bool = True) -> dict:
     """Build a dataset. Returns ``{"manifest": path, "built": n, "failed": {clip: reason}}``.
 
     Finished shards are skipped, so a rerun after a crash completes the rest. Without
     ``keep_going`` the first failure raises :class:`NerfLocBenchError` with its one-line reason.
+
+    ``executor="local"`` runs ``workers`` local processes (1: in this process);
+    ``executor="ray"`` sends one task per clip to a Ray cluster (the one ``RAY_ADDRESS`` names,
+    else a local instance with ``workers`` CPUs); ``out_dir`` must then be shared storage.
     """
     from ..progress import Progress
     if preset not in PRESETS:
@@ -361,8 +365,14 @@ def build(inputs: Sequence[str], out_dir: str | os.PathLike, *, preset: str = "d
                 write_manifest(out, entries, config, failures)
                 raise NerfLocBenchError(f"clip {job_clip_id(job)}: {reason}") from None
 
+    if executor not in ("local", "ray"):
+        raise NerfLocBenchError(f"unknown executor {executor!r}; choose local or ray")
     with Progress("building shards", total=len(jobs), enabled=progress) as bar:
-        if workers <= 1:
+        if executor == "ray":
+            for job, result in _run_on_ray(jobs, workers):
+                record(job, result)
+                bar.advance(info=job_clip_id(job))
+        elif workers <= 1:
             for job in jobs:
                 record(job, lambda job=job: build_one(job))
                 bar.advance(info=job_clip_id(job))
@@ -379,6 +389,37 @@ def build(inputs: Sequence[str], out_dir: str | os.PathLike, *, preset: str = "d
     elif failures_path.exists():
         failures_path.unlink()
     return {"manifest": str(out / MANIFEST_NAME), "built": len(entries), "failed": failures}
+
+
+def _run_on_ray(jobs: list[ClipJob], workers: int):
+    """Yield (job, result-thunk) as Ray tasks finish (one task per clip)."""
+    try:
+        import ray
+    except ImportError:
+        raise NerfLocBenchError("--executor ray needs Ray: pip install 'nerflocbench[ray]'") from None
+    started = False
+    if not ray.is_initialized():
+        address = os.environ.get("RAY_ADDRESS")
+        ray.init(address=address, num_cpus=None if address else max(1, workers),
+                 include_dashboard=False, log_to_driver=False)
+        started = True
+    try:
+        remote = ray.remote(num_cpus=1)(build_one)
+        pending = {remote.remote(job): job for job in jobs}
+        while pending:
+            done, _ = ray.wait(list(pending), num_returns=1)
+            ref = done[0]
+            job = pending.pop(ref)
+
+            def result(ref=ref):
+                try:
+                    return ray.get(ref)
+                except ray.exceptions.RayTaskError as exc:
+                    raise exc.as_instanceof_cause() from None
+            yield job, result
+    finally:
+        if started:
+            ray.shutdown()
 
 
 def _one_line(exc: BaseException) -> str:

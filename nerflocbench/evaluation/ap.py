@@ -1,0 +1,276 @@
+"""Average precision: the all-point interpolation and the two ways of tracing a PR curve.
+
+Everything here works on IoU values that the caller has already computed, so it does not
+depend on the geometry module (:mod:`nerflocbench.evaluation.protocols` computes the IoUs).
+
+* :func:`compute_ap` - VOC 2010+ all-point interpolation of one precision/recall curve.
+* :func:`objectron_sequence_ap` - protocol ``objectron``: no confidence ranking, one PR point
+  per image in dataset order.
+* :func:`select_best_gt`, :func:`ranked_ap_from_matches`, :func:`ranked_class_ap` - protocols
+  ``ranked`` (the leaderboard's) and ``nerfloc-paper``: predictions ranked by confidence, each
+  matched to its best ground-truth box, one-to-one matching per threshold (VOC style).
+
+IoUs are dimensionless fractions in [0, 1]; AP and recall are fractions in [0, 1] (never
+percentages). See ``EVALUATION.md`` for the written protocols.
+"""
+
+from __future__ import annotations
+
+from typing import Iterable, Mapping, NamedTuple, Sequence
+
+import numpy as np
+
+from nerflocbench.errors import NerfLocBenchError
+
+__all__ = [
+    "EvaluationError",
+    "ClassAP",
+    "compute_ap",
+    "objectron_sequence_ap",
+    "select_best_gt",
+    "ranked_ap_from_matches",
+    "ranked_class_ap",
+]
+
+
+class EvaluationError(NerfLocBenchError, ValueError):
+    """Bad input to the scorer (shapes that disagree, NaN scores, unknown protocol...)."""
+
+
+# --------------------------------------------------------------------------------------------
+# interpolation
+# --------------------------------------------------------------------------------------------
+def compute_ap(recall, precision) -> float:
+    """All-point (VOC 2010+) interpolated average precision of one PR curve.
+
+    Args:
+        recall: (N,) recall after each step of the walk, fractions (non-decreasing in a real
+            walk; not checked). N may be 0.
+        precision: (N,) precision at the same steps, fractions.
+
+    Returns:
+        AP as a fraction: with the sentinels recall 0 / precision 0 prepended and recall 1 /
+        precision 0 appended, precision is made non-increasing from the right (running maximum
+        taken from the end), and AP = sum over the indices i where recall changes
+        (r[i+1] != r[i]) of (r[i+1] - r[i]) * p[i+1]. The terms are summed with ``np.sum``.
+        An empty curve gives 0.
+    """
+    r = np.asarray(recall, dtype=np.float64).reshape(-1)
+    p = np.asarray(precision, dtype=np.float64).reshape(-1)
+    if r.shape != p.shape:
+        raise EvaluationError(f"recall {r.shape} and precision {p.shape} differ in length")
+    mrec = np.concatenate(([0.0], r, [1.0]))
+    mpre = np.concatenate(([0.0], p, [0.0]))
+    # make precision non-increasing from the right: p[i] = max(p[i:])
+    mpre = np.maximum.accumulate(mpre[::-1])[::-1]
+    change = np.flatnonzero(mrec[1:] != mrec[:-1])
+    return float(np.sum((mrec[change + 1] - mrec[change]) * mpre[change + 1]))
+
+
+# --------------------------------------------------------------------------------------------
+# protocol "objectron": one PR point per image, dataset order
+# --------------------------------------------------------------------------------------------
+def objectron_sequence_ap(images: Sequence[Mapping], thresholds: Iterable[float]) -> list[float]:
+    """AP per threshold of a sequence of images, the public Objectron evaluator's way.
+
+    Args:
+        images: in dataset order, each ``{"ious": (n_i,) IoU of each prediction of the image
+            with the ground-truth box it was matched to (0 for a prediction with nothing to
+            match), "num_gt": number of ground-truth boxes in the image}``. n_i and num_gt may
+            be 0.
+        thresholds: (T,) IoU thresholds; a prediction is a hit at t iff its IoU >= t.
+
+    Returns:
+        list of T APs (fractions). For each threshold, image k adds the PR point
+        recall_k = H_k / G and precision_k = H_k / N_k (0 while N_k = 0), where H_k and N_k are
+        the hits and predictions of images 0..k and G is the number of ground-truth boxes of
+        the whole sequence (recall 0 if G = 0); then :func:`compute_ap`. An image with no
+        predictions repeats the previous point (or adds (0, 0) before any prediction), which
+        changes nothing. There is no confidence ranking and no one-to-one matching, so several
+        hits on one box all count (recall can then pass 1, as in the public evaluator).
+        All the counts are integers, so every PR point is one correctly rounded division.
+    """
+    thr = np.asarray(list(thresholds), dtype=np.float64).reshape(-1)
+    n_img = len(images)
+    hits = np.zeros((n_img, thr.size), dtype=np.int64)  # (I, T)
+    n_pred = np.zeros(n_img, dtype=np.int64)  # (I,)
+    total_gt = 0
+    for k, image in enumerate(images):
+        ious = np.asarray(image["ious"], dtype=np.float64).reshape(-1)
+        n_pred[k] = ious.size
+        if ious.size:
+            hits[k] = (ious[:, None] >= thr[None, :]).sum(axis=0)
+        num_gt = int(image["num_gt"])
+        if num_gt < 0:
+            raise EvaluationError(f"image {k}: num_gt {num_gt} < 0")
+        total_gt += num_gt
+    cum_hits = np.cumsum(hits, axis=0).astype(np.float64)  # (I, T)
+    cum_pred = np.cumsum(n_pred).astype(np.float64)  # (I,)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        precision = np.where(cum_pred[:, None] > 0, cum_hits / cum_pred[:, None], 0.0)
+        recall = cum_hits / total_gt if total_gt > 0 else np.zeros_like(cum_hits)
+    return [compute_ap(recall[:, j], precision[:, j]) for j in range(thr.size)]
+
+
+# --------------------------------------------------------------------------------------------
+# protocols "ranked" and "nerfloc-paper": confidence ranking, VOC matching
+# --------------------------------------------------------------------------------------------
+class ClassAP(NamedTuple):
+    """Result of one class: ``ap`` (T,) and final ``recall`` (T,), fractions; NaN if the class
+    has no (non-ignored) ground truth."""
+
+    ap: np.ndarray
+    recall: np.ndarray
+
+
+def select_best_gt(iou, ignored=None):
+    """Best ground-truth box of each prediction of one view and one class.
+
+    Args:
+        iou: (P, G) IoU of each prediction with each same-class ground-truth box of the view.
+        ignored: (G,) bool, True for an ignored ground-truth box (centre behind the camera or
+            projecting outside the image); None = none ignored.
+
+    Returns:
+        ``(best_index (P,) int64, best_iou (P,) float64, best_ignored (P,) bool)``. The best
+        box is the one with the highest IoU, matched or not; ties go to a non-ignored box, then
+        to the lowest index. A prediction with IoU 0 against every box (or in a view with
+        G = 0) has no best box: index -1, IoU 0, not ignored - it is a false positive at every
+        threshold, never dropped.
+    """
+    iou = np.asarray(iou, dtype=np.float64)
+    if iou.ndim != 2:
+        raise EvaluationError(f"iou must be (P, G), got shape {iou.shape}")
+    n_pred, n_gt = iou.shape
+    ign = np.zeros(n_gt, dtype=bool) if ignored is None else np.asarray(ignored, dtype=bool)
+    if ign.shape != (n_gt,):
+        raise EvaluationError(f"ignored mask {ign.shape} does not match {n_gt} boxes")
+    if n_pred == 0 or n_gt == 0:
+        return (np.full(n_pred, -1, dtype=np.int64), np.zeros(n_pred), np.zeros(n_pred, bool))
+    if np.isnan(iou).any():
+        raise EvaluationError("IoU matrix contains NaN")
+    best_iou = iou.max(axis=1)
+    at_max = iou == best_iou[:, None]
+    # prefer non-ignored among the maxima; argmax returns the lowest index
+    pick = at_max & ~ign[None, :]
+    has_kept = pick.any(axis=1)
+    best = np.where(has_kept, np.argmax(pick, axis=1), np.argmax(at_max, axis=1))
+    none = best_iou <= 0.0
+    best = np.where(none, -1, best).astype(np.int64)
+    best_ignored = np.where(none, False, ign[np.maximum(best, 0)])
+    return best, np.where(none, 0.0, best_iou), best_ignored
+
+
+def ranked_ap_from_matches(scores, best_iou, best_gt, num_gt: int, thresholds, *,
+                           dropped=None, strict: bool = False) -> ClassAP:
+    """AP and recall of one class from each prediction's best box (vectorised core).
+
+    Args:
+        scores: (P,) confidences of all the class's predictions over the split (finite).
+        best_iou: (P,) IoU with the best box (see :func:`select_best_gt`).
+        best_gt: (P,) int id of the best box, unique over the split for this class (e.g. a
+            running offset per view plus the index in the view); -1 = no box (a false
+            positive at every threshold).
+        num_gt: number of non-ignored ground-truth boxes of the class in the split.
+        thresholds: (T,) IoU thresholds.
+        dropped: (P,) bool, predictions whose best box is ignored: removed from the walk
+            (neither true nor false positive). None = none.
+        strict: False: TP needs IoU >= t (``ranked``); True: IoU > t (``nerfloc-paper``).
+
+    Returns:
+        :class:`ClassAP` with ``ap`` (T,) and the final ``recall`` (T,) = TP / num_gt; both NaN
+        when num_gt = 0 (the class is then left out of mAP).
+
+    The walk is in decreasing score; ties keep the input order (a stable sort), so callers
+    decide ties by the order they pass predictions in (protocols.evaluate: dataset view order,
+    then the order within the view). At threshold t a prediction is a TP iff its IoU passes t
+    and its best box has not been matched at t by an earlier prediction. Matching is done
+    independently per threshold. Because a box is matched exactly by the first passing
+    prediction that picks it, the TPs at t are the first occurrences of each box id among the
+    passing predictions, which is what is computed (no Python loop over predictions).
+    """
+    scores = np.asarray(scores, dtype=np.float64).reshape(-1)
+    best_iou = np.asarray(best_iou, dtype=np.float64).reshape(-1)
+    best_gt = np.asarray(best_gt, dtype=np.int64).reshape(-1)
+    thr = np.asarray(list(np.atleast_1d(thresholds)), dtype=np.float64).reshape(-1)
+    n = scores.size
+    if best_iou.size != n or best_gt.size != n:
+        raise EvaluationError(
+            f"scores ({n}), best_iou ({best_iou.size}) and best_gt ({best_gt.size}) differ")
+    if not np.all(np.isfinite(scores)):
+        raise EvaluationError("prediction scores must be finite")
+    drop = np.zeros(n, dtype=bool) if dropped is None else np.asarray(dropped, bool).reshape(-1)
+    if drop.size != n:
+        raise EvaluationError(f"dropped mask ({drop.size}) does not match {n} predictions")
+    num_gt = int(num_gt)
+    if num_gt <= 0:
+        nan = np.full(thr.size, np.nan)
+        return ClassAP(nan, nan.copy())
+
+    order = np.argsort(-scores, kind="stable")
+    order = order[~drop[order]]
+    iou_s = best_iou[order]
+    gt_s = best_gt[order]
+    k = iou_s.size
+    steps = np.arange(1, k + 1, dtype=np.float64)
+    aps = np.empty(thr.size)
+    recalls = np.empty(thr.size)
+    for j, t in enumerate(thr):
+        passing = (iou_s > t) if strict else (iou_s >= t)
+        passing &= gt_s >= 0
+        idx = np.flatnonzero(passing)
+        tp = np.zeros(k, dtype=np.int64)
+        if idx.size:
+            _, first = np.unique(gt_s[idx], return_index=True)  # first occurrence per box
+            tp[idx[first]] = 1
+        cum_tp = np.cumsum(tp).astype(np.float64)
+        recall = cum_tp / num_gt
+        precision = cum_tp / steps
+        aps[j] = compute_ap(recall, precision)
+        recalls[j] = recall[-1] if k else 0.0
+    return ClassAP(aps, recalls)
+
+
+def ranked_class_ap(scores, ious, ignored=None, *, thresholds,
+                    strict: bool = False) -> ClassAP:
+    """AP and recall of one class over the views of a split, from per-view IoU matrices.
+
+    Args:
+        scores: list over views of (P_v,) confidences of the class's predictions in view v.
+        ious: list over views of (P_v, G_v) IoU of those predictions with the class's
+            ground-truth boxes in view v (G_v may be 0: every prediction there is a FP).
+        ignored: list over views of (G_v,) bool ignore masks; None = nothing ignored.
+        thresholds: (T,) IoU thresholds (keyword; ``protocols.RANKED_THRESHOLDS`` are the
+            leaderboard's).
+        strict: IoU > t instead of IoU >= t (protocol ``nerfloc-paper``).
+
+    Returns:
+        :class:`ClassAP` (``ap`` (T,), ``recall`` (T,)); NaN when no non-ignored gt.
+        Score ties are walked in view order, then in order within the view.
+    """
+    n_views = len(scores)
+    if len(ious) != n_views or (ignored is not None and len(ignored) != n_views):
+        raise EvaluationError("scores, ious and ignored must have one entry per view")
+    all_scores, all_iou, all_gt, all_drop = [], [], [], []
+    offset = 0
+    num_gt = 0
+    for v in range(n_views):
+        s = np.asarray(scores[v], dtype=np.float64).reshape(-1)
+        m = np.asarray(ious[v], dtype=np.float64)
+        ign = None if ignored is None else np.asarray(ignored[v], dtype=bool).reshape(-1)
+        if m.ndim != 2 and m.size == 0:  # e.g. [] for a view with no predictions
+            m = np.zeros((s.size, 0 if ign is None else ign.size))
+        if m.ndim != 2 or m.shape[0] != s.size:
+            raise EvaluationError(f"view {v}: iou shape {m.shape} does not match {s.size} scores")
+        best, best_iou, best_ign = select_best_gt(m, ign)
+        all_scores.append(s)
+        all_iou.append(best_iou)
+        all_gt.append(np.where(best >= 0, best + offset, -1))
+        all_drop.append(best_ign)
+        g = m.shape[1]
+        offset += g
+        num_gt += g - (int(ign.sum()) if ign is not None else 0)
+    cat = (lambda xs, dt: np.concatenate(xs).astype(dt) if xs else np.zeros(0, dt))
+    return ranked_ap_from_matches(cat(all_scores, np.float64), cat(all_iou, np.float64),
+                                  cat(all_gt, np.int64), num_gt, thresholds,
+                                  dropped=cat(all_drop, bool), strict=strict)

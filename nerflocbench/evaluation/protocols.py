@@ -1,0 +1,426 @@
+"""The three scoring protocols of ``EVALUATION.md`` and :func:`evaluate`, which scores boxes.
+
+Protocols (names are what every output carries in ``"protocol"``):
+
+* ``ranked`` (default, the leaderboard's): per class, predictions over all views ranked by
+  score; best box = same-class, same-view gt box with the highest IoU; TP iff IoU >= t and the
+  box is not yet matched at t; ignored gt boxes are not counted and predictions whose best box
+  is ignored are dropped; thresholds 0.1, 0.2, ..., 0.9; Average = mean of the nine mAPs.
+* ``nerfloc-paper``: the same with TP iff IoU > t (strictly), thresholds
+  0.1, 0.2, 0.25, 0.3, 0.4, ..., 0.9 (ten); Average = mean of those ten.
+* ``objectron``: the public Objectron evaluator: no ranking; each prediction is matched to the
+  same-class gt box nearest in projected 2D keypoints (not one to one), hit iff its 3D IoU with
+  that box >= t; per class, each view adds one PR point in dataset order
+  (:func:`~nerflocbench.evaluation.ap.objectron_sequence_ap`); thresholds 0.1, ..., 0.9. That
+  evaluator has no notion of ignored boxes, so here every gt box counts and the ignore mask is
+  not used.
+
+In all three, mAP@t = mean AP over the classes that have (counted) ground truth in the split;
+classes with predictions but no such ground truth are listed with ``None`` and left out.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Iterable, Mapping, Sequence
+
+import numpy as np
+
+from nerflocbench.evaluation.ap import (
+    EvaluationError,
+    objectron_sequence_ap,
+    ranked_ap_from_matches,
+    select_best_gt,
+)
+
+__all__ = [
+    "Protocol",
+    "PROTOCOLS",
+    "RANKED_THRESHOLDS",
+    "PAPER_THRESHOLDS",
+    "OBJECTRON_THRESHOLDS",
+    "get_protocol",
+    "threshold_key",
+    "evaluate",
+]
+
+RANKED_THRESHOLDS: tuple[float, ...] = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
+PAPER_THRESHOLDS: tuple[float, ...] = (0.1, 0.2, 0.25, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
+OBJECTRON_THRESHOLDS: tuple[float, ...] = RANKED_THRESHOLDS
+
+
+@dataclass(frozen=True)
+class Protocol:
+    """One scoring protocol: ``name``, default ``thresholds``, ``strict`` (TP iff IoU > t
+    rather than >= t), ``ranked`` (confidence-ranked VOC matching vs the Objectron sequence),
+    ``uses_ignore`` (whether the gt ignore mask applies)."""
+
+    name: str
+    thresholds: tuple[float, ...]
+    strict: bool
+    ranked: bool
+    uses_ignore: bool
+
+
+PROTOCOLS: dict[str, Protocol] = {
+    "ranked": Protocol("ranked", RANKED_THRESHOLDS, strict=False, ranked=True, uses_ignore=True),
+    "nerfloc-paper": Protocol("nerfloc-paper", PAPER_THRESHOLDS, strict=True, ranked=True,
+                              uses_ignore=True),
+    "objectron": Protocol("objectron", OBJECTRON_THRESHOLDS, strict=False, ranked=False,
+                          uses_ignore=False),
+}
+
+
+def get_protocol(name: str) -> Protocol:
+    """The :class:`Protocol` called ``name`` (``ranked``, ``nerfloc-paper``, ``objectron``)."""
+    try:
+        return PROTOCOLS[name]
+    except KeyError:
+        raise EvaluationError(
+            f"unknown protocol {name!r}; choose one of {', '.join(PROTOCOLS)}") from None
+
+
+def threshold_key(t: float) -> str:
+    """Dictionary key of a threshold: the shortest decimal, ``0.1 -> "0.1"``, ``0.25 -> "0.25"``."""
+    return format(float(t), "g")
+
+
+# --------------------------------------------------------------------------------------------
+# input records
+# --------------------------------------------------------------------------------------------
+@dataclass
+class _View:
+    gt: np.ndarray | None  # (G, K, 3) or None when the record gives "ious"
+    gt_cat: list[str]
+    gt_ign: np.ndarray  # (G,) bool
+    pred: np.ndarray | None  # (P, K, 3)
+    pred_cat: list[str]
+    scores: np.ndarray | None  # (P,)
+    ious: np.ndarray | None  # (P, G) precomputed, optional
+    gt_2d: np.ndarray | None  # (G, K', 2)
+    pred_2d: np.ndarray | None  # (P, K', 2)
+
+
+def _boxes(value, what: str, index: int) -> np.ndarray:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.size == 0:
+        return arr.reshape(0, 8, 3)
+    if arr.ndim != 3 or arr.shape[1] not in (8, 9) or arr.shape[2] != 3:
+        raise EvaluationError(f"view {index}: {what} must be (N, 8|9, 3), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise EvaluationError(f"view {index}: {what} contains NaN or inf")
+    return arr
+
+
+def _labels(value, n: int, what: str, index: int) -> list[str]:
+    if value is None:
+        labels = []
+    else:
+        labels = [str(x) for x in np.asarray(value, dtype=object).reshape(-1)]
+    if len(labels) != n:
+        raise EvaluationError(f"view {index}: {len(labels)} {what} for {n} boxes")
+    return labels
+
+
+def _reshape(arr: np.ndarray, shape: tuple, what: str, index: int) -> np.ndarray:
+    try:
+        return arr.reshape(shape)
+    except ValueError:
+        raise EvaluationError(
+            f"view {index}: {what} has shape {arr.shape}, expected {shape}") from None
+
+
+def _project(corners: np.ndarray, k) -> np.ndarray:
+    from nerflocbench.geometry.cameras import project
+
+    return project(corners, np.asarray(k, dtype=np.float64))
+
+
+def _parse_view(rec: Mapping[str, Any], index: int, protocol: Protocol) -> _View:
+    ious = rec.get("ious")
+    gt = _boxes(rec.get("gt_corners", np.zeros((0, 8, 3))), "gt_corners", index)
+    pred = _boxes(rec.get("pred_corners", np.zeros((0, 8, 3))), "pred_corners", index)
+    n_gt, n_pred = gt.shape[0], pred.shape[0]
+    if ious is not None:
+        ious = np.asarray(ious, dtype=np.float64)
+        if "gt_corners" not in rec:
+            n_gt = ious.shape[1] if ious.ndim == 2 else 0
+        if "pred_corners" not in rec:
+            n_pred = ious.shape[0] if ious.ndim == 2 else 0
+        ious = _reshape(ious, (n_pred, n_gt), "ious", index)
+        if np.isnan(ious).any():
+            raise EvaluationError(f"view {index}: ious contains NaN")
+    gt_cat = _labels(rec.get("gt_categories"), n_gt, "gt_categories", index)
+    pred_cat = _labels(rec.get("pred_categories"), n_pred, "pred_categories", index)
+    ign = rec.get("gt_ignore")
+    ign = np.zeros(n_gt, bool) if ign is None else np.asarray(ign, dtype=bool).reshape(-1)
+    if ign.size != n_gt:
+        raise EvaluationError(f"view {index}: gt_ignore has {ign.size} entries for {n_gt} boxes")
+    scores = rec.get("pred_scores")
+    if scores is not None:
+        scores = np.asarray(scores, dtype=np.float64).reshape(-1)
+        if scores.size != n_pred:
+            raise EvaluationError(f"view {index}: {scores.size} scores for {n_pred} predictions")
+    elif protocol.ranked and n_pred:
+        raise EvaluationError(f"view {index}: protocol {protocol.name!r} needs pred_scores")
+    gt_2d = pred_2d = None
+    if not protocol.ranked and n_pred and n_gt:
+        if rec.get("gt_2d") is not None and rec.get("pred_2d") is not None:
+            gt_2d = _reshape(np.asarray(rec["gt_2d"], np.float64), (n_gt, -1, 2), "gt_2d", index)
+            pred_2d = _reshape(np.asarray(rec["pred_2d"], np.float64), (n_pred, -1, 2),
+                               "pred_2d", index)
+        elif rec.get("K") is not None and "gt_corners" in rec and "pred_corners" in rec:
+            gt_2d, pred_2d = _project(gt, rec["K"]), _project(pred, rec["K"])
+        else:
+            raise EvaluationError(
+                f"view {index}: protocol 'objectron' needs gt_2d and pred_2d, or K")
+    return _View(gt if "gt_corners" in rec else None, gt_cat, ign,
+                 pred if "pred_corners" in rec else None, pred_cat, scores, ious, gt_2d, pred_2d)
+
+
+# --------------------------------------------------------------------------------------------
+# IoU
+# --------------------------------------------------------------------------------------------
+#: Send every candidate pair of the split to ``iou_3d`` in one call (False: ``iou_3d_matrix``
+#: per view, as when ``iou_3d`` is missing; the two agree, the batch is much faster).
+_BATCHED_IOU = True
+
+
+def _spheres(boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Bounding spheres of boxes (N, 8|9, 3): centres (N, 3) = mean of the 8 corners, radii
+    (N,) = distance to the farthest corner, metres."""
+    c8 = boxes[:, -8:, :]
+    centre = c8.mean(axis=1)
+    return centre, np.linalg.norm(c8 - centre[:, None], axis=-1).max(axis=1)
+
+
+def _fill_ious(parsed: list[_View], class_list: list[str]) -> None:
+    """Set ``view.ious`` (P, G) for every view that has none: the IoU of each prediction with
+    each gt box of the same class (entries of different classes, or of classes not scored,
+    are left at 0 and never read).
+
+    Pairs whose bounding spheres do not overlap have IoU 0 (disjoint or touching boxes) and
+    are not computed. The remaining pairs of all views go to the exact IoU of
+    :mod:`nerflocbench.geometry.iou` in one batch (``iou_3d``, elementwise); if that function
+    is not available, ``iou_3d_matrix`` is called per view on the rows and columns that have a
+    candidate pair.
+    """
+    wanted = set(class_list)
+    jobs = []  # (view, rows (n,), cols (n,))
+    for v in parsed:
+        if v.ious is not None:
+            continue
+        n_pred, n_gt = len(v.pred_cat), len(v.gt_cat)
+        v.ious = np.zeros((n_pred, n_gt))
+        if n_pred == 0 or n_gt == 0:
+            continue
+        if v.pred is None or v.gt is None:
+            raise EvaluationError("a view needs pred_corners and gt_corners (or ious)")
+        same = (np.asarray(v.pred_cat, dtype=object)[:, None]
+                == np.asarray(v.gt_cat, dtype=object)[None, :])
+        same &= np.asarray([c in wanted for c in v.gt_cat])[None, :]
+        ca, ra = _spheres(v.pred)
+        cb, rb = _spheres(v.gt)
+        dist = np.linalg.norm(ca[:, None, :] - cb[None, :, :], axis=-1)  # (P, G) metres
+        near = same & (dist < (ra[:, None] + rb[None, :]) * (1.0 + 1e-9))
+        rows, cols = np.nonzero(near)
+        if rows.size:
+            jobs.append((v, rows, cols))
+    if not jobs:
+        return
+    iou_3d = None
+    if _BATCHED_IOU:
+        try:
+            from nerflocbench.geometry.iou import iou_3d
+        except ImportError:
+            pass
+    if iou_3d is not None:
+        a = np.concatenate([v.pred[r][:, -8:] for v, r, _ in jobs])
+        b = np.concatenate([v.gt[c][:, -8:] for v, _, c in jobs])
+        values = np.clip(np.asarray(iou_3d(a, b), dtype=np.float64), 0.0, 1.0)
+        start = 0
+        for v, r, c in jobs:
+            v.ious[r, c] = values[start:start + r.size]
+            start += r.size
+        return
+    from nerflocbench.geometry.iou import iou_3d_matrix
+
+    for v, r, c in jobs:
+        ur, uc = np.unique(r), np.unique(c)
+        block = np.asarray(iou_3d_matrix(v.pred[ur], v.gt[uc]), dtype=np.float64)
+        v.ious[r, c] = np.clip(block[np.searchsorted(ur, r), np.searchsorted(uc, c)], 0.0, 1.0)
+
+
+def _class_iou(view: _View, pi: np.ndarray, gi: np.ndarray) -> np.ndarray:
+    """(len(pi), len(gi)) IoU of the view's predictions ``pi`` with its gt boxes ``gi``."""
+    if pi.size == 0 or gi.size == 0:
+        return np.zeros((pi.size, gi.size))
+    return view.ious[np.ix_(pi, gi)]
+
+
+# --------------------------------------------------------------------------------------------
+# evaluate
+# --------------------------------------------------------------------------------------------
+def _mean(values: Iterable[float]) -> float | None:
+    vals = [v for v in values if v is not None and not math.isnan(v)]
+    return float(np.mean(vals)) if vals else None
+
+
+def _none_if_nan(x: float) -> float | None:
+    return None if x is None or math.isnan(x) else float(x)
+
+
+def evaluate(views: Sequence[Mapping[str, Any]], protocol: str = "ranked",
+             thresholds: Sequence[float] | None = None,
+             classes: Sequence[Any] | None = None) -> dict:
+    """Score predicted boxes against ground truth over a split, with one protocol.
+
+    Args:
+        views: per-view records, in dataset order, each a mapping with
+            ``gt_corners`` (G, 8|9, 3) gt keypoints (Objectron order; a leading centre is
+            allowed), camera frame of the view, metres; ``gt_categories`` (G,) labels;
+            ``gt_ignore`` (G,) bool, optional (default all False): gt whose centre is behind
+            the camera or projects outside the image; ``pred_corners`` (P, 8|9, 3) predicted
+            keypoints already fitted to true boxes, same frame and units;
+            ``pred_categories`` (P,); ``pred_scores`` (P,) confidences (ranked protocols);
+            for ``objectron`` either ``gt_2d`` (G, K, 2) and ``pred_2d`` (P, K, 2) projected
+            keypoints in pixels, or ``K`` (3, 3) OpenCV intrinsics (pixels) used to project
+            the keypoints (OpenCV camera axes, z forward). Optional ``ious`` (P, G): IoUs
+            already computed (then the corners may be left out). Labels are compared as
+            ``str``.
+        protocol: ``ranked``, ``nerfloc-paper`` or ``objectron``.
+        thresholds: IoU thresholds overriding the protocol's (fractions in (0, 1]; rounded
+            to 10 decimals).
+        classes: restrict scoring to these classes (others' boxes are left out); default:
+            every class seen in gt or predictions, sorted.
+
+    Returns:
+        dict with ``protocol``; ``thresholds`` (list of floats); ``mAP`` {key: fraction or
+        None}, keys from :func:`threshold_key` ("0.1", "0.25"); ``average`` (mean of the mAPs
+        over the thresholds); ``per_class`` {class: {key: AP or None}}; ``recall`` {key: mean
+        final recall over the classes in the mean}; ``per_class_recall``; ``num_views``;
+        ``num_gt`` (counted gt boxes of the scored classes: non-ignored ones for the ranked
+        protocols, all for ``objectron``); ``num_gt_ignored``; ``num_predictions``;
+        ``per_class_num_gt``; ``classes_in_mean``. AP and recall are fractions in [0, 1]
+        (``objectron`` can exceed 1 when several predictions hit one box: that protocol does
+        not match one to one, and recall = hits / gt).
+
+    IoUs (same-class pairs only) are computed with :mod:`nerflocbench.geometry.iou`
+    (imported here, on first use): pairs whose bounding spheres are apart are 0, the rest go
+    to ``iou_3d`` in one batch (``iou_3d_matrix`` per view if ``iou_3d`` is missing).
+    Score ties (ranked protocols) are walked in view order, then in order within the view.
+    """
+    proto = get_protocol(protocol)
+    # rounded to 10 decimals, so that computed thresholds (np.arange(0.1, 1, 0.1) gives
+    # 0.30000000000000004) are the same doubles as the literals 0.3, ... an IoU is compared to
+    thr = tuple(round(float(t), 10)
+                for t in (proto.thresholds if thresholds is None else thresholds))
+    if not thr or any(not (0.0 < t <= 1.0) for t in thr):
+        raise EvaluationError(f"thresholds must be in (0, 1], got {list(thr)}")
+    keys = [threshold_key(t) for t in thr]
+    if len(set(keys)) != len(keys):
+        raise EvaluationError(f"duplicate thresholds {keys}")
+
+    parsed = [_parse_view(rec, i, proto) for i, rec in enumerate(views)]
+    if classes is None:
+        seen = set()
+        for v in parsed:
+            seen.update(v.gt_cat)
+            seen.update(v.pred_cat)
+        class_list = sorted(seen)
+    else:
+        class_list = list(dict.fromkeys(str(c) for c in classes))
+
+    _fill_ious(parsed, class_list)
+    per_class: dict[str, dict[str, float | None]] = {}
+    per_class_recall: dict[str, dict[str, float | None]] = {}
+    per_class_num_gt: dict[str, int] = {}
+    num_ignored = 0
+    num_pred = 0
+    for cls in class_list:
+        if proto.ranked:
+            ap, rec, n_gt, n_ign, n_p = _ranked_class(parsed, cls, thr, proto)
+        else:
+            ap, rec, n_gt, n_ign, n_p = _objectron_class(parsed, cls, thr)
+        per_class[cls] = {k: _none_if_nan(a) for k, a in zip(keys, ap)}
+        per_class_recall[cls] = {k: _none_if_nan(r) for k, r in zip(keys, rec)}
+        per_class_num_gt[cls] = n_gt
+        num_ignored += n_ign
+        num_pred += n_p
+
+    in_mean = [c for c in class_list if per_class_num_gt[c] > 0]
+    m_ap = {k: _mean(per_class[c][k] for c in in_mean) for k in keys}
+    m_rec = {k: _mean(per_class_recall[c][k] for c in in_mean) for k in keys}
+    average = None if any(v is None for v in m_ap.values()) else float(np.mean(list(m_ap.values())))
+    return {
+        "protocol": proto.name,
+        "thresholds": list(thr),
+        "mAP": m_ap,
+        "average": average,
+        "per_class": per_class,
+        "recall": m_rec,
+        "per_class_recall": per_class_recall,
+        "num_views": len(parsed),
+        "num_gt": int(sum(per_class_num_gt.values())),
+        "num_gt_ignored": int(num_ignored),
+        "num_predictions": int(num_pred),
+        "per_class_num_gt": per_class_num_gt,
+        "classes_in_mean": in_mean,
+    }
+
+
+def _indices(labels: list[str], cls: str) -> np.ndarray:
+    return np.asarray([i for i, c in enumerate(labels) if c == cls], dtype=np.int64)
+
+
+def _ranked_class(parsed: list[_View], cls: str, thr, proto: Protocol):
+    """(ap (T,), recall (T,), num counted gt, num ignored gt, num predictions) of one class."""
+    scores, best_iou, best_gt, dropped = [], [], [], []
+    offset = n_gt = n_ign = 0
+    for v in parsed:
+        pi, gi = _indices(v.pred_cat, cls), _indices(v.gt_cat, cls)
+        ign = v.gt_ign[gi] if proto.uses_ignore else np.zeros(gi.size, bool)
+        n_gt += int(gi.size - ign.sum())
+        n_ign += int(ign.sum())
+        if pi.size:
+            best, b_iou, b_ign = select_best_gt(_class_iou(v, pi, gi), ign)
+            scores.append(v.scores[pi])
+            best_iou.append(b_iou)
+            best_gt.append(np.where(best >= 0, best + offset, -1))
+            dropped.append(b_ign)
+        offset += gi.size
+    cat = (lambda xs, dt: np.concatenate(xs).astype(dt) if xs else np.zeros(0, dt))
+    s = cat(scores, np.float64)
+    res = ranked_ap_from_matches(s, cat(best_iou, np.float64), cat(best_gt, np.int64), n_gt,
+                                 thr, dropped=cat(dropped, bool), strict=proto.strict)
+    return res.ap, res.recall, n_gt, n_ign, s.size
+
+
+def _objectron_class(parsed: list[_View], cls: str, thr):
+    """Same tuple as :func:`_ranked_class`, for the ``objectron`` protocol (no ignore)."""
+    images = []
+    n_pred = 0
+    for v in parsed:
+        pi, gi = _indices(v.pred_cat, cls), _indices(v.gt_cat, cls)
+        if pi.size == 0 and gi.size == 0:
+            continue  # would add a point equal to the previous one (or (0, 0))
+        ious = np.zeros(pi.size)
+        if pi.size and gi.size:
+            p2, g2 = v.pred_2d[pi], v.gt_2d[gi]
+            if p2.shape[1] != g2.shape[1]:  # 9 vs 8 keypoints: compare the 8 corners
+                p2, g2 = p2[:, -8:], g2[:, -8:]
+            d = np.linalg.norm(p2[:, None] - g2[None, :], axis=-1).mean(axis=-1)  # (p, g) px
+            nearest = np.argmin(d, axis=1)  # ties: lowest index
+            full = _class_iou(v, pi, gi)
+            ious = full[np.arange(pi.size), nearest]
+        images.append({"ious": ious, "num_gt": int(gi.size)})
+        n_pred += pi.size
+    n_gt = sum(im["num_gt"] for im in images)
+    if n_gt == 0:
+        nan = np.full(len(thr), np.nan)
+        return nan, nan, 0, 0, n_pred
+    ap = np.asarray(objectron_sequence_ap(images, thr))
+    all_ious = np.concatenate([im["ious"] for im in images])  # (n_pred,)
+    hits = (all_ious[:, None] >= np.asarray(thr)[None, :]).sum(axis=0).astype(np.float64)
+    return ap, hits / n_gt, n_gt, 0, n_pred
