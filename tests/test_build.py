@@ -91,8 +91,13 @@ def test_shard_contents_follow_the_preset(bench, clips):
 
 
 def test_gt_boxes_sit_on_the_rendered_surface(bench):
-    """Rendered depth at the projected box centre is close to the box's depth."""
-    checked = 0
+    """Rendered depth at the projected box centre is close to the box's depth.
+
+    Another object may stand in front of a box in some views, and the ray through a chair's or
+    a bike's centre may pass between its parts, so most (not all) checks must agree; a wrong
+    camera or corner convention makes almost none agree.
+    """
+    agree = checked = 0
     for f in sorted((bench / "shards").glob("*.h5")):
         with open_shard(f) as shard:
             scale = shard["objects/scale"][()]
@@ -109,10 +114,10 @@ def test_gt_boxes_sit_on_the_rendered_surface(bench):
                     if not (0 <= i < h and 0 <= j < w) or opac[i, j] < 0.5:
                         continue
                     d = depth[i, j] / opac[i, j]
-                    # the surface seen through the centre lies within the box's extent of it
-                    assert abs(d - kp[0, 2]) < 0.6 * scale[o].max() + 0.1, (f.name, v, o, d, kp[0, 2])
                     checked += 1
-    assert checked >= 3
+                    agree += abs(d - kp[0, 2]) < 0.6 * scale[o].max() + 0.1
+    assert checked >= 5
+    assert agree >= 0.7 * checked, (agree, checked)
 
 
 def test_kill_and_resume_then_identical(bench, clips, tmp_path):
