@@ -133,9 +133,12 @@ def invert_pose(pose):
 
 
 def transform_points(matrix, points):
-    """Apply a (4, 4) (or (..., 4, 4) broadcastable) transform to points (..., 3)."""
-    return (points @ matrix[..., :3, :3].swapaxes(-1, -2) if not _is_torch(points)
-            else points @ matrix[..., :3, :3].transpose(-1, -2)) + matrix[..., :3, 3]
+    """Apply a (4, 4) (or (..., 4, 4) broadcastable) transform to points (..., 3).
+
+    The leading dimensions of ``matrix`` broadcast against those of ``points``: (B, 4, 4)
+    poses with (B, 3) points give (B, 3), one point per pose.
+    """
+    return (matrix[..., :3, :3] @ points[..., None])[..., 0] + matrix[..., :3, 3]
 
 
 def world_to_camera(points_world, cam_to_world):
