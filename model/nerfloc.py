@@ -1,0 +1,160 @@
+"""The NeRF-Loc network: fine / coarse token streams, fusion, DETR-style decoder, heads.
+
+    tokens  I^F = l^F(fine view),  I^C = l^C(coarse view)       (B, L, d) each, see .tokens
+    encode  I^F <- E^F(I^F),       I^C <- E^C(I^C)              transformer encoders
+    fuse    attention: Ī = I^F + g(I^F, I^C), g = cross-attention (queries I^F, keys and
+                       values I^C);
+            mlp:       Ī = I^F + MLP([I^F ; I^C]) token by token (2-layer MLP); the two
+                       sets are aligned by construction: with depth slices token k of either
+                       stream is the plane t_k (both streams share t; the last token is the
+                       C/D image token of each), with patches token i is the same (row,
+                       column) cell of the common H x W ray grid;
+            single stream (``streams`` fine or coarse): Ī = that stream's encoded tokens.
+    decode  J learned queries attend to Ī (transformer decoder)  (B, J, d)
+    heads   class logits (B, J, C + 1), index C = no object; corners (B, J, 8, 3) normalised
+            (see .heads and nerflocbench.training.detections.reference_frame).
+
+Every attention layer is ``batch_first=True`` and fed (B, L, d): attention runs over the L
+tokens of ONE view, never across the views of a batch (the released NeRF-Loc code fed (B, L, d)
+to batch_first=False layers and so attended across views). There is no batch normalisation, so
+in eval mode a view's output does not depend on the rest of its batch.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+
+import torch
+from torch import nn
+
+from nerflocbench.dataset.torch_dataset import parse_modality
+
+from .heads import BoxHead, CornerHead
+from .tokens import PatchTokenizer, SliceTokenizer, mlp
+
+STREAM_CHOICES = {"both": ("fine", "coarse"), "fine": ("fine",), "coarse": ("coarse",)}
+
+
+@dataclass
+class NeRFLocConfig:
+    """Architecture options (JSON-able; stored in checkpoints).
+
+    ``num_samples`` (N), ``height`` and ``width`` (H, W rays) come from the benchmark.
+    """
+
+    modality: str = "X+C+D"
+    streams: str = "both"          # both | fine | coarse
+    fusion: str = "attention"      # attention | mlp
+    head: str = "corners"          # corners | box
+    tokens: str = "auto"           # auto (slice with X, else patch) | slice | patch
+    patch: int = 10                # rays per patch side (patch tokens)
+    slice_pool: int = 4            # H, W pooling of depth-slice tokens
+    d_model: int = 256
+    num_heads: int = 8
+    enc_layers: int = 4
+    dec_layers: int = 4
+    ff_dim: int = 1024
+    dropout: float = 0.1
+    proj_hidden: int = 256
+    num_queries: int = 100
+    num_classes: int = 9
+    num_samples: int = 64
+    height: int = 240
+    width: int = 180
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "NeRFLocConfig":
+        names = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in d.items() if k in names})
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _encoder(cfg: NeRFLocConfig) -> nn.TransformerEncoder:
+    layer = nn.TransformerEncoderLayer(cfg.d_model, cfg.num_heads, cfg.ff_dim, cfg.dropout,
+                                       batch_first=True)
+    return nn.TransformerEncoder(layer, cfg.enc_layers, enable_nested_tensor=False)
+
+
+class NeRFLoc(nn.Module):
+    """forward(batch) -> {"logits": (B, J, C+1), "corners": (B, J, 8, 3) normalised}.
+
+    ``batch`` holds, per used stream s, ``{s}_samples`` (B, H, W, N, 4) float32 (X),
+    ``{s}_rgb`` (B, H, W, 3) (C), ``{s}_depth`` / ``{s}_opacity`` (B, H, W) (D), ``{s}_K``
+    (B, 3, 3), and ``t`` (B, N) metres.
+    """
+
+    def __init__(self, cfg: NeRFLocConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.modality = parse_modality(cfg.modality)
+        if cfg.streams not in STREAM_CHOICES:
+            raise ValueError(f"streams must be both, fine or coarse, got {cfg.streams!r}")
+        if cfg.fusion not in ("attention", "mlp"):
+            raise ValueError(f"fusion must be attention or mlp, got {cfg.fusion!r}")
+        if cfg.head not in ("corners", "box"):
+            raise ValueError(f"head must be corners or box, got {cfg.head!r}")
+        self.streams = STREAM_CHOICES[cfg.streams]
+        self.token_kind = cfg.tokens
+        if cfg.tokens == "auto":
+            self.token_kind = "slice" if "X" in self.modality else "patch"
+        d = cfg.d_model
+        self.tokenizers = nn.ModuleDict()
+        self.encoders = nn.ModuleDict()
+        for s in self.streams:
+            if self.token_kind == "patch":
+                tok = PatchTokenizer(s, self.modality, cfg.num_samples, cfg.patch, d,
+                                     cfg.proj_hidden)
+            elif self.token_kind == "slice":
+                tok = SliceTokenizer(s, self.modality, cfg.num_samples, cfg.height, cfg.width,
+                                     cfg.slice_pool, d, cfg.proj_hidden)
+            else:
+                raise ValueError(f"tokens must be patch or slice, got {cfg.tokens!r}")
+            self.tokenizers[s] = tok
+            self.encoders[s] = _encoder(cfg)
+        if len(self.streams) == 2:
+            if cfg.fusion == "attention":
+                self.fuse_norm_q = nn.LayerNorm(d)
+                self.fuse_norm_kv = nn.LayerNorm(d)
+                self.fuse_attn = nn.MultiheadAttention(d, cfg.num_heads, dropout=cfg.dropout,
+                                                       batch_first=True)
+            else:
+                self.fuse_mlp = mlp([2 * d, d, d])
+        dec_layer = nn.TransformerDecoderLayer(d, cfg.num_heads, cfg.ff_dim, cfg.dropout,
+                                               batch_first=True)
+        self.decoder = nn.TransformerDecoder(dec_layer, cfg.dec_layers, norm=nn.LayerNorm(d))
+        self.queries = nn.Parameter(torch.randn(cfg.num_queries, d) * 0.1)
+        self.class_head = nn.Linear(d, cfg.num_classes + 1)
+        self.box_head = CornerHead(d) if cfg.head == "corners" else BoxHead(d)
+
+    @property
+    def required_streams(self) -> tuple[str, ...]:
+        return self.streams
+
+    def encode(self, batch: dict) -> torch.Tensor:
+        """Fused tokens Ī (B, L, d)."""
+        enc = {s: self.encoders[s](self.tokenizers[s](batch)) for s in self.streams}
+        if len(self.streams) == 1:
+            return enc[self.streams[0]]
+        fine, coarse = enc["fine"], enc["coarse"]
+        if self.cfg.fusion == "attention":
+            g, _ = self.fuse_attn(self.fuse_norm_q(fine), self.fuse_norm_kv(coarse),
+                                  self.fuse_norm_kv(coarse), need_weights=False)
+            return fine + g
+        if fine.shape != coarse.shape:
+            raise ValueError(f"mlp fusion needs the same token grid for both streams, got "
+                             f"{tuple(fine.shape)} and {tuple(coarse.shape)}")
+        return fine + self.fuse_mlp(torch.cat([fine, coarse], dim=-1))
+
+    def forward(self, batch: dict) -> dict:
+        memory = self.encode(batch)
+        tgt = self.queries[None].expand(memory.shape[0], -1, -1)
+        h = self.decoder(tgt, memory)                              # (B, J, d)
+        return {"logits": self.class_head(h), "corners": self.box_head(h)}
+
+
+def build_nerfloc(options: dict, info: dict) -> NeRFLoc:
+    """The trainer's build function: ``options`` (preset + command line), ``info`` (from the
+    benchmark: ``num_samples``, ``height``, ``width``, ``num_classes``)."""
+    return NeRFLoc(NeRFLocConfig.from_dict({**options, **info}))

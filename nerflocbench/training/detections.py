@@ -1,0 +1,216 @@
+"""The shared detection format, the normalised target frame, and ``predict``.
+
+Every method's network returns, for a batch of B views (see :mod:`.trainer`)::
+
+    {"logits": (B, J, C + 1)  class scores, index C = no object,
+     "corners": (B, J, 8, 3)  corners in the NORMALISED camera frame of each view}
+
+Normalised frame (:func:`reference_frame`): ``x_norm = (x - o) / s`` with the origin
+``o = (0, 0, (t_0 + t_{N-1}) / 2)`` (the middle of the sampled depth range on the optical axis)
+and the scale ``s = t_{N-1} - t_0`` (metres), from the view's own sample depths ``t``. Objects
+inside the sampled volume therefore have coordinates of order 1 whatever the scene's size.
+
+``predictions.json`` (:func:`write_predictions`)::
+
+    {"views": [{"shard": clip id, "view": index along the shard's V axis,
+                "boxes": [{"corners": 8 x 3 raw (metres, camera frame, Objectron order),
+                           "fitted_corners": 8 x 3 of the nearest true box,
+                           "category": class name, "score": float}, ...]}, ...]}
+
+``score`` = the largest class probability other than no-object; the top-K boxes of a view by
+score are kept (K = ``top_k``, default 10).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import torch
+
+from ..dataset.shards import OBJECTRON_CLASSES
+
+
+def reference_frame(t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Origin (B, 3) and scale (B,) of the normalised frame, metres, from ``t`` (B, N) metres."""
+    t = t.float()
+    origin = torch.zeros(t.shape[0], 3, dtype=t.dtype, device=t.device)
+    origin[:, 2] = 0.5 * (t[:, 0] + t[:, -1])
+    scale = (t[:, -1] - t[:, 0]).clamp_min(1e-3)
+    return origin, scale
+
+
+def normalise(corners: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    """Metric corners (B, ..., 3) -> normalised, with the frame of each view's ``t`` (B, N)."""
+    origin, scale = reference_frame(t)
+    shape = (corners.shape[0],) + (1,) * (corners.dim() - 2)
+    return (corners - origin.view(*shape, 3)) / scale.view(*shape, 1)
+
+
+def denormalise(corners: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    """Inverse of :func:`normalise`: normalised (B, ..., 3) -> metres, camera frame."""
+    origin, scale = reference_frame(t)
+    shape = (corners.shape[0],) + (1,) * (corners.dim() - 2)
+    return corners * scale.view(*shape, 1) + origin.view(*shape, 3)
+
+
+def gt_ignore(batch: dict) -> torch.Tensor:
+    """(B, O) bool: gt boxes the ranked protocols ignore.
+
+    With the fine stream loaded: the centre is behind the camera (z <= 0) or projects outside
+    the fine image (K and H x W of ``fine_*``). Without it (coarse-only runs do not read the
+    fine camera): boxes with ``gt_visibility == 0`` (no corner inside the fine image).
+    Padding (``gt_mask`` False) is not covered here; callers drop it.
+    """
+    centre = batch["gt_corners"][..., 0, :].float()             # (B, O, 3)
+    hw = None
+    for key in ("fine_samples", "fine_rgb", "fine_depth"):
+        if key in batch:
+            hw = batch[key].shape[1:3]
+            break
+    if "fine_K" in batch and hw is not None:
+        k = batch["fine_K"].float()
+        z = centre[..., 2]
+        zs = torch.where(z > 0, z, torch.ones_like(z))
+        u = k[:, None, 0, 0] * centre[..., 0] / zs + k[:, None, 0, 2]
+        v = k[:, None, 1, 1] * centre[..., 1] / zs + k[:, None, 1, 2]
+        inside = (u >= 0) & (u <= hw[1]) & (v >= 0) & (v <= hw[0])
+        return (z <= 0) | ~inside
+    return batch["gt_visibility"] <= 0
+
+
+def _fit(corners: np.ndarray) -> np.ndarray:
+    """(P, 8, 3) -> (P, 8, 3) corners of the nearest true boxes (geometry.boxes)."""
+    from ..geometry.boxes import box_from_corners, corners_from_box
+    if len(corners) == 0:
+        return corners.reshape(0, 8, 3)
+    rot, centre, scale = box_from_corners(corners.astype(np.float64))
+    return np.asarray(corners_from_box(rot, centre, scale))[:, 1:]
+
+
+def decode(outputs: dict, t: torch.Tensor, top_k: int = 10,
+           classes: Sequence[str] = OBJECTRON_CLASSES) -> list[list[dict]]:
+    """Network outputs of a batch -> per view, up to ``top_k`` boxes sorted by score.
+
+    Args:
+        outputs: ``logits`` (B, J, C + 1), ``corners`` (B, J, 8, 3) normalised.
+        t: (B, N) sample depths, metres.
+    """
+    prob = outputs["logits"].detach().float().softmax(-1)[..., :-1]  # (B, J, C)
+    score, label = prob.max(-1)
+    corners = denormalise(outputs["corners"].detach().float(), t)  # (B, J, 8, 3) metres
+    views = []
+    for b in range(prob.shape[0]):
+        k = min(top_k, score.shape[1])
+        top = torch.topk(score[b], k).indices  # sorted, ties by index (deterministic on CPU)
+        raw = corners[b, top].detach().cpu().double().numpy()
+        fitted = _fit(raw)
+        views.append([{"corners": raw[i].tolist(), "fitted_corners": fitted[i].tolist(),
+                       "category": classes[int(label[b, j])], "score": float(score[b, j])}
+                      for i, j in enumerate(top.tolist())])
+    return views
+
+
+def gt_record(batch: dict, b: int, ignore: torch.Tensor,
+              classes: Sequence[str] = OBJECTRON_CLASSES) -> dict:
+    """Ground truth of view ``b`` of a batch for scoring: ``gt_corners`` (G, 9, 3) metres,
+    ``gt_categories`` (G,) names (ids beyond ``classes`` as their number), ``gt_ignore`` (G,)
+    bool; padding removed. ``ignore``: (B, O) from :func:`gt_ignore`."""
+    m = batch["gt_mask"][b]
+    return {"gt_corners": batch["gt_corners"][b][m].double().cpu().numpy(),
+            "gt_categories": [classes[int(c)] if 0 <= int(c) < len(classes) else str(int(c))
+                              for c in batch["gt_category_id"][b][m]],
+            "gt_ignore": ignore[b][m].cpu().numpy()}
+
+
+@torch.no_grad()
+def predict(model: torch.nn.Module, loader, device: str | torch.device = "cpu",
+            top_k: int = 10, classes: Sequence[str] = OBJECTRON_CLASSES,
+            include_gt: bool = False, batch_size: int = 8) -> list[dict]:
+    """Run ``model`` (in eval mode) over ``loader``: batches of ``collate_views``, or a
+    ``NeRFLocDataset`` (then batched by ``batch_size`` in dataset order).
+
+    Returns one dict per view: ``shard``, ``view``, ``boxes`` (see the module docstring); with
+    ``include_gt`` also ``gt_corners`` (G, 9, 3) metres, ``gt_categories`` (G,) names and
+    ``gt_ignore`` (G,) bool (padding removed), for :func:`score_views`. A view's boxes do not
+    depend on the other views of its batch (eval mode, per-view attention, no batch norm).
+    The model's previous train/eval mode is restored.
+    """
+    if isinstance(loader, torch.utils.data.Dataset):
+        from ..dataset.torch_dataset import collate_views
+        loader = torch.utils.data.DataLoader(loader, batch_size=batch_size, shuffle=False,
+                                             collate_fn=collate_views)
+    was_training = model.training
+    model.eval()
+    out: list[dict] = []
+    try:
+        for batch in loader:
+            dev_batch = to_device(batch, device)
+            outputs = model(dev_batch)
+            per_view = decode(outputs, dev_batch["t"], top_k, classes)
+            ign = gt_ignore(batch) if include_gt else None
+            for b, boxes in enumerate(per_view):
+                rec = {"shard": batch["shard"][b], "view": int(batch["view"][b]), "boxes": boxes}
+                if include_gt:
+                    rec.update(gt_record(batch, b, ign, classes))
+                out.append(rec)
+    finally:
+        model.train(was_training)
+    return out
+
+
+def to_device(batch: dict, device) -> dict:
+    """Tensors of a batch on ``device``; float16 samples become float32 there."""
+    out = {}
+    for k, v in batch.items():
+        if isinstance(v, torch.Tensor):
+            v = v.to(device, non_blocking=True)
+            if v.dtype == torch.float16:
+                v = v.float()
+        out[k] = v
+    return out
+
+
+def score_views(views: list[dict], protocol: str = "ranked",
+                thresholds: Sequence[float] | None = None) -> dict | None:
+    """mAP of :func:`predict` output (with ``include_gt``) via ``nerflocbench.evaluation``,
+    scoring the fitted corners; None if the evaluation module is unavailable."""
+    try:
+        from ..evaluation import evaluate
+    except ImportError:  # pragma: no cover - the evaluation module is optional
+        return None
+    records = []
+    for v in views:
+        boxes = v["boxes"]
+        records.append({
+            "gt_corners": v["gt_corners"], "gt_categories": v["gt_categories"],
+            "gt_ignore": v["gt_ignore"],
+            "pred_corners": np.asarray([b["fitted_corners"] for b in boxes]).reshape(-1, 8, 3),
+            "pred_categories": [b["category"] for b in boxes],
+            "pred_scores": np.asarray([b["score"] for b in boxes], dtype=np.float64),
+        })
+    return evaluate(records, protocol=protocol, thresholds=thresholds)
+
+
+def write_predictions(path: str | os.PathLike, views: list[dict]) -> Path:
+    """Write ``predictions.json`` atomically (tmp + rename); only shard, view and boxes kept."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    doc = {"views": [{"shard": v["shard"], "view": int(v["view"]),
+                      "boxes": [{"corners": [list(map(float, c)) for c in b["corners"]],
+                                 "fitted_corners": [list(map(float, c))
+                                                    for c in b["fitted_corners"]],
+                                 "category": str(b["category"]), "score": float(b["score"])}
+                                for b in v["boxes"]]} for v in views]}
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(doc))
+    os.replace(tmp, path)
+    return path
+
+
+def read_predictions(path: str | os.PathLike) -> list[dict]:
+    """The ``views`` list of a ``predictions.json``."""
+    return json.loads(Path(path).read_text())["views"]

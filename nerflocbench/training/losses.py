@@ -1,0 +1,138 @@
+"""The set loss: Hungarian matching, cross-entropy, corner L1 and a differentiable 3D GIoU.
+
+Differentiable IoU used here (:func:`aligned_iou_giou`), stated exactly: for a predicted set
+of 8 corners P and a ground-truth box G (a true box: centre c, orthonormal axes R, half sizes
+h, all computed differentiably from G's corners), let ``A(P)`` be the smallest box with G's
+axes that contains P, i.e. the axis-aligned bounding box of ``(P - c) R^T`` in G's frame.
+The IoU and GIoU are those of the two boxes ``A(P)`` and ``G``, which share their axes, so
+
+    IoU  = |A(P) ∩ G| / |A(P) ∪ G|,   GIoU = IoU - (|H| - |A(P) ∪ G|) / |H|
+
+with H the smallest G-aligned box containing both (all volumes exact products of interval
+lengths). ``L_iou = 1 - GIoU``. This equals the exact oriented 3D IoU (GIoU) whenever P is a
+true box with G's orientation up to a permutation of its axes (in particular at a perfect
+prediction); when P is rotated relative to G, A(P) contains P, so the value is an
+approximation that charges the misrotation as extra volume. It is piecewise smooth
+(min/max/clamp), with gradients for P and for G at generic configurations (checked with
+``torch.autograd.gradcheck`` in tests/test_losses.py). It is NOT the evaluation IoU: that is
+:func:`nerflocbench.geometry.iou.iou_3d` (exact for oriented boxes, not differentiable).
+
+All losses work in the normalised frame of :mod:`.detections` (metres minus (0, 0, t_mid),
+divided by the sampled depth range), so L1 is unitless and IoU is scale-free.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+
+from .matcher import hungarian_match
+
+_SIGNS = torch.tensor([[(k >> 2 & 1) * 2.0 - 1, (k >> 1 & 1) * 2.0 - 1, (k & 1) * 2.0 - 1]
+                       for k in range(8)])  # (8, 3) corner signs, Objectron order
+
+
+def box_frame(corners: torch.Tensor, eps: float = 1e-9):
+    """Centre (..., 3), axes (..., 3, 3) (row i = unit local axis i) and half sizes (..., 3)
+    of true boxes given by 8 corners (..., 8, 3) in Objectron order; differentiable.
+
+    The half-edge vector of axis i is ``e_i = sum_k sign_ki p_k / 8``; axes are Gram-Schmidt
+    orthonormalised (x, y, then z = x cross y); half sizes are the projections of e_i.
+    """
+    signs = _SIGNS.to(corners)
+    centre = corners.mean(-2)
+    e = signs.transpose(0, 1) @ corners / 8.0                  # (..., 3, 3)
+    ex, ey, ez = e[..., 0, :], e[..., 1, :], e[..., 2, :]
+    ux = ex / (ex.norm(dim=-1, keepdim=True) + eps)
+    ey = ey - (ey * ux).sum(-1, keepdim=True) * ux
+    uy = ey / (ey.norm(dim=-1, keepdim=True) + eps)
+    uz = torch.linalg.cross(ux, uy, dim=-1)
+    axes = torch.stack([ux, uy, uz], dim=-2)
+    half = (e * axes).sum(-1).abs()
+    return centre, axes, half
+
+
+def aligned_iou_giou(pred: torch.Tensor, gt: torch.Tensor, eps: float = 1e-9):
+    """IoU and GIoU of the G-aligned hull of ``pred`` with ``gt`` (see the module docstring).
+
+    Args:
+        pred: (..., 8, 3) predicted corners (any 8 points), normalised or metres.
+        gt: (..., 8, 3) ground-truth corners of true boxes, same frame; broadcast with pred.
+
+    Returns:
+        (iou, giou), each (...) broadcast shape; iou in [0, 1], giou in (-1, 1].
+    """
+    centre, axes, half = box_frame(gt, eps)
+    q = (pred - centre[..., None, :]) @ axes.transpose(-1, -2)  # (..., 8, 3) in G's frame
+    qmin, qmax = q.min(-2).values, q.max(-2).values
+    inter = (torch.minimum(qmax, half) - torch.maximum(qmin, -half)).clamp(min=0).prod(-1)
+    vol_p = (qmax - qmin).prod(-1)
+    vol_g = (2.0 * half).prod(-1)
+    union = vol_p + vol_g - inter
+    iou = inter / (union + eps)
+    hull = (torch.maximum(qmax, half) - torch.minimum(qmin, -half)).prod(-1)
+    giou = iou - (hull - union) / (hull + eps)
+    return iou, giou
+
+
+def pairwise_giou(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
+    """(J, 8, 3) x (G, 8, 3) -> (J, G) GIoU of :func:`aligned_iou_giou`."""
+    return aligned_iou_giou(pred[:, None], gt[None, :])[1]
+
+
+def targets_from_batch(batch: dict, min_visibility: float = 0.0,
+                       num_classes: int = 9) -> list[dict]:
+    """Per view, the gt boxes trained on: ``labels`` (G,) int64, ``corners`` (G, 8, 3)
+    normalised. Kept: real (``gt_mask``), class in [0, num_classes), and
+    ``gt_visibility > min_visibility`` (a box with no corner in the view is not in its rays)."""
+    from .detections import normalise
+    corners = normalise(batch["gt_corners"][..., 1:, :].float(), batch["t"])
+    keep = batch["gt_mask"] & (batch["gt_visibility"] > min_visibility) & \
+        (batch["gt_category_id"] >= 0) & (batch["gt_category_id"] < num_classes)
+    return [{"labels": batch["gt_category_id"][b][keep[b]],
+             "corners": corners[b][keep[b]]} for b in range(corners.shape[0])]
+
+
+@dataclass
+class SetCriterion:
+    """L = w_cls CE + w_l1 L1 + w_iou (1 - GIoU), after Hungarian matching on the same terms.
+
+    CE over all J queries (unmatched ones target the no-object class C, whose weight is
+    ``no_object_weight``); L1 = mean absolute corner error (normalised units) over matched
+    boxes; the IoU term is averaged over matched boxes. Defaults follow DETR (1, 5, 2, 0.1).
+    """
+
+    num_classes: int = 9
+    weight_class: float = 1.0
+    weight_l1: float = 5.0
+    weight_iou: float = 2.0
+    no_object_weight: float = 0.1
+
+    def __call__(self, outputs: dict, targets: list[dict]) -> dict:
+        logits, corners = outputs["logits"], outputs["corners"]
+        b, j, c1 = logits.shape
+        matches = hungarian_match(logits, corners, targets, self.weight_class, self.weight_l1,
+                                  self.weight_iou)
+        target_cls = torch.full((b, j), c1 - 1, dtype=torch.long, device=logits.device)
+        pred_sel, gt_sel = [], []
+        for i, (pi, gi) in enumerate(matches):
+            target_cls[i, pi] = targets[i]["labels"][gi].to(logits.device)
+            pred_sel.append(corners[i, pi])
+            gt_sel.append(targets[i]["corners"][gi].to(corners))
+        weight = torch.ones(c1, device=logits.device, dtype=logits.dtype)
+        weight[-1] = self.no_object_weight
+        loss_ce = F.cross_entropy(logits.transpose(1, 2), target_cls, weight=weight)
+        p = torch.cat(pred_sel) if pred_sel else corners.new_zeros(0, 8, 3)
+        g = torch.cat(gt_sel) if gt_sel else corners.new_zeros(0, 8, 3)
+        n = p.shape[0]
+        if n:
+            loss_l1 = (p - g).abs().mean()
+            loss_iou = (1.0 - aligned_iou_giou(p, g)[1]).mean()
+        else:  # keep the graph connected so DDP sees every parameter used
+            loss_l1 = corners.sum() * 0.0
+            loss_iou = corners.sum() * 0.0
+        loss = self.weight_class * loss_ce + self.weight_l1 * loss_l1 + self.weight_iou * loss_iou
+        return {"loss": loss, "loss_ce": loss_ce.detach(), "loss_l1": loss_l1.detach(),
+                "loss_iou": loss_iou.detach(), "num_boxes": n}

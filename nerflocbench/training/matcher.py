@@ -1,0 +1,57 @@
+"""Hungarian matching of J predictions to the G ground-truth boxes of each view.
+
+Cost of assigning query j to gt box g (all in the normalised frame of :mod:`.detections`)::
+
+    C[j, g] = w_cls * (-p_j(class_g)) + w_l1 * mean|corners_j - corners_g| + w_iou * (-GIoU_jg)
+
+with p_j the softmax class probabilities and GIoU the differentiable aligned GIoU of
+:mod:`.losses`. Solved per view with ``scipy.optimize.linear_sum_assignment``; every gt box gets
+one query when G <= J (otherwise the J cheapest are matched).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from scipy.optimize import linear_sum_assignment
+
+
+@torch.no_grad()
+def cost_matrix(logits: torch.Tensor, corners: torch.Tensor, labels: torch.Tensor,
+                gt_corners: torch.Tensor, weight_class: float = 1.0, weight_l1: float = 5.0,
+                weight_iou: float = 2.0) -> torch.Tensor:
+    """(J, C+1) logits, (J, 8, 3) corners, (G,) labels, (G, 8, 3) gt corners -> (J, G) cost."""
+    from .losses import pairwise_giou
+    prob = logits.float().softmax(-1)
+    cost_cls = -prob[:, labels]
+    p, g = corners.float(), gt_corners.float()
+    cost_l1 = (p[:, None] - g[None]).abs().mean(dim=(-1, -2))
+    cost_iou = -pairwise_giou(p, g)
+    cost = weight_class * cost_cls + weight_l1 * cost_l1 + weight_iou * cost_iou
+    return torch.nan_to_num(cost, nan=1e6, posinf=1e6, neginf=-1e6)
+
+
+@torch.no_grad()
+def hungarian_match(logits: torch.Tensor, corners: torch.Tensor, targets: list[dict],
+                    weight_class: float = 1.0, weight_l1: float = 5.0,
+                    weight_iou: float = 2.0) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """Per view b, (query indices, gt indices) int64 tensors of equal length, sorted by query.
+
+    Args:
+        logits: (B, J, C+1); corners: (B, J, 8, 3) normalised;
+        targets: B dicts with ``labels`` (G,) and ``corners`` (G, 8, 3) normalised.
+    """
+    out = []
+    for b, tgt in enumerate(targets):
+        labels = tgt["labels"].to(logits.device)
+        if labels.numel() == 0:
+            empty = torch.zeros(0, dtype=torch.long, device=logits.device)
+            out.append((empty, empty))
+            continue
+        cost = cost_matrix(logits[b], corners[b], labels, tgt["corners"].to(corners.device),
+                           weight_class, weight_l1, weight_iou)
+        rows, cols = linear_sum_assignment(cost.cpu().numpy())
+        order = np.argsort(rows)
+        out.append((torch.as_tensor(rows[order], dtype=torch.long, device=logits.device),
+                    torch.as_tensor(cols[order], dtype=torch.long, device=logits.device)))
+    return out

@@ -1,0 +1,416 @@
+"""The shared trainer: any registered method, one or many processes, resumable.
+
+Methods. ``register_method(name, build_fn)`` adds a method to ``METHODS``; ``build_fn(options,
+info) -> nn.Module`` gets ``options`` (the preset's ``model`` dict plus ``modality``,
+``streams``, ``fusion``, ``head``) and ``info`` (``num_samples`` N, ``height`` H, ``width`` W,
+``num_classes`` from the benchmark). The network's ``forward(batch)`` takes a batch of
+:func:`~nerflocbench.dataset.torch_dataset.collate_views` on the device (float16 samples cast to
+float32) and returns ``{"logits": (B, J, C+1), "corners": (B, J, 8, 3)}`` in the normalised
+frame of :mod:`.detections`; the input adapter (how samples become tokens or features) is the
+network's own business. ``nerfloc`` is registered here.
+
+Schedule. AdamW; the learning rate is a pure function of the global step: linear warm-up from
+``warmup_lr`` to ``lr`` over ``warmup_epochs`` epochs, then a cosine to ``min_lr`` at the last
+epoch; gradients clipped to ``clip_norm`` (global L2 norm).
+
+Determinism and resume. The model is initialised after ``torch.manual_seed(seed)``; the data
+order of epoch e is that of ``DistributedSampler(seed=seed).set_epoch(e)`` (also with one
+process); after every epoch a checkpoint (model, optimiser, CPU/CUDA RNG states, epoch, step,
+history, config, manifest hash) is written atomically (tmp + ``os.replace``) to
+``OUT/last.pt`` holding only tensors, dicts, lists, strings and numbers, and is read back with
+``torch.load(weights_only=True)``. ``--resume`` therefore continues exactly: on CPU a run
+stopped after 2 of 4 epochs and resumed ends with the same weights as 4 epochs in one go.
+
+Processes. Under ``torchrun`` (``WORLD_SIZE`` > 1) the process group is initialised (NCCL on
+CUDA, gloo on CPU), the model is wrapped in DistributedDataParallel, each process reads its
+``DistributedSampler`` share and only rank 0 validates and writes files; ``batch_size`` is per
+process.
+
+Validation every ``val_every`` epochs (and after the last) on the ``val`` split when it has
+views: mean loss and, through :mod:`nerflocbench.evaluation`, mAP (``ranked`` protocol) of
+the fitted corners. Outputs in OUT: ``last.pt``, ``config.json``, ``metrics.jsonl`` (one line
+per epoch), ``predictions_val.json`` (shared detection format, after the last epoch).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import torch
+from torch import nn
+from torch.utils.data import DataLoader
+from torch.utils.data.distributed import DistributedSampler
+
+from ..dataset.manifest import manifest_hash
+from ..dataset.shards import OBJECTRON_CLASSES
+from ..dataset.torch_dataset import NeRFLocDataset, collate_views, parse_modality
+from ..errors import NerfLocBenchError
+from ..progress import Progress
+from .detections import (decode, gt_ignore, gt_record, score_views, to_device,
+                         write_predictions)
+from .losses import SetCriterion, targets_from_batch
+
+CHECKPOINT_FORMAT = "nerflocbench-checkpoint"
+CHECKPOINT_VERSION = 1
+STREAM_CHOICES = {"both": ("fine", "coarse"), "fine": ("fine",), "coarse": ("coarse",)}
+
+METHODS: dict[str, Callable[[dict, dict], nn.Module]] = {}
+
+
+def register_method(name: str, build_fn: Callable[[dict, dict], nn.Module]) -> None:
+    """Make ``name`` trainable: ``build_fn(options, info) -> nn.Module`` (see the module doc)."""
+    METHODS[name] = build_fn
+
+
+def _build_nerfloc(options: dict, info: dict) -> nn.Module:
+    from nerflocbench.model import build_nerfloc
+    return build_nerfloc(options, info)
+
+
+register_method("nerfloc", _build_nerfloc)
+
+
+def _load_plugins() -> None:
+    """Import ``nerflocbench.baselines`` so that its methods register themselves (if any)."""
+    try:
+        import nerflocbench.baselines  # noqa: F401
+    except ImportError:
+        pass
+
+#: Presets: ``model`` options (architecture) and ``train`` options (optimisation).
+PRESETS: dict[str, dict] = {
+    # The paper's: d = 256, 4 encoder layers per stream, 4 decoder layers, J = 100,
+    # AdamW lr 5e-4, 9 warm-up epochs from 1e-6, batch 8, 500 epochs.
+    "default": {
+        "model": {"d_model": 256, "num_heads": 8, "enc_layers": 4, "dec_layers": 4,
+                  "ff_dim": 1024, "dropout": 0.1, "proj_hidden": 256, "num_queries": 100,
+                  "patch": 10, "slice_pool": 6, "tokens": "auto"},
+        "train": {"epochs": 500, "batch_size": 8, "lr": 5e-4, "warmup_epochs": 9,
+                  "warmup_lr": 1e-6, "min_lr": 0.0, "weight_decay": 1e-4, "clip_norm": 0.1,
+                  "val_every": 10, "downsample": 1, "num_workers": 2},
+    },
+    # Small enough to train on the tiny demo shards on 2 CPU cores within minutes.
+    "tiny": {
+        "model": {"d_model": 64, "num_heads": 4, "enc_layers": 2, "dec_layers": 2,
+                  "ff_dim": 128, "dropout": 0.0, "proj_hidden": 128, "num_queries": 12,
+                  "patch": 4, "slice_pool": 3, "tokens": "auto"},
+        "train": {"epochs": 200, "batch_size": 4, "lr": 1e-3, "warmup_epochs": 2,
+                  "warmup_lr": 1e-6, "min_lr": 1e-5, "weight_decay": 1e-4, "clip_norm": 1.0,
+                  "val_every": 20, "downsample": 1, "num_workers": 0},
+    },
+}
+
+
+@dataclass
+class TrainConfig:
+    """What ``train-model`` was asked; None fields come from the preset."""
+
+    bench: str
+    out: str = "runs/nerfloc"
+    method: str = "nerfloc"
+    preset: str = "default"
+    modality: str = "X+C+D"
+    fusion: str = "attention"
+    streams: str = "both"
+    head: str = "corners"
+    seed: int = 0
+    device: str = "auto"
+    epochs: int | None = None
+    batch_size: int | None = None
+    resume: bool = False
+    stop_after: int | None = None      # stop after this many epochs in this invocation
+    model_overrides: dict = field(default_factory=dict)
+    train_overrides: dict = field(default_factory=dict)
+    top_k: int = 10
+    min_visibility: float = 0.0
+    progress: bool = True
+
+    def resolve(self) -> dict:
+        """The JSON-able configuration stored in checkpoints."""
+        _load_plugins()
+        if self.method not in METHODS:
+            raise NerfLocBenchError(f"unknown method {self.method!r}; registered: "
+                                    f"{', '.join(sorted(METHODS))}")
+        if self.preset not in PRESETS:
+            raise NerfLocBenchError(f"unknown preset {self.preset!r}; choose from "
+                                    f"{', '.join(PRESETS)}")
+        if self.streams not in STREAM_CHOICES:
+            raise NerfLocBenchError(f"streams must be both, fine or coarse, got {self.streams!r}")
+        modality = "+".join(parse_modality(self.modality))
+        model = {**PRESETS[self.preset]["model"], **self.model_overrides,
+                 "modality": modality, "fusion": self.fusion, "streams": self.streams,
+                 "head": self.head}
+        train = {**PRESETS[self.preset]["train"], **self.train_overrides}
+        if self.epochs is not None:
+            train["epochs"] = int(self.epochs)
+        if self.batch_size is not None:
+            train["batch_size"] = int(self.batch_size)
+        if train["epochs"] < 1 or train["batch_size"] < 1:
+            raise NerfLocBenchError("epochs and batch size must be at least 1")
+        return {"method": self.method, "preset": self.preset, "seed": int(self.seed),
+                "model": model, "train": train, "top_k": int(self.top_k),
+                "min_visibility": float(self.min_visibility)}
+
+
+def lr_at(step: int, steps_per_epoch: int, train: dict) -> float:
+    """Learning rate at global step ``step`` (warm-up, then cosine; see the module doc)."""
+    e = step / max(1, steps_per_epoch)
+    warm, total = float(train["warmup_epochs"]), float(train["epochs"])
+    base, low = float(train["lr"]), float(train["min_lr"])
+    if e < warm:
+        return float(train["warmup_lr"]) + (base - float(train["warmup_lr"])) * e / warm
+    frac = min(1.0, (e - warm) / max(1e-12, total - warm))
+    return low + 0.5 * (base - low) * (1.0 + math.cos(math.pi * frac))
+
+
+def _dist_info() -> tuple[int, int, int]:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    return world, int(os.environ.get("RANK", "0")), int(os.environ.get("LOCAL_RANK", "0"))
+
+
+def pick_device(name: str, local_rank: int = 0) -> torch.device:
+    """``auto`` -> CUDA (this process's local rank) when available, else CPU."""
+    if name == "auto":
+        name = "cuda" if torch.cuda.is_available() else "cpu"
+    if name == "cuda":
+        if not torch.cuda.is_available():
+            raise NerfLocBenchError("--device cuda but no CUDA device is available")
+        return torch.device("cuda", local_rank)
+    return torch.device(name)
+
+
+def dataset_info(ds: NeRFLocDataset) -> dict:
+    """N, H, W of a benchmark's views (after downsampling) and the class count."""
+    if len(ds) == 0:
+        raise NerfLocBenchError(f"split {ds.split!r} of {ds.bench_dir} has no views")
+    item = ds[0]
+    s = ds.streams[0]
+    for key in (f"{s}_samples", f"{s}_rgb", f"{s}_depth"):
+        if key in item:
+            h, w = item[key].shape[:2]
+            break
+    return {"num_samples": int(item["t"].shape[0]), "height": int(h), "width": int(w),
+            "num_classes": len(OBJECTRON_CLASSES)}
+
+
+def build_model(config: dict, info: dict) -> nn.Module:
+    """The network of a resolved config (``TrainConfig.resolve()``) for a benchmark's ``info``."""
+    if config["method"] not in METHODS:
+        _load_plugins()
+    return METHODS[config["method"]](dict(config["model"]), dict(info))
+
+
+def save_checkpoint(path: Path, state: dict) -> None:
+    """``torch.save`` to ``path.tmp``, fsync, then ``os.replace`` onto ``path``."""
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as fh:
+        torch.save(state, fh)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: str | os.PathLike) -> dict:
+    """A checkpoint, read with ``weights_only=True`` (no pickled objects)."""
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    if state.get("format") != CHECKPOINT_FORMAT:
+        raise NerfLocBenchError(f"{path}: not a nerflocbench checkpoint")
+    return state
+
+
+def load_model(path: str | os.PathLike) -> tuple[nn.Module, dict]:
+    """(network in eval mode with the checkpoint's weights, checkpoint dict)."""
+    state = load_checkpoint(path)
+    model = build_model(state["config"], state["info"])
+    model.load_state_dict(state["model"])
+    return model.eval(), state
+
+
+@torch.no_grad()
+def validate(model: nn.Module, loader, criterion: SetCriterion, device, top_k: int = 10,
+             min_visibility: float = 0.0) -> tuple[dict, list[dict]]:
+    """Mean loss terms and mAP (``ranked``) over a loader; also the predicted views."""
+    was = model.training
+    model.eval()
+    sums: dict[str, float] = {}
+    count = 0
+    views = []
+    for batch in loader:
+        dev = to_device(batch, device)
+        out = model(dev)
+        losses = criterion(out, targets_from_batch(dev, min_visibility))
+        nb = dev["t"].shape[0]
+        for k in ("loss", "loss_ce", "loss_l1", "loss_iou"):
+            sums[k] = sums.get(k, 0.0) + float(losses[k].detach()) * nb
+        count += nb
+        ign = gt_ignore(batch)
+        for b, boxes in enumerate(decode(out, dev["t"], top_k)):
+            views.append({"shard": batch["shard"][b], "view": int(batch["view"][b]),
+                          "boxes": boxes, **gt_record(batch, b, ign)})
+    model.train(was)
+    metrics = {f"val_{k}": v / max(1, count) for k, v in sums.items()}
+    scored = score_views(views) if views else None
+    if scored is not None:
+        metrics["val_mAP"] = scored["mAP"]
+        metrics["val_average"] = scored["average"]
+    return metrics, views
+
+
+def _loader(ds, batch_size, sampler, num_workers):
+    return DataLoader(ds, batch_size=batch_size, sampler=sampler, collate_fn=collate_views,
+                      num_workers=num_workers, persistent_workers=False)
+
+
+def _fmt_time(s: float) -> str:
+    s = int(round(s))
+    return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
+
+
+def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> dict:
+    """Train (or resume) one run; returns ``{"out", "checkpoint", "epoch", "history"}``."""
+    world, rank, local_rank = _dist_info()
+    distributed = world > 1
+    device = pick_device(cfg.device, local_rank)
+    if distributed and not torch.distributed.is_initialized():
+        torch.distributed.init_process_group("nccl" if device.type == "cuda" else "gloo")
+    is_main = rank == 0
+    say = log if is_main else (lambda *_: None)
+    out = Path(cfg.out)
+    ckpt_path = out / "last.pt"
+    bench_hash = manifest_hash(cfg.bench)
+
+    state = None
+    if ckpt_path.is_file():
+        if not cfg.resume:
+            raise NerfLocBenchError(f"{ckpt_path} exists: pass --resume to continue it, or "
+                                    f"choose another --out")
+        state = load_checkpoint(ckpt_path)
+        if state["manifest_hash"] != bench_hash:
+            raise NerfLocBenchError(f"{ckpt_path} was trained on a benchmark with another "
+                                    f"manifest (hash {state['manifest_hash'][:12]}...)")
+        config = state["config"]
+        if cfg.epochs is not None:
+            config["train"]["epochs"] = int(cfg.epochs)
+        say(f"resuming {ckpt_path} after epoch {state['epoch']}")
+    else:
+        if cfg.resume:
+            say(f"no checkpoint in {out}: starting a new run")
+        config = cfg.resolve()
+    tr, mo = config["train"], config["model"]
+
+    streams = STREAM_CHOICES[mo["streams"]]
+    train_ds = NeRFLocDataset(cfg.bench, "train", streams=streams, modality=mo["modality"],
+                              downsample=tr["downsample"])
+    info = dataset_info(train_ds) if state is None else state["info"]
+    val_ds = NeRFLocDataset(cfg.bench, "val", streams=streams, modality=mo["modality"],
+                            downsample=tr["downsample"])
+
+    torch.manual_seed(config["seed"])
+    model = build_model(config, info).to(device)
+    opt = torch.optim.AdamW(model.parameters(), lr=tr["lr"], weight_decay=tr["weight_decay"])
+    start_epoch, step, history = 0, 0, []
+    if state is not None:
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        start_epoch, step, history = int(state["epoch"]), int(state["step"]), list(state["history"])
+        torch.set_rng_state(state["rng_cpu"])
+        if device.type == "cuda" and state.get("rng_cuda"):
+            torch.cuda.set_rng_state_all(state["rng_cuda"])
+    net = model
+    if distributed:
+        net = nn.parallel.DistributedDataParallel(
+            model, device_ids=[device.index] if device.type == "cuda" else None)
+    criterion = SetCriterion(num_classes=info["num_classes"])
+    sampler = DistributedSampler(train_ds, num_replicas=world, rank=rank, shuffle=True,
+                                 seed=config["seed"], drop_last=False)
+    loader = _loader(train_ds, tr["batch_size"], sampler, tr["num_workers"])
+    val_loader = _loader(val_ds, tr["batch_size"], None, tr["num_workers"]) if len(val_ds) else None
+    steps_per_epoch = len(loader)
+    epochs = int(tr["epochs"])
+    end_epoch = epochs if cfg.stop_after is None else min(epochs, start_epoch + cfg.stop_after)
+
+    if is_main:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "config.json").write_text(json.dumps(
+            {"config": config, "info": info, "manifest_hash": bench_hash,
+             "bench": str(cfg.bench)}, indent=2))
+        nparam = sum(p.numel() for p in model.parameters())
+        say(f"{config['method']} ({config['preset']}, {mo['modality']}, streams {mo['streams']}, "
+            f"fusion {mo['fusion']}, head {mo['head']}): {nparam / 1e6:.2f} M parameters, "
+            f"{len(train_ds)} train / {len(val_ds)} val views, {world} process(es) on {device}")
+
+    t_start = time.perf_counter()
+    done_steps = 0
+    total_steps = (end_epoch - start_epoch) * steps_per_epoch
+    with Progress(f"train {config['method']}", total=total_steps,
+                  enabled=is_main and cfg.progress) as bar:
+        for epoch in range(start_epoch, end_epoch):
+            sampler.set_epoch(epoch)
+            net.train()
+            sums = {"loss": 0.0, "loss_ce": 0.0, "loss_l1": 0.0, "loss_iou": 0.0}
+            nb = 0
+            for batch in loader:
+                lr = lr_at(step, steps_per_epoch, tr)
+                for g in opt.param_groups:
+                    g["lr"] = lr
+                dev = to_device(batch, device)
+                outputs = net(dev)
+                losses = criterion(outputs, targets_from_batch(dev, config["min_visibility"],
+                                                               info["num_classes"]))
+                opt.zero_grad(set_to_none=True)
+                losses["loss"].backward()
+                if tr["clip_norm"]:
+                    nn.utils.clip_grad_norm_(model.parameters(), tr["clip_norm"])
+                opt.step()
+                step += 1
+                nb += 1
+                done_steps += 1
+                for k in sums:
+                    sums[k] += float(losses[k].detach() if torch.is_tensor(losses[k]) else losses[k])
+                bar.advance(info=f"epoch {epoch + 1}/{epochs} loss {float(losses['loss'].detach()):.3f}")
+            rec = {"epoch": epoch + 1, "step": step, "lr": lr_at(step, steps_per_epoch, tr),
+                   **{k: v / max(1, nb) for k, v in sums.items()}}
+            last = epoch + 1 == epochs
+            if val_loader is not None and ((epoch + 1) % int(tr["val_every"]) == 0 or last):
+                if is_main:
+                    metrics, views = validate(model, val_loader, criterion, device,
+                                              config["top_k"], config["min_visibility"])
+                    rec.update(metrics)
+                    if last:
+                        write_predictions(out / "predictions_val.json", views)
+                if distributed:
+                    torch.distributed.barrier()
+            history.append(rec)
+            if is_main:
+                save_checkpoint(ckpt_path, {
+                    "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION,
+                    "config": config, "info": info, "manifest_hash": bench_hash,
+                    "epoch": epoch + 1, "step": step, "history": history,
+                    "model": model.state_dict(), "optimizer": opt.state_dict(),
+                    "rng_cpu": torch.get_rng_state(),
+                    "rng_cuda": torch.cuda.get_rng_state_all() if device.type == "cuda" else [],
+                })
+                with open(out / "metrics.jsonl", "a") as fh:
+                    fh.write(json.dumps(rec) + "\n")
+                elapsed = time.perf_counter() - t_start
+                eta = elapsed / max(1, done_steps) * (total_steps - done_steps)
+                val = ""
+                if "val_mAP" in rec and rec["val_mAP"]:
+                    val = f" val mAP@0.1 {rec['val_mAP'].get('0.1') or 0:.3f}"
+                elif "val_loss" in rec:
+                    val = f" val loss {rec['val_loss']:.3f}"
+                say(f"epoch {epoch + 1}/{epochs} loss {rec['loss']:.4f} (ce {rec['loss_ce']:.3f}"
+                    f" l1 {rec['loss_l1']:.3f} iou {rec['loss_iou']:.3f}) lr {rec['lr']:.2e}"
+                    f"{val} elapsed {_fmt_time(elapsed)} eta {_fmt_time(eta)}")
+            if distributed:
+                torch.distributed.barrier()
+    train_ds.close()
+    val_ds.close()
+    return {"out": str(out), "checkpoint": str(ckpt_path), "epoch": end_epoch,
+            "history": history}

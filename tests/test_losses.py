@@ -1,0 +1,174 @@
+"""Differentiable aligned 3D GIoU, Hungarian matcher, set criterion, box head geometry."""
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from nerflocbench.geometry.boxes import box_from_corners, corners_from_box
+from nerflocbench.geometry.iou import iou_3d
+from nerflocbench.model.heads import BoxHead, rotation_6d
+from nerflocbench.training.losses import (SetCriterion, aligned_iou_giou, box_frame,
+                                          pairwise_giou)
+from nerflocbench.training.matcher import cost_matrix, hungarian_match
+
+torch.set_num_threads(1)
+
+
+def rot(axis, angle):
+    c, s = math.cos(angle), math.sin(angle)
+    i, j = [(1, 2), (0, 2), (0, 1)][axis]
+    r = torch.eye(3, dtype=torch.float64)
+    r[i, i], r[i, j], r[j, i], r[j, j] = c, -s, s, c
+    return r
+
+
+def box(r, centre, size):
+    return torch.as_tensor(corners_from_box(r, torch.tensor(centre, dtype=torch.float64),
+                                            torch.tensor(size, dtype=torch.float64)))[1:]
+
+
+def test_box_frame_recovers_box():
+    r = rot(1, 0.4) @ rot(0, -0.3)
+    c = box(r, [0.1, -0.2, 2.0], [0.5, 0.3, 0.8])
+    centre, axes, half = box_frame(c)
+    assert torch.allclose(centre, torch.tensor([0.1, -0.2, 2.0], dtype=torch.float64))
+    assert torch.allclose(half, torch.tensor([0.25, 0.15, 0.4], dtype=torch.float64))
+    assert torch.allclose(axes, r.T, atol=1e-12)  # rows are the local axes
+
+
+@pytest.mark.parametrize("angle", [0.0, 0.3, 1.1])
+def test_equals_exact_iou_for_same_orientation(angle):
+    r = rot(1, angle) @ rot(2, 0.2)
+    g = box(r, [0.0, 0.0, 2.0], [0.6, 0.4, 0.5])
+    for centre, size in [([0.1, 0.05, 2.1], [0.5, 0.5, 0.4]), ([0.0, 0.0, 2.0], [0.6, 0.4, 0.5]),
+                         ([0.3, -0.1, 1.8], [0.2, 0.3, 0.9])]:
+        p = box(r, centre, size)
+        iou, giou = aligned_iou_giou(p, g)
+        exact = float(iou_3d(p.numpy(), g.numpy()))
+        assert float(iou) == pytest.approx(exact, abs=1e-7)
+        assert float(giou) <= float(iou) + 1e-12
+    # a permutation of the predicted box's corners (same box) changes nothing
+    p = box(r, [0.1, 0.05, 2.1], [0.5, 0.5, 0.4])
+    perm = torch.tensor([7, 6, 5, 4, 3, 2, 1, 0])
+    assert torch.allclose(aligned_iou_giou(p[perm], g)[0], aligned_iou_giou(p, g)[0])
+
+
+def test_rotated_prediction_is_penalised():
+    g = box(torch.eye(3, dtype=torch.float64), [0.0, 0.0, 2.0], [0.6, 0.4, 0.5])
+    same = aligned_iou_giou(g, g)
+    assert float(same[0]) == pytest.approx(1.0) and float(same[1]) == pytest.approx(1.0)
+    turned = box(rot(1, 0.5), [0.0, 0.0, 2.0], [0.6, 0.4, 0.5])
+    iou, _ = aligned_iou_giou(turned, g)
+    exact = float(iou_3d(turned.numpy(), g.numpy()))
+    assert 0.0 < float(iou) < 1.0 and 0.0 < exact < 1.0
+    far = box(torch.eye(3, dtype=torch.float64), [3.0, 0.0, 2.0], [0.6, 0.4, 0.5])
+    iou, giou = aligned_iou_giou(far, g)
+    assert float(iou) == 0.0 and float(giou) < -0.5
+
+
+def test_gradcheck_float64():
+    gen = torch.Generator().manual_seed(0)
+    g = box(rot(1, 0.3) @ rot(0, 0.2), [0.05, 0.0, 0.1], [0.6, 0.4, 0.5])
+    for trial in range(3):
+        pred = (g + 0.08 * torch.randn(8, 3, generator=gen, dtype=torch.float64))
+        pred.requires_grad_(True)
+        gt = g.clone().requires_grad_(True)
+        assert torch.autograd.gradcheck(lambda p, q: aligned_iou_giou(p, q)[1], (pred, gt),
+                                        eps=1e-6, atol=1e-5)
+        assert torch.autograd.gradcheck(lambda p, q: aligned_iou_giou(p, q)[0], (pred, gt),
+                                        eps=1e-6, atol=1e-5)
+    # disjoint boxes: the IoU is flat but GIoU still pulls them together
+    pred = (g + torch.tensor([1.5, 0.0, 0.0], dtype=torch.float64)).requires_grad_(True)
+    aligned_iou_giou(pred, g)[1].backward()
+    assert pred.grad[:, 0].sum() < 0  # moving -x (towards gt) raises GIoU
+
+
+def test_pairwise_shape():
+    g = torch.stack([box(torch.eye(3, dtype=torch.float64), [i, 0, 2], [0.5] * 3)
+                     for i in range(3)])
+    p = torch.stack([box(torch.eye(3, dtype=torch.float64), [i, 0, 2], [0.5] * 3)
+                     for i in range(5)])
+    m = pairwise_giou(p, g)
+    assert m.shape == (5, 3)
+    assert torch.allclose(torch.diagonal(m[:3]), torch.ones(3, dtype=torch.float64))
+
+
+def test_hungarian_finds_the_optimum():
+    rng = torch.Generator().manual_seed(1)
+    j, n_gt = 5, 3
+    logits = torch.randn(1, j, 10, generator=rng)
+    corners = torch.randn(1, j, 8, 3, generator=rng)
+    labels = torch.tensor([2, 0, 7])
+    gt = torch.randn(n_gt, 8, 3, generator=rng)
+    (pi, gi), = hungarian_match(logits, corners, [{"labels": labels, "corners": gt}])
+    cost = cost_matrix(logits[0], corners[0], labels, gt)
+    best = min(sum(float(cost[perm[g], g]) for g in range(n_gt))
+               for perm in itertools.permutations(range(j), n_gt))
+    assert float(cost[pi, gi].sum()) == pytest.approx(best, rel=1e-6)
+    assert sorted(gi.tolist()) == [0, 1, 2] and len(set(pi.tolist())) == 3
+
+
+def test_matcher_recovers_permuted_copies():
+    gt = torch.stack([box(torch.eye(3, dtype=torch.float64), [i * 0.7, 0, 0], [0.4] * 3)
+                      for i in range(3)]).float()
+    corners = torch.zeros(1, 6, 8, 3)
+    corners[0, [4, 1, 3]] = gt  # query 4 -> gt 0, query 1 -> gt 1, query 3 -> gt 2
+    corners[0, [0, 2, 5]] = gt[0] + 5.0
+    logits = torch.zeros(1, 6, 10)
+    (pi, gi), = hungarian_match(logits, corners, [{"labels": torch.tensor([1, 2, 3]),
+                                                   "corners": gt}])
+    assert dict(zip(pi.tolist(), gi.tolist())) == {1: 1, 3: 2, 4: 0}
+
+
+def test_criterion_terms():
+    gt = box(torch.eye(3, dtype=torch.float64), [0.0, 0.0, 0.0], [0.4, 0.3, 0.5]).float()
+    corners = torch.zeros(1, 4, 8, 3)
+    corners[0, 2] = gt
+    corners[0, [0, 1, 3]] = gt + 3.0
+    logits = torch.zeros(1, 4, 10)
+    logits[0, 2, 5] = 20.0           # query 2: class 5, confident
+    logits[0, [0, 1, 3], 9] = 20.0   # the others: no object
+    crit = SetCriterion(no_object_weight=0.1)
+    out = crit({"logits": logits, "corners": corners},
+               [{"labels": torch.tensor([5]), "corners": gt[None]}])
+    assert out["num_boxes"] == 1
+    assert float(out["loss_l1"]) == pytest.approx(0.0, abs=1e-6)
+    assert float(out["loss_iou"]) == pytest.approx(0.0, abs=1e-5)
+    assert float(out["loss_ce"]) < 1e-6
+    # a wrong class on the matched query costs; the no-object weight scales the empty ones
+    logits2 = logits.clone()
+    logits2[0, [0, 1, 3], 9] = 0.0
+    logits2[0, [0, 1, 3], 4] = 3.0
+    l_a = SetCriterion(no_object_weight=0.1)({"logits": logits2, "corners": corners},
+                                            [{"labels": torch.tensor([5]), "corners": gt[None]}])
+    l_b = SetCriterion(no_object_weight=1.0)({"logits": logits2, "corners": corners},
+                                            [{"labels": torch.tensor([5]), "corners": gt[None]}])
+    ce_empty = float(torch.nn.functional.cross_entropy(logits2[0, 0:1], torch.tensor([9])))
+    want_a = 3 * 0.1 * ce_empty / (1 + 3 * 0.1)
+    assert float(l_a["loss_ce"]) == pytest.approx(want_a, rel=1e-4)
+    assert float(l_b["loss_ce"]) == pytest.approx(3 * ce_empty / 4, rel=1e-4)
+
+
+def test_criterion_no_targets_keeps_graph():
+    corners = torch.randn(2, 3, 8, 3, requires_grad=True)
+    logits = torch.randn(2, 3, 10, requires_grad=True)
+    empty = {"labels": torch.zeros(0, dtype=torch.long), "corners": torch.zeros(0, 8, 3)}
+    out = SetCriterion()({"logits": logits, "corners": corners}, [empty, empty])
+    out["loss"].backward()
+    assert corners.grad is not None and logits.grad is not None
+
+
+def test_rotation_6d_and_box_head_give_true_boxes():
+    x = torch.randn(50, 6, dtype=torch.float64)
+    r = rotation_6d(x)
+    assert torch.allclose(r.transpose(-1, -2) @ r, torch.eye(3, dtype=torch.float64).expand(50, 3, 3),
+                          atol=1e-10)
+    assert torch.allclose(torch.linalg.det(r), torch.ones(50, dtype=torch.float64))
+    head = BoxHead(16).double()
+    corners = head(torch.randn(2, 7, 16, dtype=torch.float64))
+    assert corners.shape == (2, 7, 8, 3)
+    refit = np.asarray(corners_from_box(*box_from_corners(corners.detach().numpy())))[..., 1:, :]
+    np.testing.assert_allclose(refit, corners.detach().numpy(), atol=1e-8)

@@ -1,0 +1,201 @@
+"""Trainer: schedule, checkpoints, exact resume, determinism, CLI, DDP, predictions, learning."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+from click.testing import CliRunner
+
+from nerflocbench.cli import main
+from nerflocbench.dataset.manifest import manifest_hash
+from nerflocbench.dataset.shards import OBJECTRON_CLASSES
+from nerflocbench.dataset.torch_dataset import NeRFLocDataset, collate_views
+from nerflocbench.errors import NerfLocBenchError
+from nerflocbench.geometry.boxes import box_from_corners, corners_from_box
+from nerflocbench.training import (METHODS, TrainConfig, load_model, predict, read_predictions,
+                                   register_method, train, write_predictions)
+from nerflocbench.training.detections import score_views
+from nerflocbench.training.fake_bench import make_fake_bench
+from nerflocbench.training.trainer import PRESETS, build_model, lr_at
+
+torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def bench(tmp_path_factory):
+    return make_fake_bench(tmp_path_factory.mktemp("bench"), clips=3, views=5,
+                           splits=["train", "train", "val"], seed=3)
+
+
+def loader(bench, split="train", batch_size=4, **kw):
+    ds = NeRFLocDataset(bench, split, **kw)
+    return torch.utils.data.DataLoader(ds, batch_size=batch_size, collate_fn=collate_views)
+
+
+def test_lr_schedule():
+    tr = dict(PRESETS["default"]["train"])
+    spe = 10
+    assert lr_at(0, spe, tr) == pytest.approx(1e-6)
+    assert lr_at(9 * spe, spe, tr) == pytest.approx(5e-4)
+    assert lr_at(int(4.5 * spe), spe, tr) == pytest.approx(1e-6 + (5e-4 - 1e-6) / 2)
+    mid = (9 + 500) / 2 * spe
+    assert lr_at(int(mid), spe, tr) == pytest.approx(2.5e-4, rel=1e-3)
+    assert lr_at(500 * spe, spe, tr) == pytest.approx(0.0, abs=1e-12)
+    lrs = [lr_at(s, spe, tr) for s in range(9 * spe, 500 * spe, 97)]
+    assert all(a >= b for a, b in zip(lrs, lrs[1:]))
+
+
+def test_default_preset_is_the_papers():
+    m, t = PRESETS["default"]["model"], PRESETS["default"]["train"]
+    assert (m["d_model"], m["enc_layers"], m["dec_layers"], m["num_queries"]) == (256, 4, 4, 100)
+    assert (t["lr"], t["warmup_epochs"], t["warmup_lr"], t["batch_size"], t["epochs"]) == \
+        (5e-4, 9, 1e-6, 8, 500)
+
+
+def _cfg(bench, out, **kw):
+    base = dict(bench=str(bench), out=str(out), preset="tiny", epochs=4, progress=False,
+                model_overrides={"dropout": 0.1},  # exercises the RNG state on resume
+                train_overrides={"val_every": 2})
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def test_checkpoint_and_exact_resume(bench, tmp_path):
+    logs = []
+    train(_cfg(bench, tmp_path / "a", stop_after=2), log=logs.append)
+    state = torch.load(tmp_path / "a" / "last.pt", map_location="cpu", weights_only=True)
+    assert state["epoch"] == 2 and state["manifest_hash"] == manifest_hash(bench)
+    assert state["config"]["model"]["modality"] == "X+C+D"
+    assert state["config"]["train"]["epochs"] == 4
+    assert not (tmp_path / "a" / "last.pt.tmp").exists()
+    assert "val_loss" in state["history"][1] and "val_mAP" in state["history"][1]
+    assert any("eta" in line for line in logs)
+    with pytest.raises(NerfLocBenchError, match="--resume"):
+        train(_cfg(bench, tmp_path / "a"))
+    train(_cfg(bench, tmp_path / "a", resume=True))
+    train(_cfg(bench, tmp_path / "b"))  # uninterrupted
+    a = torch.load(tmp_path / "a" / "last.pt", weights_only=True)
+    b = torch.load(tmp_path / "b" / "last.pt", weights_only=True)
+    assert a["epoch"] == b["epoch"] == 4 and a["step"] == b["step"]
+    for k in b["model"]:
+        assert torch.equal(a["model"][k], b["model"][k]), k
+    assert [h["loss"] for h in a["history"]] == [h["loss"] for h in b["history"]]
+    assert (tmp_path / "b" / "predictions_val.json").is_file()
+    # another seed gives other weights (the determinism above is not a constant)
+    train(_cfg(bench, tmp_path / "c", seed=1, epochs=1, stop_after=None))
+    c = torch.load(tmp_path / "c" / "last.pt", weights_only=True)
+    k0 = next(iter(c["model"]))
+    assert not torch.equal(c["model"][k0], b["model"][k0])
+
+
+def test_resume_refuses_another_bench(bench, tmp_path):
+    train(_cfg(bench, tmp_path / "r", epochs=1))
+    other = make_fake_bench(tmp_path / "other", clips=2, views=5, splits=["train", "val"], seed=9)
+    with pytest.raises(NerfLocBenchError, match="another manifest"):
+        train(_cfg(other, tmp_path / "r", resume=True, epochs=2))
+
+
+def test_register_method_is_used(bench, tmp_path):
+    calls = []
+
+    def build(options, info):
+        calls.append((options["streams"], info["num_samples"]))
+        return METHODS["nerfloc"](options, info)
+
+    register_method("wrapped-test", build)
+    try:
+        train(_cfg(bench, tmp_path / "w", method="wrapped-test", streams="fine", epochs=1))
+    finally:
+        METHODS.pop("wrapped-test")
+    assert calls == [("fine", 16)]
+    with pytest.raises(NerfLocBenchError, match="unknown method"):
+        train(_cfg(bench, tmp_path / "x", method="nope"))
+
+
+def test_predictions_format_and_batch_independence(bench, tmp_path):
+    train(_cfg(bench, tmp_path / "p", epochs=1, head="box"))
+    model, state = load_model(tmp_path / "p" / "last.pt")
+    one = predict(model, loader(bench, batch_size=1), top_k=5)
+    many = predict(model, loader(bench, batch_size=3), top_k=5)
+    from_ds = predict(model, NeRFLocDataset(bench, "train"), top_k=5, batch_size=2)
+    assert len(one) == len(many) == len(from_ds) == 8
+    for v1, v3 in list(zip(one, many)) + list(zip(one, from_ds)):
+        assert (v1["shard"], v1["view"]) == (v3["shard"], v3["view"])
+        np.testing.assert_allclose([b["corners"] for b in v1["boxes"]],
+                                   [b["corners"] for b in v3["boxes"]], atol=1e-4)
+        np.testing.assert_allclose([b["score"] for b in v1["boxes"]],
+                                   [b["score"] for b in v3["boxes"]], atol=1e-5)
+    path = write_predictions(tmp_path / "predictions.json", one)
+    doc = json.loads(path.read_text())
+    assert set(doc) == {"views"}
+    views = read_predictions(path)
+    assert views[0]["shard"] == "fake/batch-3/0" and views[0]["view"] == 0
+    for v in views:
+        assert set(v) == {"shard", "view", "boxes"} and len(v["boxes"]) == 5
+        scores = [b["score"] for b in v["boxes"]]
+        assert scores == sorted(scores, reverse=True) and all(0 <= s <= 1 for s in scores)
+        for b in v["boxes"]:
+            assert set(b) == {"corners", "fitted_corners", "category", "score"}
+            assert np.asarray(b["corners"]).shape == (8, 3)
+            assert b["category"] in OBJECTRON_CLASSES
+            fitted = np.asarray(b["fitted_corners"])
+            refit = np.asarray(corners_from_box(*box_from_corners(fitted)))[1:]
+            np.testing.assert_allclose(refit, fitted, atol=1e-6)  # a true box
+
+
+def test_cli_train_model(bench, tmp_path):
+    runner = CliRunner()
+    out = tmp_path / "cli"
+    args = ["train-model", "--method", "nerfloc", "--bench", str(bench), "--preset", "tiny",
+            "--modality", "X+D", "--fusion", "mlp", "--head", "box", "--epochs", "2",
+            "--batch-size", "8", "--out", str(out), "--device", "cpu", "--stop-after", "1"]
+    res = runner.invoke(main, args)
+    assert res.exit_code == 0, res.output
+    assert "epoch 1/2" in res.output and "checkpoint" in res.output
+    res = runner.invoke(main, args)
+    assert res.exit_code == 1 and "--resume" in res.output
+    res = runner.invoke(main, args + ["--resume"])
+    assert res.exit_code == 0 and "epoch 2/2" in res.output, res.output
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["config"]["model"]["modality"] == "X+D" and cfg["config"]["model"]["fusion"] == "mlp"
+    res = runner.invoke(main, args[:-2] + ["--modality", "X+Y"])
+    assert res.exit_code == 2
+
+
+def test_ddp_two_gloo_processes(bench, tmp_path):
+    """torchrun --nproc_per_node 2 on CPU (gloo): rank 0 writes, steps are split."""
+    torchrun = shutil.which("torchrun") or os.path.join(os.path.dirname(sys.executable),
+                                                        "torchrun")
+    out = tmp_path / "ddp"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    cmd = [torchrun, "--standalone", "--nproc_per_node", "2", "-m", "nerflocbench.cli",
+           "train-model", "--bench", str(bench), "--preset", "tiny", "--epochs", "2",
+           "--batch-size", "2", "--out", str(out), "--device", "cpu"]
+    res = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=240)
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    assert "2 process(es)" in res.stdout
+    assert res.stdout.count("epoch 1/2 loss") == 1  # only rank 0 logs
+    state = torch.load(out / "last.pt", weights_only=True)
+    # 8 train views, 2 processes x 2 views per step -> 2 steps per epoch
+    assert state["epoch"] == 2 and state["step"] == 4
+    assert len((out / "metrics.jsonl").read_text().splitlines()) == 2
+
+
+def test_tiny_preset_learns(tmp_path):
+    """60 tiny epochs on a fabricated bench: mAP@0.1 on the training views far above an
+    untrained model's (about 0.55 vs 0.0 when this was written)."""
+    b = make_fake_bench(tmp_path / "learn", clips=6, views=5, splits=["train"] * 5 + ["val"])
+    train(TrainConfig(bench=str(b), out=str(tmp_path / "run"), preset="tiny", epochs=60,
+                      progress=False), log=lambda *_: None)
+    model, state = load_model(tmp_path / "run" / "last.pt")
+    dl = loader(b)
+    trained = score_views(predict(model, dl, include_gt=True))["mAP"]["0.1"]
+    torch.manual_seed(123)
+    untrained_model = build_model(state["config"], state["info"])
+    untrained = score_views(predict(untrained_model, dl, include_gt=True))["mAP"]["0.1"]
+    assert trained > 0.3 and trained > untrained + 0.25, (trained, untrained)
