@@ -1,7 +1,7 @@
 """Seconds to score a split: 10k predictions over 1k views, IoU computation included.
 
     python benchmarks/score.py [--views 1000] [--preds 10000] [--protocol ranked] [--seed 0]
-                               [--repeat 2] [--threads 0]
+                               [--repeat 2] [--threads 0] [--harness]
 
 Random, seeded scene: each view holds 1 to 5 ground-truth boxes (9 keypoints, camera frame,
 metres, 2 to 6 m in front of the camera) of 6 classes, about 1 in 10 of them ignored; the
@@ -11,6 +11,12 @@ and random boxes anywhere in the view (the rest), with random scores. Prediction
 true boxes (fitting is the caller's and is not timed). Prints the wall time of
 :func:`nerflocbench.evaluation.evaluate` (goal: <= 5 s on 2 cores) for the first (cold: torch
 warms up) and the best later call, and the headline numbers.
+
+``--harness`` also times the scoring harness of ``nerflocbench score`` from a predictions list
+(the ``views`` of a ``predictions.json``, raw corners only, so the box fitting is included):
+schema validation, checks against the benchmark index, fitting, the harness's own batched IoU
+and :func:`evaluate` (:mod:`nerflocbench.evaluation.scoring`; ground-truth loading from the
+shards is not part of it).
 """
 
 from __future__ import annotations
@@ -86,6 +92,44 @@ def make_views(n_views: int, n_preds: int, seed: int) -> list[dict]:
     return views
 
 
+def harness_inputs(views: list[dict]):
+    """(ground truth, bench index, predictions document) of ``make_views`` records, as the
+    harness of :mod:`nerflocbench.evaluation.scoring` takes them (shard ``bench/<v>``)."""
+    from nerflocbench.evaluation.scoring import BenchIndex, GroundTruthView
+
+    gt, doc = [], []
+    for i, v in enumerate(views):
+        gt.append(GroundTruthView(f"bench/{i}", 0, "", v["gt_corners"], list(v["gt_categories"]),
+                                  np.asarray(v["gt_ignore"]), v["K"], 480, 640))
+        doc.append({"shard": f"bench/{i}", "view": 0,
+                    "boxes": [{"corners": c[1:].tolist(), "category": str(cat), "score": float(s)}
+                              for c, cat, s in zip(v["pred_corners"], v["pred_categories"],
+                                                   v["pred_scores"])]})
+    index = BenchIndex({g.shard: 1 for g in gt}, {(g.shard, 0) for g in gt},
+                       set(CLASSES))
+    return gt, index, {"views": doc}
+
+
+def time_harness(views: list[dict], protocol: str, repeat: int) -> None:
+    from nerflocbench.evaluation.scoring import build_records, check_predictions, score_records
+
+    gt, index, doc = harness_inputs(views)
+    times, out = [], None
+    for _ in range(max(1, repeat)):
+        t0 = time.perf_counter()
+        preds, _ = check_predictions(doc, index)
+        t1 = time.perf_counter()
+        out = score_records(build_records(gt, preds), protocol)
+        times.append((t1 - t0, time.perf_counter() - t0))
+    best = min(times, key=lambda t: t[1])
+    print(f"harness from a predictions list (validate + fit + IoU + evaluate): "
+          f"{times[0][1]:.2f} s first call, {best[1]:.2f} s best "
+          f"(of which validation + fitting {best[0]:.2f} s) (goal <= 5 s on 2 cores)")
+    print("harness mAP " + "  ".join(f"@{k} {100 * out['mAP'][k]:.2f}"
+                                     for k in ("0.1", "0.5", "0.9") if k in out["mAP"])
+          + f"  Average {100 * out['average']:.2f}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--views", type=int, default=1000)
@@ -95,6 +139,8 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=2, help="calls to time (the first is cold)")
     ap.add_argument("--threads", type=int, default=0,
                     help="torch intra-op threads for the exact IoU (0: torch's default)")
+    ap.add_argument("--harness", action="store_true",
+                    help="also time the `nerflocbench score` harness from a predictions list")
     args = ap.parse_args()
 
     import torch
@@ -123,6 +169,8 @@ def main() -> None:
     head = [k for k in ("0.1", "0.5", "0.9") if k in out["mAP"]] or keys[:3]
     print("mAP " + "  ".join(f"@{k} {100 * out['mAP'][k]:.2f}" for k in head)
           + f"  Average {100 * out['average']:.2f}")
+    if args.harness:
+        time_harness(views, args.protocol, args.repeat)
 
 
 if __name__ == "__main__":

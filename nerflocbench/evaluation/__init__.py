@@ -6,6 +6,14 @@
   protocols ``ranked`` and ``nerfloc-paper`` on IoU matrices (no geometry needed).
 - :func:`evaluate` - score boxes over a split (computes 3D IoUs with
   :mod:`nerflocbench.geometry.iou`).
+- :mod:`.scoring` - the harness of ``nerflocbench score``: :func:`score_predictions`
+  (a ``predictions.json`` against a benchmark split), :func:`score_checkpoint`,
+  :func:`load_ground_truth`, :func:`save_result` (``metrics.json``, ``predictions.json``).
+- :mod:`.reports` - printed table, ``per_class.csv``, PR-curve and qualitative PNGs.
+- :mod:`.leaderboard` - :func:`export_leaderboard` (one row per scored run).
+- :mod:`.ablate` - :func:`run_ablation` (modality / fusion / streams / baselines grid).
+
+The harness modules are imported lazily (attribute access), so ``evaluate`` stays light.
 """
 
 from nerflocbench.evaluation.ap import (
@@ -44,4 +52,26 @@ __all__ = [
     "evaluate",
     "get_protocol",
     "threshold_key",
+    "ScoreResult",
+    "PredictionsError",
+    "load_ground_truth",
+    "score_predictions",
+    "score_checkpoint",
+    "save_result",
+    "format_table",
+    "export_leaderboard",
+    "run_ablation",
 ]
+
+_LAZY = {
+    "ScoreResult": "scoring", "PredictionsError": "scoring", "load_ground_truth": "scoring",
+    "score_predictions": "scoring", "score_checkpoint": "scoring", "save_result": "scoring",
+    "format_table": "reports", "export_leaderboard": "leaderboard", "run_ablation": "ablate",
+}
+
+
+def __getattr__(name):  # PEP 562: the harness loads only when asked for
+    if name in _LAZY:
+        import importlib
+        return getattr(importlib.import_module(f"{__name__}.{_LAZY[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -1,0 +1,133 @@
+"""The leaderboard: one row per scored run found under a folder (``nerflocbench leaderboard``).
+
+Every ``metrics.json`` under the folder (recursively) that carries ``"format":
+"nerflocbench-metrics"`` is a scored run; other files called ``metrics.json`` (NeRF fits, for
+instance) are listed in ``skipped`` and left out. A scored run that does not follow
+``data_specs/metrics.schema.json`` is an error (one line naming the file). A run scored with
+``--refine`` adds a second row, ``refined = yes``.
+
+Columns (:data:`COLUMNS`): method, modality, fusion, streams, refined, split, protocol,
+dataset_version (the benchmark's shard schema version), manifest_hash, mAP@0.1, mAP@0.5,
+mAP@0.9, Average, recall@0.5, views, objects, toolkit_version, git_commit, config_hash, date,
+run (the run's folder relative to the searched one). CSV keeps fractions and full hashes;
+Markdown prints percentages with two decimals and 12-character hashes. Rows are sorted by
+split, protocol, then Average (best first).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+from ..errors import NerfLocBenchError
+from .scoring import METRICS_FORMAT, validate_against_schema
+
+__all__ = ["COLUMNS", "PERCENT_COLUMNS", "collect_runs", "leaderboard_frame", "to_markdown",
+           "export_leaderboard"]
+
+COLUMNS = ("method", "modality", "fusion", "streams", "refined", "split", "protocol",
+           "dataset_version", "manifest_hash", "mAP@0.1", "mAP@0.5", "mAP@0.9", "Average",
+           "recall@0.5", "views", "objects", "toolkit_version", "git_commit", "config_hash",
+           "date", "run")
+PERCENT_COLUMNS = ("mAP@0.1", "mAP@0.5", "mAP@0.9", "Average", "recall@0.5")
+_HASH_COLUMNS = ("manifest_hash", "git_commit", "config_hash")
+
+
+def collect_runs(runs_dir: str | os.PathLike) -> tuple[list[dict], list[str]]:
+    """``(runs, skipped)``: the parsed scored ``metrics.json`` files under ``runs_dir``
+    (sorted by path; each with ``"_path"`` added, relative to ``runs_dir``) and the paths of
+    the other ``metrics.json`` files."""
+    root = Path(runs_dir)
+    if not root.is_dir():
+        raise NerfLocBenchError(f"{root}: no such folder")
+    runs, skipped = [], []
+    for path in sorted(root.rglob("metrics.json")):
+        rel = str(path.relative_to(root))
+        try:
+            doc = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise NerfLocBenchError(f"{path}: not readable JSON ({exc})") from None
+        if not isinstance(doc, dict) or doc.get("format") != METRICS_FORMAT:
+            skipped.append(rel)
+            continue
+        validate_against_schema(doc, "metrics.schema.json", str(path), NerfLocBenchError)
+        doc["_path"] = rel
+        runs.append(doc)
+    return runs, skipped
+
+
+def _row(m: dict, block: dict, refined: bool) -> dict:
+    run = os.path.dirname(m["_path"]) or "."
+    return {
+        "method": m.get("method"), "modality": m.get("modality"), "fusion": m.get("fusion"),
+        "streams": m.get("streams"), "refined": "yes" if refined else "no",
+        "split": m.get("split"), "protocol": m.get("protocol"),
+        "dataset_version": m.get("dataset_schema_version"),
+        "manifest_hash": m.get("manifest_hash"),
+        "mAP@0.1": block["mAP"].get("0.1"), "mAP@0.5": block["mAP"].get("0.5"),
+        "mAP@0.9": block["mAP"].get("0.9"), "Average": block.get("average"),
+        "recall@0.5": (block.get("recall") or {}).get("0.5"),
+        "views": block.get("num_views"), "objects": block.get("num_gt"),
+        "toolkit_version": m.get("toolkit_version"), "git_commit": m.get("git_commit"),
+        "config_hash": m.get("config_hash"), "date": m.get("date"), "run": run,
+    }
+
+
+def leaderboard_frame(runs: list[dict]):
+    """pandas DataFrame with :data:`COLUMNS`, one row per run (two with ``refined``)."""
+    import pandas as pd
+
+    rows = []
+    for m in runs:
+        rows.append(_row(m, m, False))
+        if m.get("refined"):
+            rows.append(_row(m, m["refined"], True))
+    df = pd.DataFrame(rows, columns=list(COLUMNS))
+    if len(df):
+        df["_avg"] = df["Average"].astype(float).fillna(-1.0)
+        df = df.sort_values(["split", "protocol", "_avg", "run"],
+                            ascending=[True, True, False, True], kind="stable")
+        df = df.drop(columns="_avg").reset_index(drop=True)
+    return df
+
+
+def _cell(col: str, v) -> str:
+    if v is None or (isinstance(v, float) and v != v):
+        return "-"
+    if col in PERCENT_COLUMNS:
+        return f"{100.0 * float(v):.2f}"
+    if col in _HASH_COLUMNS:
+        return str(v)[:12]
+    return str(v).replace("|", "\\|")
+
+
+def to_markdown(df) -> str:
+    """A pipe table of :func:`leaderboard_frame`: AP and recall in percent, two decimals."""
+    cols = list(df.columns)
+    head = [c + (" (%)" if c in PERCENT_COLUMNS else "") for c in cols]
+    align = ["---:" if c in PERCENT_COLUMNS or c in ("views", "objects") else "---"
+             for c in cols]
+    lines = ["| " + " | ".join(head) + " |", "| " + " | ".join(align) + " |"]
+    for rec in df.to_dict("records"):
+        lines.append("| " + " | ".join(_cell(c, rec[c]) for c in cols) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def export_leaderboard(runs_dir: str | os.PathLike, fmt: str = "md",
+                       out: str | os.PathLike | None = None) -> tuple[str, list[str]]:
+    """The leaderboard of ``runs_dir`` as CSV (``fmt="csv"``, fractions) or Markdown
+    (``"md"``); written to ``out`` when given. Returns ``(text, skipped files)``."""
+    if fmt not in ("csv", "md"):
+        raise NerfLocBenchError(f"unknown format {fmt!r}; choose csv or md")
+    runs, skipped = collect_runs(runs_dir)
+    if not runs:
+        raise NerfLocBenchError(f"{runs_dir}: no scored run (metrics.json written by "
+                                f"`nerflocbench score`) found")
+    df = leaderboard_frame(runs)
+    text = df.to_csv(index=False) if fmt == "csv" else to_markdown(df)
+    if out is not None:
+        out = Path(out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text)
+    return text, skipped

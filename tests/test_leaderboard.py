@@ -1,0 +1,135 @@
+"""The leaderboard: collecting scored runs, CSV and Markdown export, CLI."""
+
+import io
+import json
+
+import pandas as pd
+import pytest
+import torch
+from click.testing import CliRunner
+
+from nerflocbench.cli import main
+from nerflocbench.dataset.manifest import manifest_hash
+from nerflocbench.errors import NerfLocBenchError
+from nerflocbench.evaluation.leaderboard import COLUMNS, export_leaderboard
+from nerflocbench.evaluation.scoring import load_ground_truth, save_result, score_predictions
+from nerflocbench.training.fake_bench import make_fake_bench
+
+torch.set_num_threads(1)
+
+
+def _views(bench, shift=0.0, keep=1.0):
+    gts, _ = load_ground_truth(bench, "test-scenes")
+    out = []
+    for i, g in enumerate(gts):
+        boxes = [{"corners": (c[1:] + shift).tolist(), "category": cat, "score": 0.9}
+                 for c, cat in zip(g.gt_corners, g.gt_categories)]
+        if i % round(1 / keep):
+            boxes = []
+        out.append({"shard": g.shard, "view": g.view, "boxes": boxes})
+    return out
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("lb")
+    bench = make_fake_bench(root / "bench", clips=3, views=5,
+                            splits=["train", "test-scenes", "test-scenes"], seed=4)
+    specs = {"perfect": ({"method": "oracle", "modality": "X"}, _views(bench)),
+             "shifted": ({"method": "shifty", "modality": "C"}, _views(bench, 0.05)),
+             "nested/empty": ({"method": "nothing"}, [])}
+    expected = {}
+    for name, (meta, views) in specs.items():
+        res = score_predictions({"views": views, "meta": meta}, bench, "test-scenes")
+        save_result(res, root / "runs" / name, figures=False)
+        expected[meta["method"]] = res.metrics
+    (root / "runs" / "fit").mkdir()
+    (root / "runs" / "fit" / "metrics.json").write_text(json.dumps({"psnr_heldout": 30.0}))
+    return root / "runs", expected, bench
+
+
+def test_export_csv(runs, tmp_path):
+    root, expected, bench = runs
+    text, skipped = export_leaderboard(root, "csv", tmp_path / "lb.csv")
+    assert skipped == ["fit/metrics.json"]
+    assert (tmp_path / "lb.csv").read_text() == text
+    df = pd.read_csv(io.StringIO(text))
+    assert list(df.columns) == list(COLUMNS) and len(df) == 3
+    assert list(df["method"]) == ["oracle", "shifty", "nothing"]  # best Average first
+    top = df.iloc[0]
+    assert top["mAP@0.1"] == 1.0 and top["mAP@0.9"] == 1.0 and top["Average"] == 1.0
+    assert top["recall@0.5"] == 1.0 and top["modality"] == "X"
+    shifted = df.iloc[1]
+    m = expected["shifty"]
+    assert shifted["mAP@0.5"] == pytest.approx(m["mAP"]["0.5"])
+    assert shifted["Average"] == pytest.approx(m["average"]) and 0 < m["average"] < 1
+    assert df.iloc[2]["Average"] == 0.0 and df.iloc[2]["run"] == "nested/empty"
+    assert set(df["manifest_hash"]) == {manifest_hash(bench)}
+    assert set(df["split"]) == {"test-scenes"} and set(df["protocol"]) == {"ranked"}
+    assert set(df["views"]) == {10} and set(df["objects"]) == {m["num_gt"]}
+    assert set(df["dataset_version"]) == {m["dataset_schema_version"]}
+    assert set(df["toolkit_version"]) == {"0.1.0"} and set(df["refined"]) == {"no"}
+
+
+def test_export_md(runs):
+    root, expected, _ = runs
+    text, _ = export_leaderboard(root, "md")
+    lines = text.strip().splitlines()
+    assert len(lines) == 2 + 3 and all(l.startswith("| ") and l.endswith(" |") for l in lines)
+    header = [c.strip() for c in lines[0].strip("|").split("|")]
+    assert header[:3] == ["method", "modality", "fusion"] and "mAP@0.5 (%)" in header
+    assert set(lines[1].replace("|", "").split()) <= {"---", "---:"}
+    row = dict(zip(header, [c.strip() for c in lines[3].strip("|").split("|")]))
+    want = expected["shifty"]
+    assert row["method"] == "shifty"
+    assert row["mAP@0.5 (%)"] == f"{100 * want['mAP']['0.5']:.2f}"
+    assert row["Average (%)"] == f"{100 * want['average']:.2f}"
+    assert row["manifest_hash"] == want["manifest_hash"][:12] and row["fusion"] == "-"
+    top = dict(zip(header, [c.strip() for c in lines[2].strip("|").split("|")]))
+    assert top["mAP@0.9 (%)"] == "100.00" and top["recall@0.5 (%)"] == "100.00"
+
+
+def test_refined_runs_get_their_own_row(runs, tmp_path):
+    root, expected, _ = runs
+    m = dict(expected["shifty"])
+    m["refined"] = {k: expected["oracle"][k] for k in ("mAP", "average", "recall", "num_views",
+                                                       "num_gt")}
+    (tmp_path / "r").mkdir()
+    (tmp_path / "r" / "metrics.json").write_text(json.dumps(m))
+    df = pd.read_csv(io.StringIO(export_leaderboard(tmp_path, "csv")[0]))
+    assert list(df["refined"]) == ["yes", "no"] and list(df["Average"]) == [1.0, m["average"]]
+
+
+def test_errors(runs, tmp_path):
+    with pytest.raises(NerfLocBenchError, match="no scored run"):
+        export_leaderboard(tmp_path, "md")
+    root, expected, _ = runs
+    bad = dict(expected["oracle"])
+    del bad["mAP"]
+    (tmp_path / "x").mkdir()
+    (tmp_path / "x" / "metrics.json").write_text(json.dumps(bad))
+    with pytest.raises(NerfLocBenchError, match=r"x/metrics.json: missing key 'mAP'"):
+        export_leaderboard(tmp_path, "csv")
+    with pytest.raises(NerfLocBenchError, match="unknown format"):
+        export_leaderboard(root, "xlsx")
+
+
+def test_cli_leaderboard_export(runs, tmp_path):
+    root, _, _ = runs
+    runner = CliRunner()
+    res = runner.invoke(main, ["leaderboard", "export", "--runs", str(root), "--format", "csv"])
+    assert res.exit_code == 0, res.output
+    df = pd.read_csv(io.StringIO(res.stdout))
+    assert len(df) == 3 and df.iloc[0]["method"] == "oracle"
+    out = tmp_path / "board.md"
+    res = runner.invoke(main, ["leaderboard", "export", "--runs", str(root), "--format", "md",
+                               "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    assert out.read_text().startswith("| method | modality |")
+    assert "| oracle | X |" in out.read_text()
+    res = runner.invoke(main, ["leaderboard", "export", "--runs", str(tmp_path / "none")])
+    assert res.exit_code == 2
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    res = runner.invoke(main, ["leaderboard", "export", "--runs", str(empty)])
+    assert res.exit_code == 1 and "no scored run" in res.output

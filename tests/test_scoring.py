@@ -1,0 +1,423 @@
+"""The scoring harness (``nerflocbench score``): ground truth, predictions files, protocols,
+metrics.json, reports, batch independence, refine and symmetric blocks, CLI."""
+
+import json
+import sys
+import types
+
+import h5py
+import numpy as np
+import pytest
+import torch
+from click.testing import CliRunner
+
+from nerflocbench.cli import main
+from nerflocbench.dataset.manifest import manifest_hash
+from nerflocbench.dataset.torch_dataset import NeRFLocDataset, collate_views
+from nerflocbench.errors import NerfLocBenchError
+from nerflocbench.evaluation import compute_ap, evaluate
+from nerflocbench.evaluation.reports import (box_segments_2d, clip_segment, format_table,
+                                             per_class_frame, pr_curves)
+from nerflocbench.evaluation.scoring import (PredictionsError, load_ground_truth,
+                                             load_json_schema, save_result, score_checkpoint,
+                                             score_predictions, sha256_file)
+from nerflocbench.geometry.boxes import box_from_corners, corners_from_box
+from nerflocbench.training.detections import gt_ignore, gt_record
+from nerflocbench.training.fake_bench import make_fake_bench
+from nerflocbench.training.trainer import TrainConfig, train
+
+torch.set_num_threads(1)
+
+SPLITS = ["train", "train", "val", "test-scenes", "test-scenes", "test-scenes"]
+THRESHOLDS = [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9]
+
+
+@pytest.fixture(scope="module")
+def bench(tmp_path_factory):
+    return make_fake_bench(tmp_path_factory.mktemp("bench"), clips=6, views=5, splits=SPLITS,
+                           seed=5)
+
+
+@pytest.fixture(scope="module")
+def checkpoint(bench, tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    train(TrainConfig(bench=str(bench), out=str(out), preset="tiny", epochs=2, progress=False),
+          log=lambda *_: None)
+    return out / "last.pt"
+
+
+def gt_views(bench, split="test-scenes"):
+    """Ground truth the trainer's way (NeRFLocDataset + gt_ignore + gt_record)."""
+    ds = NeRFLocDataset(bench, split, streams=("fine",), modality="C")
+    out = []
+    for item in ds:
+        batch = collate_views([item])
+        rec = gt_record(batch, 0, gt_ignore(batch))
+        rec.update(shard=item["shard"], view=item["view"], K=item["fine_K"].double().numpy())
+        out.append(rec)
+    return out
+
+
+def assert_close(a, b, where=""):
+    """Nested dicts / lists of numbers and None equal to 1e-12."""
+    if isinstance(b, dict):
+        assert isinstance(a, dict) and set(a) == set(b), where
+        for k in b:
+            assert_close(a[k], b[k], f"{where}.{k}")
+    elif isinstance(b, (list, tuple)):
+        assert len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b)):
+            assert_close(x, y, f"{where}[{i}]")
+    elif b is None:
+        assert a is None, where
+    else:
+        assert a == pytest.approx(b, abs=1e-12), where
+
+
+def perfect(bench, split="test-scenes", fitted=True):
+    views = []
+    for g in gt_views(bench, split):
+        boxes = []
+        for c, cat in zip(g["gt_corners"], g["gt_categories"]):
+            b = {"corners": c[1:].tolist(), "category": cat, "score": 0.9}
+            if fitted:
+                b["fitted_corners"] = c[1:].tolist()
+            boxes.append(b)
+        views.append({"shard": g["shard"], "view": g["view"], "boxes": boxes})
+    return {"views": views}
+
+
+def noisy(bench, seed=0):
+    """Perturbed gt boxes (raw corners not exact boxes, some without fitted_corners), wrong
+    classes, random boxes, duplicates, random scores; plus the evaluate records built
+    independently from the same numbers."""
+    rng = np.random.default_rng(seed)
+    views, records = [], []
+    classes = ["cup", "chair", "book"]
+    for g in gt_views(bench):
+        boxes = []
+        for c, cat in zip(g["gt_corners"], g["gt_categories"]):
+            for _ in range(int(rng.integers(0, 3))):
+                raw = c[1:] + rng.normal(0, 0.05, (8, 3)) + rng.normal(0, 0.05, 3)
+                lab = cat if rng.uniform() < 0.85 else str(rng.choice(classes))
+                boxes.append({"corners": raw, "category": lab,
+                              "score": float(rng.choice([0.5, rng.uniform()]))})
+        for _ in range(int(rng.integers(0, 2))):
+            centre = np.array([rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5),
+                               rng.uniform(1.5, 2.5)])
+            raw = np.asarray(corners_from_box(np.eye(3), centre, rng.uniform(0.3, 0.6, 3)))[1:]
+            boxes.append({"corners": raw, "category": str(rng.choice(classes)),
+                          "score": float(rng.uniform())})
+        fit = (np.asarray(corners_from_box(*box_from_corners(
+            np.stack([b["corners"] for b in boxes]))))[:, 1:] if boxes else np.zeros((0, 8, 3)))
+        out_boxes = []
+        for b, f in zip(boxes, fit):
+            d = {"corners": b["corners"].tolist(), "category": b["category"],
+                 "score": b["score"]}
+            if rng.uniform() < 0.5:
+                d["fitted_corners"] = f.tolist()
+            out_boxes.append(d)
+        views.append({"shard": g["shard"], "view": g["view"], "boxes": out_boxes})
+        records.append({**g, "pred_corners": fit, "pred_categories": [b["category"] for b in boxes],
+                        "pred_scores": np.array([b["score"] for b in boxes])})
+    return {"views": views}, records
+
+
+@pytest.mark.parametrize("protocol", ["ranked", "objectron", "nerfloc-paper"])
+def test_hand_made_predictions_match_evaluate(bench, tmp_path, protocol):
+    doc, records = noisy(bench, seed=1)
+    path = tmp_path / "predictions.json"
+    path.write_text(json.dumps(doc))
+    res = score_predictions(path, bench, "test-scenes", protocol)
+    want = evaluate(records, protocol=protocol)
+    m = res.metrics
+    assert 0.0 < want["mAP"]["0.1"] < 1.0  # a non-trivial case
+    for key in ("mAP", "average", "per_class", "recall", "per_class_recall", "num_views",
+                "num_gt", "num_gt_ignored", "num_predictions", "thresholds"):
+        assert_close(m[key], want[key], key)
+    # PR curves of the report are the walks behind these APs
+    curves = pr_curves(res.records, protocol, m["thresholds"])
+    assert set(curves) == {c for c in m["per_class"] if m["per_class_num_gt"].get(c)}
+    for cls, per_t in curves.items():
+        for k, (r, p) in per_t.items():
+            assert compute_ap(r, p) == pytest.approx(m["per_class"][cls][k], abs=1e-12)
+
+
+@pytest.mark.parametrize("protocol", ["ranked", "objectron", "nerfloc-paper"])
+def test_perfect_and_empty_predictions(bench, protocol):
+    m = score_predictions(perfect(bench), bench, "test-scenes", protocol).metrics
+    assert all(v == 1.0 for v in m["mAP"].values()) and m["average"] == 1.0
+    assert all(v == 1.0 for ap in m["per_class"].values() for v in ap.values())
+    n_views = len(NeRFLocDataset(bench, "test-scenes"))
+    assert m["num_views"] == n_views == 15
+    e = score_predictions({"views": []}, bench, "test-scenes", protocol).metrics
+    assert all(v == 0.0 for v in e["mAP"].values()) and e["average"] == 0.0
+    assert e["num_views"] == n_views and e["num_gt"] == m["num_gt"] > 0
+    assert e["num_views_missing"] == n_views
+    # fitted_corners absent: fitted from the raw corners (exact boxes stay exact)
+    m2 = score_predictions(perfect(bench, fitted=False), bench, "test-scenes", protocol).metrics
+    assert m2["mAP"] == m["mAP"]
+
+
+def test_missing_views_count_as_empty_and_other_splits_are_skipped(bench):
+    doc = perfect(bench, "all")
+    res = score_predictions(doc, bench, "test-scenes")
+    assert res.metrics["mAP"]["0.5"] == 1.0
+    assert res.metrics["num_views_outside_split"] == 30 - 15
+    half = {"views": perfect(bench)["views"][::2]}
+    m = score_predictions(half, bench, "test-scenes").metrics
+    assert m["num_views_missing"] == 7 and 0 < m["mAP"]["0.5"] < 1
+    assert any("no entry" in w for w in m["warnings"])
+    assert len(res.predictions) == 15  # every view of the split in predictions.json
+
+
+def _mutate(doc, fn):
+    doc = json.loads(json.dumps(doc))
+    fn(doc)
+    return doc
+
+
+def _set(path, value):
+    def fn(doc):
+        obj = doc
+        for k in path[:-1]:
+            obj = obj[k]
+        obj[path[-1]] = value
+    return fn
+
+
+def _delete(path):
+    def fn(doc):
+        obj = doc
+        for k in path[:-1]:
+            obj = obj[k]
+        del obj[path[-1]]
+    return fn
+
+
+B0 = ["views", 0, "boxes", 0]
+
+
+@pytest.mark.parametrize("fn, pattern", [
+    (_delete(["views"]), r"missing key 'views'"),
+    (_set(["views"], {}), r"views: expected array, got object"),
+    (_delete(["views", 0, "shard"]), r"views\[0\]: missing key 'shard'"),
+    (_delete(B0 + ["score"]), r"views\[0\] \(shard 'fake/batch-5/3', view 0\)\.boxes\[0\]: "
+                              r"missing key 'score'"),
+    (_delete(B0 + ["corners"]), r"boxes\[0\]: missing key 'corners'"),
+    (_set(B0 + ["corners"], [[0, 0, 1]] * 7), r"boxes\[0\]\.corners: expected 8 items, got 7"),
+    (_set(B0 + ["fitted_corners"], [[0, 0, 1]] * 9), r"fitted_corners: expected 8 items, got 9"),
+    (_set(B0 + ["corners"], [[0, 0]] * 8), r"corners\[0\]: expected 3 items, got 2"),
+    (_set(B0 + ["corners"], [[0, 0, "a"]] * 8), r"corners\[0\]\[2\]: expected number, got string"),
+    (_set(B0 + ["corners"], [[0, 0, float("nan")]] * 8), r"corners\[0\]\[2\]: non-finite"),
+    (_set(B0 + ["score"], float("inf")), r"boxes\[0\]\.score: non-finite number inf"),
+    (_set(B0 + ["score"], "high"), r"score: expected number, got string"),
+    (_set(B0 + ["category"], 6), r"category: expected string, got integer"),
+    (_set(["views", 0, "view"], "0"), r"views\[0\] \(shard .*\)\.view: expected integer"),
+    (_set(["views", 0, "view"], -1), r"view: -1 is below the minimum 0"),
+    (_set(["views", 0, "shard"], "nope/1"),
+     r"views\[0\] \(shard 'nope/1', view 0\): unknown shard"),
+    (_set(["views", 0, "view"], 5), r"view 5\): view out of range \(the shard has 5 views\)"),
+    (lambda d: d["views"].append(dict(d["views"][0])), r"views\[15\] .*listed twice"),
+])
+def test_schema_errors(bench, tmp_path, fn, pattern):
+    doc = _mutate(perfect(bench), fn)
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps(doc))  # NaN / Infinity are written as JSON extensions
+    with pytest.raises(PredictionsError, match=pattern) as info:
+        score_predictions(path, bench, "test-scenes")
+    msg = str(info.value)
+    assert "\n" not in msg and msg.startswith(str(path))
+
+
+def test_unreadable_predictions_file(bench, tmp_path):
+    path = tmp_path / "p.json"
+    path.write_text("{views: ")
+    with pytest.raises(PredictionsError, match="not valid JSON"):
+        score_predictions(path, bench)
+    with pytest.raises(NerfLocBenchError, match="unknown split"):
+        score_predictions({"views": []}, bench, "tests")
+
+
+def test_ignore_rule(tmp_path):
+    """A gt box whose centre projects outside the fine image is ignored: not counted, and a
+    prediction on it is dropped (perfect predictions keep AP 1); one behind the camera too."""
+    b = make_fake_bench(tmp_path / "b", clips=1, views=3, splits=["test-scenes"], seed=11)
+    shard = next((b / "shards").glob("*.h5"))
+    with h5py.File(shard, "r+") as f:
+        gt = f["views/gt_corners"][()]
+        gt[0, 0] += np.array([5.0, 0.0, 0.0], np.float32)  # far right of the image
+        gt[1, 0] -= np.array([0.0, 0.0, gt[1, 0, 0, 2] + 1.0], np.float32)  # behind
+        f["views/gt_corners"][...] = gt
+    gts, _ = load_ground_truth(b, "test-scenes")
+    assert gts[0].gt_ignore[0] and gts[1].gt_ignore[0] and not gts[2].gt_ignore.any()
+    doc = perfect(b)
+    m = score_predictions(doc, b, "test-scenes").metrics
+    n_obj = gts[0].gt_corners.shape[0]
+    assert m["num_gt_ignored"] == 2 and m["num_gt"] == 3 * n_obj - 2
+    assert all(v == 1.0 for v in m["mAP"].values())
+    # objectron has no notion of ignored boxes: every box counts
+    assert score_predictions(doc, b, "test-scenes", "objectron").metrics["num_gt"] == 3 * n_obj
+
+
+def test_symmetric_block(bench):
+    """A cup prediction turned 90 degrees about its own y axis: the plain IoU drops, the
+    symmetric one is 1; reported in its own block, the plain one unchanged."""
+    doc = perfect(bench)
+    turned = 0
+    for v in doc["views"]:
+        for b in v["boxes"]:
+            if b["category"] == "cup":
+                rot, centre, scale = box_from_corners(np.asarray(b["corners"]))
+                quarter = np.array([[0.0, 0, 1], [0, 1, 0], [-1, 0, 0]])
+                c = np.asarray(corners_from_box(rot @ quarter, centre, scale))[1:]
+                b["corners"] = b["fitted_corners"] = c.tolist()
+                turned += 1
+    assert turned
+    m = score_predictions(doc, bench, "test-scenes", symmetric=True).metrics
+    sym = m["symmetric"]
+    assert sym["symmetric_classes"] == ["bottle", "cup"]
+    assert m["per_class"]["cup"]["0.9"] < 1.0
+    assert all(v == pytest.approx(1.0) for v in sym["per_class"]["cup"].values())
+    assert sym["per_class"]["chair"] == m["per_class"]["chair"]
+    plain = score_predictions(doc, bench, "test-scenes").metrics
+    assert plain["mAP"] == m["mAP"] and plain["symmetric"] is None
+    table = format_table(m)
+    assert "cup (sym)" in table and "mAP (sym)" in table
+    assert "sym_AP@0.5" in per_class_frame(m).columns
+
+
+def test_refine_missing_module_and_refined_block(bench, monkeypatch):
+    monkeypatch.setitem(sys.modules, "nerflocbench.evaluation.refine", None)
+    with pytest.raises(NerfLocBenchError, match="--refine needs nerflocbench.evaluation.refine"):
+        score_predictions({"views": []}, bench, "test-scenes", refine=True)
+    calls = []
+
+    def refine_predictions(views, bench_dir, split, **kw):  # refined = the gt boxes
+        calls.append((len(views), split))
+        good = {(v["shard"], v["view"]): v for v in perfect(bench)["views"]}
+        out = []
+        for v in views:
+            boxes = [{**b, "fitted_corners": g["fitted_corners"], "refined": True}
+                     for b, g in zip(v["boxes"], good[(v["shard"], v["view"])]["boxes"])]
+            out.append({**v, "boxes": boxes})
+        return out
+
+    fake = types.ModuleType("nerflocbench.evaluation.refine")
+    fake.refine_predictions = refine_predictions
+    monkeypatch.setitem(sys.modules, "nerflocbench.evaluation.refine", fake)
+    doc, _ = noisy(bench, seed=2)
+    for v, g in zip(doc["views"], perfect(bench)["views"]):  # one box per gt, raw = shifted
+        v["boxes"] = [{"corners": (np.asarray(b["corners"]) + 0.15).tolist(),
+                       "category": b["category"], "score": 0.8} for b in g["boxes"]]
+    res = score_predictions(doc, bench, "test-scenes", refine=True)
+    m = res.metrics
+    assert calls == [(15, "test-scenes")]
+    assert m["refined"]["mAP"]["0.9"] == 1.0 and m["mAP"]["0.9"] < 1.0
+    assert m["mAP"] == score_predictions(doc, bench, "test-scenes").metrics["mAP"]
+    assert res.refined.predictions[0]["boxes"][0]["refined"] is True
+    assert "after test-time refinement" in format_table(m)
+
+
+def test_batch_size_does_not_change_scores(bench, checkpoint):
+    one = score_checkpoint(checkpoint, bench, "test-scenes", batch_size=1, device="cpu")
+    three = score_checkpoint(checkpoint, bench, "test-scenes", batch_size=3, device="cpu")
+    for key in ("mAP", "average", "per_class", "recall", "num_predictions", "num_gt"):
+        assert one.metrics[key] == three.metrics[key], key
+    assert one.metrics["num_predictions"] == 15 * 10  # top_k of the checkpoint config
+    for a, b in zip(one.predictions, three.predictions):
+        assert (a["shard"], a["view"]) == (b["shard"], b["view"])
+        np.testing.assert_allclose([x["score"] for x in a["boxes"]],
+                                   [x["score"] for x in b["boxes"]], atol=1e-5)
+        np.testing.assert_allclose([x["fitted_corners"] for x in a["boxes"]],
+                                   [x["fitted_corners"] for x in b["boxes"]], atol=1e-4)
+
+
+def test_metrics_json_has_every_key(bench, checkpoint, tmp_path):
+    res = score_checkpoint(checkpoint, bench, "test-scenes", protocol="ranked", device="cpu",
+                           symmetric=True)
+    paths = save_result(res, tmp_path / "out", figures=True, num_qualitative=2)
+    m = json.loads(paths["metrics"].read_text())
+    for key in load_json_schema("metrics.schema.json")["required"]:
+        assert key in m, key
+    assert m["protocol"] == "ranked" and m["split"] == "test-scenes"
+    assert m["thresholds"] == THRESHOLDS
+    assert list(m["mAP"]) == [format(t, "g") for t in THRESHOLDS]
+    assert all(0.0 <= v <= 1.0 for v in m["mAP"].values())
+    assert m["average"] == pytest.approx(np.mean(list(m["mAP"].values())))
+    assert set(m["per_class"]) >= {"cup", "chair", "book"} & set(m["per_class"])
+    assert m["num_views"] == 15 and m["num_gt"] > 0 and set(m["recall"]) == set(m["mAP"])
+    assert m["manifest_hash"] == manifest_hash(bench)
+    assert m["checkpoint_hash"] == sha256_file(checkpoint)
+    assert (m["method"], m["modality"], m["fusion"], m["streams"], m["head"]) == \
+        ("nerfloc", "X+C+D", "attention", "both", "corners")
+    assert len(m["config_hash"]) == 64 and m["toolkit_version"] == "0.1.0"
+    assert m["git_commit"] is None or len(m["git_commit"]) >= 7
+    assert m["date"].endswith("+00:00") and m["symmetric"]["symmetric_classes"]
+    assert m["dataset_schema_version"] >= 1
+    preds = json.loads(paths["predictions"].read_text())["views"]
+    assert len(preds) == 15 and np.asarray(preds[0]["boxes"][0]["corners"]).shape == (8, 3)
+    out = tmp_path / "out"
+    assert (out / "per_class.csv").is_file()
+    assert sorted(p.name for p in (out / "pr_curves").glob("*.png"))
+    assert len(list((out / "qualitative").glob("*.png"))) == 2
+    assert list((out / "pr_curves_symmetric").glob("pr_cup.png"))
+
+
+def test_clip_segment_and_box_projection():
+    seg = clip_segment([-10, 5], [30, 5], 20, 10)
+    np.testing.assert_allclose(seg, [[0, 5], [20, 5]])
+    assert clip_segment([-5, -5], [-1, 30], 20, 10) is None
+    np.testing.assert_allclose(clip_segment([1, 1], [2, 3], 20, 10), [[1, 1], [2, 3]])
+    k = np.array([[10.0, 0, 10], [0, 10.0, 5], [0, 0, 1]])
+    box = np.asarray(corners_from_box(np.eye(3), np.array([0, 0, 2.0]), np.ones(3) * 0.5))
+    segs = box_segments_2d(box, k, 20, 10)
+    assert len(segs) == 12
+    pts = np.concatenate(segs)
+    assert pts[:, 0].min() >= 0 and pts[:, 0].max() <= 20 and pts[:, 1].max() <= 10
+    behind = box.copy()
+    behind[..., 2] *= -1
+    assert box_segments_2d(behind, k, 20, 10) == []
+    crossing = np.asarray(corners_from_box(np.eye(3), np.array([0, 0, 0.2]), np.ones(3)))
+    for s in box_segments_2d(crossing, k, 20, 10):  # cut at the near plane, clipped
+        assert np.all(np.isfinite(s)) and s[:, 0].min() >= 0 and s[:, 0].max() <= 20
+
+
+def test_cli_score_predictions(bench, tmp_path):
+    path = tmp_path / "predictions.json"
+    path.write_text(json.dumps(perfect(bench)))
+    out = tmp_path / "cli"
+    runner = CliRunner()
+    res = runner.invoke(main, ["score", "--predictions", str(path), "--bench", str(bench),
+                               "--split", "test-scenes", "--symmetric", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    assert "mAP" in res.output and "100.00" in res.output and "cup (sym)" in res.output
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["mAP"]["0.5"] == 1.0 and m["checkpoint_hash"] is None
+    assert m["predictions_hash"] == sha256_file(path)
+    assert (out / "per_class.csv").is_file() and list((out / "qualitative").glob("*.png"))
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(_mutate(perfect(bench), _set(B0 + ["corners"], [[0, 0, 1]]))))
+    res = runner.invoke(main, ["score", "--predictions", str(bad), "--bench", str(bench),
+                               "--out", str(tmp_path / "x")])
+    assert res.exit_code == 1 and "expected 8 items, got 1" in res.output
+    assert len(res.output.strip().splitlines()) == 1
+    res = runner.invoke(main, ["score", "--bench", str(bench)])
+    assert res.exit_code == 2 and "exactly one of --checkpoint and --predictions" in res.output
+
+
+def test_cli_score_checkpoint(bench, checkpoint, tmp_path):
+    runner = CliRunner()
+    out = tmp_path / "s"
+    args = ["score", "--method", "nerfloc", "--checkpoint", str(checkpoint), "--bench",
+            str(bench), "--split", "test-scenes", "--out", str(out), "--batch-size", "4",
+            "--device", "cpu", "--top-k", "3", "--protocol", "nerfloc-paper", "--no-figures"]
+    res = runner.invoke(main, args)
+    assert res.exit_code == 0, res.output
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["protocol"] == "nerfloc-paper" and "0.25" in m["mAP"]
+    assert m["num_predictions"] == 15 * 3 and m["method"] == "nerfloc"
+    assert "AP@0.5" in res.output
+    assert not (out / "pr_curves").exists()
+    res = runner.invoke(main, args[:1] + ["--method", "no-such-method"] + args[3:])
+    assert res.exit_code == 1 and "unknown method 'no-such-method'" in res.output
