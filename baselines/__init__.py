@@ -1,1 +1,28 @@
-"""3DETR-, CDPN- and DETR3D-style baselines on NeRF inputs. Installed as ``nerflocbench.baselines``."""
+"""3DETR-, CDPN- and DETR3D-style baselines on NeRF inputs. Installed as ``nerflocbench.baselines``.
+
+Importing the package registers the methods ``3detr``, ``cdpn`` and ``detr3d`` with the shared
+trainer (``nerflocbench train-model --method 3detr|cdpn|detr3d``). Single-view mode is
+``--streams fine`` (the fine render only), multi-view mode ``--streams both`` (fine and coarse
+renders; the coarse view shares the fine pose with focal f / 1.5).
+
+All three share the trainer's presets for the common options (``d_model``, ``num_heads``,
+``enc_layers``, ``dec_layers``, ``ff_dim``, ``dropout``, ``num_queries``); their own options
+(point counts, radii, CNN widths, ...) default to small values when ``d_model < 128`` (the
+``tiny`` preset) and to larger ones otherwise (:func:`.common.size_defaults`), and can be
+overridden through the model options. Outputs are the shared ``{"logits", "corners"}`` in the
+normalised frame of :mod:`nerflocbench.training.detections`, so matching, detection files and
+scoring are NeRF-Loc's. Modules: :mod:`.common` (rays, rendering weights, FPS, ball query, set
+abstraction, projection), :mod:`.threedetr`, :mod:`.cdpn`, :mod:`.detr3d`.
+"""
+
+from nerflocbench.training.trainer import register_method
+
+from .cdpn import build_cdpn
+from .detr3d import build_detr3d
+from .threedetr import build_3detr
+
+register_method("3detr", build_3detr)
+register_method("cdpn", build_cdpn)
+register_method("detr3d", build_detr3d)
+
+__all__ = ["build_3detr", "build_cdpn", "build_detr3d"]

@@ -7,7 +7,12 @@ info) -> nn.Module`` gets ``options`` (the preset's ``model`` dict plus ``modali
 :func:`~nerflocbench.dataset.torch_dataset.collate_views` on the device (float16 samples cast to
 float32) and returns ``{"logits": (B, J, C+1), "corners": (B, J, 8, 3)}`` in the normalised
 frame of :mod:`.detections`; the input adapter (how samples become tokens or features) is the
-network's own business. ``nerfloc`` is registered here.
+network's own business. ``nerfloc`` is registered here. A network may define
+``loss(batch, outputs, targets) -> dict`` (``targets`` from
+:func:`~.losses.targets_from_batch`; the dict holds the scalar ``loss`` to minimise and
+optionally ``loss_ce``, ``loss_l1``, ``loss_iou``, logged as 0 when absent): training then uses it
+instead of the shared set criterion (validation always reports the set criterion on the eval-mode
+outputs ``{"logits", "corners"}``).
 
 Schedule. AdamW; the learning rate is a pure function of the global step: linear warm-up from
 ``warmup_lr`` to ``lr`` over ``warmup_epochs`` epochs, then a cosine to ``min_lr`` at the last
@@ -327,6 +332,9 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> dict:
         net = nn.parallel.DistributedDataParallel(
             model, device_ids=[device.index] if device.type == "cuda" else None)
     criterion = SetCriterion(num_classes=info["num_classes"])
+    method_loss = getattr(model, "loss", None)  # a method's own training loss, if it has one
+    if not callable(method_loss):
+        method_loss = None
     sampler = DistributedSampler(train_ds, num_replicas=world, rank=rank, shuffle=True,
                                  seed=config["seed"], drop_last=False)
     loader = _loader(train_ds, tr["batch_size"], sampler, tr["num_workers"])
@@ -361,8 +369,9 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> dict:
                     g["lr"] = lr
                 dev = to_device(batch, device)
                 outputs = net(dev)
-                losses = criterion(outputs, targets_from_batch(dev, config["min_visibility"],
-                                                               info["num_classes"]))
+                targets = targets_from_batch(dev, config["min_visibility"], info["num_classes"])
+                losses = (method_loss(dev, outputs, targets) if method_loss is not None
+                          else criterion(outputs, targets))
                 opt.zero_grad(set_to_none=True)
                 losses["loss"].backward()
                 if tr["clip_norm"]:
@@ -372,7 +381,8 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> dict:
                 nb += 1
                 done_steps += 1
                 for k in sums:
-                    sums[k] += float(losses[k].detach() if torch.is_tensor(losses[k]) else losses[k])
+                    v = losses.get(k, 0.0)
+                    sums[k] += float(v.detach() if torch.is_tensor(v) else v)
                 bar.advance(info=f"epoch {epoch + 1}/{epochs} loss {float(losses['loss'].detach()):.3f}")
             rec = {"epoch": epoch + 1, "step": step, "lr": lr_at(step, steps_per_epoch, tr),
                    **{k: v / max(1, nb) for k, v in sums.items()}}

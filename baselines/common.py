@@ -1,0 +1,269 @@
+"""Shared pieces of the baselines: rays, rendering weights, NeRF point clouds, farthest-point
+sampling, ball query, PointNet++ set abstraction, Fourier encodings, cameras.
+
+Conventions (see :mod:`nerflocbench.dataset.torch_dataset`): cameras are OpenCV (x right, y
+down, z forward); pixel (row i, column j) has its centre at ``(u, v) = (j + 0.5, i + 0.5)``;
+``t`` (B, N) are the sample *camera depths* (z, metres), so the k-th sample of the ray through
+pixel (u, v) is ``t_k d`` with ``d = K^{-1} [u, v, 1]^T`` (unit z, ``|d| >= 1``).
+
+Views and the reference camera. Every method predicts boxes in the camera frame of the fine
+view (the reference camera, whose normalised frame :mod:`nerflocbench.training.detections`
+defines). A stream ``s`` may carry ``{s}_cam_to_ref`` (B, 4, 4), the rigid transform from its
+camera frame to the reference camera frame; without it the identity is used (the coarse view
+of a benchmark shares the fine view's pose, with focal f / 1.5).
+
+Everything here is plain, vectorised torch (loops only over FPS iterations).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+#: (8, 3) unit-box corners (+-0.5) in Objectron order (as ``geometry.boxes.UNIT_BOX_KEYPOINTS``).
+UNIT_CORNERS = torch.tensor([[(k >> 2 & 1) - 0.5, (k >> 1 & 1) - 0.5, (k & 1) - 0.5]
+                             for k in range(8)], dtype=torch.float32)
+
+
+def box_corners(centre: torch.Tensor, size: torch.Tensor, rot: torch.Tensor) -> torch.Tensor:
+    """Corners (..., 8, 3) = centre + R (size * u_k); centre, size (..., 3), rot (..., 3, 3)
+    (columns = local axes in the frame of ``centre``); any consistent units."""
+    local = size[..., None, :] * UNIT_CORNERS.to(centre)
+    return local @ rot.transpose(-1, -2) + centre[..., None, :]
+
+
+def pixel_rays(kmat: torch.Tensor, height: int, width: int) -> torch.Tensor:
+    """(B, H, W, 3) ray directions ``K^{-1} [u, v, 1]`` through pixel centres (unit z).
+
+    Args:
+        kmat: (B, 3, 3) intrinsics, pixels.
+    """
+    dev, dt = kmat.device, kmat.dtype
+    u = torch.arange(width, device=dev, dtype=dt) + 0.5
+    v = torch.arange(height, device=dev, dtype=dt) + 0.5
+    fx, fy = kmat[:, 0, 0, None, None], kmat[:, 1, 1, None, None]
+    cx, cy = kmat[:, 0, 2, None, None], kmat[:, 1, 2, None, None]
+    x = (u[None, None, :] - cx) / fx                      # (B, 1, W)
+    y = (v[None, :, None] - cy) / fy                      # (B, H, 1)
+    x, y = torch.broadcast_tensors(x, y)
+    return torch.stack([x, y, torch.ones_like(x)], dim=-1)
+
+
+def render_weights(sigma: torch.Tensor, t: torch.Tensor, ray_norm: torch.Tensor) -> torch.Tensor:
+    """Volume-rendering weights ``w_k = T_k (1 - exp(-sigma_k delta_k))``.
+
+    ``delta_k = (t_{k+1} - t_k) |d|`` metres, the last segment ending at
+    ``far = t_N + (t_N - t_{N-1})`` (so ``delta_N = (t_N - t_{N-1}) |d|``), and
+    ``T_k = exp(-sum_{j<k} sigma_j delta_j)`` (exclusive cumulative sum, exact).
+
+    Args:
+        sigma: (B, ..., N) densities, 1/m.
+        t: (B, N) sample camera depths, metres (N >= 2).
+        ray_norm: (B, ...) ``|d|`` of each ray (metres per unit of t).
+
+    Returns:
+        (B, ..., N) weights in [0, 1], summing to at most 1 along N.
+    """
+    dt = torch.cat([t[:, 1:] - t[:, :-1], t[:, -1:] - t[:, -2:-1]], dim=-1).clamp_min(0)
+    shape = (t.shape[0],) + (1,) * (sigma.dim() - 2) + (t.shape[1],)
+    delta = dt.view(shape) * ray_norm[..., None]
+    sd = sigma.clamp_min(0) * delta
+    acc = torch.cumsum(sd, dim=-1) - sd                   # sum_{j<k}
+    return torch.exp(-acc) * (1.0 - torch.exp(-sd))
+
+
+def nerf_point_cloud(samples: torch.Tensor, t: torch.Tensor, kmat: torch.Tensor,
+                     num_top: int, num_points: int,
+                     cam_to_ref: torch.Tensor | None = None):
+    """A point cloud from a view's NeRF samples: the ``num_top`` samples of largest rendering
+    weight, then farthest-point sampling down to ``num_points``.
+
+    Args:
+        samples: (B, H, W, N, 4) rgb in [0, 1] and sigma (1/m).
+        t: (B, N) sample depths, metres; kmat: (B, 3, 3).
+        cam_to_ref: optional (B, 4, 4) camera -> reference camera transform.
+
+    Returns:
+        xyz (B, P, 3) metres in the reference camera frame, rgb (B, P, 3), weight (B, P);
+        P = num_points (<= num_top <= H W N).
+    """
+    b, h, w, n, _ = samples.shape
+    dirs = pixel_rays(kmat.float(), h, w)                 # (B, H, W, 3)
+    wts = render_weights(samples[..., 3], t, dirs.norm(dim=-1))   # (B, H, W, N)
+    pts = dirs[:, :, :, None, :] * t[:, None, None, :, None]      # (B, H, W, N, 3)
+    pts, rgb, wts = pts.reshape(b, -1, 3), samples[..., :3].reshape(b, -1, 3), wts.reshape(b, -1)
+    k = min(num_top, wts.shape[1])
+    top = torch.topk(wts, k, dim=1).indices               # (B, k)
+    pts, rgb, wts = _gather(pts, top), _gather(rgb, top), wts.gather(1, top)
+    idx = farthest_point_sample(pts, min(num_points, k))
+    pts, rgb, wts = _gather(pts, idx), _gather(rgb, idx), wts.gather(1, idx)
+    if cam_to_ref is not None:
+        pts = transform_points(cam_to_ref, pts)
+    return pts, rgb, wts
+
+
+def _gather(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """x (B, P, F), idx (B, ...) -> (B, ..., F)."""
+    flat = idx.reshape(idx.shape[0], -1)
+    out = x.gather(1, flat[..., None].expand(-1, -1, x.shape[-1]))
+    return out.view(*idx.shape, x.shape[-1])
+
+
+gather_points = _gather
+
+
+def farthest_point_sample(xyz: torch.Tensor, m: int) -> torch.Tensor:
+    """Farthest-point sampling: (B, P, 3) -> (B, m) indices.
+
+    Starts at point 0; each step adds the point whose distance to the chosen set is largest
+    (ties to the lowest index). Deterministic.
+    """
+    b, p, _ = xyz.shape
+    idx = torch.zeros(b, m, dtype=torch.long, device=xyz.device)
+    dist = torch.full((b, p), float("inf"), dtype=xyz.dtype, device=xyz.device)
+    cur = torch.zeros(b, dtype=torch.long, device=xyz.device)
+    ar = torch.arange(b, device=xyz.device)
+    with torch.no_grad():
+        for i in range(m):
+            idx[:, i] = cur
+            d = ((xyz - xyz[ar, cur][:, None, :]) ** 2).sum(-1)
+            dist = torch.minimum(dist, d)
+            cur = dist.argmax(dim=1)
+    return idx
+
+
+def ball_query(xyz: torch.Tensor, centres: torch.Tensor, radius: float, k: int):
+    """The (up to) k nearest points within ``radius`` of every centre.
+
+    Args:
+        xyz: (B, P, 3); centres: (B, M, 3), same units as ``radius``.
+
+    Returns:
+        idx (B, M, k) int64 into P (sorted by distance; slots without a point repeat the
+        nearest point), valid (B, M, k) bool (the slot holds a distinct point within radius).
+        A centre with no point within the radius gets its nearest point, marked invalid.
+    """
+    d2 = torch.cdist(centres, xyz) ** 2                   # (B, M, P)
+    k = min(k, xyz.shape[1])
+    dk, idx = torch.topk(d2, k, dim=-1, largest=False)
+    valid = dk <= radius * radius
+    idx = torch.where(valid, idx, idx[..., :1].expand_as(idx))
+    return idx, valid
+
+
+class SetAbstraction(nn.Module):
+    """PointNet++ set abstraction: FPS centres, ball query, shared MLP on
+    ``[(x_j - c) / r, f_j]``, max-pool over each ball's valid points.
+
+    forward(xyz (B, P, 3), feats (B, P, F)) -> (centres (B, M, 3), features (B, M, D)).
+    """
+
+    def __init__(self, in_dim: int, dims: list[int], num_centres: int, radius: float,
+                 num_samples: int):
+        super().__init__()
+        self.num_centres, self.radius, self.num_samples = num_centres, radius, num_samples
+        layers: list[nn.Module] = []
+        prev = in_dim + 3
+        for d in dims:
+            layers += [nn.Linear(prev, d), nn.LayerNorm(d), nn.ReLU()]
+            prev = d
+        self.mlp = nn.Sequential(*layers)
+
+    def forward(self, xyz: torch.Tensor, feats: torch.Tensor):
+        centre_idx = farthest_point_sample(xyz, min(self.num_centres, xyz.shape[1]))
+        centres = _gather(xyz, centre_idx)                           # (B, M, 3)
+        idx, valid = ball_query(xyz, centres, self.radius, self.num_samples)
+        rel = (_gather(xyz, idx) - centres[:, :, None, :]) / self.radius  # (B, M, k, 3)
+        h = self.mlp(torch.cat([rel, _gather(feats, idx)], dim=-1))      # (B, M, k, D)
+        valid = valid.clone()
+        valid[..., 0] = True                        # the nearest point always counts
+        h = h.masked_fill(~valid[..., None], float("-inf")).amax(dim=2)
+        return centres, h
+
+
+class FourierPositions(nn.Module):
+    """Random Fourier features of 3D positions (as 3DETR): ``[sin 2pi xB, cos 2pi xB]`` with a
+    fixed Gaussian B (3, d/2), std ``sigma`` (1 / normalised units), then a linear map.
+
+    forward(xyz (..., 3) normalised) -> (..., d).
+    """
+
+    def __init__(self, d: int, sigma: float = 1.0, seed: int = 0):
+        super().__init__()
+        g = torch.Generator().manual_seed(seed)
+        self.register_buffer("b", torch.randn(3, d // 2, generator=g) * sigma)
+        self.proj = nn.Linear(2 * (d // 2), d)
+
+    def forward(self, xyz: torch.Tensor) -> torch.Tensor:
+        ang = 2 * math.pi * xyz @ self.b
+        return self.proj(torch.cat([ang.sin(), ang.cos()], dim=-1))
+
+
+def transform_points(mat: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
+    """(B, 4, 4) rigid transforms applied to (B, ..., 3) points."""
+    b = pts.shape[0]
+    flat = pts.reshape(b, -1, 3)
+    out = flat @ mat[:, :3, :3].transpose(1, 2) + mat[:, None, :3, 3]
+    return out.view(pts.shape)
+
+
+def cam_to_ref(batch: dict, stream: str) -> torch.Tensor:
+    """(B, 4, 4) camera -> reference transform of a stream (identity if the batch has none)."""
+    key = f"{stream}_cam_to_ref"
+    if key in batch:
+        return batch[key].float()
+    b = batch["t"].shape[0]
+    return torch.eye(4, device=batch["t"].device).expand(b, 4, 4)
+
+
+def project(points: torch.Tensor, kmat: torch.Tensor, ref_to_cam: torch.Tensor,
+            height: int, width: int, eps: float = 1e-3):
+    """Project reference-frame points into a camera.
+
+    Args:
+        points: (B, J, 3) metres, reference camera frame; kmat: (B, 3, 3);
+        ref_to_cam: (B, 4, 4) reference -> this camera.
+
+    Returns:
+        uv (B, J, 2) pixels (centres at +0.5), visible (B, J) bool: z > eps and
+        0 <= u <= W, 0 <= v <= H.
+    """
+    p = transform_points(ref_to_cam, points)
+    z = p[..., 2]
+    zs = torch.where(z > eps, z, torch.full_like(z, eps))
+    u = kmat[:, None, 0, 0] * p[..., 0] / zs + kmat[:, None, 0, 2]
+    v = kmat[:, None, 1, 1] * p[..., 1] / zs + kmat[:, None, 1, 2]
+    vis = (z > eps) & (u >= 0) & (u <= width) & (v >= 0) & (v <= height)
+    return torch.stack([u, v], dim=-1), vis
+
+
+def backproject_depth(depth: torch.Tensor, opacity: torch.Tensor, kmat: torch.Tensor,
+                      min_opacity: float = 0.5):
+    """Camera points of the rendered surface: ``(D / A) K^{-1} [u, v, 1]``.
+
+    Args:
+        depth: (B, H, W) rendered depth, metres, NOT divided by the opacity;
+        opacity: (B, H, W) A in [0, 1]; kmat: (B, 3, 3).
+
+    Returns:
+        points (B, H, W, 3) metres, valid (B, H, W) bool (A > min_opacity).
+    """
+    b, h, w = depth.shape
+    valid = opacity > min_opacity
+    z = depth / opacity.clamp_min(1e-6)
+    return pixel_rays(kmat.float(), h, w) * z[..., None], valid
+
+
+def streams_of(options: dict) -> tuple[str, ...]:
+    """single view = ``fine``; multi-view = ``both`` (fine + coarse); ``coarse`` alone too."""
+    return {"both": ("fine", "coarse"), "fine": ("fine",),
+            "coarse": ("coarse",)}[options.get("streams", "both")]
+
+
+def size_defaults(options: dict, tiny: dict, full: dict) -> dict:
+    """Method-specific options: the explicit ones in ``options``, else ``tiny`` values when
+    ``d_model < 128`` (the tiny preset) and ``full`` values otherwise."""
+    base = tiny if int(options.get("d_model", 256)) < 128 else full
+    return {k: options.get(k, v) for k, v in base.items()}

@@ -1,0 +1,107 @@
+"""3DETR-style baseline (Misra et al., ICCV 2021) on a point cloud taken from the NeRF samples.
+
+Method ``3detr``. Input: modality X (``{s}_samples``), ``{s}_K``, ``t``.
+
+    points    per stream s: every sample ``t_k d`` (camera frame, metres, d = K^-1[u, v, 1])
+              with its rendering weight w_k = T_k (1 - exp(-sigma_k delta_k)) (see
+              :func:`.common.render_weights`) and colour; the ``top_k_factor * num_points``
+              samples of largest weight, FPS to ``num_points``; streams are moved into the
+              reference (fine) camera frame and concatenated, then FPS to ``num_points``;
+              coordinates normalised with :func:`nerflocbench.training.detections.normalise`.
+              Point features: rgb and w (4).
+    pre-enc   one PointNet++ set abstraction (FPS to ``sa_points`` centres, ball query radius
+              ``sa_radius`` (normalised units), ``sa_samples`` neighbours, shared MLP, max-pool).
+    encoder   transformer encoder over the ``sa_points`` features (no positional encoding,
+              as 3DETR's plain encoder; positions enter through the set abstraction).
+    queries   FPS over the encoded points' positions -> J = ``num_queries`` query points;
+              query embedding = MLP(random Fourier features of the query point).
+    decoder   transformer decoder: target = query embeddings, memory = encoder output plus the
+              Fourier encoding of each encoded point's position.
+    heads     class logits (C + 1) and, BoxHead-style, a centre offset relative to the query
+              point, a log size and a 6D rotation -> 8 corners of a true box (normalised).
+    loss      the shared Hungarian set criterion (final decoder layer only; 3DETR's auxiliary
+              per-layer losses are not used).
+
+Single view = ``--streams fine`` (fine samples only); multi-view = ``--streams both`` (fine and
+coarse point clouds merged in the fine camera frame).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from nerflocbench.dataset.torch_dataset import parse_modality
+from nerflocbench.model.heads import BoxHead
+from nerflocbench.model.tokens import mlp
+from nerflocbench.training.detections import normalise
+
+from .common import (FourierPositions, SetAbstraction, box_corners, cam_to_ref,
+                     farthest_point_sample, gather_points, nerf_point_cloud, size_defaults,
+                     streams_of)
+
+TINY = {"num_points": 256, "top_k_factor": 4, "sa_points": 64, "sa_radius": 0.15,
+        "sa_samples": 16, "fourier_sigma": 1.0}
+FULL = {"num_points": 2048, "top_k_factor": 4, "sa_points": 512, "sa_radius": 0.1,
+        "sa_samples": 32, "fourier_sigma": 1.0}
+
+
+class ThreeDETR(nn.Module):
+    """forward(batch) -> {"logits": (B, J, C+1), "corners": (B, J, 8, 3) normalised,
+    "query_xyz": (B, J, 3) normalised, "points": (B, P, 3) normalised}."""
+
+    def __init__(self, options: dict, info: dict):
+        super().__init__()
+        if "X" not in parse_modality(options.get("modality", "X+C+D")):
+            raise ValueError("3detr needs the samples (modality with X)")
+        self.streams = streams_of(options)
+        o = size_defaults(options, TINY, FULL)
+        self.num_points, self.top_k = int(o["num_points"]), int(o["num_points"] * o["top_k_factor"])
+        d = int(options.get("d_model", 64))
+        heads, ff = int(options.get("num_heads", 4)), int(options.get("ff_dim", 2 * d))
+        drop = float(options.get("dropout", 0.0))
+        self.num_queries = int(options.get("num_queries", 12))
+        self.sa = SetAbstraction(4, [d // 2, d // 2, d], int(o["sa_points"]),
+                                 float(o["sa_radius"]), int(o["sa_samples"]))
+        enc = nn.TransformerEncoderLayer(d, heads, ff, drop, batch_first=True)
+        self.encoder = nn.TransformerEncoder(enc, int(options.get("enc_layers", 2)),
+                                             enable_nested_tensor=False)
+        self.pos = FourierPositions(d, float(o["fourier_sigma"]))
+        self.query_mlp = mlp([d, d, d])
+        dec = nn.TransformerDecoderLayer(d, heads, ff, drop, batch_first=True)
+        self.decoder = nn.TransformerDecoder(dec, int(options.get("dec_layers", 2)),
+                                             norm=nn.LayerNorm(d))
+        self.class_head = nn.Linear(d, int(info.get("num_classes", 9)) + 1)
+        self.box_head = BoxHead(d)
+
+    def point_cloud(self, batch: dict):
+        """Merged cloud: xyz (B, P, 3) normalised, features (B, P, 4) (rgb, weight)."""
+        xyz, feats = [], []
+        for s in self.streams:
+            p, rgb, w = nerf_point_cloud(batch[f"{s}_samples"].float(), batch["t"].float(),
+                                         batch[f"{s}_K"], self.top_k, self.num_points,
+                                         cam_to_ref(batch, s))
+            xyz.append(p)
+            feats.append(torch.cat([rgb, w[..., None]], dim=-1))
+        xyz, feats = torch.cat(xyz, 1), torch.cat(feats, 1)
+        if len(self.streams) > 1:
+            idx = farthest_point_sample(xyz, self.num_points)
+            xyz, feats = gather_points(xyz, idx), gather_points(feats, idx)
+        return normalise(xyz, batch["t"]), feats
+
+    def forward(self, batch: dict) -> dict:
+        xyz, feats = self.point_cloud(batch)
+        cen, h = self.sa(xyz, feats)                               # (B, M, 3), (B, M, d)
+        mem = self.encoder(h)
+        q_idx = farthest_point_sample(cen, min(self.num_queries, cen.shape[1]))
+        q_xyz = gather_points(cen, q_idx)                          # (B, J, 3)
+        tgt = self.query_mlp(self.pos(q_xyz))
+        out = self.decoder(tgt, mem + self.pos(cen))
+        centre, size, rot = self.box_head.parts(out)
+        corners = box_corners(q_xyz + centre, size, rot)
+        return {"logits": self.class_head(out), "corners": corners, "query_xyz": q_xyz,
+                "points": xyz}
+
+
+def build_3detr(options: dict, info: dict) -> ThreeDETR:
+    return ThreeDETR(options, info)
