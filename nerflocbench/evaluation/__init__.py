@@ -12,6 +12,10 @@
 - :mod:`.reports` - printed table, ``per_class.csv``, PR-curve and qualitative PNGs.
 - :mod:`.leaderboard` - :func:`export_leaderboard` (one row per scored run).
 - :mod:`.ablate` - :func:`run_ablation` (modality / fusion / streams / baselines grid).
+- :mod:`.refine` - :func:`refine_boxes`, :func:`refine_predictions` (test-time refinement
+  of boxes against the NeRF density).
+- :mod:`.track` - :func:`track_clip` (a model along a clip's trajectory), :func:`write_track`,
+  :func:`write_overlay`.
 
 The harness modules are imported lazily (attribute access), so ``evaluate`` stays light.
 """
@@ -61,12 +65,19 @@ __all__ = [
     "format_table",
     "export_leaderboard",
     "run_ablation",
+    "refine_boxes",
+    "refine_predictions",
+    "track_clip",
+    "write_track",
+    "write_overlay",
 ]
 
 _LAZY = {
     "ScoreResult": "scoring", "PredictionsError": "scoring", "load_ground_truth": "scoring",
     "score_predictions": "scoring", "score_checkpoint": "scoring", "save_result": "scoring",
     "format_table": "reports", "export_leaderboard": "leaderboard", "run_ablation": "ablate",
+    "refine_boxes": "refine", "refine_predictions": "refine", "track_clip": "track",
+    "write_track": "track", "write_overlay": "track",
 }
 
 

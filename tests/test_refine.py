@@ -1,0 +1,210 @@
+"""Box refinement against a NeRF's density: near exact on an analytic field, keeps correct
+boxes, leaves boxes in empty space alone, never jumps to a neighbour, and the
+``refine_predictions`` format on a benchmark folder."""
+
+import numpy as np
+import pytest
+import torch
+
+from nerflocbench.errors import NerfLocBenchError
+from nerflocbench.evaluation.refine import refine_boxes, refine_predictions
+from nerflocbench.geometry import box_from_corners, corners_from_box, iou_3d
+from nerflocbench.nerf import RadianceField, register_field, save_field
+
+torch.set_num_threads(1)
+
+
+@register_field
+class BoxDensityField(RadianceField):
+    """Analytic field: density ``density`` /m inside known boxes (and an optional floor slab
+    of 5 cm below ``floor``), 0 elsewhere; grey colour. World frame, metres."""
+
+    def __init__(self, boxes, floor=None, density=1e5):
+        super().__init__()
+        self.boxes = [(np.asarray(r, float), np.asarray(c, float), np.asarray(s, float))
+                      for r, c, s in boxes]
+        self.floor = floor
+        self.value = float(density)
+
+    def config(self):
+        return {"boxes": [[r.tolist(), c.tolist(), s.tolist()] for r, c, s in self.boxes],
+                "floor": self.floor, "density": self.value}
+
+    def density(self, xyz):
+        sig = torch.zeros(xyz.shape[:-1], dtype=xyz.dtype)
+        for r, c, s in self.boxes:
+            q = (xyz - torch.as_tensor(c, dtype=xyz.dtype)) @ torch.as_tensor(r, dtype=xyz.dtype)
+            inside = (q.abs() <= torch.as_tensor(s / 2, dtype=xyz.dtype)).all(-1)
+            sig = torch.where(inside, torch.full_like(sig, self.value), sig)
+        if self.floor is not None:
+            slab = (xyz[..., 1] <= self.floor) & (xyz[..., 1] > self.floor - 0.05)
+            sig = torch.where(slab, torch.full_like(sig, self.value), sig)
+        return sig
+
+    def query(self, xyz, dirs):
+        sig = self.density(xyz)
+        return torch.full((*sig.shape, 3), 0.5, dtype=xyz.dtype), sig
+
+
+def yaw(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+
+
+BOXES = [(yaw(0.4), [0.0, 0.15, 0.0], [0.3, 0.3, 0.2]),       # on the floor
+         (yaw(-1.0), [0.6, 0.35, 0.1], [0.2, 0.5, 0.4])]      # floating 10 cm above it
+POSE = np.array([[1.0, 0, 0, 0.2], [0, -1, 0, 0.8], [0, 0, -1, 1.8], [0, 0, 0, 1]])
+
+
+def corners(rot, c, s):
+    return np.asarray(corners_from_box(np.asarray(rot), np.asarray(c), np.asarray(s)))[1:]
+
+
+def to_cam(world, pose=POSE):
+    return (world - pose[:3, 3]) @ pose[:3, :3]
+
+
+def to_world(cam, pose=POSE):
+    return cam @ pose[:3, :3].T + pose[:3, 3]
+
+
+def perturbed(rng, rot, c, s, n):
+    out = []
+    for _ in range(n):
+        sign = rng.choice([-1.0, 1.0], 3)
+        c2 = np.asarray(c) + np.asarray(rot) @ (sign * rng.uniform(0.05, 0.15, 3) * s)
+        s2 = np.asarray(s) * np.exp(rng.choice([-1.0, 1.0], 3) * rng.uniform(0.05, 0.15, 3))
+        r2 = yaw(np.deg2rad(rng.choice([-1, 1]) * rng.uniform(5, 10))) @ rot
+        out.append(corners(r2, c2, s2))
+    return np.stack(out)
+
+
+@pytest.mark.parametrize("criterion", ["transmittance", "density"])
+def test_perturbed_boxes_snap_back_near_exactly(criterion):
+    field = BoxDensityField(BOXES, floor=0.0)
+    rng = np.random.default_rng(0)
+    starts, gts = [], []
+    for rot, c, s in BOXES:
+        starts.append(perturbed(rng, rot, c, s, 4))
+        gts.append(np.repeat(corners(rot, c, s)[None], 4, 0))
+    starts, gts = np.concatenate(starts), np.concatenate(gts)
+    ref, info = refine_boxes(field, to_cam(starts), POSE, criterion=criterion, return_info=True)
+    before = np.asarray(iou_3d(starts, gts))
+    after = np.asarray(iou_3d(to_world(ref), gts))
+    assert before.max() < 0.8
+    assert after.min() > 0.98 and after.mean() > 0.99, after
+    assert info["accepted"].all()
+    assert info["on_floor"][:4].all() and not info["on_floor"][4:].any()
+
+
+def test_correct_boxes_stay_correct():
+    field = BoxDensityField(BOXES, floor=0.0)
+    gts = np.stack([corners(*b) for b in BOXES])
+    for criterion in ("transmittance", "density"):
+        ref = refine_boxes(field, to_cam(gts), POSE, criterion=criterion)
+        assert np.asarray(iou_3d(to_world(ref), gts)).min() > 0.995
+        # the corner order (object axes) is kept: corner k stays near corner k
+        assert np.abs(to_world(ref) - gts).max() < 0.01
+
+
+def test_box_in_empty_space_is_returned_unchanged():
+    field = BoxDensityField(BOXES, floor=None)
+    lost = corners(yaw(0.3), [3.0, 1.0, -2.0], [0.2, 0.3, 0.4])[None]
+    ref, info = refine_boxes(field, to_cam(lost), POSE, return_info=True)
+    assert not info["accepted"][0]
+    np.testing.assert_allclose(to_world(ref), lost, atol=1e-9)
+
+
+def test_neighbour_is_not_absorbed():
+    # two boxes 4 cm apart: an oversized box on A reaches into B's margin but stays on A
+    a = (yaw(0.0), [0.0, 0.15, 0.0], [0.3, 0.3, 0.3])
+    b = (yaw(0.0), [0.34, 0.15, 0.0], [0.3, 0.3, 0.3])
+    field = BoxDensityField([a, b], floor=0.0)
+    start = corners(yaw(np.deg2rad(6)), [0.03, 0.16, 0.01], [0.34, 0.33, 0.32])[None]
+    ref = to_world(refine_boxes(field, to_cam(start), POSE))
+    assert float(iou_3d(ref, corners(*a)[None])[0]) > 0.98
+    assert float(iou_3d(ref, corners(*b)[None])[0]) == 0.0
+
+
+def test_iters_zero_only_fits_the_boxes():
+    field = BoxDensityField(BOXES)
+    start = perturbed(np.random.default_rng(1), *BOXES[0], 2)
+    ref = refine_boxes(field, to_cam(start), POSE, iters=0)
+    np.testing.assert_allclose(to_world(ref), start, atol=1e-9)
+    with pytest.raises(NerfLocBenchError):
+        refine_boxes(field, np.zeros((2, 5, 3)), POSE)
+    assert refine_boxes(field, np.zeros((0, 8, 3)), POSE).shape == (0, 8, 3)
+
+
+def test_refine_predictions_on_a_bench(tmp_path):
+    from nerflocbench.dataset.shards import open_shard
+    from nerflocbench.training.fake_bench import make_fake_bench
+    from nerflocbench.training.detections import read_predictions, write_predictions
+    bench = make_fake_bench(tmp_path / "b", clips=1, views=2, seed=4)
+    import json
+    entry = json.loads((bench / "manifest.json").read_text())["shards"][0]
+    with open_shard(bench / entry["file"]) as sh:
+        poses = sh["views/cam_to_world"][()]
+        gt_cam = sh["views/gt_corners"][()][:, :, 1:]          # (V, O, 8, 3)
+    gt_world = gt_cam[0] @ poses[0][:3, :3].T + poses[0][:3, 3]
+    boxes = []
+    for g in gt_world:
+        rot, c, s = (x[0] for x in box_from_corners(g[None]))
+        boxes.append((rot, c, s))
+    views = [{"shard": entry["clip_id"], "view": 1, "boxes": []}]
+    rng = np.random.default_rng(2)
+    starts = np.concatenate([perturbed(rng, *b, 1) for b in boxes])
+    st_cam = to_cam(starts, poses[1])
+    views[0]["boxes"] = [{"corners": (c + 0.01).tolist(), "fitted_corners": c.tolist(),
+                          "category": "cup", "score": 0.9} for c in st_cam]
+    with pytest.raises(NerfLocBenchError, match="no fitted field"):
+        refine_predictions(views, bench)
+    stem = entry["file"].split("/")[-1][:-3]
+    save_field(BoxDensityField(boxes), bench / "fields" / stem)
+    # the fake world's up is the camera's -y; its boxes are upright about y either way
+    out = refine_predictions(views, bench, ground=False)
+    assert len(out) == 1 and out[0]["view"] == 1 and out[0]["shard"] == entry["clip_id"]
+    for b_in, b_out, g in zip(views[0]["boxes"], out[0]["boxes"], gt_cam[1]):
+        assert b_out["refined"] is True and b_out["corners"] == b_in["corners"]
+        assert b_out["category"] == "cup" and b_out["score"] == 0.9
+        fitted = np.asarray(b_out["fitted_corners"])
+        assert fitted.shape == (8, 3)
+        assert float(iou_3d(fitted[None], g[None])[0]) > 0.98
+        assert float(iou_3d(np.asarray(b_in["fitted_corners"])[None], g[None])[0]) < 0.85
+    assert "refined" not in views[0]["boxes"][0]          # the input is not modified
+    write_predictions(tmp_path / "p.json", out)           # still the shared format
+    assert len(read_predictions(tmp_path / "p.json")[0]["boxes"]) == len(boxes)
+
+
+class SoftBoxField(RadianceField):
+    """A blurred, faint box (as fitted NeRFs make them): sigma = ``peak`` x prod_i
+    sigmoid((h_i - |q_i|) / ``blur``) /m, whose half-maximum iso-surface is the box."""
+
+    def __init__(self, rot, centre, size, peak=30.0, blur=0.006):
+        super().__init__()
+        self.rot, self.centre, self.half = np.asarray(rot), np.asarray(centre), np.asarray(size) / 2
+        self.peak, self.blur = peak, blur
+
+    def density(self, xyz):
+        q = (xyz - torch.as_tensor(self.centre, dtype=xyz.dtype)) @ torch.as_tensor(
+            self.rot, dtype=xyz.dtype)
+        s = torch.sigmoid((torch.as_tensor(self.half, dtype=xyz.dtype) - q.abs()) / self.blur)
+        return self.peak * s.prod(-1)
+
+    def query(self, xyz, dirs):
+        sig = self.density(xyz)
+        return torch.full((*sig.shape, 3), 0.5, dtype=xyz.dtype), sig
+
+
+def test_faint_blurred_box_is_found_at_its_half_maximum():
+    rot, c, s = yaw(0.7), np.array([0.1, 0.2, -0.1]), np.array([0.25, 0.2, 0.15])
+    field = SoftBoxField(rot, c, s)
+    gts = np.repeat(corners(rot, c, s)[None], 4, 0)
+    starts = perturbed(np.random.default_rng(5), rot, c, s, 4)
+    ref = to_world(refine_boxes(field, to_cam(starts), POSE, ground=False))
+    before, after = np.asarray(iou_3d(starts, gts)), np.asarray(iou_3d(ref, gts))
+    assert before.max() < 0.8 and after.min() > 0.95, (before, after)
+    # an absolute threshold of 69 /m is above this field's peak: nothing is found, boxes kept
+    kept = to_world(refine_boxes(field, to_cam(starts), POSE, ground=False,
+                                 relative_threshold=None))
+    np.testing.assert_allclose(kept, starts, atol=1e-9)
