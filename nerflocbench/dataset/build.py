@@ -35,7 +35,8 @@ import numpy as np
 
 from .. import __version__
 from ..errors import NerfLocBenchError
-from .shards import OBJECTRON_CLASSES, load_schema, open_shard, shard_filename, write_shard
+from .shards import (OBJECTRON_CLASSES, load_schema, open_shard, shard_filename, store_samples,
+                     write_shard)
 from .manifest import FAILURES_NAME, MANIFEST_NAME, file_sha256, write_manifest
 from .splits import split_of_clip
 
@@ -133,8 +134,7 @@ def build_clip_arrays(clip, field, bounds, preset: BuildPreset, seed: int = 0,
     ``field`` is any radiance field (``query(xyz, dirs)``); ``bounds`` the scene bounds
     (lo (3,), hi (3,)) from :func:`nerflocbench.nerf.scene_bounds`.
     """
-    from ..geometry.cameras import world_to_camera
-    from ..nerf import near_far_for_view, render_view
+    from ..nerf import near_far_for_view
 
     frames = choose_views(clip.num_frames, preset.num_views)
     poses = [clip.cam_to_world[i] for i in frames]
@@ -155,50 +155,77 @@ def build_clip_arrays(clip, field, bounds, preset: BuildPreset, seed: int = 0,
     near, far = float(nf[:, 0].min()), float(nf[:, 1].max())
     t = np.linspace(near, far, preset.num_samples, endpoint=False, dtype=np.float64)
 
-    v, o = len(poses), len(clip.objects)
-    out: dict[str, list | np.ndarray] = {f"views/{s}/{k}": [] for s in ("fine", "coarse")
-                                         for k in ("K", "samples", "rgb", "depth", "opacity")}
+    streams = {"fine": [], "coarse": []}
     for pose, (kf, kc) in zip(poses, ks):
-        for stream, k in (("fine", kf), ("coarse", kc)):
-            r = render_view(field, k, pose, preset.height, preset.width, t, far)
-            out[f"views/{stream}/K"].append(k)
-            out[f"views/{stream}/samples"].append(np.asarray(r["samples"], np.float16))
-            rgb = np.clip(np.asarray(r["color"], np.float32), 0, 1)
-            out[f"views/{stream}/rgb"].append(np.round(rgb * 255).astype(np.uint8))
-            out[f"views/{stream}/depth"].append(np.asarray(r["depth"], np.float32))
-            out[f"views/{stream}/opacity"].append(np.asarray(r["opacity"], np.float32))
+        for stream, arrs in render_streams(field, pose, kf, kc, preset, t, far).items():
+            streams[stream].append(arrs)
         if progress is not None:
             progress()
-    arrays = {k: np.stack(val) for k, val in out.items()}
-    for stream in ("fine", "coarse"):
+    arrays: dict = {}
+    for stream, views in streams.items():
+        arrays[f"views/{stream}/K"] = np.stack([kf if stream == "fine" else kc for kf, kc in ks])
+        for name in ("samples", "rgb", "depth", "opacity"):
+            arrays[f"views/{stream}/{name}"] = np.stack([view[name] for view in views])
         arrays[f"views/{stream}/t"] = t.astype(np.float32)
 
-    kp_world = np.stack([obj.keypoints_world() for obj in clip.objects]) if o else \
-        np.zeros((0, 9, 3))
-    gt = np.zeros((v, o, 9, 3), np.float32)
-    vis = np.zeros((v, o), np.float32)
-    for j, (pose, (kf, _)) in enumerate(zip(poses, ks)):
-        if o:
-            cam = world_to_camera(kp_world, pose)
-            gt[j] = cam
-            vis[j] = corner_visibility(cam, kf, preset.width, preset.height)
-    classes = list(OBJECTRON_CLASSES)
-    cats = [obj.category for obj in clip.objects]
-    for c in cats:
-        if c not in classes:
-            classes.append(c)
+    gt_vis = [view_ground_truth(clip, pose, kf, preset) for pose, (kf, _) in zip(poses, ks)]
+    classes, category_ids = clip_classes(clip)
+    o = len(clip.objects)
     arrays.update({
         "views/frame_index": np.asarray(frame_index, np.int32),
         "views/cam_to_world": np.stack(poses).astype(np.float64),
         "views/is_novel": np.asarray(novel, np.uint8),
-        "views/gt_corners": gt,
-        "views/gt_visibility": vis,
-        "objects/category": cats,
-        "objects/category_id": np.asarray([classes.index(c) for c in cats], np.int32),
+        "views/gt_corners": np.stack([g for g, _ in gt_vis]).astype(np.float32),
+        "views/gt_visibility": np.stack([v for _, v in gt_vis]).astype(np.float32),
+        "objects/category": [obj.category for obj in clip.objects],
+        "objects/category_id": np.asarray(category_ids, np.int32),
         "objects/instance_id": np.asarray([obj.object_id for obj in clip.objects], np.int32),
         "objects/scale": np.asarray([obj.scale for obj in clip.objects], np.float32).reshape(o, 3),
     })
     return arrays, {"near": near, "far": far, "classes": classes}
+
+
+def render_streams(field, pose: np.ndarray, k_fine: np.ndarray, k_coarse: np.ndarray,
+                   preset: BuildPreset, t: np.ndarray, far: float,
+                   streams=("fine", "coarse"), render_color: bool = True) -> dict:
+    """Both streams of one view, as a shard stores them.
+
+    Returns ``{stream: {"samples": (H, W, N, 4) float16 (see ``store_samples``),
+    "rgb": (H, W, 3) uint8, "depth": (H, W) float32 metres, "opacity": (H, W) float32}}``.
+    """
+    from ..nerf import render_view
+    out = {}
+    for stream in streams:
+        k = k_fine if stream == "fine" else k_coarse
+        r = render_view(field, k, pose, preset.height, preset.width, t, far,
+                        render_color=render_color)
+        rgb = np.clip(np.asarray(r["color"], np.float32), 0, 1)
+        out[stream] = {"samples": store_samples(r["samples"]),
+                       "rgb": np.round(rgb * 255).astype(np.uint8),
+                       "depth": np.asarray(r["depth"], np.float32),
+                       "opacity": np.asarray(r["opacity"], np.float32)}
+    return out
+
+
+def view_ground_truth(clip, pose: np.ndarray, k_fine: np.ndarray,
+                      preset: BuildPreset) -> tuple[np.ndarray, np.ndarray]:
+    """Every object's (O, 9, 3) keypoints in the camera of ``pose`` (metres, Objectron order)
+    and (O,) visibility in the fine H x W image."""
+    from ..geometry.cameras import world_to_camera
+    if not clip.objects:
+        return np.zeros((0, 9, 3)), np.zeros(0)
+    cam = world_to_camera(np.stack([obj.keypoints_world() for obj in clip.objects]), pose)
+    return cam, corner_visibility(cam, k_fine, preset.width, preset.height)
+
+
+def clip_classes(clip) -> tuple[list[str], list[int]]:
+    """The shard's class list (the nine Objectron classes, then any other category of the
+    clip in order of appearance) and each object's index into it."""
+    classes = list(OBJECTRON_CLASSES)
+    for obj in clip.objects:
+        if obj.category not in classes:
+            classes.append(obj.category)
+    return classes, [classes.index(obj.category) for obj in clip.objects]
 
 
 # --------------------------------------------------------------------------- one clip

@@ -139,6 +139,16 @@ def _check_attrs(attrs: Mapping[str, Any], schema: Schema) -> list[str]:
     return problems
 
 
+def store_samples(samples) -> np.ndarray:
+    """Samples (..., 4) rgb + sigma as stored: rgb clipped to [0, 1], sigma to [0, SIGMA_MAX]
+    (NaN -> 0, +inf -> SIGMA_MAX), float16."""
+    s = np.array(samples, dtype=np.float32)
+    s = np.nan_to_num(s, nan=0.0, posinf=SIGMA_MAX, neginf=0.0)
+    s[..., :3] = np.clip(s[..., :3], 0.0, 1.0)
+    s[..., 3] = np.clip(s[..., 3], 0.0, SIGMA_MAX)
+    return s.astype(np.float16)
+
+
 def write_shard(path: str | os.PathLike, arrays: Mapping[str, np.ndarray],
                 attrs: Mapping[str, Any]) -> Path:
     """Write one shard atomically: to ``path + '.tmp'``, flushed, then renamed into place.
@@ -154,12 +164,8 @@ def write_shard(path: str | os.PathLike, arrays: Mapping[str, np.ndarray],
     arrays = dict(arrays)
     for stream in schema.streams:
         key = f"views/{stream}/samples"
-        if key in arrays:
-            s = np.asarray(arrays[key], dtype=np.float32)
-            s = np.nan_to_num(s, nan=0.0, posinf=SIGMA_MAX)
-            s[..., :3] = np.clip(s[..., :3], 0.0, 1.0)
-            s[..., 3] = np.clip(s[..., 3], 0.0, SIGMA_MAX)
-            arrays[key] = s.astype(np.float16)
+        if key in arrays and np.asarray(arrays[key]).dtype != np.float16:
+            arrays[key] = store_samples(arrays[key])
     for name, spec in schema.datasets.items():
         if name not in arrays:
             continue

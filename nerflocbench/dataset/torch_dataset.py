@@ -42,7 +42,7 @@ def load_manifest(bench_dir: str | os.PathLike) -> dict:
         raise NerfLocBenchError(f"{path}: not valid JSON ({exc})") from None
 
 
-def _pool(arr: np.ndarray, k: int) -> np.ndarray:
+def pool_hw(arr: np.ndarray, k: int) -> np.ndarray:
     """Average-pool the leading two (H, W) axes by ``k`` (H and W divisible by k)."""
     if k == 1:
         return arr
@@ -116,15 +116,15 @@ class NeRFLocDataset(Dataset):
             if "X" in self.modality:
                 samples = shard[f"views/{s}/samples"][v]  # float16, as stored
                 if k > 1:
-                    samples = _pool(samples.astype(np.float32), k).astype(np.float16)
+                    samples = pool_hw(samples.astype(np.float32), k).astype(np.float16)
                 item[f"{s}_samples"] = torch.from_numpy(np.ascontiguousarray(samples))
             if "C" in self.modality:
                 rgb = shard[f"views/{s}/rgb"][v].astype(np.float32) / 255.0
-                item[f"{s}_rgb"] = torch.from_numpy(np.ascontiguousarray(_pool(rgb, k)))
+                item[f"{s}_rgb"] = torch.from_numpy(np.ascontiguousarray(pool_hw(rgb, k)))
             if "D" in self.modality:
                 for name in ("depth", "opacity"):
                     arr = shard[f"views/{s}/{name}"][v].astype(np.float32)
-                    item[f"{s}_{name}"] = torch.from_numpy(np.ascontiguousarray(_pool(arr, k)))
+                    item[f"{s}_{name}"] = torch.from_numpy(np.ascontiguousarray(pool_hw(arr, k)))
         item["t"] = torch.from_numpy(shard[f"views/{self.streams[0]}/t"][()].astype(np.float32))
         item["gt_corners"] = torch.from_numpy(shard["views/gt_corners"][v].astype(np.float32))
         item["gt_category_id"] = torch.from_numpy(

@@ -55,13 +55,6 @@ def _build_preset_for(info: dict, downsample: int):
     return BuildPreset("track", h, w, n, 1, "tiny")
 
 
-def _pool(arr: np.ndarray, k: int) -> np.ndarray:
-    if k == 1:
-        return arr
-    h, w = arr.shape[:2]
-    return arr.reshape(h // k, k, w // k, k, *arr.shape[2:]).mean(axis=(1, 3))
-
-
 def frame_inputs(field, clip, frame: int, preset, t: np.ndarray, far: float,
                  streams=("fine", "coarse"), modality=("X", "C", "D"), downsample: int = 1
                  ) -> dict:
@@ -81,50 +74,33 @@ def frame_inputs(field, clip, frame: int, preset, t: np.ndarray, far: float,
         ``t`` (N,); ``gt_corners`` (O, 9, 3) camera frame, metres; ``gt_category_id`` (O,);
         ``gt_visibility`` (O,); ``shard`` (clip id); ``view`` (the frame index).
     """
-    from ..dataset.build import corner_visibility, view_intrinsics
-    from ..dataset.shards import OBJECTRON_CLASSES, SIGMA_MAX
-    from ..geometry.cameras import world_to_camera
-    from ..nerf import render_view
+    from ..dataset.build import clip_classes, render_streams, view_intrinsics, view_ground_truth
+    from ..dataset.torch_dataset import pool_hw
     pose = np.asarray(clip.cam_to_world[frame], np.float64)
     kf, kc = view_intrinsics(clip.intrinsics[frame], clip.width, clip.height, preset.width,
                              preset.height, preset.coarse_focal_divisor)
     item: dict = {"shard": clip.clip_id, "view": int(frame)}
-    for s in streams:
-        k = kf if s == "fine" else kc
-        r = render_view(field, k, pose, preset.height, preset.width, t, far,
-                        render_color="C" in modality)
-        kd = k.copy()
+    rendered = render_streams(field, pose, kf, kc, preset, t, far, streams=streams,
+                              render_color="C" in modality)
+    for s, r in rendered.items():
+        kd = (kf if s == "fine" else kc).copy()
         kd[:2] /= downsample
         item[f"{s}_K"] = torch.from_numpy(kd)
         if "X" in modality:
-            sm = np.nan_to_num(np.asarray(r["samples"], np.float32), nan=0.0, posinf=SIGMA_MAX)
-            sm[..., :3] = np.clip(sm[..., :3], 0, 1)
-            sm[..., 3] = np.clip(sm[..., 3], 0, SIGMA_MAX)
-            sm = sm.astype(np.float16)
+            sm = r["samples"]
             if downsample > 1:
-                sm = _pool(sm.astype(np.float32), downsample).astype(np.float16)
+                sm = pool_hw(sm.astype(np.float32), downsample).astype(np.float16)
             item[f"{s}_samples"] = torch.from_numpy(np.ascontiguousarray(sm))
         if "C" in modality:
-            rgb = np.round(np.clip(r["color"], 0, 1) * 255) / 255.0
-            item[f"{s}_rgb"] = torch.from_numpy(np.ascontiguousarray(
-                _pool(rgb.astype(np.float32), downsample)))
+            rgb = r["rgb"].astype(np.float32) / 255.0
+            item[f"{s}_rgb"] = torch.from_numpy(np.ascontiguousarray(pool_hw(rgb, downsample)))
         if "D" in modality:
             for name in ("depth", "opacity"):
                 item[f"{s}_{name}"] = torch.from_numpy(np.ascontiguousarray(
-                    _pool(np.asarray(r[name], np.float32), downsample)))
+                    pool_hw(r[name], downsample)))
     item["t"] = torch.from_numpy(np.asarray(t, np.float32))
-    o = len(clip.objects)
-    if o:
-        kp = np.stack([obj.keypoints_world() for obj in clip.objects])
-        cam = world_to_camera(kp, pose)
-        vis = corner_visibility(cam, kf, preset.width, preset.height)
-    else:
-        cam, vis = np.zeros((0, 9, 3)), np.zeros(0)
-    classes = list(OBJECTRON_CLASSES)      # extended by unknown categories, as the builder does
-    for obj in clip.objects:
-        if obj.category not in classes:
-            classes.append(obj.category)
-    ids = [classes.index(obj.category) for obj in clip.objects]
+    cam, vis = view_ground_truth(clip, pose, kf, preset)
+    _, ids = clip_classes(clip)
     item["gt_corners"] = torch.from_numpy(np.asarray(cam, np.float32))
     item["gt_category_id"] = torch.as_tensor(ids, dtype=torch.int64)
     item["gt_visibility"] = torch.from_numpy(np.asarray(vis, np.float32))
