@@ -101,8 +101,8 @@ def test_read_scene_projects_boxes_where_put(tmp_path):
 
 @pytest.mark.parametrize("bad, match", [
     ({"category": "laptop", "rotation": BOX["rotation"], "translation": [0, 0, 0],
-      "scale": [1, 1, 1]}, r"objects\[0\]: missing required key 'id'"),
-    (dict(BOX, rotation=[[1, 0, 0], [0, 1, 0]]), r"objects\[0\]\.rotation: 2 items"),
+      "scale": [1, 1, 1]}, r"objects\[0\]: missing key 'id'"),
+    (dict(BOX, rotation=[[1, 0, 0], [0, 1, 0]]), r"objects\[0\]\.rotation: expected 3 items, got 2"),
     (dict(BOX, scale=[0.4, -0.2, 0.6]), r"objects\[0\]\.scale\[1\]"),
     (dict(BOX, id="7"), r"objects\[0\]\.id: expected integer"),
     (dict(BOX, translation=[0, 0, "x"]), r"objects\[0\]\.translation\[2\]: expected number"),

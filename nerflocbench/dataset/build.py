@@ -27,13 +27,12 @@ import os
 import time
 import traceback
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Iterable, Sequence
 
 import numpy as np
 
-from .. import __version__
 from ..errors import NerfLocBenchError
 from .shards import (OBJECTRON_CLASSES, load_schema, open_shard, shard_filename, store_samples,
                      write_shard)

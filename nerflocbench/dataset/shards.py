@@ -173,7 +173,7 @@ def write_shard(path: str | os.PathLike, arrays: Mapping[str, np.ndarray],
             arrays[name] = np.asarray([str(v) for v in arrays[name]], dtype=str)
         else:
             arrays[name] = np.asarray(arrays[name]).astype(spec["dtype"], copy=False)
-    dims = check_arrays(arrays, schema)
+    check_arrays(arrays, schema)
     full_attrs = {"conventions": json.dumps(CONVENTIONS, sort_keys=True), "sigma_max": SIGMA_MAX,
                   **dict(attrs), "schema_version": schema.version,
                   "toolkit_version": __version__}

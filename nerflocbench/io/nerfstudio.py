@@ -36,55 +36,6 @@ OBJECTS_NAME = "objects.json"
 SCHEMA_NAME = "nerfstudio_objects.schema.json"
 
 
-# ------------------------------------------------------------------ a small JSON-Schema subset
-_TYPES = {
-    "object": lambda v: isinstance(v, dict),
-    "array": lambda v: isinstance(v, list),
-    "string": lambda v: isinstance(v, str),
-    "integer": lambda v: isinstance(v, int) and not isinstance(v, bool),
-    "number": lambda v: isinstance(v, (int, float)) and not isinstance(v, bool),
-    "boolean": lambda v: isinstance(v, bool),
-}
-
-
-def validate_json(value: Any, schema: dict, where: str = "$") -> list[str]:
-    """Check ``value`` against ``schema``; return human-readable problems (empty if valid).
-
-    Supports the keywords the toolkit's schemas use: ``type``, ``required``, ``properties``,
-    ``items``, ``minItems``, ``maxItems``, ``minimum``, ``exclusiveMinimum``. Numbers must also be
-    finite.
-    """
-    problems: list[str] = []
-    typ = schema.get("type")
-    if typ is not None:
-        check = _TYPES.get(typ)
-        if check is not None and not check(value):
-            return [f"{where}: expected {typ}, got {type(value).__name__} {value!r:.40}"]
-    if isinstance(value, (int, float)) and not isinstance(value, bool):
-        if not math.isfinite(value):
-            return [f"{where}: expected a finite number, got {value}"]
-        if "minimum" in schema and value < schema["minimum"]:
-            problems.append(f"{where}: {value} is below the minimum {schema['minimum']}")
-        if "exclusiveMinimum" in schema and value <= schema["exclusiveMinimum"]:
-            problems.append(f"{where}: {value} must be greater than {schema['exclusiveMinimum']}")
-    if isinstance(value, dict):
-        for key in schema.get("required", []):
-            if key not in value:
-                problems.append(f"{where}: missing required key {key!r}")
-        for key, sub in schema.get("properties", {}).items():
-            if key in value:
-                problems += validate_json(value[key], sub, f"{where}.{key}")
-    if isinstance(value, list):
-        if "minItems" in schema and len(value) < schema["minItems"]:
-            problems.append(f"{where}: {len(value)} items, expected at least {schema['minItems']}")
-        if "maxItems" in schema and len(value) > schema["maxItems"]:
-            problems.append(f"{where}: {len(value)} items, expected at most {schema['maxItems']}")
-        if isinstance(schema.get("items"), dict):
-            for j, item in enumerate(value):
-                problems += validate_json(item, schema["items"], f"{where}[{j}]")
-    return problems
-
-
 def _load_json(path: Path, name: str) -> Any:
     try:
         return json.loads(path.read_text())
@@ -98,19 +49,16 @@ def read_objects_json(path: Path | str, clip_name: str = "?") -> list[ClipObject
     """Read and validate an ``objects.json`` sidecar -> objects (world frame, metres).
 
     Raises:
-        ClipFormatError: invalid JSON, a schema violation (the message lists them), duplicate
+        ClipFormatError: invalid JSON, a schema violation (the message names the first), duplicate
             ids, a singular rotation.
     """
-    from ..data_specs import spec_path
+    from ..schemas import first_problem
     path = Path(path)
     data = _load_json(path, clip_name)
-    schema = json.loads(spec_path(SCHEMA_NAME).read_text())
-    problems = validate_json(data, schema)
-    if problems:
-        shown = "; ".join(problems[:5]) + (f"; and {len(problems) - 5} more" if len(problems) > 5
-                                           else "")
+    problem = first_problem(data, SCHEMA_NAME)
+    if problem:
         raise ClipFormatError(f"clip {clip_name}: {path.name} does not follow {SCHEMA_NAME}: "
-                              f"{shown}")
+                              f"{problem}")
     objects: list[ClipObject] = []
     for j, o in enumerate(data["objects"]):
         rot = np.asarray(o["rotation"], dtype=np.float64)
