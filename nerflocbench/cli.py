@@ -162,6 +162,8 @@ def inspect(path: Path, no_video: bool, draw: Path | None) -> None:
 @click.option("--streams", type=click.Choice(["both", "fine", "coarse"]), default="both",
               show_default=True)
 @click.option("--head", type=click.Choice(["corners", "box"]), default="corners", show_default=True)
+@click.option("--tokens", type=click.Choice(["auto", "slice", "patch"]), default=None,
+              help="NeRF-Loc input tokens (default: the preset's, auto = slices with X).")
 @click.option("--preset", type=click.Choice(["tiny", "default"]), default="default",
               show_default=True)
 @click.option("--out", "out_dir", default="runs/nerfloc", show_default=True,
@@ -174,8 +176,8 @@ def inspect(path: Path, no_video: bool, draw: Path | None) -> None:
               help="Override the preset's (per process).")
 @click.option("--stop-after", type=click.IntRange(min=1), default=None,
               help="Stop after this many epochs in this invocation (continue with --resume).")
-def train_model(method, bench, modality, fusion, streams, head, preset, out_dir, resume, seed,
-                device, epochs, batch_size, stop_after) -> None:
+def train_model(method, bench, modality, fusion, streams, head, tokens, preset, out_dir, resume,
+                seed, device, epochs, batch_size, stop_after) -> None:
     """Train a localization network on a benchmark (under torchrun: one process per GPU)."""
     from .dataset.torch_dataset import parse_modality
     from .training.trainer import TrainConfig, train
@@ -186,9 +188,217 @@ def train_model(method, bench, modality, fusion, streams, head, preset, out_dir,
     result = train(TrainConfig(bench=str(bench), out=str(out_dir), method=method, preset=preset,
                                modality=modality, fusion=fusion, streams=streams, head=head,
                                seed=seed, device=device, epochs=epochs, batch_size=batch_size,
-                               resume=resume, stop_after=stop_after), log=click.echo)
+                               resume=resume, stop_after=stop_after,
+                               model_overrides={"tokens": tokens} if tokens else {}),
+                  log=click.echo)
     click.echo(f"checkpoint {result['checkpoint']} (epoch {result['epoch']})")
 
+
+
+@main.command()
+@click.argument("clip_path", metavar="CLIP", type=click.Path(exists=True, path_type=Path))
+@click.option("--preset", type=click.Choice(["tiny", "default"]), default="default",
+              show_default=True, help="Fitting preset.")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), required=True,
+              help="Folder for field.pt, metrics.json and heldout.png.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Random seed.")
+@click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto",
+              show_default=True, help="Torch device (auto: CUDA when available).")
+@click.option("--threads", type=click.IntRange(min=1), default=None,
+              help="Torch CPU threads (default: torch's).")
+@click.option("--time-budget", type=click.FloatRange(min=0), default=None,
+              help="Training seconds (default: the preset's).")
+def fit(clip_path: Path, preset: str, out_dir: Path, seed: int, device: str,
+        threads: int | None, time_budget: float | None) -> None:
+    """Fit a radiance field to CLIP; write field.pt, metrics.json and heldout.png to --out."""
+    from .io import read_clip
+    from .nerf.fit import fit_clip, save_field, write_fit_report
+    clip = read_clip(clip_path)
+    result = fit_clip(clip, preset, seed=seed, device=device, threads=threads,
+                      time_budget=time_budget, progress=True)
+    save_field(result, out_dir)
+    write_fit_report(result, clip, out_dir)
+    m = result.metrics
+    click.echo(f"psnr_heldout {m['psnr_heldout']:.2f} dB, {m['train_seconds']:.1f} s, "
+               f"{m['num_train_frames']} train / {m['num_heldout_frames']} held-out frames")
+    click.echo(f"wrote {out_dir / 'field.pt'}, {out_dir / 'metrics.json'}, {out_dir / 'heldout.png'}")
+
+
+@main.command()
+@click.option("--checkpoint", required=True,
+              type=click.Path(exists=True, dir_okay=False, path_type=Path),
+              help="A train-model checkpoint (last.pt).")
+@click.option("--clip", "clip_path", required=True, type=click.Path(exists=True, path_type=Path),
+              help="The clip folder (Objectron layout or nerfstudio scene).")
+@click.option("--bench", "bench_dir", type=click.Path(exists=True, file_okay=False, path_type=Path),
+              default=None, help="Benchmark folder: use its fields/<clip>/field.pt.")
+@click.option("--field", "field_path", type=click.Path(exists=True, path_type=Path), default=None,
+              help="A saved field (field.pt or its folder); wins over --bench.")
+@click.option("--out", "out_dir", default="runs/track", show_default=True,
+              type=click.Path(file_okay=False, path_type=Path),
+              help="Folder for track.json and the overlay.")
+@click.option("--every", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Track every K-th frame.")
+@click.option("--gif/--video", "as_gif", default=True, show_default=True,
+              help="Overlay as track.gif (PIL) or track.mp4 (cv2).")
+@click.option("--no-overlay", is_flag=True, help="Write track.json only.")
+@click.option("--min-score", type=float, default=0.5, show_default=True,
+              help="Draw predictions scoring at least this (the best one otherwise).")
+@click.option("--device", default="cpu", show_default=True, help="cpu or cuda.")
+def track(checkpoint, clip_path, bench_dir, field_path, out_dir, every, as_gif, no_overlay,
+          min_score, device) -> None:
+    """Run a trained model along CLIP's trajectory through its NeRF; write per-frame boxes."""
+    from .evaluation.track import resolve_field, track_clip, write_overlay, write_track
+    from .io import read_clip
+    from .training.trainer import load_model
+    model, state = load_model(checkpoint)
+    clip = read_clip(clip_path)
+    field = resolve_field(clip, field_path=field_path, bench_dir=bench_dir,
+                          log=lambda m: click.echo(m, err=True))
+    doc = track_clip(model, state, field, clip, every=every, device=device, progress=True)
+    path = write_track(out_dir / "track.json", doc)
+    click.echo(f"wrote {path} ({len(doc['frames'])} frames)")
+    if not no_overlay:
+        anim = write_overlay(out_dir / ("track.gif" if as_gif else "track.mp4"), doc, clip, field,
+                             min_score=min_score)
+        click.echo(f"wrote {anim}")
+
+
+# --------------------------------------------------------------------------------------------
+# scoring, leaderboard, ablation (nerflocbench.evaluation)
+# --------------------------------------------------------------------------------------------
+_SCORE_SPLITS = ["train", "val", "test-scenes", "test-views", "all"]
+_PROTOCOLS = ["ranked", "objectron", "nerfloc-paper"]
+
+
+@main.command()
+@click.option("--method", default=None,
+              help="Method of the checkpoint (any registered in the trainer's METHODS); "
+                   "with --predictions only a label for the leaderboard.")
+@click.option("--checkpoint", type=click.Path(exists=True, dir_okay=False, path_type=Path),
+              default=None, help="Trained checkpoint (last.pt) to run over the split.")
+@click.option("--predictions", "predictions_file",
+              type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
+              help="Score this predictions.json instead of running a model.")
+@click.option("--bench", required=True,
+              type=click.Path(exists=True, file_okay=False, path_type=Path))
+@click.option("--split", type=click.Choice(_SCORE_SPLITS), default="test-scenes",
+              show_default=True)
+@click.option("--protocol", type=click.Choice(_PROTOCOLS), default="ranked", show_default=True)
+@click.option("--symmetric", is_flag=True,
+              help="Also report the symmetric IoU for cup and bottle (its own block).")
+@click.option("--refine", is_flag=True,
+              help="Also score after test-time refinement against the NeRF density.")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Output folder (default: score-SPLIT-PROTOCOL beside the checkpoint or "
+                   "the predictions file).")
+@click.option("--batch-size", type=click.IntRange(min=1), default=8, show_default=True,
+              help="Views per forward pass (speed only).")
+@click.option("--device", default="auto", show_default=True, help="auto, cpu or cuda.")
+@click.option("--top-k", type=click.IntRange(min=1), default=None,
+              help="Boxes kept per view (default: the checkpoint's; all for --predictions).")
+@click.option("--no-figures", is_flag=True, help="Skip the PR-curve and qualitative PNGs.")
+@click.option("--qualitative", type=click.IntRange(min=0), default=4, show_default=True,
+              help="Views drawn in qualitative/.")
+def score(method, checkpoint, predictions_file, bench, split, protocol, symmetric, refine,
+          out_dir, batch_size, device, top_k, no_figures, qualitative) -> None:
+    """Score a checkpoint or a predictions.json on a benchmark split; print the table."""
+    from .evaluation.reports import format_table
+    from .evaluation.scoring import save_result, score_checkpoint, score_predictions
+    if (checkpoint is None) == (predictions_file is None):
+        raise click.UsageError("give exactly one of --checkpoint and --predictions")
+    if checkpoint is not None:
+        result = score_checkpoint(checkpoint, bench, split, protocol, method=method,
+                                  batch_size=batch_size, device=device, top_k=top_k,
+                                  symmetric=symmetric, refine=refine)
+        base = checkpoint.parent
+    else:
+        result = score_predictions(predictions_file, bench, split, protocol,
+                                   symmetric=symmetric, top_k=top_k, refine=refine,
+                                   device=None if device == "auto" else device)
+        if method:
+            result.metrics["method"] = method
+        base = predictions_file.parent
+    out_dir = out_dir or base / f"score-{split}-{protocol}"
+    save_result(result, out_dir, figures=not no_figures, num_qualitative=qualitative)
+    for w in result.metrics.get("warnings", []):
+        click.echo(f"warning: {w}", err=True)
+    click.echo(format_table(result.metrics))
+    click.echo(f"wrote {out_dir}/metrics.json, predictions.json, per_class.csv"
+               + ("" if no_figures else ", pr_curves/, qualitative/"))
+
+
+@main.group(cls=_Group)
+def leaderboard() -> None:
+    """Tables over scored runs."""
+
+
+@leaderboard.command("export")
+@click.option("--runs", "runs_dir", required=True,
+              type=click.Path(exists=True, file_okay=False, path_type=Path),
+              help="Folder searched recursively for metrics.json of scored runs.")
+@click.option("--format", "fmt", type=click.Choice(["csv", "md"]), default="md",
+              show_default=True)
+@click.option("--out", "out_file", type=click.Path(dir_okay=False, path_type=Path),
+              default=None, help="Write here instead of stdout.")
+def leaderboard_export(runs_dir, fmt, out_file) -> None:
+    """One row per scored run: CSV (fractions) or a Markdown table (percentages)."""
+    from .evaluation.leaderboard import export_leaderboard
+    text, skipped = export_leaderboard(runs_dir, fmt, out_file)
+    if skipped:
+        click.echo(f"skipped {len(skipped)} metrics.json not written by `score`: "
+                   f"{', '.join(skipped[:5])}" + (" ..." if len(skipped) > 5 else ""), err=True)
+    if out_file is None:
+        click.echo(text, nl=False)
+    else:
+        click.echo(f"wrote {out_file}", err=True)
+
+
+@main.command()
+@click.option("--bench", required=True,
+              type=click.Path(exists=True, file_okay=False, path_type=Path))
+@click.option("--preset", type=click.Choice(["tiny", "default"]), default="default",
+              show_default=True)
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
+              default=Path("runs/ablate"), show_default=True)
+@click.option("--split", type=click.Choice(_SCORE_SPLITS), default="test-scenes",
+              show_default=True)
+@click.option("--protocol", type=click.Choice(_PROTOCOLS), default="ranked", show_default=True)
+@click.option("--epochs", type=click.IntRange(min=1), default=None,
+              help="Override the preset's.")
+@click.option("--batch-size", type=click.IntRange(min=1), default=None,
+              help="Training batch size (default: the preset's).")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--device", default="auto", show_default=True, help="auto, cpu or cuda.")
+@click.option("--figures", is_flag=True, help="Also write PR curves and qualitative PNGs.")
+def ablate(bench, preset, out_dir, split, protocol, epochs, batch_size, seed, device,
+           figures) -> None:
+    """Train and score the modality, fusion, stream and baseline ablations (resumable)."""
+    from .evaluation.ablate import run_ablation
+    res = run_ablation(bench, preset, out_dir, split, protocol, epochs=epochs,
+                       batch_size=batch_size, seed=seed, device=device, figures=figures,
+                       log=click.echo)
+    click.echo(res["table"], nl=False)
+    click.echo(f"wrote {res['paths']['md']}, {res['paths']['csv']}")
+    if res["failed"]:
+        raise click.ClickException(f"{len(res['failed'])} run(s) failed: "
+                                   f"{', '.join(res['failed'])}")
+
+
+@main.command()
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
+              default=Path("demo_out"), show_default=True, help="Folder for everything the demo writes.")
+@click.option("--clips", "num_clips", type=click.IntRange(min=3), default=8, show_default=True,
+              help="Synthetic clips to generate (seeds 0..N-1).")
+@click.option("--epochs", type=click.IntRange(min=1), default=None,
+              help="Override every method's tiny-preset epochs.")
+@click.option("--device", default="auto", show_default=True, help="auto, cpu or cuda.")
+@click.option("--threads", type=click.IntRange(min=1), default=None, help="torch threads.")
+def demo(out_dir: Path, num_clips: int, epochs: int | None, device: str, threads: int | None) -> None:
+    """Synth, build, train NeRF-Loc and the three baselines, score on test-scenes, leaderboard."""
+    from .demo import DemoConfig, run_demo
+    run_demo(out_dir, DemoConfig(num_clips=num_clips, epochs=epochs), device=device,
+             threads=threads, log=click.echo)
 
 
 if __name__ == "__main__":  # pragma: no cover

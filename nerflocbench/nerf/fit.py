@@ -1,0 +1,360 @@
+"""Fit the default radiance field to a clip; save and load fields.
+
+World frame of the clip, metres. Training frames are resized to the preset's portrait size
+with ``cv2.INTER_AREA`` and their intrinsics scaled exactly with
+:func:`~nerflocbench.geometry.cameras.scale_intrinsics`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, field as dc_field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from ..errors import NerfLocBenchError
+from ..geometry.cameras import camera_rays, scale_intrinsics
+from ..progress import Progress
+from .bounds import check_poses, scene_bounds
+from .field import FIELD_TYPES, GridField, RadianceField
+from .presets import FitPreset, get_preset
+
+HOLDOUT_EVERY = 8
+
+
+@dataclass
+class FitResult:
+    """What :func:`fit_clip` returns.
+
+    Attributes:
+        field: the fitted :class:`RadianceField` (an ``nn.Module``; ``state_dict()`` works).
+        metrics: ``psnr_heldout`` (dB), ``train_seconds``, ``preset``, ``num_train_frames``,
+            ``num_heldout_frames``, ``depth_error`` (metres or None), ``iterations``,
+            ``trace`` (list of (seconds, iteration, held-out PSNR) when requested), ...
+        bounds: (lo (3,), hi (3,)) the inner scene box, world metres.
+    """
+
+    field: RadianceField
+    metrics: dict
+    bounds: tuple
+    heldout_indices: list = dc_field(default_factory=list)
+
+
+def resolve_device(device: str = "auto") -> torch.device:
+    """``"auto"`` -> CUDA when available, else CPU; otherwise ``torch.device(device)``."""
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if device == "cuda" and not torch.cuda.is_available():
+        raise NerfLocBenchError("device 'cuda' requested but CUDA is not available")
+    return torch.device(device)
+
+
+def heldout_split(num_frames: int) -> tuple[list[int], list[int]]:
+    """(train, held-out) frame indices: frames 0, 8, 16, ... are held out."""
+    held = [i for i in range(num_frames) if i % HOLDOUT_EVERY == 0]
+    train = [i for i in range(num_frames) if i % HOLDOUT_EVERY != 0]
+    return train, held
+
+
+def load_views(clip, width: int, height: int):
+    """All frames resized to (height, width) float32 RGB in [0, 1] and their scaled K.
+
+    Returns images (N, H, W, 3) float32, intrinsics (N, 3, 3) float64.
+    """
+    if not clip.has_video:
+        raise NerfLocBenchError(f"clip {clip.clip_id}: fitting needs the frames (read it with video)")
+    imgs = []
+    for i, fr in enumerate(clip.iter_frames()):
+        fr = np.asarray(fr)
+        if fr.shape[:2] != (clip.height, clip.width):
+            raise NerfLocBenchError(f"clip {clip.clip_id}: frame {i} is {fr.shape[1]}x{fr.shape[0]}"
+                                    f", expected {clip.width}x{clip.height}")
+        if (fr.shape[1], fr.shape[0]) != (width, height):
+            fr = cv2.resize(fr, (width, height), interpolation=cv2.INTER_AREA)
+        imgs.append(fr.astype(np.float32) / 255.0)
+    if len(imgs) != clip.num_frames:
+        raise NerfLocBenchError(f"clip {clip.clip_id}: {len(imgs)} frames decoded, "
+                                f"{clip.num_frames} poses")
+    k = scale_intrinsics(np.asarray(clip.intrinsics, dtype=np.float64),
+                         width / clip.width, height / clip.height)
+    return np.stack(imgs), k
+
+
+def view_rays(k, c2w, height, width):
+    """Unit-direction rays of a view: origins (H*W, 3), dirs (H*W, 3) float32, and |d_z=1|."""
+    o, d = camera_rays(np.asarray(k, np.float64), height, width, np.asarray(c2w, np.float64))
+    norm = np.linalg.norm(d, axis=-1)
+    return (o.reshape(-1, 3).astype(np.float32), (d / norm[..., None]).reshape(-1, 3)
+            .astype(np.float32), norm.reshape(-1).astype(np.float32))
+
+
+@torch.no_grad()
+def render_image(field: RadianceField, k, c2w, height: int, width: int, chunk: int = 16384,
+                 device=None) -> dict:
+    """Render a view with ``field.render_rays``: ``color`` (H, W, 3), ``depth`` (H, W) camera
+    depth in metres of the expected visible surface (depth / opacity), ``opacity`` (H, W);
+    float32 numpy."""
+    device = device or next(field.parameters()).device
+    o, d, norm = view_rays(k, c2w, height, width)
+    o, d = torch.from_numpy(o).to(device), torch.from_numpy(d).to(device)
+    cols, deps, ops = [], [], []
+    for s in range(0, o.shape[0], chunk):
+        out = field.render_rays(o[s:s + chunk], d[s:s + chunk])
+        cols.append(out["color"].float().cpu())
+        deps.append(out["depth"].float().cpu())
+        ops.append(out["opacity"].float().cpu())
+    col = torch.cat(cols).clamp(0, 1).numpy().reshape(height, width, 3)
+    op = torch.cat(ops).numpy().reshape(height, width)
+    dep = torch.cat(deps).numpy().reshape(height, width) / np.maximum(op, 1e-6)
+    return {"color": col, "depth": dep / norm.reshape(height, width), "opacity": op}
+
+
+def psnr(a: np.ndarray, b: np.ndarray) -> float:
+    """PSNR in dB of two images in [0, 1]."""
+    mse = float(np.mean((np.asarray(a, np.float64) - np.asarray(b, np.float64)) ** 2))
+    return 10 * math.log10(1.0 / max(mse, 1e-12))
+
+
+def _gt_depth(clip, i, width, height):
+    maps = getattr(clip, "depth_maps", None)
+    if maps is None:
+        fn = getattr(clip, "depth", None)
+        if not callable(fn):
+            return None
+        dm = fn(i)
+    else:
+        dm = maps[i]
+    if dm is None:
+        return None
+    dm = np.asarray(dm, dtype=np.float32)
+    if dm.shape != (height, width):
+        dm = cv2.resize(dm, (width, height), interpolation=cv2.INTER_NEAREST)
+    return dm
+
+
+def evaluate(field, clip, images, ks, indices, height, width, stride: int = 1, device=None):
+    """Mean held-out PSNR (dB) and mean absolute depth error (metres or None) over ``indices``.
+
+    ``stride`` > 1 evaluates every stride-th pixel row and column only (a cheap trace)."""
+    psnrs, derrs = [], []
+    for i in indices:
+        k = np.array(ks[i])
+        if stride > 1:
+            k = scale_intrinsics(k, 1.0 / stride)
+            h, w = height // stride, width // stride
+            gt = images[i][stride // 2::stride, stride // 2::stride][:h, :w]
+        else:
+            h, w, gt = height, width, images[i]
+        out = render_image(field, k, clip.cam_to_world[i], h, w, device=device)
+        psnrs.append(psnr(out["color"], gt))
+        if stride == 1:
+            gd = _gt_depth(clip, i, width, height)
+            if gd is not None:
+                ok = np.isfinite(gd) & (gd > 0) & (gd < 50)
+                if ok.any():
+                    derrs.append(float(np.abs(out["depth"][ok] - gd[ok]).mean()))
+    return (float(np.mean(psnrs)) if psnrs else float("nan"),
+            float(np.mean(derrs)) if derrs else None)
+
+
+def _make_optimizer(field: GridField, p: FitPreset, lr_scale: float):
+    groups = [{"params": [field.grid], "lr": p.lr_grid * lr_scale,
+               "base_lr": p.lr_grid},
+              {"params": [field.bg_map], "lr": p.lr_background * lr_scale,
+               "base_lr": p.lr_background}]
+    try:
+        return torch.optim.Adam(groups, betas=(0.9, 0.99), fused=True)
+    except (RuntimeError, TypeError, ValueError):
+        return torch.optim.Adam(groups, betas=(0.9, 0.99))
+
+
+def fit_clip(clip, preset="default", *, seed: int = 0, device: str = "auto",
+             threads: int | None = None, time_budget: float | None = None, progress=True,
+             trace_times=None, trace_stride: int = 2, iterations: int | None = None,
+             **overrides) -> FitResult:
+    """Fit the default grid field (:class:`~nerflocbench.nerf.field.GridField`) to a clip.
+
+    Frames 0, 8, 16, ... (every 8th, starting at 0) are held out; the field is trained on the
+    others, resized to the preset's size (``default``: 240 x 180 portrait, ``tiny``: 120 x 90)
+    with ``cv2.INTER_AREA`` and K scaled exactly. Held-out PSNR is the mean over held-out frames
+    of the per-frame PSNR of the render (at the training size, images in [0, 1]).
+
+    Args:
+        clip: a :class:`~nerflocbench.io.clip.Clip` with frames.
+        preset: ``"tiny"``, ``"default"`` or a :class:`FitPreset`.
+        seed: same seed, same device, same threads -> identical weights on CPU.
+        device: ``"auto"`` (CUDA when available), ``"cpu"`` or ``"cuda"``.
+        threads: torch intra-op threads while fitting (restored after); None keeps torch's.
+        time_budget: training seconds (None: the preset's); the run stops at the first of
+            budget and ``iterations``. Evaluation time is not counted.
+        progress: show a :class:`~nerflocbench.progress.Progress` bar.
+        trace_times: training seconds at which to record held-out PSNR in
+            ``metrics["trace"]`` (evaluated on every ``trace_stride``-th pixel row/column).
+        iterations, overrides: override preset fields.
+
+    Returns:
+        :class:`FitResult`. Raises :class:`NerfLocBenchError` on broken poses (naming the frame).
+    """
+    if iterations is not None:
+        overrides["iterations"] = iterations
+    p = get_preset(preset, **overrides)
+    budget = p.time_budget if time_budget is None else time_budget
+    check_poses(clip)
+    dev = resolve_device(device)
+    old_threads = torch.get_num_threads()
+    if threads is not None:
+        torch.set_num_threads(int(threads))
+    try:
+        return _fit(clip, p, seed, dev, budget, progress, trace_times, trace_stride)
+    finally:
+        if threads is not None:
+            torch.set_num_threads(old_threads)
+
+
+def _fit(clip, p: FitPreset, seed, dev, budget, progress, trace_times, trace_stride):
+    torch.manual_seed(seed)
+    gen = torch.Generator(device="cpu").manual_seed(seed)
+    lo, hi = scene_bounds(clip)
+    images, ks = load_views(clip, p.width, p.height)
+    train_idx, held_idx = heldout_split(clip.num_frames)
+    if not train_idx:
+        raise NerfLocBenchError(f"clip {clip.clip_id}: too few frames to fit ({clip.num_frames})")
+    os_, ds_, cs_ = [], [], []
+    for i in train_idx:
+        o, d, _ = view_rays(ks[i], clip.cam_to_world[i], p.height, p.width)
+        os_.append(o)
+        ds_.append(d)
+        cs_.append(images[i].reshape(-1, 3))
+    rays_o = torch.from_numpy(np.concatenate(os_)).to(dev)
+    rays_d = torch.from_numpy(np.concatenate(ds_)).to(dev)
+    rays_c = torch.from_numpy(np.concatenate(cs_)).to(dev)
+    num_rays = rays_o.shape[0]
+
+    schedule = sorted(p.res_schedule)
+    field = GridField((lo + hi) / 2, (hi - lo) / 2, res=schedule[0][1],
+                      inner_fraction=p.inner_fraction, bg_res=p.bg_res, init_sigma=p.init_sigma,
+                      samples_per_voxel=p.samples_per_voxel, samples_front=p.samples_front,
+                      occ_threshold=p.occ_threshold,
+                      cull_transmittance=p.cull_transmittance).to(dev)
+    opt = _make_optimizer(field, p, 1.0)
+    trace_times = sorted(trace_times or [])
+    trace = []
+    train_seconds = 0.0
+    it = 0
+    total = p.iterations
+    last_loss = float("nan")
+    with Progress(f"fit {clip.clip_id}", total=total, enabled=bool(progress)) as bar:
+        while it < total:
+            if budget is not None and train_seconds >= budget:
+                break
+            t0 = time.perf_counter()
+            for when, res in schedule[1:]:
+                if when == it and res != field.res:
+                    field.upsample(res)
+                    opt = _make_optimizer(field, p, 0.1 ** (it / p.lr_decay_iters))
+                    if it >= p.occ_warmup:
+                        field.update_occupancy()
+            if it >= p.occ_warmup and it % p.occ_every == 0:
+                field.update_occupancy()
+            sel = torch.randint(0, num_rays, (p.batch_rays,), generator=gen).to(dev)
+            out = field.render_rays(rays_o[sel], rays_d[sel])
+            loss = torch.mean((out["color"] - rays_c[sel]) ** 2)
+            if p.tv_weight > 0:
+                loss = loss + p.tv_weight * field.total_variation()
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            scale = 0.1 ** ((it + 1) / p.lr_decay_iters)
+            for g in opt.param_groups:
+                g["lr"] = g["base_lr"] * scale
+            it += 1
+            if dev.type == "cuda":
+                torch.cuda.synchronize()
+            train_seconds += time.perf_counter() - t0
+            if it % 20 == 0:
+                last_loss = float(loss.detach())
+                bar.advance(20, info=f"mse {last_loss:.4f} res {field.res}")
+            while trace_times and train_seconds >= trace_times[0]:
+                tt = trace_times.pop(0)
+                ps, _ = evaluate(field, clip, images, ks, held_idx, p.height, p.width,
+                                 stride=trace_stride, device=dev)
+                trace.append((round(train_seconds, 2), it, round(ps, 3)))
+        bar.advance(it - bar.done)
+    if held_idx:
+        ps, derr = evaluate(field, clip, images, ks, held_idx, p.height, p.width, device=dev)
+    else:
+        ps, derr = float("nan"), None
+    metrics = {"psnr_heldout": ps, "train_seconds": round(train_seconds, 3), "preset": p.name,
+               "num_train_frames": len(train_idx), "num_heldout_frames": len(held_idx),
+               "depth_error": derr, "iterations": it, "grid_res": field.res,
+               "occupied_fraction": float(field.occupancy.float().mean()),
+               "seed": seed, "device": str(dev), "threads": torch.get_num_threads(),
+               "train_size": [p.height, p.width], "bounds": [lo.tolist(), hi.tolist()]}
+    if trace:
+        metrics["trace"] = trace
+    return FitResult(field=field, metrics=metrics, bounds=(lo, hi), heldout_indices=held_idx)
+
+
+# ----------------------------------------------------------------------------- save / load
+def save_field(result_or_field, out_dir) -> Path:
+    """Write ``out_dir/field.pt``: ``{"type_config": JSON string, "state_dict": tensors}``.
+
+    Only tensors and strings are stored (loadable with ``torch.load(weights_only=True)``).
+    Returns the path written.
+    """
+    field = getattr(result_or_field, "field", result_or_field)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    cfg = json.dumps({"type": type(field).__name__, "config": field.config()})
+    state = {k: v.detach().cpu() for k, v in field.state_dict().items()}
+    path = out / "field.pt"
+    torch.save({"type_config": cfg, "state_dict": state}, path)
+    return path
+
+
+def load_field(path, device="cpu") -> RadianceField:
+    """Rebuild a field saved by :func:`save_field` (``path`` = the file or its folder)."""
+    from . import vanilla  # noqa: F401  (registers VanillaNeRF)
+    path = Path(path)
+    if path.is_dir():
+        path = path / "field.pt"
+    try:
+        blob = torch.load(path, map_location=device, weights_only=True)
+        meta = json.loads(blob["type_config"])
+        cls = FIELD_TYPES[meta["type"]]
+    except (OSError, KeyError, ValueError, RuntimeError) as exc:
+        raise NerfLocBenchError(f"{path}: not a saved field ({exc})") from None
+    field = cls(**meta["config"])
+    state = blob["state_dict"]
+    if isinstance(field, GridField):
+        field.occupancy = state["occupancy"].clone()
+    field.load_state_dict(state)
+    return field.to(device)
+
+
+def write_fit_report(result: FitResult, clip, out_dir) -> None:
+    """Write ``metrics.json`` and ``heldout.png`` (two held-out frames: truth | render) to
+    ``out_dir``."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    m = dict(result.metrics)
+    (out / "metrics.json").write_text(json.dumps(m, indent=2, default=float))
+    h, w = m["train_size"]
+    held = result.heldout_indices[:2] or [0]
+    rows = []
+    images, ks = None, None
+    for i in held:
+        gt = np.asarray(clip.frame(i))
+        gt = cv2.resize(gt, (w, h), interpolation=cv2.INTER_AREA)
+        k = scale_intrinsics(np.asarray(clip.intrinsics[i], np.float64), w / clip.width,
+                             h / clip.height)
+        ren = render_image(result.field, k, clip.cam_to_world[i], h, w)["color"]
+        ren = (ren * 255 + 0.5).astype(np.uint8)
+        rows.append(np.concatenate([gt, ren], axis=1))
+    img = np.concatenate(rows, axis=0)
+    cv2.imwrite(str(out / "heldout.png"), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))

@@ -1,0 +1,63 @@
+"""Fitting presets: training resolution, schedules and the grid field's settings."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, replace
+
+
+@dataclass(frozen=True)
+class FitPreset:
+    """Settings of :func:`~nerflocbench.nerf.fit.fit_clip`.
+
+    Sizes are pixels of the portrait training frames; ``res_schedule`` is
+    ``((iteration, grid vertices per axis), ...)`` (coarse-to-fine growth);
+    ``time_budget`` seconds of training (None: run ``iterations``). The training trajectory
+    depends only on iterations (never on the clock), so a shorter budget stops the same run
+    earlier.
+    """
+
+    name: str
+    width: int = 180
+    height: int = 240
+    iterations: int = 20000
+    time_budget: float | None = 90.0
+    batch_rays: int = 2048
+    res_schedule: tuple = ((0, 64), (100, 96), (250, 128), (450, 160))
+    inner_fraction: float = 0.75
+    samples_per_voxel: float = 1.5
+    samples_front: int = 8
+    cull_transmittance: float = 1e-3
+    lr_grid: float = 0.1
+    lr_background: float = 0.05
+    lr_decay_iters: int = 4000       # lr multiplied by 0.1 every lr_decay_iters
+    occ_warmup: int = 40             # no pruning before this iteration
+    occ_every: int = 16
+    occ_threshold: float = 5e-3
+    init_sigma: float = 1e-2         # initial opacity per cell
+    tv_weight: float = 0.0
+    bg_res: int = 16
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+PRESETS: dict[str, FitPreset] = {
+    "tiny": FitPreset(name="tiny", width=90, height=120, iterations=260, time_budget=45.0,
+                      batch_rays=2048, res_schedule=((0, 48), (80, 64), (160, 80)),
+                      lr_decay_iters=1000),
+    "default": FitPreset(name="default"),
+}
+
+
+def get_preset(preset, **overrides) -> FitPreset:
+    """A preset by name (``tiny``, ``default``) or a :class:`FitPreset`, with field overrides."""
+    if isinstance(preset, FitPreset):
+        p = preset
+    else:
+        try:
+            p = PRESETS[preset]
+        except KeyError:
+            from ..errors import NerfLocBenchError
+            raise NerfLocBenchError(f"unknown fit preset {preset!r}; choose one of "
+                                    f"{', '.join(PRESETS)}") from None
+    return replace(p, **overrides) if overrides else p
