@@ -21,6 +21,8 @@ def main() -> None:
     ap.add_argument("--size", default="360x480")
     ap.add_argument("--presets", default="tiny,default")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--keep", type=Path, default=None,
+                    help="build under this folder and keep it (default: a temp folder)")
     args = ap.parse_args()
     import torch
     torch.set_num_threads(args.threads)
@@ -29,6 +31,7 @@ def main() -> None:
     from nerflocbench.io.synth import generate_clips
     w, h = (int(x) for x in args.size.split("x"))
     with tempfile.TemporaryDirectory() as tmp:
+        tmp = args.keep or Path(tmp)
         clips = generate_clips(Path(tmp) / "clips", num_clips=args.clips, seed=100,
                                num_frames=args.frames, width=w, height=h, progress=False)
         for preset in args.presets.split(","):

@@ -472,8 +472,9 @@ def _now() -> str:
 
 
 def _call_refine(views: list[dict], bench_dir, split: str, device: str | None) -> list[dict]:
-    try:
-        from . import refine as refine_mod  # written by another engineer; optional
+    import importlib
+    try:  # through sys.modules, so a replacement module (tests, plug-ins) is honoured
+        refine_mod = importlib.import_module(f"{__package__}.refine")
     except ModuleNotFoundError as exc:
         if exc.name in (f"{__package__}.refine", "refine"):
             raise NerfLocBenchError(
