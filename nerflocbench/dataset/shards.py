@@ -4,13 +4,14 @@ The schema file is the single definition: :func:`write_shard` checks what it wri
 :func:`open_shard` refuses files written with an unknown or newer schema version, and
 :func:`validate_shard` (``nerflocbench validate``) reports every deviation.
 
-Storage choices (see ``benchmarks/shard_read.py`` for the measurement):
+Storage choices (measured with ``benchmarks/shard_storage.py`` and ``benchmarks/shard_read.py``):
 
 - ``samples`` are float16 (rgb in [0, 1] loses nothing a network sees; sigma is clamped to
   ``[0, sigma_max]`` with ``sigma_max`` = 60000 /m, inside float16's range), one HDF5 chunk per
   view and stream, so reading a view is one chunk read;
-- compression: LZF (fast in both directions; gzip level 1 compresses the mostly-empty samples a
-  little better but decodes several times slower, which the data loader pays every epoch);
+- no compression: a fitted field's density is small but rarely exactly 0, so on a built shard
+  LZF saved nothing (100.4% of the raw size) and read 15% slower, and gzip level 1 saved 14%
+  but read 8x slower (636 vs 5679 views/s, tiny preset) - a cost the data loader pays every epoch;
 - no pickled objects anywhere: strings are stored as UTF-8 variable-length HDF5 strings.
 """
 
@@ -197,7 +198,7 @@ def write_shard(path: str | os.PathLike, arrays: Mapping[str, np.ndarray],
                 continue
             kwargs = {}
             if arr.ndim >= 3 and arr.shape[0] > 0 and arr.size > 4096:
-                kwargs = {"chunks": (1,) + arr.shape[1:], "compression": "lzf"}
+                kwargs = {"chunks": (1,) + arr.shape[1:]}
             f.create_dataset(name, data=arr, **kwargs)
         f.flush()
     with open(tmp, "rb+") as fh:
