@@ -318,6 +318,12 @@ def _bisect_offsets(field, boxes: list[_Box], cells: list[np.ndarray], crits: li
         jt = np.array([crits[j[0]].tau0 for j in jobs])
         return (tau >= jt[:, None]).any(1)
 
+    return _bisect(occupied, lo, hi, steps)
+
+
+def _bisect(occupied, lo: np.ndarray, hi: np.ndarray, steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per job, the boundary between ``occupied(lo)`` and not ``occupied(hi)``, bisected
+    ``steps`` times. Returns (ok: the bracket was valid, boundary position)."""
     ok = occupied(lo) & ~occupied(hi)
     a, c = lo.copy(), hi.copy()
     for _ in range(steps):
@@ -434,18 +440,12 @@ def _bisect_floor(field, boxes: list[_Box], cells: list[np.ndarray], crits: list
 
     lo = np.array([boxes[b].floor - cells[b][boxes[b].v] for b in sel])
     hi = np.array([boxes[b].floor + cells[b][boxes[b].v] for b in sel])
-    ok = occupied(lo) & ~occupied(hi)
-    a, c = lo.copy(), hi.copy()
-    for _ in range(steps):
-        mid = (a + c) / 2
-        m = occupied(mid)
-        a = np.where(m, mid, a)
-        c = np.where(m, c, mid)
+    ok, h_found = _bisect(occupied, lo, hi, steps)
     for j, b in enumerate(sel):
         if not ok[j]:
             continue
         box = boxes[b]
-        h_new = (a[j] + c[j]) / 2
+        h_new = h_found[j]
         bottom = box.centre @ box.up - box.half[box.v]
         delta = bottom - h_new                 # > 0: the bottom moves down
         box.centre = box.centre - box.up * (delta / 2)
