@@ -389,7 +389,9 @@ def build(inputs: Sequence[str], out_dir: str | os.PathLike, *, preset: str = "d
             failures[job_clip_id(job)] = reason
             if not keep_going:
                 write_manifest(out, entries, config, failures)
-                raise NerfLocBenchError(f"clip {job_clip_id(job)}: {reason}") from None
+                prefix = f"clip {job_clip_id(job)}"
+                raise NerfLocBenchError(reason if reason.startswith(prefix)
+                                        else f"{prefix}: {reason}") from None
 
     if executor not in ("local", "ray"):
         raise NerfLocBenchError(f"unknown executor {executor!r}; choose local or ray")

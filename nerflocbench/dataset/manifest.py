@@ -15,6 +15,7 @@ import os
 from pathlib import Path
 
 from .. import __version__
+from ..errors import NerfLocBenchError
 from .shards import load_schema, validate_shard
 
 MANIFEST_NAME = "manifest.json"
@@ -56,7 +57,10 @@ def write_manifest(out_dir: Path, entries: list[dict], config,
 
 def manifest_hash(bench_dir: str | os.PathLike) -> str:
     """sha256 of a dataset's manifest file (recorded by training and scoring)."""
-    return file_sha256(Path(bench_dir) / MANIFEST_NAME)
+    path = Path(bench_dir) / MANIFEST_NAME
+    if not path.is_file():
+        raise NerfLocBenchError(f"{bench_dir}: no {MANIFEST_NAME}; build the benchmark first")
+    return file_sha256(path)
 
 
 def validate_bench(bench_dir: str | os.PathLike, check_shards: bool = True) -> list[str]:
