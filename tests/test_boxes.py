@@ -1,8 +1,6 @@
 """Box keypoint convention, construction and nearest-box fitting (nerflocbench.geometry.boxes)."""
 
 import itertools
-import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,16 +18,6 @@ def random_rotations(rng, n):
 
 def random_boxes(rng, n):
     return (random_rotations(rng, n), rng.normal(size=(n, 3)), rng.uniform(0.05, 2.0, (n, 3)))
-
-
-VECTORS = Path(__file__).parents[2] / "shared" / "data" / "iou3d_vectors.json"
-
-
-@pytest.fixture(scope="module")
-def iou_cases():
-    if not VECTORS.exists():
-        pytest.skip(f"test vectors not found at {VECTORS}")
-    return json.loads(VECTORS.read_text())["cases"]
 
 
 # The table of OBJECTRON_FORMAT.md "Box keypoints", written out by hand.

@@ -1,8 +1,6 @@
 """Exact 3D IoU of oriented boxes (nerflocbench.geometry.iou)."""
 
-import json
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,16 +8,6 @@ import torch
 
 from nerflocbench.geometry import (box_volume, corners_from_box, intersection_volume_3d, iou_3d,
                                    iou_3d_matrix, reference_iou_3d, symmetric_iou_3d)
-
-VECTORS = Path(__file__).parents[2] / "shared" / "data" / "iou3d_vectors.json"
-
-
-@pytest.fixture(scope="module")
-def cases():
-    if not VECTORS.exists():
-        pytest.skip(f"test vectors not found at {VECTORS}")
-    return json.loads(VECTORS.read_text())["cases"]
-
 
 def vertices(cases):
     a = np.array([c["box1"]["vertices"] for c in cases])
@@ -53,7 +41,8 @@ def aabb_iou(ta, sa, tb, sb):
 
 
 # ----------------------------------------------------------------------------- test vectors
-def test_all_reference_vectors(cases):
+def test_all_reference_vectors(iou_cases):
+    cases = iou_cases
     a, b, expected = vertices(cases)
     got = iou_3d(a, b)
     assert got.shape == (len(cases),) and got.dtype == np.float64
@@ -67,7 +56,8 @@ def test_all_reference_vectors(cases):
     np.testing.assert_allclose(got_t.numpy(), expected, atol=1e-6)
 
 
-def test_reference_vectors_touching_give_zero_and_identical_give_one(cases):
+def test_reference_vectors_touching_give_zero_and_identical_give_one(iou_cases):
+    cases = iou_cases
     a, b, _ = vertices(cases)
     got = iou_3d(a, b)
     for case, g in zip(cases, got):

@@ -107,8 +107,7 @@ def check_arrays(arrays: Mapping[str, np.ndarray], schema: Schema | None = None)
                     problems.append(f"{name}: shape {shape}, schema wants {want}")
             elif dims.setdefault(sym, size) != size:
                 problems.append(f"{name}: dimension {sym} is {size}, elsewhere {dims[sym]}")
-        if not _dtype_ok(spec["dtype"], np.asarray(arr).dtype if not isinstance(arr, h5py.Dataset)
-                         else arr.dtype):
+        if not _dtype_ok(spec["dtype"], arr.dtype):
             problems.append(f"{name}: dtype {arr.dtype}, schema wants {spec['dtype']}")
     if problems:
         raise ShardError("; ".join(problems))
