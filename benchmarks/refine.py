@@ -42,12 +42,19 @@ def perturb(corners_world: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return np.asarray(corners_from_box(r2, c2, s2))[1:]
 
 
-def measure(field, gt_world: np.ndarray, poses: np.ndarray, rng, n_perturb: int, opts: dict):
-    """Refine perturbed and exact boxes; returns IoU arrays and seconds per box."""
+def measure(field, gt_world: np.ndarray, poses: np.ndarray, rng, n_perturb: int, opts: dict,
+            views: list | None = None, categories=None):
+    """Refine perturbed and exact boxes; returns IoU arrays and seconds per box.
+
+    With ``views`` (a list), one scoring record per perturbation round is appended to it:
+    the clip's gt boxes and their perturbed copies (before) / refined copies (after) as
+    predictions of a simulated detector, in the camera frame of a random frame, for
+    :func:`nerflocbench.evaluation.evaluate`."""
     from nerflocbench.evaluation.refine import refine_boxes
     from nerflocbench.geometry import iou_3d
     before, after, exact, seconds, count = [], [], [], 0.0, 0
-    for g in gt_world:
+    rounds = [[None] * len(gt_world) for _ in range(n_perturb)]
+    for gi, g in enumerate(gt_world):
         starts = np.stack([perturb(g, rng) for _ in range(n_perturb)] + [g])
         pose = poses[rng.integers(len(poses))]
         cam = (starts - pose[:3, 3]) @ pose[:3, :3]
@@ -62,7 +69,37 @@ def measure(field, gt_world: np.ndarray, poses: np.ndarray, rng, n_perturb: int,
         before += list(iou_b[:-1])
         after += list(iou_a[:-1])
         exact.append(float(iou_a[-1]))
+        for r in range(n_perturb):
+            rounds[r][gi] = (starts[r], ref_w[r])
+    if views is not None:
+        for r in range(n_perturb):
+            score = rng.uniform(0.5, 1.0, len(gt_world))
+            for which in ("before", "after"):
+                pred = np.stack([rounds[r][gi][0 if which == "before" else 1]
+                                 for gi in range(len(gt_world))])
+                views.append({"which": which, "gt_corners": gt_world,
+                              "gt_categories": list(categories), "pred_corners": pred,
+                              "pred_categories": list(categories), "pred_scores": score})
     return np.array(before), np.array(after), np.array(exact), seconds / max(1, count)
+
+
+def print_map(name: str, views: list) -> dict:
+    """mAP (ranked protocol, as ``nerflocbench score``) of the simulated detector's boxes
+    before and after refinement, at IoU 0.5 / 0.7 / 0.9, in percent."""
+    from nerflocbench.evaluation import evaluate
+    out = {}
+    for which in ("before", "after"):
+        recs = [{k: v for k, v in x.items() if k != "which"} for x in views if x["which"] == which]
+        res = evaluate(recs, "ranked")
+        out[which] = {k: 100 * res["mAP"][k] for k in ("0.5", "0.7", "0.9")}
+        out[which]["per_class@0.9"] = {c: 100 * v["0.9"] for c, v in res["per_class"].items()}
+    b, a = out["before"], out["after"]
+    print(f"{name:34s} mAP@0.5 {b['0.5']:.1f} -> {a['0.5']:.1f}  mAP@0.7 {b['0.7']:.1f} -> "
+          f"{a['0.7']:.1f}  mAP@0.9 {b['0.9']:.1f} -> {a['0.9']:.1f} (%; the paper's NeRF-Loc "
+          f"mAP@0.9: 1.70)", flush=True)
+    print("    AP@0.9 after, per class (%): " + ", ".join(
+        f"{c} {v:.0f}" for c, v in sorted(a["per_class@0.9"].items())), flush=True)
+    return out
 
 
 def summary(name: str, before, after, exact, sec) -> dict:
@@ -95,6 +132,37 @@ class _AnalyticField(torch.nn.Module):
         return torch.where(slab, torch.full_like(sig, self.d), sig)
 
 
+VARIANTS = {
+    # the default: density search, then faces and floor on their density profiles
+    "profile": {},
+    "profile90": {"profile_quantile": 0.9},
+    "profile75_97": {"profile_quantile": (0.75, 0.97)},
+    "profile50_97": {"profile_quantile": (0.5, 0.97)},
+    # faces bisected on "some point of the face is above the threshold" (the old default)
+    "occupied": {"faces": "occupied"},
+    "transmittance": {"criterion": "transmittance", "faces": "occupied"},
+}
+
+
+def fitted_field(clip, args):
+    """The clip's fitted field, from ``--field-cache`` when there (same preset and budget)."""
+    from nerflocbench.nerf import fit_clip, load_field, save_field
+    from pathlib import Path
+    tag = f"{clip.clip_id}_{args.frames}f_{args.size}_{args.preset}_{args.time_budget}"
+    cached = Path(args.field_cache) / tag if args.field_cache else None
+    if cached is not None and (cached / "field.pt").is_file():
+        meta = json.loads((cached / "fit.json").read_text())
+        return load_field(cached), meta
+    t0 = time.perf_counter()
+    fit = fit_clip(clip, args.preset, seed=0, device="cpu", threads=args.threads,
+                   progress=False, time_budget=args.time_budget)
+    meta = {"seconds": time.perf_counter() - t0, "psnr_heldout": fit.metrics["psnr_heldout"]}
+    if cached is not None:
+        save_field(fit.field, cached)
+        (cached / "fit.json").write_text(json.dumps(meta))
+    return fit.field, meta
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--clips", type=int, default=2)
@@ -105,17 +173,21 @@ def main() -> None:
     ap.add_argument("--perturb", type=int, default=8, help="perturbed copies per gt box")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--time-budget", type=float, default=None, help="NeRF fit seconds")
-    ap.add_argument("--criteria", default="transmittance,density")
+    ap.add_argument("--variants", default="profile,occupied",
+                    help=f"refinement variants, of {', '.join(VARIANTS)}")
+    ap.add_argument("--field-cache", default=None,
+                    help="keep fitted fields here and reuse them on the next run")
     ap.add_argument("--out", default=None, help="write a JSON summary here")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     from nerflocbench.geometry import corners_from_box
     from nerflocbench.io.synth import make_synthetic_clip
-    from nerflocbench.nerf import fit_clip
 
-    rng = np.random.default_rng(args.seed)
     rows = []
-    crits = [c.strip() for c in args.criteria.split(",") if c.strip()]
+    variants = [c.strip() for c in args.variants.split(",") if c.strip()]
+    for v in variants:
+        if v not in VARIANTS:
+            ap.error(f"unknown variant {v!r}; choose from {', '.join(VARIANTS)}")
     # ---- analytic ceiling: boxes on a floor, one floating
     boxes = [(yaw_matrix(0.4), np.array([0.0, 0.15, 0.0]), np.array([0.3, 0.3, 0.2])),
              (yaw_matrix(-1.0), np.array([0.6, 0.25, 0.1]), np.array([0.2, 0.5, 0.4])),
@@ -123,34 +195,44 @@ def main() -> None:
     gt = np.stack([np.asarray(corners_from_box(*b))[1:] for b in boxes])
     pose = np.eye(4)
     pose[:3, 3] = [0.2, 0.8, 1.6]
-    for crit in crits:
-        rows.append(summary(f"analytic  [{crit}]", *measure(
+    for v in variants:
+        rows.append(summary(f"analytic  [{v}]", *measure(
             _AnalyticField(boxes), gt, pose[None], np.random.default_rng(args.seed),
-            args.perturb, {"criterion": crit})))
+            args.perturb, VARIANTS[v])))
     # ---- synthetic clips with fitted NeRFs
     w, h = (int(x) for x in args.size.lower().split("x"))
-    all_rows = {c: [] for c in crits}
+    all_rows = {v: [] for v in variants}
+    all_views = {v: [] for v in variants}
+    all_cats: list[str] = []
     for i in range(args.clips):
         clip = make_synthetic_clip(args.seed + i, num_frames=args.frames, width=w, height=h)
-        t0 = time.perf_counter()
-        fit = fit_clip(clip, args.preset, seed=0, device="cpu", threads=args.threads,
-                       progress=False, time_budget=args.time_budget)
-        print(f"clip {clip.clip_id}: {[o.category for o in clip.objects]}, fit {args.preset} "
-              f"{time.perf_counter() - t0:.0f} s, held-out PSNR "
-              f"{fit.metrics['psnr_heldout']:.2f} dB", flush=True)
+        field, meta = fitted_field(clip, args)
+        cats = [o.category for o in clip.objects]
+        all_cats += cats
+        print(f"clip {clip.clip_id}: {cats}, fit {args.preset} {meta['seconds']:.0f} s, "
+              f"held-out PSNR {meta['psnr_heldout']:.2f} dB", flush=True)
         gtw = np.stack([o.keypoints_world()[1:] for o in clip.objects])
-        for crit in crits:
-            res = measure(fit.field, gtw, clip.cam_to_world, np.random.default_rng(args.seed + i),
-                          args.perturb, {"criterion": crit})
-            all_rows[crit].append(res)
-            rows.append(summary(f"{clip.clip_id} [{crit}]", *res))
-    for crit in crits:
-        if all_rows[crit]:
-            b = np.concatenate([r[0] for r in all_rows[crit]])
-            a = np.concatenate([r[1] for r in all_rows[crit]])
-            e = np.concatenate([r[2] for r in all_rows[crit]])
-            s = float(np.mean([r[3] for r in all_rows[crit]]))
-            rows.append(summary(f"ALL fitted clips [{crit}]", b, a, e, s))
+        for v in variants:
+            res = measure(field, gtw, clip.cam_to_world, np.random.default_rng(args.seed + i),
+                          args.perturb, VARIANTS[v], views=all_views[v], categories=cats)
+            all_rows[v].append(res)
+            rows.append(summary(f"{clip.clip_id} [{v}]", *res))
+    for v in variants:
+        if all_rows[v]:
+            b = np.concatenate([r[0] for r in all_rows[v]])
+            a = np.concatenate([r[1] for r in all_rows[v]])
+            e = np.concatenate([r[2] for r in all_rows[v]])
+            sec = float(np.mean([r[3] for r in all_rows[v]]))
+            row = summary(f"ALL fitted clips [{v}]", b, a, e, sec)
+            cats = np.concatenate([np.repeat(c, args.perturb) for c in all_cats])
+            row["per_class_iou"] = {}
+            for c in sorted(set(cats)):
+                m = cats == c
+                row["per_class_iou"][c] = [float(b[m].mean()), float(a[m].mean())]
+            print("    mean IoU per class: " + ", ".join(
+                f"{c} {x:.2f}->{y:.2f}" for c, (x, y) in row["per_class_iou"].items()))
+            row["mAP"] = print_map(f"ALL fitted clips [{v}]", all_views[v])
+            rows.append(row)
     if args.out:
         with open(args.out, "w") as fh:
             json.dump(rows, fh, indent=2)

@@ -208,3 +208,56 @@ def test_faint_blurred_box_is_found_at_its_half_maximum():
     kept = to_world(refine_boxes(field, to_cam(starts), POSE, ground=False,
                                  relative_threshold=None))
     np.testing.assert_allclose(kept, starts, atol=1e-9)
+
+
+class FittedLikeField(RadianceField):
+    """What CPU-fitted NeRFs make of a box on a floor: each face is a blurred shell whose
+    density differs per face (``shell`` (6,) /m for -x, +x, -y, +y, -z, +z; ramp ``blur`` m
+    wide, half value on the face), a fainter interior (``interior`` /m beyond 2 cm inside),
+    and a thin, faint floor layer (``floor_sigma`` /m, 1 cm thick, top at y = 0) everywhere
+    but under the box (never seen)."""
+
+    def __init__(self, rot, centre, size, shell=(40, 150, 30, 90, 60, 120), interior=15.0,
+                 blur=0.01, floor_sigma=7.0):
+        super().__init__()
+        self.rot, self.centre, self.half = np.asarray(rot), np.asarray(centre), np.asarray(size) / 2
+        self.shell = torch.as_tensor(shell, dtype=torch.float64)
+        self.interior, self.blur, self.floor_sigma = interior, blur, floor_sigma
+
+    def density(self, xyz):
+        x = xyz.double()
+        q = (x - torch.as_tensor(self.centre)) @ torch.as_tensor(self.rot)
+        d = q.abs() - torch.as_tensor(self.half)                  # per axis, > 0 outside
+        axis = d.argmax(-1)
+        dist = d.max(-1).values                                   # ~ signed distance (boxy)
+        side = (q.gather(-1, axis[..., None])[..., 0] > 0).long()
+        shell = self.shell[2 * axis + side]
+        ramp = torch.clamp(0.5 - dist / self.blur, 0.0, 1.0)
+        sig = torch.where(dist < -0.02, torch.full_like(dist, self.interior), shell * ramp)
+        layer = (x[..., 1] <= 0.0) & (x[..., 1] > -0.01)
+        under = (d[..., 0] < 0) & (d[..., 2] < 0)
+        sig = torch.where(layer & ~under, torch.full_like(sig, self.floor_sigma), sig)
+        return sig.to(xyz.dtype)
+
+    def query(self, xyz, dirs):
+        sig = self.density(xyz)
+        return torch.full((*sig.shape, 3), 0.5, dtype=xyz.dtype), sig
+
+
+def test_fitted_like_box_faces_and_faint_floor():
+    # faces of unequal density defeat one threshold for the whole box (the occupied rule);
+    # each face's own profile finds it, and the bottom goes onto the faint floor's top
+    rot, c, s = yaw(0.5), np.array([0.05, 0.12, -0.1]), np.array([0.22, 0.24, 0.12])
+    field = FittedLikeField(rot, c, s)
+    gts = np.repeat(corners(rot, c, s)[None], 6, 0)
+    starts = perturbed(np.random.default_rng(7), rot, c, s, 6)
+    ref, info = refine_boxes(field, to_cam(starts), POSE, return_info=True)
+    before, after = np.asarray(iou_3d(starts, gts)), np.asarray(iou_3d(to_world(ref), gts))
+    assert before.max() < 0.8 and after.min() > 0.97, (before, after)
+    assert info["on_floor"].all()
+    bottoms = to_world(ref)[:, :, 1].min(1)
+    np.testing.assert_allclose(bottoms, 0.0, atol=0.004)
+    old = to_world(refine_boxes(field, to_cam(starts), POSE, faces="occupied"))
+    assert np.asarray(iou_3d(old, gts)).mean() < after.mean() - 0.04
+    with pytest.raises(NerfLocBenchError, match="faces"):
+        refine_boxes(field, to_cam(starts), POSE, faces="other")

@@ -15,7 +15,8 @@ is snapped onto the field's occupancy by a coarse-to-fine *search* (no learned p
    are blurred and their density scale varies), or (``criterion="transmittance"``) when a ray
    coming from outside the search region along each of the 6 axis directions is at least
    half absorbed there (optical depth >= ln 2: the surface a camera sees; scale free).
-3. **Ground plane.** With ``ground=True`` the highest grid level below the box centre whose
+3. **Ground plane.** With ``ground=True`` the floor found on its density profile (step 7,
+   ``faces="profile"``) or else the highest grid level below the box centre whose
    ring of cells outside the box's footprint is more than half occupied is the floor; every
    occupied point at or below it is dropped, and an object reaching down to within two cells of
    it gets its bottom face on the floor's top.
@@ -28,14 +29,25 @@ is snapped onto the field's occupancy by a coarse-to-fine *search* (no learned p
    the two horizontal axes) is smallest; among angles within 1 % of the smallest area the one
    closest to the current yaw wins, so round objects keep their predicted yaw.
 6. **Extents.** Each face goes to the object's extreme point along its axis plus half a cell.
-7. **Faces, sub-cell.** Each face (not a floor-resting bottom) is then bisected
-   (``bisect_steps`` halvings) within one fine cell of its position on the predicate "some
-   point of a ``face_samples``^2 grid over the face (95 % of it) is occupied"; the floor
-   under a resting box likewise on "more than half of a ring of points around the footprint
-   is occupied", and the bottom face goes to it. Before that (``face_yaw``), each vertical
-   face is bisected on its two lateral halves: the line through the two face points gives a
-   sub-step yaw residual; when the four faces agree (within 0.3 degrees) the box turns by
-   their median (irregular or round objects, whose faces disagree, keep their yaw).
+7. **Faces and floor on their density profiles** (``faces="profile"``, the default). Fitted
+   fields' surfaces are blurred over about a voxel (~1 cm on CPU fits), and their density
+   differs from face to face and from the floor (a thin, faint layer, often 10-20x fainter
+   than the objects), so no single threshold fits a whole box. Before the search, the
+   floor under each upright box is found as the peak (the top of its plateau) of the median
+   sigma over a ring around the footprint, profiled in height (:func:`_profile_floor`); the
+   search then ignores everything up to 1 cm above it. After the search (twice): each face's
+   profile, the ``profile_quantile`` of sigma over 80 % of the face, every millimetre from 3
+   cm inside to 2 cm outside, puts the face where the profile falls to half its peak walking
+   outwards (:func:`_profile_faces`); a box whose bottom is within max(3 cm, 10 % of its
+   height) of the floor, or up to 30 % of its height above it with matter in the gap (the
+   faint, unseen lower part of an object, not air: :func:`_gap_is_filled`), rests on it.
+   ``faces="occupied"`` instead bisects each face on "some point of a ``face_samples``^2
+   grid over the face (95 % of it) is occupied" and the floor on "more than half of a ring
+   of points around the footprint is occupied" (the earlier rule). Before either
+   (``face_yaw``), each vertical face is bisected on its two lateral halves: the line
+   through the two face points gives a sub-step yaw residual; when the four faces agree
+   (within 0.3 degrees) the box turns by their median (irregular or round objects, whose
+   faces disagree, keep their yaw).
 
 Safeguards: a box whose object has no occupied points, or whose refined box has an IoU below
 ``min_iou`` with the box it started from, is returned unchanged (a false positive in empty
@@ -44,15 +56,17 @@ space stays where it was, and a box never jumps to another object).
 Everything is in metres; ``corners`` follow the Objectron order of
 :mod:`nerflocbench.geometry.boxes`.
 
-Measured (``python benchmarks/refine.py --clips 2 --seed 3 --preset default``; gt boxes
-perturbed by 5-15 % of their size in centre and size and 5-10 degrees of yaw; 2 CPU cores
-shared): on an analytic field (density 1e5 /m inside the boxes) mean IoU 0.56 -> 1.00, all
-boxes >= 0.9, about 0.4 s per box. On NeRFs fitted with the ``default`` preset on CPU (90 s,
-held-out PSNR 25-28 dB, ~1.2 cm cells, semi-transparent surfaces of 20-90 /m) mean IoU
-0.56 -> 0.68 and IoU >= 0.7 for 0 % -> 50 % of the boxes, but none reaches 0.9: the field's
-own half-maximum box is itself only ~0.67 IoU from the truth (refining the exact gt box
-gives 0.67), so the fitted field, not the search, bounds the accuracy; the ``transmittance``
-criterion loses such faint objects (0.56 -> 0.52).
+Measured (``python benchmarks/refine.py --clips 8 --seed 3 --time-budget 90 --perturb 6``;
+gt boxes perturbed by 5-15 % of their size in centre and size and 5-10 degrees of yaw, as a
+simulated detector; NeRFs fitted with the ``default`` preset on CPU, 90 s, held-out PSNR
+25-29 dB): on an analytic field mean IoU 0.56 -> 0.99. On the fitted fields, 78 boxes of 7
+classes: mean IoU 0.57 -> 0.67 (``occupied`` rule: 0.59), IoU >= 0.7 for 0 % -> 41 %,
+IoU >= 0.9 for 0 % -> 8 %; ranked mAP@0.9 0.0 -> 14.3 % (the paper's NeRF-Loc: 1.70 %), but
+all of it from cereal boxes (mean IoU 0.55 -> 0.95), while mAP@0.5 drops 90.9 -> 87.4 %.
+Per class: book 0.53 -> 0.73, camera 0.58 -> 0.71, laptop 0.59 -> 0.67, shoe 0.54 -> 0.60;
+bottle 0.57 -> 0.57 and cup 0.60 -> 0.58 are not helped (round, thin or hollow parts: a
+cup's handle, a bottle's faint base). Thin objects and curved faces are bounded by the
+fields' ~1 cm blur, not by the search.
 """
 
 from __future__ import annotations
@@ -109,6 +123,7 @@ class _Box:
         self.centre = centre
         self.half = half
         self.floor: float | None = None        # height of the floor's top (world, along up)
+        self.floor_profiled: float | None = None   # ... as found by _profile_floor
         self.on_floor = False
         self.up = f[:, v].copy()
         self.ground_ok = abs(float(self.up @ up)) > math.cos(math.radians(10))
@@ -198,7 +213,8 @@ def _optical_depths(sig3: np.ndarray, cells: np.ndarray) -> list[np.ndarray]:
 
 
 def _search_pass(box: _Box, sigma: np.ndarray, local: np.ndarray, cells: np.ndarray, crit,
-                 ground: bool, yaw_range: float, yaw_step: float, keep_fraction: float) -> bool:
+                 ground: bool, yaw_range: float, yaw_step: float, keep_fraction: float,
+                 gap: float = 0.01) -> bool:
     """One search pass on a sampled grid; updates ``box``; False if nothing was found."""
     from scipy import ndimage
     n = local.shape[0]
@@ -211,7 +227,13 @@ def _search_pass(box: _Box, sigma: np.ndarray, local: np.ndarray, cells: np.ndar
         taus = _optical_depths(sig3, cells)
         occ = np.minimum.reduce(taus) >= crit.tau0
         hit_top = taus[2 * v + 1] >= crit.tau0
-    floor_idx = _floor_level(hit_top, local, box) if (ground and box.ground_ok) else None
+    floor_idx = None
+    if box.floor_profiled is not None:     # the floor found on its density profile
+        box.floor = box.floor_profiled
+        level = box.floor + gap - box.centre @ box.up
+        occ[np.moveaxis(local, -1, 0)[v] <= level] = False
+    elif ground and box.ground_ok:
+        floor_idx = _floor_level(hit_top, local, box)
     if floor_idx is not None:
         sl = [slice(None)] * 3
         sl[v] = slice(0, floor_idx + 1)
@@ -219,7 +241,7 @@ def _search_pass(box: _Box, sigma: np.ndarray, local: np.ndarray, cells: np.ndar
         # top of the floor level's cell (local[0, 0, 0] is the first cell's centre)
         box.floor = float(box.centre @ box.up + local[(0,) * 3][v]
                           + (floor_idx + 0.5) * cells[v])
-    else:
+    elif box.floor_profiled is None:
         box.floor = None
     labels, num = ndimage.label(occ)
     if num == 0:
@@ -254,7 +276,8 @@ def _search_pass(box: _Box, sigma: np.ndarray, local: np.ndarray, cells: np.ndar
     box.on_floor = False
     if box.floor is not None:
         floor_local = box.floor - box.centre @ box.up
-        if lo[v] - floor_local < 2 * cells[v]:
+        tol = 2 * cells[v] + (gap if box.floor_profiled is not None else 0.0)
+        if lo[v] - floor_local < tol:
             lo[v] = floor_local
             box.on_floor = True
     box.centre = box.centre + box.frame @ ((lo + hi) / 2)
@@ -462,7 +485,8 @@ def refine_boxes(field, corners_cam, cam_to_world, *, iters: int = 2,
                  min_sigma: float = 1.0, occ_threshold: float = 0.5, occ_step: float = 0.01,
                  keep_fraction: float = 0.2,
                  face_samples: int = 24, bisect_steps: int = 10, face_yaw: bool = True,
-                 min_iou: float = 0.3,
+                 min_iou: float = 0.3, faces: str = "profile", profile_iters: int = 2,
+                 profile_quantile: float = 0.75,
                  return_info: bool = False):
     """Refine the boxes of one view against the field's density (see the module docstring).
 
@@ -497,6 +521,11 @@ def refine_boxes(field, corners_cam, cam_to_world, *, iters: int = 2,
         face_samples, bisect_steps: sub-cell face bisection (0 steps: off).
         face_yaw: sub-step yaw from the tilt of the bisected vertical faces (step 7).
         min_iou: a refined box with IoU below this against its start is rejected.
+        faces: ``"profile"`` (default; faces and floor on their own density profiles, step
+            7) or ``"occupied"`` (faces bisected on the occupancy threshold).
+        profile_iters: rounds of face and floor profiles (``faces="profile"``).
+        profile_quantile: quantile of sigma over a face that is profiled (a tuple: each is
+            profiled and the outermost half-peak point wins).
         return_info: also return a dict ``accepted`` (K,) bool, ``on_floor`` (K,) bool.
 
     Returns:
@@ -520,9 +549,13 @@ def refine_boxes(field, corners_cam, cam_to_world, *, iters: int = 2,
     start = np.stack([b.corners() for b in boxes])
     if criterion not in ("transmittance", "density"):
         raise NerfLocBenchError(f"criterion must be transmittance or density, got {criterion!r}")
+    if faces not in ("profile", "occupied"):
+        raise NerfLocBenchError(f"faces must be profile or occupied, got {faces!r}")
     sigma_occ = -math.log(1 - occ_threshold) / occ_step
     crits = [_Criterion(criterion, sigma_occ, -math.log(1 - occ_threshold)) for _ in range(k)]
     device = _field_device(field)
+    if ground and iters > 0 and faces == "profile":
+        _profile_floor(field, boxes, device, move=False)
     alive = [True] * k
     last_cells = [np.zeros(3)] * k
     for p in range(int(iters)):
@@ -551,8 +584,14 @@ def refine_boxes(field, corners_cam, cam_to_world, *, iters: int = 2,
                           [crits[i] for i in sel])
             if face_yaw:
                 _yaw_from_faces(field, bx, cl, cr, face_samples, bisect_steps, device)
-            _bisect_faces(field, bx, cl, cr, face_samples, bisect_steps, device)
-            _bisect_floor(field, bx, cl, cr, face_samples, bisect_steps, device)
+            if faces == "profile":
+                for _ in range(profile_iters):
+                    _profile_faces(field, bx, device, quantile=profile_quantile)
+                    if ground:
+                        _profile_floor(field, bx, device)
+            else:
+                _bisect_faces(field, bx, cl, cr, face_samples, bisect_steps, device)
+                _bisect_floor(field, bx, cl, cr, face_samples, bisect_steps, device)
     out = np.stack([b.corners() for b in boxes])
     if iters > 0:
         ious = np.asarray(iou_3d(out, start), dtype=np.float64)
@@ -637,3 +676,192 @@ def refine_predictions(views: list[dict], bench_dir, split: str | None = None, *
                     new["boxes"][j] = {**boxes[j], "fitted_corners": r.tolist(), "refined": True}
             out[i] = new
     return out  # type: ignore[return-value]
+
+
+def _face_points(box: _Box, axis: int, samples: int, extent: float) -> np.ndarray:
+    """(samples^2, 3) local points over ``extent`` x the face's half sizes (normal coord 0)."""
+    g = ((np.arange(samples) + 0.5) / samples * 2 - 1) * extent
+    o = [i for i in range(3) if i != axis]
+    u, w = np.meshgrid(g * box.half[o[0]], g * box.half[o[1]], indexing="ij")
+    local = np.zeros((samples * samples, 3))
+    local[:, o[0]], local[:, o[1]] = u.ravel(), w.ravel()
+    return local
+
+
+def _half_peak_crossing(offsets: np.ndarray, prof: np.ndarray, start: int) -> float | None:
+    """Outward (increasing ``offsets``) position where ``prof`` first falls below half its
+    peak over ``prof[start:]``... searched from the peak; linear between samples; None when
+    there is no peak or no fall."""
+    if not np.isfinite(prof).any():
+        return None
+    p = np.where(np.isfinite(prof), prof, -np.inf)
+    i = int(np.argmax(p))
+    peak = float(p[i])
+    if peak <= 0:
+        return None
+    half = 0.5 * peak
+    below = np.nonzero(p[i:] < half)[0]
+    if len(below) == 0:
+        return None
+    j = i + int(below[0])
+    a, b = p[j - 1], p[j]
+    t = (a - half) / max(a - b, 1e-12)
+    return float(offsets[j - 1] + t * (offsets[j] - offsets[j - 1]))
+
+
+def _ring_points(box: _Box, samples: int, inner: float = 1.1, outer: float = 1.6) -> np.ndarray:
+    """(P, 3) local points at height 0 (box frame) on a ring around the box's footprint, from
+    ``inner`` to ``outer`` x its horizontal half sizes."""
+    g = ((np.arange(samples) + 0.5) / samples * 2 - 1) * outer
+    hx = [i for i in range(3) if i != box.v]
+    u, w = np.meshgrid(g * box.half[hx[0]], g * box.half[hx[1]], indexing="ij")
+    keep = (np.abs(u) > inner * box.half[hx[0]]) | (np.abs(w) > inner * box.half[hx[1]])
+    local = np.zeros((int(keep.sum()), 3))
+    local[:, hx[0]], local[:, hx[1]] = u[keep], w[keep]
+    return local
+
+
+def _gap_is_filled(field, box: _Box, floor: float, device, *, samples: int = 8,
+                   extent: float = 0.6, clearance: float = 0.01, ratio: float = 0.2) -> bool:
+    """Whether the column between the floor (+ ``clearance``) and the box's bottom, over
+    ``extent`` of its footprint, holds matter: its median sigma is at least ``ratio`` x the
+    median of the box's lowest part above its bottom (as high as the gap, at most half the
+    box). An object floating above a floor has an empty gap."""
+    bottom = box.centre @ box.up - box.half[box.v]
+    gap = bottom - floor - clearance
+    if gap <= 0:
+        return True
+    foot = _face_points(box, box.v, samples, extent)             # footprint, height 0
+    hs_gap = floor + clearance + (np.arange(8) + 0.5) / 8 * gap
+    hs_obj = bottom + (np.arange(8) + 0.5) / 8 * min(gap, box.half[box.v])
+    base = foot @ box.frame.T + box.centre - box.up * (box.centre @ box.up)
+    pts = (base[None] + box.up * np.concatenate([hs_gap, hs_obj])[:, None, None]).reshape(-1, 3)
+    sig = _density(field, pts, device).reshape(16, -1)
+    below, inside = float(np.median(sig[:8])), float(np.median(sig[8:]))
+    return inside > 0 and below >= ratio * inside
+
+
+def _profile_floor(field, boxes: list[_Box], device, *, samples: int = 24, below_m: float = 0.03,
+                   below_frac: float = 0.25, above_m: float = 0.04, above_frac: float = 0.25,
+                   step_m: float = 0.001, rest_m: float = 0.03, rest_frac: float = 0.1,
+                   gap_frac: float = 0.3, move: bool = True) -> None:
+    """Find the floor under each upright box and rest the box on it when it is near, in place.
+
+    The median of sigma over a ring around the footprint is profiled in height from
+    ``max(below_m, below_frac x box height)`` below the bottom face to ``above_m`` above it;
+    its peak is the floor when the profile falls to half the peak above it (a surface; fitted
+    floors are thin and faint, so the peak, not a threshold, marks them). A box whose bottom is
+    within ``max(rest_m, rest_frac x height)`` of the floor gets its bottom on it
+    (``on_floor``), and so does one up to ``gap_frac`` x its height above the floor when the
+    gap under it is not empty (:func:`_gap_is_filled`: the faint, unseen lower part of an
+    object, not air); otherwise ``floor`` is kept for the faces but the box does not move.
+    """
+    jobs = []
+    for b, box in enumerate(boxes):
+        if not box.ground_ok:
+            continue
+        height = 2 * box.half[box.v]
+        hs = np.arange(-max(below_m, below_frac * height),
+                       max(above_m, above_frac * height) + step_m / 2, step_m)
+        jobs.append((b, _ring_points(box, samples), hs))
+    if not jobs:
+        return
+    pts = []
+    for b, local, hs in jobs:
+        box = boxes[b]
+        bottom = box.centre @ box.up - box.half[box.v]
+        base = local @ box.frame.T + box.centre - box.up * (box.centre @ box.up - bottom)
+        pts.append((base[None] + box.up * hs[:, None, None]).reshape(-1, 3))
+    sig = _density(field, np.concatenate(pts), device)
+    s0 = 0
+    for b, local, hs in jobs:
+        n = len(local) * len(hs)
+        prof = np.median(sig[s0:s0 + n].reshape(len(hs), len(local)), axis=1)
+        s0 += n
+        box = boxes[b]
+        bottom = box.centre @ box.up - box.half[box.v]
+        i = int(np.argmax(prof))
+        if prof[i] > 0 and (prof[i:] < 0.5 * prof[i]).any():
+            peak = prof[i]
+            while i + 1 < len(prof) and prof[i + 1] >= 0.98 * peak:   # the top of a plateau
+                i += 1
+            box.floor = box.floor_profiled = float(bottom + hs[i])
+        elif box.floor_profiled is None:
+            continue                        # no floor now, none found before
+        floor = box.floor = box.floor_profiled
+        if not move:
+            continue
+        height = 2 * box.half[box.v]
+        gap = bottom - floor
+        box.on_floor = abs(gap) <= max(rest_m, rest_frac * height)
+        if not box.on_floor and 0 < gap <= max(rest_m, gap_frac * height):
+            box.on_floor = _gap_is_filled(field, box, floor, device)
+        if box.on_floor:
+            delta = bottom - floor                 # > 0: the bottom moves down
+            box.centre = box.centre - box.up * (delta / 2)
+            box.half = box.half.copy()
+            box.half[box.v] = max(box.half[box.v] + delta / 2, 1e-6)
+
+
+def _profile_faces(field, boxes: list[_Box], device, *, samples: int = 12,
+                   extent: float = 0.8, quantile: float = 0.75, inside_m: float = 0.03,
+                   outside_m: float = 0.02, step_m: float = 0.001, floor_gap_m: float = 0.003
+                   ) -> None:
+    """Move each face to the half-peak point of its density profile (and rest boxes on the
+    floor's), in place.
+
+    For every face, the ``quantile`` of sigma over a ``samples``^2 grid covering ``extent`` of
+    the face is taken at offsets along the outward normal from ``inside_m`` inside (at most
+    half the box) to ``outside_m`` outside, every ``step_m`` metres; the face goes where this
+    profile, walking outwards from its peak, falls to half the peak. Points at or below a
+    known floor (+ ``floor_gap_m``) are left out of the vertical faces. For a box resting on
+    the floor (``on_floor``), the floor is profiled the same way upwards over a ring around the
+    footprint (median), and the bottom face goes to the floor's top.
+    """
+    jobs = []            # (b, axis, sign, local points (P, 3), offsets (D,))
+    for b, box in enumerate(boxes):
+        for axis in range(3):
+            for sign in (-1.0, 1.0):
+                if box.on_floor and axis == box.v and sign < 0:
+                    continue
+                d_in = min(inside_m, box.half[axis])
+                offs = np.arange(-d_in, outside_m + step_m / 2, step_m)
+                jobs.append((b, axis, sign, _face_points(box, axis, samples, extent), offs))
+    pts, sizes = [], []
+    for b, axis, sign, local, offs in jobs:
+        box = boxes[b]
+        loc = np.repeat(local[None], len(offs), 0)                     # (D, P, 3)
+        loc[..., axis] = sign * (box.half[axis] + offs)[:, None]
+        world = loc.reshape(-1, 3) @ box.frame.T + box.centre
+        if box.floor is not None and axis != box.v:
+            low = (world @ box.up) <= box.floor + floor_gap_m
+            world = np.where(low[:, None], np.nan, world)
+        pts.append(world)
+        sizes.append((len(offs), len(local)))
+    if not pts:
+        return
+    pts = np.concatenate(pts)
+    valid = np.isfinite(pts).all(1)
+    sig = np.full(len(pts), np.nan, np.float32)
+    sig[valid] = _density(field, pts[valid], device)
+    s0, profiles = 0, []
+    for d, p in sizes:
+        block = sig[s0:s0 + d * p].reshape(d, p)
+        s0 += d * p
+        with np.errstate(all="ignore"):
+            ok = np.isfinite(block).sum(1) >= max(4, p // 4)
+            qs = np.atleast_1d(np.asarray(quantile, float))
+            q = np.full((len(qs), d), np.nan)
+            if ok.any():
+                q[:, ok] = np.nanquantile(block[ok], qs, axis=1)
+        profiles.append(q)
+    moves = []
+    for (b, axis, sign, _, offs), prof in zip(jobs, profiles):
+        xs = [x for x in (_half_peak_crossing(offs, pq, 0) for pq in prof) if x is not None]
+        if xs:
+            moves.append((b, axis, sign, max(xs)))
+    for b, axis, sign, x in moves:       # all faces measured on the same boxes, then moved
+        box = boxes[b]
+        box.centre = box.centre + box.frame[:, axis] * (sign * x / 2)
+        box.half = box.half.copy()
+        box.half[axis] = max(box.half[axis] + x / 2, 1e-6)
