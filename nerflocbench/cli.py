@@ -55,12 +55,22 @@ def main() -> None:
               help="Frames per clip.")
 @click.option("--size", default="360x480", show_default=True,
               help="Portrait frame size WIDTHxHEIGHT.")
-def synth(out: Path, num_clips: int, seed: int, frames: int, size: str) -> None:
+@click.option("--categories", default=None, metavar="A,B,...",
+              help="Draw the objects' categories from these only (default: all nine).")
+def synth(out: Path, num_clips: int, seed: int, frames: int, size: str,
+          categories: str | None) -> None:
     """Write synthetic clips in the exact Objectron format to OUT/<clip>/."""
-    from .io.synth import generate_clips
+    from .io.synth import CATEGORIES, generate_clips
     width, height = _parse_size(size)
+    pool = None
+    if categories is not None:
+        pool = [c.strip() for c in categories.split(",") if c.strip()]
+        bad = [c for c in pool if c not in CATEGORIES]
+        if bad or not pool:
+            raise click.BadParameter(f"unknown {', '.join(bad) or 'empty list'}; choose from "
+                                     f"{', '.join(CATEGORIES)}", param_hint="--categories")
     paths = generate_clips(out, num_clips=num_clips, seed=seed, num_frames=frames,
-                           width=width, height=height, progress=True)
+                           width=width, height=height, progress=True, category_pool=pool)
     for p in paths:
         click.echo(str(p))
 
@@ -91,8 +101,10 @@ def synth(out: Path, num_clips: int, seed: int, frames: int, size: str) -> None:
               help="torch threads per worker (default: cores / workers).")
 @click.option("--executor", type=click.Choice(["local", "ray"]), default="local", show_default=True,
               help="local processes, or one task per clip on a Ray cluster (RAY_ADDRESS, else local).")
+@click.option("--views", type=click.IntRange(min=1), default=None,
+              help="Observation views per clip (default: the preset's; tiny 6, default 20).")
 def build(clips, out_dir, preset, workers, keep_going, input_format, clip_ids, index_file, splits,
-          min_psnr, seed, device, threads, executor) -> None:
+          min_psnr, seed, device, threads, executor, views) -> None:
     """Build NeRFLocBench shards from CLIPS (clip folders, nerfstudio scenes, or a public-layout root)."""
     from .dataset.build import build as run_build
     from .dataset.splits import parse_fractions
@@ -103,7 +115,7 @@ def build(clips, out_dir, preset, workers, keep_going, input_format, clip_ids, i
     result = run_build(list(clips), out_dir, preset=preset, workers=workers, keep_going=keep_going,
                        input_format=input_format, clip_ids=clip_ids, index_file=index_file,
                        seed=seed, fractions=fractions, min_psnr=min_psnr, device=device,
-                       threads=threads, executor=executor)
+                       threads=threads, executor=executor, views=views)
     click.echo(f"built {result['built']} shard(s); manifest {result['manifest']}")
     if result["failed"]:
         for cid, reason in result["failed"].items():

@@ -90,6 +90,20 @@ def test_shard_contents_follow_the_preset(bench, clips):
         assert shard.num_objects == len(clip.objects)  # out-of-view objects are kept
 
 
+def test_views_option_overrides_the_preset(clips, tmp_path):
+    from nerflocbench.dataset.shards import open_shard
+    out = tmp_path / "b3"
+    res = CliRunner().invoke(main, ["build", str(clips[0]), "--out", str(out), "--preset", "tiny",
+                                    "--views", "3", "--threads", "2"])
+    assert res.exit_code == 0, res.output
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["config"]["preset"]["num_views"] == 3
+    assert manifest["shards"][0]["views"] == 3
+    with open_shard(out / manifest["shards"][0]["file"]) as sh:
+        assert sh.num_views == 3
+    assert validate_bench(out) == []
+
+
 def test_gt_boxes_sit_on_the_rendered_surface(bench):
     """Rendered depth at the projected box centre is close to the box's depth.
 

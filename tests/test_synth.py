@@ -361,6 +361,40 @@ def test_cli_synth(tmp_path):
         np.testing.assert_array_equal(clip.cam_to_world, mem.cam_to_world)
 
 
+def test_category_pool_restricts_and_default_is_unchanged(tmp_path):
+    from click.testing import CliRunner
+
+    from nerflocbench.cli import main
+    from nerflocbench.io.synth import CATEGORIES, build_synthetic_capture
+    from nerflocbench.io.synth_scene import build_scene
+
+    pool = ["cup", "laptop"]
+    seen = set()
+    for seed in range(12):
+        scene = build_scene(np.random.default_rng(seed), category_pool=pool)
+        cats = [o.category for o in scene.objects]
+        assert 1 <= len(cats) <= 2 and len(set(cats)) == len(cats) and set(cats) <= set(pool)
+        seen |= set(cats)
+    assert seen == set(pool)
+    # passing the full pool draws exactly what the default draws (existing clips unchanged)
+    for seed in range(5):
+        a = build_scene(np.random.default_rng(seed))
+        b = build_scene(np.random.default_rng(seed), category_pool=list(CATEGORIES))
+        assert [o.category for o in a.objects] == [o.category for o in b.objects]
+    with pytest.raises(ValueError, match="unknown categories"):
+        build_scene(np.random.default_rng(0), category_pool=["cup", "sofa"])
+    cap = build_synthetic_capture(2, 3, 45, 60, category_pool=["shoe"])
+    assert [o.category for o in cap.clip.objects] == ["shoe"]
+    out = tmp_path / "pool"
+    res = CliRunner().invoke(main, ["synth", str(out), "--clips", "1", "--frames", "3",
+                                    "--size", "45x60", "--categories", "bottle"])
+    assert res.exit_code == 0, res.output
+    info = json.loads((out / "synth_00000" / "synth_info.json").read_text())
+    assert info["categories"] == ["bottle"] and info["category_pool"] == ["bottle"]
+    res = CliRunner().invoke(main, ["synth", str(out), "--categories", "cup,sofa"])
+    assert res.exit_code == 2 and "sofa" in res.output
+
+
 # ----------------------------------------------------------- ray casting, independently
 def _inside(prim, p: np.ndarray, margin: float = 0.0) -> np.ndarray:
     """(M,) bool: primitive-local points (M, 3) inside the solid grown by ``margin`` metres

@@ -356,8 +356,11 @@ def build(inputs: Sequence[str], out_dir: str | os.PathLike, *, preset: str = "d
           clip_ids: Iterable[str] | None = None, index_file: str | None = None, seed: int = 0,
           fractions: tuple[float, float, float] = (0.7, 0.1, 0.2),
           min_psnr: float | None = None, device: str = "auto", threads: int | None = None,
-          executor: str = "local", progress: bool = True) -> dict:
+          executor: str = "local", progress: bool = True, views: int | None = None) -> dict:
     """Build a dataset. Returns ``{"manifest": path, "built": n, "failed": {clip: reason}}``.
+
+    ``views`` overrides the preset's number of observation views per clip (part of the
+    config hash, so a bench built with another count is rebuilt, not mixed).
 
     Finished shards are skipped, so a rerun after a crash completes the rest. Without
     ``keep_going`` the first failure raises :class:`NerfLocBenchError` with its one-line reason.
@@ -371,7 +374,10 @@ def build(inputs: Sequence[str], out_dir: str | os.PathLike, *, preset: str = "d
         raise NerfLocBenchError(f"unknown preset {preset!r}; choose from {', '.join(PRESETS)}")
     out = Path(out_dir)
     (out / "shards").mkdir(parents=True, exist_ok=True)
-    config = BuildConfig(PRESETS[preset], seed=seed, fractions=tuple(fractions),
+    if views is not None and views < 1:
+        raise NerfLocBenchError(f"views must be >= 1, got {views}")
+    chosen = PRESETS[preset] if views is None else replace(PRESETS[preset], num_views=int(views))
+    config = BuildConfig(chosen, seed=seed, fractions=tuple(fractions),
                          min_psnr=min_psnr, device=device, threads=threads)
     jobs = collect_jobs(inputs, out, config, input_format, clip_ids, index_file)
     if not jobs:

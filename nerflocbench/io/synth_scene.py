@@ -22,6 +22,7 @@ light plus ambient (view independent), with soft blob shadows of the objects on 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Sequence
 
 import cv2
 import numpy as np
@@ -937,19 +938,27 @@ def _room_textures(rng: np.random.Generator) -> tuple[Texture, Texture, Texture]
 
 
 def build_scene(rng: np.random.Generator, num_objects: int | None = None,
-                categories: list[str] | None = None) -> Scene:
+                categories: list[str] | None = None,
+                category_pool: Sequence[str] | None = None) -> Scene:
     """A random room with 1-3 non-overlapping objects on its floor (scene frame, floor y = 0).
 
     Args:
         num_objects: how many objects (default: 1 to 3 at random).
-        categories: force these categories (overrides ``num_objects``).
+        categories: force these categories (overrides ``num_objects`` and ``category_pool``).
+        category_pool: draw the objects' distinct categories from these (default: all nine
+            ``CATEGORIES``; the number of objects is capped at the pool's size).
 
     The objects stand around the scene origin, each with a random yaw; the room's walls are
     3-5 m from the origin. ``scene_to_world`` is left as identity.
     """
     if categories is None:
+        pool = CATEGORIES if category_pool is None else list(category_pool)
+        unknown = sorted(set(pool) - set(CATEGORIES))
+        if unknown or not pool:
+            raise ValueError(f"unknown categories {unknown}; choose from {', '.join(CATEGORIES)}"
+                             if unknown else "category_pool is empty")
         n = int(rng.integers(1, 4)) if num_objects is None else int(num_objects)
-        categories = list(rng.choice(CATEGORIES, size=n, replace=False))
+        categories = list(rng.choice(pool, size=min(n, len(pool)), replace=False))
     built = [build_object(str(cat), rng) for cat in categories]
     # objects stand within +-spread of the origin: close together, as in a capture of a group
     spread = 0.05 + 0.6 * sum(o.footprint_radius() for o in built) if len(built) > 1 else 0.0
