@@ -115,23 +115,6 @@ def summary(name: str, before, after, exact, sec) -> dict:
     return row
 
 
-class _AnalyticField(torch.nn.Module):
-    """Density 1e5 /m inside known boxes and in a 5 cm floor slab below y = 0."""
-
-    def __init__(self, boxes, floor=0.0, density=1e5):
-        super().__init__()
-        self.boxes, self.floor, self.d = boxes, floor, density
-
-    def density(self, xyz):
-        sig = torch.zeros(xyz.shape[:-1], dtype=xyz.dtype)
-        for rot, c, size in self.boxes:
-            q = (xyz - torch.as_tensor(c, dtype=xyz.dtype)) @ torch.as_tensor(rot, dtype=xyz.dtype)
-            inside = (q.abs() <= torch.as_tensor(size / 2, dtype=xyz.dtype)).all(-1)
-            sig = torch.where(inside, torch.full_like(sig, self.d), sig)
-        slab = (xyz[..., 1] <= self.floor) & (xyz[..., 1] > self.floor - 0.05)
-        return torch.where(slab, torch.full_like(sig, self.d), sig)
-
-
 VARIANTS = {
     # the default: density search, then faces and floor on their density profiles
     "profile": {},
@@ -182,6 +165,7 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     from nerflocbench.geometry import corners_from_box
     from nerflocbench.io.synth import make_synthetic_clip
+    from nerflocbench.nerf import BoxDensityField
 
     rows = []
     variants = [c.strip() for c in args.variants.split(",") if c.strip()]
@@ -197,7 +181,7 @@ def main() -> None:
     pose[:3, 3] = [0.2, 0.8, 1.6]
     for v in variants:
         rows.append(summary(f"analytic  [{v}]", *measure(
-            _AnalyticField(boxes), gt, pose[None], np.random.default_rng(args.seed),
+            BoxDensityField(boxes, floor=0.0), gt, pose[None], np.random.default_rng(args.seed),
             args.perturb, VARIANTS[v])))
     # ---- synthetic clips with fitted NeRFs
     w, h = (int(x) for x in args.size.lower().split("x"))

@@ -1,12 +1,24 @@
 """Fixtures shared by several test files."""
 
 import json
+import os
 from pathlib import Path
 
 import pytest
 
-#: The project's shared test data, beside the checkout (``../shared/data``).
-SHARED_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+
+def _shared_data() -> Path:
+    """The project's shared test data: ``$NERFLOCBENCH_SHARED_DATA``, else ``../shared/data``
+    beside the checkout, else ``/work/shared/data`` (a clone elsewhere on this machine)."""
+    env = os.environ.get("NERFLOCBENCH_SHARED_DATA")
+    if env:
+        return Path(env)
+    beside = Path(__file__).resolve().parents[2] / "shared" / "data"
+    return beside if beside.exists() else Path("/work/shared/data")
+
+
+#: The project's shared test data (see :func:`_shared_data`).
+SHARED_DATA = _shared_data()
 
 
 @pytest.fixture(scope="session")

@@ -6,7 +6,6 @@ Every case here works on IoU values directly; nothing depends on the geometry mo
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,8 +19,9 @@ from nerflocbench.evaluation import (
     select_best_gt,
 )
 
-DATA = Path(__file__).parents[2] / "shared" / "data"
-VECTORS = DATA / "objectron_ap_vectors.json"
+from conftest import SHARED_DATA
+
+VECTORS = SHARED_DATA / "objectron_ap_vectors.json"
 
 
 @pytest.fixture(scope="module")

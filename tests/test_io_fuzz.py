@@ -4,16 +4,15 @@ from __future__ import annotations
 
 import struct
 import warnings
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from nerflocbench.io import Clip, ClipFormatError, read_clip
 
-SAMPLE = Path(__file__).resolve().parents[2] / "shared" / "data" / "pbdata_sample"
-if not SAMPLE.exists():
-    SAMPLE = Path("/work/shared/data/pbdata_sample")
+from conftest import SHARED_DATA
+
+SAMPLE = SHARED_DATA / "pbdata_sample"
 
 NAMES = ("geometry.pbdata", "annotation.pbdata")
 

@@ -20,10 +20,10 @@ from nerflocbench.io import (OBJECTRON_CLASSES, Clip, ClipFormatError, ClipObjec
 from nerflocbench.io.clip import FrameAnnotation, frames_from_arrays
 from nerflocbench.io.objectron import projection_matrix
 
+from conftest import SHARED_DATA
+
 REPO = Path(__file__).resolve().parents[1]
-SAMPLE = REPO.parent / "shared" / "data" / "pbdata_sample"
-if not SAMPLE.exists():  # the shared folder sits beside the checkout
-    SAMPLE = Path("/work/shared/data/pbdata_sample")
+SAMPLE = SHARED_DATA / "pbdata_sample"
 
 UNIT = np.array([[0.0, 0.0, 0.0]] + [[(k >> 2 & 1) - 0.5, (k >> 1 & 1) - 0.5, (k & 1) - 0.5]
                                      for k in range(8)])

@@ -9,41 +9,9 @@ import torch
 from nerflocbench.errors import NerfLocBenchError
 from nerflocbench.evaluation.refine import refine_boxes, refine_predictions
 from nerflocbench.geometry import box_from_corners, corners_from_box, iou_3d
-from nerflocbench.nerf import RadianceField, register_field, save_field
+from nerflocbench.nerf import BoxDensityField, RadianceField, save_field
 
 torch.set_num_threads(1)
-
-
-@register_field
-class BoxDensityField(RadianceField):
-    """Analytic field: density ``density`` /m inside known boxes (and an optional floor slab
-    of 5 cm below ``floor``), 0 elsewhere; grey colour. World frame, metres."""
-
-    def __init__(self, boxes, floor=None, density=1e5):
-        super().__init__()
-        self.boxes = [(np.asarray(r, float), np.asarray(c, float), np.asarray(s, float))
-                      for r, c, s in boxes]
-        self.floor = floor
-        self.value = float(density)
-
-    def config(self):
-        return {"boxes": [[r.tolist(), c.tolist(), s.tolist()] for r, c, s in self.boxes],
-                "floor": self.floor, "density": self.value}
-
-    def density(self, xyz):
-        sig = torch.zeros(xyz.shape[:-1], dtype=xyz.dtype)
-        for r, c, s in self.boxes:
-            q = (xyz - torch.as_tensor(c, dtype=xyz.dtype)) @ torch.as_tensor(r, dtype=xyz.dtype)
-            inside = (q.abs() <= torch.as_tensor(s / 2, dtype=xyz.dtype)).all(-1)
-            sig = torch.where(inside, torch.full_like(sig, self.value), sig)
-        if self.floor is not None:
-            slab = (xyz[..., 1] <= self.floor) & (xyz[..., 1] > self.floor - 0.05)
-            sig = torch.where(slab, torch.full_like(sig, self.value), sig)
-        return sig
-
-    def query(self, xyz, dirs):
-        sig = self.density(xyz)
-        return torch.full((*sig.shape, 3), 0.5, dtype=xyz.dtype), sig
 
 
 def yaw(a):

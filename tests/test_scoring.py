@@ -4,6 +4,7 @@ metrics.json, reports, batch independence, refine and symmetric blocks, CLI."""
 import json
 import sys
 import types
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -56,6 +57,33 @@ def gt_views(bench, split="test-scenes"):
         rec.update(shard=item["shard"], view=item["view"], K=item["fine_K"].double().numpy())
         out.append(rec)
     return out
+
+
+def test_ignore_rule_is_the_scorers_for_every_stream_choice(bench, tmp_path):
+    # coarse-only runs used to fall back to gt_visibility; now every stream choice carries
+    # the scorer's rule (centre behind the camera or outside the full-size fine image)
+    import shutil
+
+    import h5py
+    bench = Path(shutil.copytree(bench, tmp_path / "b"))
+    first = json.loads((bench / "manifest.json").read_text())["shards"][0]["file"]
+    with h5py.File(bench / first, "r+") as f:     # visibility left as it was
+        gt = f["views/gt_corners"]
+        c = gt[0]
+        c[0, :, 0] += 50.0                         # object 0, view 0: far to the right
+        gt[0] = c
+        c = gt[1]
+        c[0, :, 2] = -np.abs(c[0, :, 2])           # object 0, view 1: behind the camera
+        gt[1] = c
+    views, _ = load_ground_truth(bench, "all")
+    want = [np.asarray(v.gt_ignore, bool) for v in views]
+    assert any(w.any() for w in want) and any((~w).any() for w in want)
+    for streams in (("fine",), ("coarse",), ("fine", "coarse")):
+        ds = NeRFLocDataset(bench, "all", streams=streams, modality="D", downsample=2)
+        got = [gt_ignore(collate_views([it]))[0].numpy() for it in ds]
+        assert len(got) == len(want)
+        for g, w in zip(got, want):
+            np.testing.assert_array_equal(g, w)
 
 
 def assert_close(a, b, where=""):

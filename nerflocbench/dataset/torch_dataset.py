@@ -69,7 +69,9 @@ class NeRFLocDataset(Dataset):
         ``{s}_rgb`` (H, W, 3) float32 in [0, 1], if C; ``{s}_depth`` (H, W) metres, if D;
         ``{s}_opacity`` (H, W) with D; ``{s}_K`` (3, 3); ``t`` (N,) sample depths, metres;
         ``gt_corners`` (O, 9, 3) metres camera frame; ``gt_category_id`` (O,) int64;
-        ``gt_visibility`` (O,); ``shard`` (clip id), ``view`` (index along V).
+        ``gt_visibility`` (O,); ``gt_ignore`` (O,) bool, the scorer's ignore rule (centre
+        behind the camera or outside the full-size fine image, for every stream choice);
+        ``shard`` (clip id), ``view`` (index along V).
     """
 
     def __init__(self, bench_dir: str | os.PathLike, split: str = "train",
@@ -130,6 +132,7 @@ class NeRFLocDataset(Dataset):
         item["gt_category_id"] = torch.from_numpy(
             shard["objects/category_id"][()].astype(np.int64))
         item["gt_visibility"] = torch.from_numpy(shard["views/gt_visibility"][v].astype(np.float32))
+        item["gt_ignore"] = torch.from_numpy(_ignored(shard, v, item["gt_corners"].numpy()))
         return item
 
     def close(self) -> None:
@@ -141,6 +144,21 @@ class NeRFLocDataset(Dataset):
         state = dict(self.__dict__)
         state["_handles"], state["_pid"] = {}, None
         return state
+
+
+def _ignored(shard, v: int, corners: np.ndarray) -> np.ndarray:
+    """(O,) bool: the evaluation's ignore rule (EVALUATION.md) for view ``v``: the box centre
+    (``corners`` (O, 9, 3), camera frame) is behind the camera or projects outside the
+    full-size fine image (its stored K and H x W, whichever streams are read)."""
+    kmat = np.asarray(shard["views/fine/K"][v], dtype=np.float64)
+    h, w = shard["views/fine/rgb"].shape[1:3]
+    c = corners[:, 0, :].astype(np.float64)
+    z = c[:, 2]
+    zs = np.where(z > 0, z, 1.0)
+    u = kmat[0, 0] * c[:, 0] / zs + kmat[0, 2]
+    vv = kmat[1, 1] * c[:, 1] / zs + kmat[1, 2]
+    inside = (u >= 0) & (u <= w) & (vv >= 0) & (vv <= h)
+    return (z <= 0) | ~inside
 
 
 def collate_views(items: list[dict]) -> dict:

@@ -3,6 +3,7 @@
 World frame of the clip, metres; camera conventions of :mod:`nerflocbench.geometry.cameras`.
 """
 
+from .analytic import BoxDensityField
 from .bounds import check_poses, scene_bounds
 from .field import GridField, RadianceField, register_field
 from .fit import FitResult, fit_clip, load_field, save_field
@@ -13,4 +14,4 @@ from .vanilla import VanillaNeRF, fit_vanilla
 __all__ = ["RadianceField", "GridField", "register_field", "volume_render", "render_view",
            "near_far_for_view", "scene_bounds", "check_poses", "fit_clip", "FitResult",
            "save_field", "load_field", "FitPreset", "PRESETS", "get_preset", "VanillaNeRF",
-           "fit_vanilla"]
+           "fit_vanilla", "BoxDensityField"]

@@ -63,8 +63,12 @@ def gt_ignore(batch: dict) -> torch.Tensor:
     With the fine stream loaded: the centre is behind the camera (z <= 0) or projects outside
     the fine image (K and H x W of ``fine_*``). Without it (coarse-only runs do not read the
     fine camera): boxes with ``gt_visibility == 0`` (no corner inside the fine image).
-    Padding (``gt_mask`` False) is not covered here; callers drop it.
+    Padding (``gt_mask`` False) is not covered here; callers drop it. A batch from
+    :class:`~nerflocbench.dataset.torch_dataset.NeRFLocDataset` carries ``gt_ignore``
+    (computed there on the fine camera for every stream choice), which is used as is.
     """
+    if "gt_ignore" in batch:
+        return batch["gt_ignore"].bool()
     centre = batch["gt_corners"][..., 0, :].float()             # (B, O, 3)
     hw = None
     for key in ("fine_samples", "fine_rgb", "fine_depth"):
