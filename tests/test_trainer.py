@@ -93,6 +93,36 @@ def test_checkpoint_and_exact_resume(bench, tmp_path):
     assert not torch.equal(c["model"][k0], b["model"][k0])
 
 
+def test_best_checkpoint_is_the_best_validation(bench, tmp_path, monkeypatch):
+    import nerflocbench.training.trainer as trainer_mod
+    real = trainer_mod.validate
+    scripted = iter([0.1, 0.3, 0.2, 0.3, 0.05, 0.25])      # best: epoch 2 (a tie keeps it)
+
+    def validate(*args, **kw):
+        metrics, views = real(*args, **kw)
+        metrics["val_average"] = next(scripted)
+        return metrics, views
+
+    monkeypatch.setattr(trainer_mod, "validate", validate)
+    out = tmp_path / "best"
+    res = train(_cfg(bench, out, epochs=6, train_overrides={"val_every": 1}))
+    best = torch.load(out / "best.pt", map_location="cpu", weights_only=True)
+    last = torch.load(out / "last.pt", map_location="cpu", weights_only=True)
+    assert res["best_checkpoint"] == str(out / "best.pt")
+    assert [h["val_average"] for h in last["history"]] == [0.1, 0.3, 0.2, 0.3, 0.05, 0.25]
+    assert best["epoch"] == 2 and best["history"][-1]["val_average"] == 0.3
+    assert any(not torch.equal(best["model"][k], last["model"][k]) for k in best["model"])
+    # resuming keeps the best of the whole history: nothing later beats 0.3
+    scripted = iter([0.29])
+    res = train(_cfg(bench, out, epochs=7, resume=True, train_overrides={"val_every": 1}))
+    assert torch.load(out / "best.pt", weights_only=True)["epoch"] == 2
+    # without val views there is no best.pt
+    monkeypatch.setattr(trainer_mod, "validate", real)
+    nov = make_fake_bench(tmp_path / "noval", clips=2, views=3, splits=["train", "train"], seed=2)
+    res = train(_cfg(nov, tmp_path / "nv", epochs=1))
+    assert res["best_checkpoint"] is None and not (tmp_path / "nv" / "best.pt").exists()
+
+
 def test_resume_refuses_another_bench(bench, tmp_path):
     train(_cfg(bench, tmp_path / "r", epochs=1))
     other = make_fake_bench(tmp_path / "other", clips=2, views=5, splits=["train", "val"], seed=9)

@@ -33,8 +33,10 @@ process.
 
 Validation every ``val_every`` epochs (and after the last) on the ``val`` split when it has
 views: mean loss and, through :mod:`nerflocbench.evaluation`, mAP (``ranked`` protocol) of
-the fitted corners. Outputs in OUT: ``last.pt``, ``config.json``, ``metrics.jsonl`` (one line
-per epoch), ``predictions_val.json`` (shared detection format, after the last epoch).
+the fitted corners. Outputs in OUT: ``last.pt``, ``best.pt`` (the checkpoint of the
+validation with the highest val Average, the mean mAP over the IoU thresholds; ties keep the
+earlier; none without val views), ``config.json``, ``metrics.jsonl`` (one line per epoch),
+``predictions_val.json`` (shared detection format, after the last epoch).
 """
 
 from __future__ import annotations
@@ -278,7 +280,8 @@ def _fmt_time(s: float) -> str:
 
 
 def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> dict:
-    """Train (or resume) one run; returns ``{"out", "checkpoint", "epoch", "history"}``."""
+    """Train (or resume) one run; returns ``{"out", "checkpoint", "epoch", "history",
+    "best_checkpoint"}`` (``best_checkpoint``: ``OUT/best.pt`` or None)."""
     world, rank, local_rank = _dist_info()
     distributed = world > 1
     device = pick_device(cfg.device, local_rank)
@@ -396,16 +399,22 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> dict:
                         write_predictions(out / "predictions_val.json", views)
                 if distributed:
                     torch.distributed.barrier()
+            best_before = _best_val(history)
             history.append(rec)
             if is_main:
-                save_checkpoint(ckpt_path, {
+                ckpt = {
                     "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION,
                     "config": config, "info": info, "manifest_hash": bench_hash,
                     "epoch": epoch + 1, "step": step, "history": history,
                     "model": model.state_dict(), "optimizer": opt.state_dict(),
                     "rng_cpu": torch.get_rng_state(),
                     "rng_cuda": torch.cuda.get_rng_state_all() if device.type == "cuda" else [],
-                })
+                }
+                save_checkpoint(ckpt_path, ckpt)
+                score = rec.get("val_average")
+                if score is not None and (best_before is None or score > best_before
+                                          or not (out / "best.pt").is_file()):
+                    save_checkpoint(out / "best.pt", ckpt)
                 with open(out / "metrics.jsonl", "a") as fh:
                     fh.write(json.dumps(rec) + "\n")
                 elapsed = time.perf_counter() - t_start
@@ -422,5 +431,12 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> dict:
                 torch.distributed.barrier()
     train_ds.close()
     val_ds.close()
+    best = out / "best.pt"
     return {"out": str(out), "checkpoint": str(ckpt_path), "epoch": end_epoch,
-            "history": history}
+            "history": history, "best_checkpoint": str(best) if best.is_file() else None}
+
+
+def _best_val(history: list[dict]) -> float | None:
+    """The highest ``val_average`` in ``history`` so far (None before any validation)."""
+    vals = [r["val_average"] for r in history if r.get("val_average") is not None]
+    return max(vals) if vals else None
