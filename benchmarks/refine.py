@@ -31,19 +31,28 @@ def yaw_matrix(a: float) -> np.ndarray:
     return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
 
 
-def perturb(corners_world: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+#: Simulated detectors: (centre offset range, fraction of the size per axis; log-size range;
+#: yaw range, degrees). ``hard`` is like the tiny demo models' boxes (median IoU ~0.35,
+#: too small more often than too large).
+DIFFICULTY = {"easy": ((0.05, 0.15), (0.05, 0.15), (5, 10), 0.0),
+              "hard": ((0.10, 0.25), (0.10, 0.30), (5, 15), -0.15)}
+
+
+def perturb(corners_world: np.ndarray, rng: np.random.Generator, difficulty: str = "easy"
+            ) -> np.ndarray:
     """A perturbed copy (8, 3) of a world box (8, 3) (see the module docstring)."""
     from nerflocbench.geometry import box_from_corners, corners_from_box
+    (c0, c1), (s0, s1), (y0, y1), bias = DIFFICULTY[difficulty]
     rot, c, s = (x[0] for x in box_from_corners(corners_world[None]))
     sign = lambda: rng.choice([-1.0, 1.0], 3)  # noqa: E731
-    c2 = c + rot @ (sign() * rng.uniform(0.05, 0.15, 3) * s)
-    s2 = s * np.exp(sign() * rng.uniform(0.05, 0.15, 3))
-    r2 = yaw_matrix(np.deg2rad(rng.choice([-1.0, 1.0]) * rng.uniform(5, 10))) @ rot
+    c2 = c + rot @ (sign() * rng.uniform(c0, c1, 3) * s)
+    s2 = s * np.exp(sign() * rng.uniform(s0, s1, 3) + bias)
+    r2 = yaw_matrix(np.deg2rad(rng.choice([-1.0, 1.0]) * rng.uniform(y0, y1))) @ rot
     return np.asarray(corners_from_box(r2, c2, s2))[1:]
 
 
 def measure(field, gt_world: np.ndarray, poses: np.ndarray, rng, n_perturb: int, opts: dict,
-            views: list | None = None, categories=None):
+            views: list | None = None, categories=None, difficulty: str = "easy"):
     """Refine perturbed and exact boxes; returns IoU arrays and seconds per box.
 
     With ``views`` (a list), one scoring record per perturbation round is appended to it:
@@ -55,7 +64,7 @@ def measure(field, gt_world: np.ndarray, poses: np.ndarray, rng, n_perturb: int,
     before, after, exact, seconds, count = [], [], [], 0.0, 0
     rounds = [[None] * len(gt_world) for _ in range(n_perturb)]
     for gi, g in enumerate(gt_world):
-        starts = np.stack([perturb(g, rng) for _ in range(n_perturb)] + [g])
+        starts = np.stack([perturb(g, rng, difficulty) for _ in range(n_perturb)] + [g])
         pose = poses[rng.integers(len(poses))]
         cam = (starts - pose[:3, 3]) @ pose[:3, :3]
         t0 = time.perf_counter()
@@ -120,7 +129,10 @@ VARIANTS = {
     "profile": {},
     "profile90": {"profile_quantile": 0.9},
     "profile75_97": {"profile_quantile": (0.75, 0.97)},
-    "profile50_97": {"profile_quantile": (0.5, 0.97)},
+    "nogrow": {"grow": 0, "min_iou": 0.3},
+    "grow_min03": {"grow": 2, "min_iou": 0.3},
+    "nogrow_min02": {"grow": 0, "min_iou": 0.2},
+    "grow1": {"grow": 1},
     # faces bisected on "some point of the face is above the threshold" (the old default)
     "occupied": {"faces": "occupied"},
     "transmittance": {"criterion": "transmittance", "faces": "occupied"},
@@ -154,6 +166,8 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=60)
     ap.add_argument("--size", default="180x240", help="synthetic frame WIDTHxHEIGHT")
     ap.add_argument("--perturb", type=int, default=8, help="perturbed copies per gt box")
+    ap.add_argument("--difficulty", choices=sorted(DIFFICULTY), default="easy",
+                    help="simulated detector: easy (IoU ~0.56) or hard (~0.35)")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--time-budget", type=float, default=None, help="NeRF fit seconds")
     ap.add_argument("--variants", default="profile,occupied",
@@ -182,7 +196,7 @@ def main() -> None:
     for v in variants:
         rows.append(summary(f"analytic  [{v}]", *measure(
             BoxDensityField(boxes, floor=0.0), gt, pose[None], np.random.default_rng(args.seed),
-            args.perturb, VARIANTS[v])))
+            args.perturb, VARIANTS[v], difficulty=args.difficulty)))
     # ---- synthetic clips with fitted NeRFs
     w, h = (int(x) for x in args.size.lower().split("x"))
     all_rows = {v: [] for v in variants}
@@ -198,7 +212,8 @@ def main() -> None:
         gtw = np.stack([o.keypoints_world()[1:] for o in clip.objects])
         for v in variants:
             res = measure(field, gtw, clip.cam_to_world, np.random.default_rng(args.seed + i),
-                          args.perturb, VARIANTS[v], views=all_views[v], categories=cats)
+                          args.perturb, VARIANTS[v], views=all_views[v], categories=cats,
+                          difficulty=args.difficulty)
             all_rows[v].append(res)
             rows.append(summary(f"{clip.clip_id} [{v}]", *res))
     for v in variants:

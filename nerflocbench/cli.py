@@ -103,8 +103,10 @@ def synth(out: Path, num_clips: int, seed: int, frames: int, size: str,
               help="local processes, or one task per clip on a Ray cluster (RAY_ADDRESS, else local).")
 @click.option("--views", type=click.IntRange(min=1), default=None,
               help="Observation views per clip (default: the preset's; tiny 6, default 20).")
+@click.option("--nerf-preset", type=click.Choice(["tiny", "default"]), default=None,
+              help="NeRF fit preset (default: the build preset's own).")
 def build(clips, out_dir, preset, workers, keep_going, input_format, clip_ids, index_file, splits,
-          min_psnr, seed, device, threads, executor, views) -> None:
+          min_psnr, seed, device, threads, executor, views, nerf_preset) -> None:
     """Build NeRFLocBench shards from CLIPS (clip folders, nerfstudio scenes, or a public-layout root)."""
     from .dataset.build import build as run_build
     from .dataset.splits import parse_fractions
@@ -115,7 +117,8 @@ def build(clips, out_dir, preset, workers, keep_going, input_format, clip_ids, i
     result = run_build(list(clips), out_dir, preset=preset, workers=workers, keep_going=keep_going,
                        input_format=input_format, clip_ids=clip_ids, index_file=index_file,
                        seed=seed, fractions=fractions, min_psnr=min_psnr, device=device,
-                       threads=threads, executor=executor, views=views)
+                       threads=threads, executor=executor, views=views,
+                       nerf_preset=nerf_preset)
     click.echo(f"built {result['built']} shard(s); manifest {result['manifest']}")
     if result["failed"]:
         for cid, reason in result["failed"].items():
@@ -400,17 +403,18 @@ def ablate(bench, preset, out_dir, split, protocol, epochs, batch_size, seed, de
 @main.command()
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
               default=Path("demo_out"), show_default=True, help="Folder for everything the demo writes.")
-@click.option("--clips", "num_clips", type=click.IntRange(min=3), default=8, show_default=True,
-              help="Synthetic clips to generate (seeds 0..N-1).")
+@click.option("--clips", "num_clips", type=click.IntRange(min=3), default=None,
+              help="Synthetic clips to generate, seeds 0..N-1 (default 16).")
 @click.option("--epochs", type=click.IntRange(min=1), default=None,
-              help="Override every method's tiny-preset epochs.")
+              help="Epochs of every method (default 60).")
 @click.option("--device", default="auto", show_default=True, help="auto, cpu or cuda.")
 @click.option("--threads", type=click.IntRange(min=1), default=None, help="torch threads.")
-def demo(out_dir: Path, num_clips: int, epochs: int | None, device: str, threads: int | None) -> None:
+def demo(out_dir: Path, num_clips: int | None, epochs: int | None, device: str,
+         threads: int | None) -> None:
     """Synth, build, train NeRF-Loc and the three baselines, score on test-scenes, leaderboard."""
     from .demo import DemoConfig, run_demo
-    run_demo(out_dir, DemoConfig(num_clips=num_clips, epochs=epochs), device=device,
-             threads=threads, log=click.echo)
+    given = {k: v for k, v in (("num_clips", num_clips), ("epochs", epochs)) if v is not None}
+    run_demo(out_dir, DemoConfig(**given), device=device, threads=threads, log=click.echo)
 
 
 if __name__ == "__main__":  # pragma: no cover

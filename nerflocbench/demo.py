@@ -5,13 +5,15 @@ presets), every stage a real study runs:
 
 1. ``synth``: ``num_clips`` clips in the Objectron format under ``DIR/clips/``;
 2. ``build``: their NeRFs and shards under ``DIR/bench/`` (tiny build preset);
-3. ``train-model``: NeRF-Loc and the 3DETR-, CDPN- and DETR3D-style baselines (tiny presets),
-   each under ``DIR/runs/<method>/``;
-4. ``score``: each on ``test-scenes`` (ranked protocol) into the same run folder
-   (predictions.json, metrics.json, per_class.csv, plots);
+3. ``train-model``: NeRF-Loc and the 3DETR-, CDPN- and DETR3D-style baselines (tiny presets,
+   ``epochs`` each), each under ``DIR/runs/<method>/``;
+4. ``score``: each (its ``best.pt``, the best validation checkpoint) on ``test-scenes``
+   (ranked protocol) into the same run folder (predictions.json, metrics.json,
+   per_class.csv, plots);
 5. ``leaderboard``: ``DIR/leaderboard.csv`` and ``DIR/leaderboard.md``.
 
-Every stage is resumable: rerunning the demo skips what is finished.
+Every stage is resumable: rerunning the demo skips what is finished (in a folder holding a
+demo of another configuration it stops with an error instead of mixing the two).
 """
 
 from __future__ import annotations
@@ -27,15 +29,27 @@ from .errors import NerfLocBenchError
 DEMO_METHODS = ("nerfloc", "3detr", "cdpn", "detr3d")
 
 
+#: The demo's classes: every test-scenes class must be seen in training (per-class AP of a
+#: class never trained on is 0 by construction), so the clips draw from three.
+DEMO_CATEGORIES = ("cereal_box", "cup", "laptop")
+
+
 @dataclass(frozen=True)
 class DemoConfig:
-    num_clips: int = 8          # seeds 0..7 put 5 clips in train, 2 in val, 1 in test-scenes
-    num_frames: int = 40
+    """The embedded default. Seeds 0..15 split (clip-id hash, 70/10/20) into 9 train, 3 val
+    and 4 test-scenes clips; ``views`` observation views per clip (tiny build preset:
+    48 x 36 rays, 16 samples); ``epochs`` per method (None: the tiny presets' 200), scored
+    with the best validation checkpoint."""
+
+    num_clips: int = 16
+    num_frames: int = 30
     width: int = 180
     height: int = 240
     seed: int = 0
     methods: tuple[str, ...] = DEMO_METHODS
-    epochs: int | None = None   # None: each method's tiny preset
+    epochs: int | None = 60
+    categories: tuple[str, ...] | None = DEMO_CATEGORIES
+    views: int | None = 12
 
 
 def run_demo(out_dir: str | os.PathLike = "demo_out", config: DemoConfig = DemoConfig(), *,
@@ -56,12 +70,13 @@ def run_demo(out_dir: str | os.PathLike = "demo_out", config: DemoConfig = DemoC
     t0 = time.perf_counter()
     stamp = lambda: f"[{time.perf_counter() - t0:6.0f} s]"  # noqa: E731
 
+    _check_config(out, config)
     log(f"{stamp()} 1/5 synthetic clips -> {out / 'clips'}")
     clips = _synth_resumable(out / "clips", config, generate_clips, progress)
 
     log(f"{stamp()} 2/5 build (NeRF fits and shards) -> {out / 'bench'}")
     result = build([str(c) for c in clips], out / "bench", preset="tiny", seed=config.seed,
-                   device=device, threads=threads, progress=progress)
+                   device=device, threads=threads, progress=progress, views=config.views)
     if result["failed"]:
         raise NerfLocBenchError(f"demo build failed for {', '.join(result['failed'])}")
 
@@ -76,8 +91,10 @@ def run_demo(out_dir: str | os.PathLike = "demo_out", config: DemoConfig = DemoC
                               preset="tiny", seed=config.seed, device=device,
                               epochs=config.epochs, resume=ckpt.is_file(),
                               progress=progress), log=lambda s: None)
-        log(f"{stamp()} 4/5 score {method} on test-scenes")
-        scored = score_checkpoint(ckpt, out / "bench", "test-scenes", "ranked", device=device)
+        best = run_dir / "best.pt"
+        chosen = best if best.is_file() else ckpt
+        log(f"{stamp()} 4/5 score {method} ({chosen.name}) on test-scenes")
+        scored = score_checkpoint(chosen, out / "bench", "test-scenes", "ranked", device=device)
         save_result(scored, run_dir)
 
     log(f"{stamp()} 5/5 leaderboard -> {out / 'leaderboard.csv'}")
@@ -85,10 +102,32 @@ def run_demo(out_dir: str | os.PathLike = "demo_out", config: DemoConfig = DemoC
     table, _ = export_leaderboard(runs, "md", out / "leaderboard.md")
     log(table)
     log(f"{stamp()} done. leaderboard: {out / 'leaderboard.csv'}; shards: {out / 'bench'}/shards; "
-        f"runs: {runs}/<method>/ (last.pt, predictions.json, metrics.json, plots)")
+        f"runs: {runs}/<method>/ (last.pt, best.pt, predictions.json, metrics.json, plots)")
     return {"leaderboard": str(out / "leaderboard.csv"), "table": table,
             "bench": str(out / "bench"), "runs": str(runs),
             "seconds": time.perf_counter() - t0}
+
+
+def _check_config(out: Path, config: DemoConfig) -> None:
+    """Record the configuration in ``out/demo_config.json``; refuse a folder that holds a demo
+    of another one (its clips, shards and runs would be reused as if they matched)."""
+    import json
+    from dataclasses import asdict
+    doc = json.loads(json.dumps(asdict(config)))          # tuples as lists
+    path = out / "demo_config.json"
+    if path.is_file():
+        old = json.loads(path.read_text())
+        if old != doc:
+            diff = ", ".join(f"{k}: {old.get(k)!r} -> {doc.get(k)!r}"
+                             for k in sorted(set(old) | set(doc)) if old.get(k) != doc.get(k))
+            raise NerfLocBenchError(f"{out} holds a demo run with another configuration ({diff});"
+                                    f" choose another --out or remove it")
+        return
+    if out.is_dir() and any(out.iterdir()):
+        raise NerfLocBenchError(f"{out} is not empty and holds no demo_config.json; choose "
+                                f"another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(doc, indent=2) + "\n")
 
 
 def _synth_resumable(root: Path, config: DemoConfig, generate_clips, progress: bool) -> list[Path]:
@@ -100,7 +139,8 @@ def _synth_resumable(root: Path, config: DemoConfig, generate_clips, progress: b
         if not all((folder / f).is_file() for f in ("video.MOV", "geometry.pbdata",
                                                      "annotation.pbdata")):
             generate_clips(root, num_clips=1, seed=seed, num_frames=config.num_frames,
-                           width=config.width, height=config.height, progress=progress)
+                           width=config.width, height=config.height, progress=progress,
+                           category_pool=config.categories)
         paths.append(folder)
     return paths
 

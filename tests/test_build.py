@@ -17,6 +17,7 @@ from click.testing import CliRunner
 
 from nerflocbench.cli import main
 from nerflocbench.dataset.build import build
+from nerflocbench.errors import NerfLocBenchError
 from nerflocbench.dataset.manifest import validate_bench
 from nerflocbench.dataset.shards import open_shard
 from nerflocbench.geometry.cameras import project
@@ -94,14 +95,20 @@ def test_views_option_overrides_the_preset(clips, tmp_path):
     from nerflocbench.dataset.shards import open_shard
     out = tmp_path / "b3"
     res = CliRunner().invoke(main, ["build", str(clips[0]), "--out", str(out), "--preset", "tiny",
-                                    "--views", "3", "--threads", "2"])
+                                    "--views", "3", "--nerf-preset", "tiny", "--threads", "2"])
     assert res.exit_code == 0, res.output
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["config"]["preset"]["num_views"] == 3
+    assert manifest["config"]["preset"]["nerf_preset"] == "tiny"
     assert manifest["shards"][0]["views"] == 3
     with open_shard(out / manifest["shards"][0]["file"]) as sh:
         assert sh.num_views == 3
     assert validate_bench(out) == []
+    res = CliRunner().invoke(main, ["build", str(clips[0]), "--out", str(out), "--nerf-preset",
+                                    "vanilla"])
+    assert res.exit_code == 2 and "vanilla" in res.output
+    with pytest.raises(NerfLocBenchError, match="unknown NeRF preset"):
+        build([str(clips[0])], tmp_path / "b4", preset="tiny", nerf_preset="huge", progress=False)
 
 
 def test_gt_boxes_sit_on_the_rendered_surface(bench):

@@ -27,3 +27,35 @@ def test_demo_writes_every_output(tmp_path):
     # a rerun skips what is finished
     again = run_demo(out, cfg, threads=2, log=lambda s: None, progress=False)
     assert again["seconds"] < result["seconds"]
+
+
+def test_demo_refuses_a_folder_of_another_configuration(tmp_path):
+    from nerflocbench.demo import _check_config
+    from nerflocbench.errors import NerfLocBenchError
+    out = tmp_path / "d"
+    _check_config(out, DemoConfig())
+    assert json.loads((out / "demo_config.json").read_text())["categories"] == \
+        ["cereal_box", "cup", "laptop"]
+    _check_config(out, DemoConfig())                       # same configuration: resumes
+    with pytest.raises(NerfLocBenchError, match="num_frames: 30 -> 12"):
+        _check_config(out, DemoConfig(num_frames=12))
+    other = tmp_path / "o"
+    other.mkdir()
+    (other / "mine.txt").write_text("x")
+    with pytest.raises(NerfLocBenchError, match="not empty"):
+        _check_config(other, DemoConfig())
+    # the embedded default: every test-scenes clip's classes are trained on
+    from nerflocbench.dataset.splits import split_of_clip
+    cfg = DemoConfig()
+    splits = [split_of_clip(f"synth_{cfg.seed + i:05d}") for i in range(cfg.num_clips)]
+    assert splits.count("train") >= 8 and splits.count("val") >= 2
+    assert splits.count("test-scenes") >= 2
+    import numpy as np
+
+    from nerflocbench.io.synth_scene import build_scene
+    cats = {}
+    for i, sp in enumerate(splits):   # the scene draw of build_synthetic_capture, no rendering
+        rng = np.random.default_rng(np.random.SeedSequence(cfg.seed + i).spawn(3)[0])
+        scene = build_scene(rng, category_pool=cfg.categories)
+        cats.setdefault(sp, set()).update(o.category for o in scene.objects)
+    assert cats["test-scenes"] <= cats["train"] and cats["train"] == set(cfg.categories)

@@ -356,11 +356,14 @@ def build(inputs: Sequence[str], out_dir: str | os.PathLike, *, preset: str = "d
           clip_ids: Iterable[str] | None = None, index_file: str | None = None, seed: int = 0,
           fractions: tuple[float, float, float] = (0.7, 0.1, 0.2),
           min_psnr: float | None = None, device: str = "auto", threads: int | None = None,
-          executor: str = "local", progress: bool = True, views: int | None = None) -> dict:
+          executor: str = "local", progress: bool = True, views: int | None = None,
+          nerf_preset: str | None = None) -> dict:
     """Build a dataset. Returns ``{"manifest": path, "built": n, "failed": {clip: reason}}``.
 
-    ``views`` overrides the preset's number of observation views per clip (part of the
-    config hash, so a bench built with another count is rebuilt, not mixed).
+    ``views`` overrides the preset's number of observation views per clip, ``nerf_preset``
+    its NeRF fit preset (``tiny``, ``default``: e.g. tiny shards sampled from default-preset
+    fields, sharper for ``score --refine``); both are part of the config hash, so a bench
+    built otherwise is rebuilt, not mixed.
 
     Finished shards are skipped, so a rerun after a crash completes the rest. Without
     ``keep_going`` the first failure raises :class:`NerfLocBenchError` with its one-line reason.
@@ -377,6 +380,12 @@ def build(inputs: Sequence[str], out_dir: str | os.PathLike, *, preset: str = "d
     if views is not None and views < 1:
         raise NerfLocBenchError(f"views must be >= 1, got {views}")
     chosen = PRESETS[preset] if views is None else replace(PRESETS[preset], num_views=int(views))
+    if nerf_preset is not None:
+        from ..nerf.presets import PRESETS as FIT_PRESETS
+        if nerf_preset not in FIT_PRESETS:
+            raise NerfLocBenchError(f"unknown NeRF preset {nerf_preset!r}; choose from "
+                                    f"{', '.join(FIT_PRESETS)}")
+        chosen = replace(chosen, nerf_preset=nerf_preset)
     config = BuildConfig(chosen, seed=seed, fractions=tuple(fractions),
                          min_psnr=min_psnr, device=device, threads=threads)
     jobs = collect_jobs(inputs, out, config, input_format, clip_ids, index_file)

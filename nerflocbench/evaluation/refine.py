@@ -124,8 +124,11 @@ class _Box:
         self.half = half
         self.floor: float | None = None        # height of the floor's top (world, along up)
         self.floor_profiled: float | None = None   # ... as found by _profile_floor
+        self.touched = False                   # the object reached the search boundary
         self.on_floor = False
         self.up = f[:, v].copy()
+        #: (bottom height, height) of the box as given, metres along up
+        self.start_bottom = (float(centre @ self.up - half[v]), float(2 * half[v]))
         self.ground_ok = abs(float(self.up @ up)) > math.cos(math.radians(10))
 
     def corners(self) -> np.ndarray:
@@ -255,6 +258,9 @@ def _search_pass(box: _Box, sigma: np.ndarray, local: np.ndarray, cells: np.ndar
     pts = local[sel] @ box.frame.T + box.centre              # (M, 3) world
     if len(pts) == 0:
         return False
+    # the object reaches the search region's boundary: it may go on beyond it
+    reach = np.abs(local[sel]).max(axis=0)
+    box.touched = bool(np.any(reach >= np.abs(local).max(axis=(0, 1, 2)) - 0.75 * cells))
     hidx = [i for i in range(3) if i != v]
     rel = pts - box.centre
     areas, angles = [], []
@@ -485,7 +491,9 @@ def refine_boxes(field, corners_cam, cam_to_world, *, iters: int = 2,
                  min_sigma: float = 1.0, occ_threshold: float = 0.5, occ_step: float = 0.01,
                  keep_fraction: float = 0.2,
                  face_samples: int = 24, bisect_steps: int = 10, face_yaw: bool = True,
-                 min_iou: float = 0.3, faces: str = "profile", profile_iters: int = 2,
+                 min_iou: float = 0.2, max_growth: float = 1.75, grow: int = 2,
+                 faces: str = "profile",
+                 profile_iters: int = 2,
                  profile_quantile: float = 0.75,
                  return_info: bool = False):
     """Refine the boxes of one view against the field's density (see the module docstring).
@@ -521,6 +529,10 @@ def refine_boxes(field, corners_cam, cam_to_world, *, iters: int = 2,
         face_samples, bisect_steps: sub-cell face bisection (0 steps: off).
         face_yaw: sub-step yaw from the tilt of the bisected vertical faces (step 7).
         min_iou: a refined box with IoU below this against its start is rejected.
+        max_growth: ... and so is one whose sizes (sorted) grew by more than this factor over
+            the start's (it took in a neighbour).
+        grow: extra coarse passes (at most) for boxes whose object reaches the boundary of
+            the coarse search region (boxes predicted too small or off centre).
         faces: ``"profile"`` (default; faces and floor on their own density profiles, step
             7) or ``"occupied"`` (faces bisected on the occupancy threshold).
         profile_iters: rounds of face and floor profiles (``faces="profile"``).
@@ -558,12 +570,18 @@ def refine_boxes(field, corners_cam, cam_to_world, *, iters: int = 2,
         _profile_floor(field, boxes, device, move=False)
     alive = [True] * k
     last_cells = [np.zeros(3)] * k
-    for p in range(int(iters)):
+    schedule = [(p, None) for p in range(int(iters))]   # (pass parameters, boxes or all)
+    regrown = 0
+    while schedule:
+        p, only = schedule.pop(0)
         pi = min(p, len(res) - 1)
-        grids = [_grid(b, margins[min(p, len(margins) - 1)], int(res[pi])) for b in boxes]
-        idx = [i for i in range(k) if alive[i]]
+        idx = [i for i in range(k) if alive[i] and (only is None or i in only)]
         if not idx:
-            break
+            if only is None:
+                break
+            continue
+        grids = {i: _grid(boxes[i], margins[min(p, len(margins) - 1)], int(res[pi]))
+                 for i in idx}
         sig = _density(field, np.concatenate([grids[i][1] for i in idx]), device)
         n3 = int(res[pi]) ** 3
         for j, i in enumerate(idx):
@@ -577,6 +595,11 @@ def refine_boxes(field, corners_cam, cam_to_world, *, iters: int = 2,
             last_cells[i] = cells
             if not ok:
                 alive[i] = False
+        if p == 0 and regrown < grow:
+            touched = {i for i in idx if alive[i] and boxes[i].touched}
+            if touched:          # search again around the grown boxes before the fine passes
+                schedule.insert(0, (0, touched))
+                regrown += 1
     if bisect_steps > 0 and iters > 0:
         sel = [i for i in range(k) if alive[i]]
         if sel:
@@ -595,7 +618,13 @@ def refine_boxes(field, corners_cam, cam_to_world, *, iters: int = 2,
     out = np.stack([b.corners() for b in boxes])
     if iters > 0:
         ious = np.asarray(iou_3d(out, start), dtype=np.float64)
-        accept = np.asarray(alive) & (ious >= min_iou)
+        # sorted sizes, refined over given: a box that grew this much took in a neighbour
+        s_out = np.sort(np.linalg.norm(np.diff(out[:, [0, 4, 0, 2, 0, 1]].reshape(-1, 3, 2, 3),
+                                               axis=2)[:, :, 0], axis=-1), axis=1)
+        s_in = np.sort(np.linalg.norm(np.diff(start[:, [0, 4, 0, 2, 0, 1]].reshape(-1, 3, 2, 3),
+                                              axis=2)[:, :, 0], axis=-1), axis=1)
+        grew = (s_out / np.maximum(s_in, 1e-9)).max(axis=1)
+        accept = np.asarray(alive) & (ious >= min_iou) & (grew <= max_growth)
         rejected = ~accept
         if rejected.any():   # returned as given (fitted to a true box, not re-oriented)
             out[rejected] = _fit_true(world[rejected])
@@ -752,9 +781,10 @@ def _profile_floor(field, boxes: list[_Box], device, *, samples: int = 24, below
     its peak is the floor when the profile falls to half the peak above it (a surface; fitted
     floors are thin and faint, so the peak, not a threshold, marks them). A box whose bottom is
     within ``max(rest_m, rest_frac x height)`` of the floor gets its bottom on it
-    (``on_floor``), and so does one up to ``gap_frac`` x its height above the floor when the
-    gap under it is not empty (:func:`_gap_is_filled`: the faint, unseen lower part of an
-    object, not air); otherwise ``floor`` is kept for the faces but the box does not move.
+    (``on_floor``), and so does one up to ``gap_frac`` x its height above the floor (or any
+    height, when the box as given stood that near the floor) when the gap under it is not
+    empty (:func:`_gap_is_filled`: the faint, unseen lower part of an object, not air);
+    otherwise ``floor`` is kept for the faces but the box does not move.
     """
     jobs = []
     for b, box in enumerate(boxes):
@@ -794,7 +824,11 @@ def _profile_floor(field, boxes: list[_Box], device, *, samples: int = 24, below
         height = 2 * box.half[box.v]
         gap = bottom - floor
         box.on_floor = abs(gap) <= max(rest_m, rest_frac * height)
-        if not box.on_floor and 0 < gap <= max(rest_m, gap_frac * height):
+        near = gap <= max(rest_m, gap_frac * height)
+        if box.start_bottom is not None:       # the box as predicted stood near the floor
+            near = near or abs(box.start_bottom[0] - floor) <= max(rest_m,
+                                                                   gap_frac * box.start_bottom[1])
+        if not box.on_floor and gap > 0 and near:
             box.on_floor = _gap_is_filled(field, box, floor, device)
         if box.on_floor:
             delta = bottom - floor                 # > 0: the bottom moves down
