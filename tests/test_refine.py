@@ -229,3 +229,25 @@ def test_fitted_like_box_faces_and_faint_floor():
     assert np.asarray(iou_3d(old, gts)).mean() < after.mean() - 0.04
     with pytest.raises(NerfLocBenchError, match="faces"):
         refine_boxes(field, to_cam(starts), POSE, faces="other")
+
+
+def test_small_offset_boxes_are_regrown():
+    # boxes predicted too small and off centre (IoU ~0.35, as tiny models' boxes): the coarse
+    # search grows around them until the object no longer reaches its boundary
+    field = BoxDensityField(BOXES, floor=0.0)
+    rng = np.random.default_rng(3)
+    starts, gts = [], []
+    for rot, c, s in BOXES:
+        for _ in range(4):
+            sign = rng.choice([-1.0, 1.0], 3)
+            c2 = np.asarray(c) + np.asarray(rot) @ (sign * rng.uniform(0.15, 0.25, 3) * s)
+            s2 = np.asarray(s) * np.exp(-rng.uniform(0.25, 0.4, 3))
+            starts.append(corners(yaw(np.deg2rad(rng.uniform(-12, 12))) @ rot, c2, s2))
+            gts.append(corners(rot, c, s))
+    starts, gts = np.stack(starts), np.stack(gts)
+    before = np.asarray(iou_3d(starts, gts))
+    assert before.max() < 0.45
+    after = np.asarray(iou_3d(to_world(refine_boxes(field, to_cam(starts), POSE)), gts))
+    assert after.min() > 0.97, after
+    once = np.asarray(iou_3d(to_world(refine_boxes(field, to_cam(starts), POSE, grow=0)), gts))
+    assert once.min() < 0.9, once                      # without regrowing some stay short

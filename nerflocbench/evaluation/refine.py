@@ -49,9 +49,14 @@ is snapped onto the field's occupancy by a coarse-to-fine *search* (no learned p
    (within 0.3 degrees) the box turns by their median (irregular or round objects, whose
    faces disagree, keep their yaw).
 
-Safeguards: a box whose object has no occupied points, or whose refined box has an IoU below
-``min_iou`` with the box it started from, is returned unchanged (a false positive in empty
-space stays where it was, and a box never jumps to another object).
+Capture range: when the object's points reach the boundary of the coarse search region (a
+box predicted too small or off centre), the coarse pass is repeated around the grown box, at
+most ``grow`` times, before the fine passes.
+
+Safeguards: a box whose object has no occupied points, whose refined box has an IoU below
+``min_iou`` with the box it started from, or whose sizes grew by more than ``max_growth``
+(it took in a neighbour) is returned unchanged (a false positive in empty space stays where
+it was, and a box does not jump to another object).
 
 Everything is in metres; ``corners`` follow the Objectron order of
 :mod:`nerflocbench.geometry.boxes`.
