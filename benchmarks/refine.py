@@ -1,19 +1,26 @@
 """Benchmark of the test-time box refinement (``nerflocbench.evaluation.refine``).
 
 For each synthetic clip (``make_synthetic_clip``; its NeRF fitted with ``fit_clip``), every
-ground-truth box is perturbed ``--perturb`` times (centre: 5-15 % of the size per axis, random
-sign; size: x exp(+-5-15 %) per axis; yaw: +-5-10 degrees about world up), put in the camera
-frame of a random frame, and refined against the fitted field. Printed: mean IoU and the
-fractions with IoU >= 0.9 / 0.7, before and after, per criterion; the same for the unperturbed
-ground truth (refinement must not destroy correct boxes); seconds per box. An analytic field
-(density 1e5 /m inside known boxes on a floor slab) is measured the same way first, as the
-method's ceiling.
+ground-truth box is perturbed ``--perturb`` times by a simulated detector (``--difficulty
+easy``: centre 5-15 % of the size per axis, random sign; size x exp(+-5-15 %) per axis; yaw
++-5-10 degrees about world up; ``hard``: 10-25 %, x exp(+-10-30 % - 15 %), +-5-15 degrees,
+like the tiny demo models' boxes), put in the camera frame of a random frame, and refined
+against the fitted field. Printed per variant (``--variants``; ``profile`` is the default
+refinement): mean IoU and the fractions with IoU >= 0.9 / 0.7, before and after; the
+unperturbed ground truth refined ("gt kept": refinement must not destroy correct boxes);
+seconds per box; over all clips, the mean IoU per class and the ranked mAP@0.5/0.7/0.9 of the
+simulated detector's boxes before and after (``nerflocbench.evaluation.evaluate``, as
+``score`` computes it). An analytic field (``BoxDensityField``: density 1e5 /m inside known
+boxes on a floor slab) is measured the same way first, as the method's ceiling.
 
 Usage::
 
-    python benchmarks/refine.py --clips 2 --preset default --threads 1
+    python benchmarks/refine.py --clips 8 --seed 3 --time-budget 90 --field-cache /tmp/fields
+    python benchmarks/refine.py --clips 8 --seed 3 --time-budget 90 --field-cache /tmp/fields \
+        --difficulty hard
 
-Timings depend on the machine and its load: report the thread count with them.
+``--field-cache`` keeps the fitted fields, so a second run (another difficulty or variant)
+refits nothing. Timings depend on the machine and its load: report the thread count.
 """
 
 from __future__ import annotations

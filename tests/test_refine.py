@@ -9,7 +9,8 @@ import torch
 from nerflocbench.errors import NerfLocBenchError
 from nerflocbench.evaluation.refine import refine_boxes, refine_predictions
 from nerflocbench.geometry import box_from_corners, corners_from_box, iou_3d
-from nerflocbench.nerf import BoxDensityField, RadianceField, save_field
+from nerflocbench.nerf import BoxDensityField, save_field
+from nerflocbench.nerf.analytic import GreyField
 
 torch.set_num_threads(1)
 
@@ -144,7 +145,7 @@ def test_refine_predictions_on_a_bench(tmp_path):
     assert len(read_predictions(tmp_path / "p.json")[0]["boxes"]) == len(boxes)
 
 
-class SoftBoxField(RadianceField):
+class SoftBoxField(GreyField):
     """A blurred, faint box (as fitted NeRFs make them): sigma = ``peak`` x prod_i
     sigmoid((h_i - |q_i|) / ``blur``) /m, whose half-maximum iso-surface is the box."""
 
@@ -159,9 +160,6 @@ class SoftBoxField(RadianceField):
         s = torch.sigmoid((torch.as_tensor(self.half, dtype=xyz.dtype) - q.abs()) / self.blur)
         return self.peak * s.prod(-1)
 
-    def query(self, xyz, dirs):
-        sig = self.density(xyz)
-        return torch.full((*sig.shape, 3), 0.5, dtype=xyz.dtype), sig
 
 
 def test_faint_blurred_box_is_found_at_its_half_maximum():
@@ -178,7 +176,7 @@ def test_faint_blurred_box_is_found_at_its_half_maximum():
     np.testing.assert_allclose(kept, starts, atol=1e-9)
 
 
-class FittedLikeField(RadianceField):
+class FittedLikeField(GreyField):
     """What CPU-fitted NeRFs make of a box on a floor: each face is a blurred shell whose
     density differs per face (``shell`` (6,) /m for -x, +x, -y, +y, -z, +z; ramp ``blur`` m
     wide, half value on the face), a fainter interior (``interior`` /m beyond 2 cm inside),
@@ -207,9 +205,6 @@ class FittedLikeField(RadianceField):
         sig = torch.where(layer & ~under, torch.full_like(sig, self.floor_sigma), sig)
         return sig.to(xyz.dtype)
 
-    def query(self, xyz, dirs):
-        sig = self.density(xyz)
-        return torch.full((*sig.shape, 3), 0.5, dtype=xyz.dtype), sig
 
 
 def test_fitted_like_box_faces_and_faint_floor():

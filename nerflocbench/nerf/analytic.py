@@ -14,11 +14,20 @@ import torch
 
 from .field import RadianceField, register_field
 
-__all__ = ["BoxDensityField"]
+__all__ = ["BoxDensityField", "GreyField"]
+
+
+class GreyField(RadianceField):
+    """A field given by its density alone (subclasses define ``density``); colour 0.5 grey."""
+
+    def query(self, xyz: torch.Tensor, dirs: torch.Tensor):
+        """(rgb (..., 3) = 0.5, sigma (...,)) at world points ``xyz`` (..., 3)."""
+        sig = self.density(xyz)
+        return torch.full((*sig.shape, 3), 0.5, dtype=xyz.dtype, device=xyz.device), sig
 
 
 @register_field
-class BoxDensityField(RadianceField):
+class BoxDensityField(GreyField):
     """Density ``density`` /m inside the given boxes (and in a ``floor_thickness`` m slab
     just below ``floor`` along world y, when ``floor`` is not None), 0 elsewhere; grey.
 
@@ -58,8 +67,3 @@ class BoxDensityField(RadianceField):
             slab = (y <= self.floor) & (y > self.floor - self.floor_thickness)
             sig = torch.where(slab, torch.full_like(sig, self.value), sig)
         return sig
-
-    def query(self, xyz: torch.Tensor, dirs: torch.Tensor):
-        """(rgb (..., 3) = 0.5, sigma (...,)) at world points ``xyz`` (..., 3)."""
-        sig = self.density(xyz)
-        return torch.full((*sig.shape, 3), 0.5, dtype=xyz.dtype, device=xyz.device), sig
