@@ -132,3 +132,18 @@ def test_pixel_centres_and_rays():
     np.testing.assert_allclose(world_to_camera(o_w + 2.0 * d_w, pose), 2.0 * dirs, atol=1e-9)
     o_t, d_t = camera_rays(torch.from_numpy(k), 48, 64, torch.from_numpy(pose))
     np.testing.assert_allclose(d_t.numpy(), d_w, atol=1e-12)
+
+
+def test_outside_image_hand_cases_numpy_and_torch():
+    from nerflocbench.geometry.cameras import outside_image
+    k = np.array([[100.0, 0, 50], [0, 100.0, 40], [0, 0, 1]])     # image 100 x 80
+    pts = np.array([[0.0, 0.0, 1.0],       # centre pixel: inside
+                    [0.5, 0.0, 1.0],       # u = 100: on the right border, inside
+                    [0.51, 0.0, 1.0],      # u = 101: outside
+                    [0.0, -0.41, 1.0],     # v = -1: outside
+                    [0.0, 0.0, -1.0],      # behind the camera
+                    [0.0, 0.0, 0.0]])      # at the camera centre: z <= 0
+    want = [False, False, True, True, True, True]
+    assert outside_image(pts, k, 80, 100).tolist() == want
+    got = outside_image(torch.as_tensor(pts)[None], torch.as_tensor(k)[None, None], 80, 100)
+    assert got.shape == (1, 6) and got[0].tolist() == want

@@ -16,6 +16,7 @@ import torch
 from torch.utils.data import Dataset
 
 from ..errors import NerfLocBenchError
+from ..geometry.cameras import outside_image
 from .manifest import MANIFEST_NAME
 from .shards import open_shard
 from .splits import view_in_split
@@ -152,13 +153,7 @@ def _ignored(shard, v: int, corners: np.ndarray) -> np.ndarray:
     full-size fine image (its stored K and H x W, whichever streams are read)."""
     kmat = np.asarray(shard["views/fine/K"][v], dtype=np.float64)
     h, w = shard["views/fine/rgb"].shape[1:3]
-    c = corners[:, 0, :].astype(np.float64)
-    z = c[:, 2]
-    zs = np.where(z > 0, z, 1.0)
-    u = kmat[0, 0] * c[:, 0] / zs + kmat[0, 2]
-    vv = kmat[1, 1] * c[:, 1] / zs + kmat[1, 2]
-    inside = (u >= 0) & (u <= w) & (vv >= 0) & (vv <= h)
-    return (z <= 0) | ~inside
+    return outside_image(corners[:, 0, :].astype(np.float64), kmat, h, w)
 
 
 def collate_views(items: list[dict]) -> dict:

@@ -161,6 +161,22 @@ def project(points_cam, k):
     return uv1[..., :2] / z
 
 
+def outside_image(points_cam, k, height: float, width: float):
+    """(...,) bool: OpenCV camera points (..., 3) behind the camera (z <= 0) or projecting
+    outside the ``width`` x ``height`` image, borders included in it (the evaluation's ignore
+    rule for box centres). ``k``: (..., 3, 3) pixels, broadcast over the points' leading
+    dimensions (e.g. (B, 1, 3, 3) for points (B, O, 3))."""
+    x, y, z = points_cam[..., 0], points_cam[..., 1], points_cam[..., 2]
+    if _is_torch(points_cam):
+        zs = torch.where(z > 0, z, torch.ones_like(z))
+    else:
+        zs = np.where(z > 0, z, 1.0)
+    u = k[..., 0, 0] * x / zs + k[..., 0, 2]
+    v = k[..., 1, 1] * y / zs + k[..., 1, 2]
+    inside = (u >= 0) & (u <= width) & (v >= 0) & (v <= height)
+    return (z <= 0) | ~inside
+
+
 def pixel_centers(height: int, width: int, like=None):
     """(H, W, 2) continuous (u, v) coordinates of the pixel centres: (j + 0.5, i + 0.5)."""
     if like is not None and _is_torch(like):

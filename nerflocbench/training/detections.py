@@ -76,13 +76,8 @@ def gt_ignore(batch: dict) -> torch.Tensor:
             hw = batch[key].shape[1:3]
             break
     if "fine_K" in batch and hw is not None:
-        k = batch["fine_K"].float()
-        z = centre[..., 2]
-        zs = torch.where(z > 0, z, torch.ones_like(z))
-        u = k[:, None, 0, 0] * centre[..., 0] / zs + k[:, None, 0, 2]
-        v = k[:, None, 1, 1] * centre[..., 1] / zs + k[:, None, 1, 2]
-        inside = (u >= 0) & (u <= hw[1]) & (v >= 0) & (v <= hw[0])
-        return (z <= 0) | ~inside
+        from ..geometry.cameras import outside_image
+        return outside_image(centre, batch["fine_K"].float()[:, None], hw[0], hw[1])
     return batch["gt_visibility"] <= 0
 
 
