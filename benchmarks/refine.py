@@ -134,12 +134,8 @@ def summary(name: str, before, after, exact, sec) -> dict:
 VARIANTS = {
     # the default: density search, then faces and floor on their density profiles
     "profile": {},
-    "profile90": {"profile_quantile": 0.9},
-    "profile75_97": {"profile_quantile": (0.75, 0.97)},
+    # the default without regrowing the coarse search, and with the earlier IoU safeguard
     "nogrow": {"grow": 0, "min_iou": 0.3},
-    "grow_min03": {"grow": 2, "min_iou": 0.3},
-    "nogrow_min02": {"grow": 0, "min_iou": 0.2},
-    "grow1": {"grow": 1},
     # faces bisected on "some point of the face is above the threshold" (the old default)
     "occupied": {"faces": "occupied"},
     "transmittance": {"criterion": "transmittance", "faces": "occupied"},

@@ -39,8 +39,9 @@ is snapped onto the field's occupancy by a coarse-to-fine *search* (no learned p
    profile, the ``profile_quantile`` of sigma over 80 % of the face, every millimetre from 3
    cm inside to 2 cm outside, puts the face where the profile falls to half its peak walking
    outwards (:func:`_profile_faces`); a box whose bottom is within max(3 cm, 10 % of its
-   height) of the floor, or up to 30 % of its height above it with matter in the gap (the
-   faint, unseen lower part of an object, not air: :func:`_gap_is_filled`), rests on it.
+   height) of the floor rests on it, and so does one up to 30 % of its height above it (or
+   whose box as given stood that near the floor) with matter in the gap (the faint, unseen
+   lower part of an object, not air: :func:`_gap_is_filled`).
    ``faces="occupied"`` instead bisects each face on "some point of a ``face_samples``^2
    grid over the face (95 % of it) is occupied" and the floor on "more than half of a ring
    of points around the footprint is occupied" (the earlier rule). Before either
@@ -61,17 +62,17 @@ it was, and a box does not jump to another object).
 Everything is in metres; ``corners`` follow the Objectron order of
 :mod:`nerflocbench.geometry.boxes`.
 
-Measured (``python benchmarks/refine.py --clips 8 --seed 3 --time-budget 90 --perturb 6``;
-gt boxes perturbed by 5-15 % of their size in centre and size and 5-10 degrees of yaw, as a
-simulated detector; NeRFs fitted with the ``default`` preset on CPU, 90 s, held-out PSNR
-25-29 dB): on an analytic field mean IoU 0.56 -> 0.99. On the fitted fields, 78 boxes of 7
-classes: mean IoU 0.57 -> 0.67 (``occupied`` rule: 0.59), IoU >= 0.7 for 0 % -> 41 %,
-IoU >= 0.9 for 0 % -> 8 %; ranked mAP@0.9 0.0 -> 14.3 % (the paper's NeRF-Loc: 1.70 %), but
-all of it from cereal boxes (mean IoU 0.55 -> 0.95), while mAP@0.5 drops 90.9 -> 87.4 %.
-Per class: book 0.53 -> 0.73, camera 0.58 -> 0.71, laptop 0.59 -> 0.67, shoe 0.54 -> 0.60;
-bottle 0.57 -> 0.57 and cup 0.60 -> 0.58 are not helped (round, thin or hollow parts: a
-cup's handle, a bottle's faint base). Thin objects and curved faces are bounded by the
-fields' ~1 cm blur, not by the search.
+Measured (``python benchmarks/refine.py --clips 8 --seed 3 --time-budget 90 --perturb 6
+--difficulty easy|hard``: a simulated detector perturbs gt boxes, ``easy`` by 5-15 % of their
+size in centre and size and 5-10 degrees of yaw, ``hard`` by 10-25 %, 10-30 % (biased small)
+and 5-15 degrees; NeRFs fitted with the ``default`` preset on CPU, 90 s; seeds 3-10 were used
+to tune, 11-14 held out): analytic field mean IoU 0.56 -> 0.99 (hard 0.36 -> 0.99). Fitted
+fields, seeds 3-10 (78 boxes, 7 classes): easy 0.57 -> 0.69, ranked mAP@0.5 90.9 -> 91.5,
+mAP@0.9 0 -> 14.3 % (the paper's NeRF-Loc: 1.70 %), all of it from cereal boxes (0.55 ->
+0.95); hard 0.35 -> 0.57, mAP@0.5 0 -> 62.8 %. Held out (54 boxes, 4 classes): easy 0.57 ->
+0.68, mAP@0.9 0 -> 4.4 % (chairs); hard 0.35 -> 0.59. The ``occupied`` rule: 0.57 -> 0.58
+(easy, seeds 3-10), never IoU >= 0.9. Cups (thin handle) end slightly worse (0.60 -> 0.58);
+thin objects and curved faces are bounded by the fields' ~1 cm blur, not by the search.
 """
 
 from __future__ import annotations
@@ -133,8 +134,20 @@ class _Box:
         self.on_floor = False
         self.up = f[:, v].copy()
         #: (bottom height, height) of the box as given, metres along up
-        self.start_bottom = (float(centre @ self.up - half[v]), float(2 * half[v]))
+        self.start_bottom = (self.bottom(), float(2 * half[v]))
         self.ground_ok = abs(float(self.up @ up)) > math.cos(math.radians(10))
+
+    def bottom(self) -> float:
+        """Height of the bottom face along ``up`` (world, metres)."""
+        return float(self.centre @ self.up - self.half[self.v])
+
+    def shift_face(self, axis: int, sign: float, delta: float) -> None:
+        """Move only the face ``sign`` x ``axis`` outwards by ``delta`` metres (inwards when
+        negative): the centre shifts by half the change along the face normal, so the two
+        faces of an axis compose exactly."""
+        self.centre = self.centre + self.frame[:, axis] * (sign * delta / 2)
+        self.half = self.half.copy()
+        self.half[axis] = max(self.half[axis] + delta / 2, 1e-6)
 
     def corners(self) -> np.ndarray:
         """(8, 3) world corners in Objectron order."""
@@ -380,13 +393,7 @@ def _bisect_faces(field, boxes: list[_Box], cells: list[np.ndarray], thr: list,
     for j, (b, axis, sign, *_) in enumerate(jobs):
         if not ok[j]:
             continue
-        box = boxes[b]
-        delta = new[j] - orig[j]
-        # move only this face: the centre shifts by half the change along the face normal,
-        # so the two faces of an axis compose exactly
-        box.centre = box.centre + box.frame[:, axis] * (sign * delta / 2)
-        box.half = box.half.copy()
-        box.half[axis] = max(box.half[axis] + delta / 2, 1e-6)
+        boxes[b].shift_face(axis, sign, new[j] - orig[j])
 
 
 def _yaw_from_faces(field, boxes: list[_Box], cells: list[np.ndarray], thr: list,
@@ -439,16 +446,7 @@ def _bisect_floor(field, boxes: list[_Box], cells: list[np.ndarray], crits: list
     sel = [b for b, box in enumerate(boxes) if box.on_floor and box.floor is not None]
     if not sel:
         return
-    g = (np.arange(samples) + 0.5) / samples * 2 - 1
-    rings = []
-    for b in sel:
-        box = boxes[b]
-        hx = [i for i in range(3) if i != box.v]
-        u, w = np.meshgrid(g * 1.6 * box.half[hx[0]], g * 1.6 * box.half[hx[1]], indexing="ij")
-        keep = (np.abs(u) > box.half[hx[0]]) | (np.abs(w) > box.half[hx[1]])
-        local = np.zeros((int(keep.sum()), 3))
-        local[:, hx[0]], local[:, hx[1]] = u[keep], w[keep]
-        rings.append(local)
+    rings = [_ring_points(boxes[b], samples, inner=1.0) for b in sel]
     mode = crits[0].mode
     m_ray = 1 if mode == "density" else 8
     top = np.array([boxes[b].floor + 2 * cells[b][boxes[b].v] for b in sel])
@@ -479,13 +477,8 @@ def _bisect_floor(field, boxes: list[_Box], cells: list[np.ndarray], crits: list
         if not ok[j]:
             continue
         box = boxes[b]
-        h_new = h_found[j]
-        bottom = box.centre @ box.up - box.half[box.v]
-        delta = bottom - h_new                 # > 0: the bottom moves down
-        box.centre = box.centre - box.up * (delta / 2)
-        box.half = box.half.copy()
-        box.half[box.v] = max(box.half[box.v] + delta / 2, 1e-6)
-        box.floor = h_new
+        box.shift_face(box.v, -1.0, box.bottom() - h_found[j])    # > 0: the bottom moves down
+        box.floor = float(h_found[j])
 
 
 def refine_boxes(field, corners_cam, cam_to_world, *, iters: int = 2,
@@ -564,6 +557,7 @@ def refine_boxes(field, corners_cam, cam_to_world, *, iters: int = 2,
     world = c @ pose[:3, :3].T + pose[:3, 3]
     boxes = [_Box(w, up_v, upright) for w in world]
     start = np.stack([b.corners() for b in boxes])
+    start_sizes = np.sort(np.stack([2 * b.half for b in boxes]), axis=1)
     if criterion not in ("transmittance", "density"):
         raise NerfLocBenchError(f"criterion must be transmittance or density, got {criterion!r}")
     if faces not in ("profile", "occupied"):
@@ -624,11 +618,8 @@ def refine_boxes(field, corners_cam, cam_to_world, *, iters: int = 2,
     if iters > 0:
         ious = np.asarray(iou_3d(out, start), dtype=np.float64)
         # sorted sizes, refined over given: a box that grew this much took in a neighbour
-        s_out = np.sort(np.linalg.norm(np.diff(out[:, [0, 4, 0, 2, 0, 1]].reshape(-1, 3, 2, 3),
-                                               axis=2)[:, :, 0], axis=-1), axis=1)
-        s_in = np.sort(np.linalg.norm(np.diff(start[:, [0, 4, 0, 2, 0, 1]].reshape(-1, 3, 2, 3),
-                                              axis=2)[:, :, 0], axis=-1), axis=1)
-        grew = (s_out / np.maximum(s_in, 1e-9)).max(axis=1)
+        sizes = np.sort(np.stack([2 * b.half for b in boxes]), axis=1)
+        grew = (sizes / np.maximum(start_sizes, 1e-9)).max(axis=1)
         accept = np.asarray(alive) & (ious >= min_iou) & (grew <= max_growth)
         rejected = ~accept
         if rejected.any():   # returned as given (fitted to a true box, not re-oriented)
@@ -722,10 +713,10 @@ def _face_points(box: _Box, axis: int, samples: int, extent: float) -> np.ndarra
     return local
 
 
-def _half_peak_crossing(offsets: np.ndarray, prof: np.ndarray, start: int) -> float | None:
-    """Outward (increasing ``offsets``) position where ``prof`` first falls below half its
-    peak over ``prof[start:]``... searched from the peak; linear between samples; None when
-    there is no peak or no fall."""
+def _half_peak_crossing(offsets: np.ndarray, prof: np.ndarray) -> float | None:
+    """The first position past the peak of ``prof`` (towards increasing ``offsets``) where it
+    falls below half the peak, linear between samples (NaN samples never count); None when
+    there is no positive peak or no fall."""
     if not np.isfinite(prof).any():
         return None
     p = np.where(np.isfinite(prof), prof, -np.inf)
@@ -761,7 +752,7 @@ def _gap_is_filled(field, box: _Box, floor: float, device, *, samples: int = 8,
     ``extent`` of its footprint, holds matter: its median sigma is at least ``ratio`` x the
     median of the box's lowest part above its bottom (as high as the gap, at most half the
     box). An object floating above a floor has an empty gap."""
-    bottom = box.centre @ box.up - box.half[box.v]
+    bottom = box.bottom()
     gap = bottom - floor - clearance
     if gap <= 0:
         return True
@@ -804,8 +795,7 @@ def _profile_floor(field, boxes: list[_Box], device, *, samples: int = 24, below
     pts = []
     for b, local, hs in jobs:
         box = boxes[b]
-        bottom = box.centre @ box.up - box.half[box.v]
-        base = local @ box.frame.T + box.centre - box.up * (box.centre @ box.up - bottom)
+        base = local @ box.frame.T + box.centre - box.up * (box.centre @ box.up - box.bottom())
         pts.append((base[None] + box.up * hs[:, None, None]).reshape(-1, 3))
     sig = _density(field, np.concatenate(pts), device)
     s0 = 0
@@ -814,13 +804,13 @@ def _profile_floor(field, boxes: list[_Box], device, *, samples: int = 24, below
         prof = np.median(sig[s0:s0 + n].reshape(len(hs), len(local)), axis=1)
         s0 += n
         box = boxes[b]
-        bottom = box.centre @ box.up - box.half[box.v]
+        bottom = box.bottom()
         i = int(np.argmax(prof))
         if prof[i] > 0 and (prof[i:] < 0.5 * prof[i]).any():
             peak = prof[i]
             while i + 1 < len(prof) and prof[i + 1] >= 0.98 * peak:   # the top of a plateau
                 i += 1
-            box.floor = box.floor_profiled = float(bottom + hs[i])
+            box.floor_profiled = float(bottom + hs[i])
         elif box.floor_profiled is None:
             continue                        # no floor now, none found before
         floor = box.floor = box.floor_profiled
@@ -829,33 +819,28 @@ def _profile_floor(field, boxes: list[_Box], device, *, samples: int = 24, below
         height = 2 * box.half[box.v]
         gap = bottom - floor
         box.on_floor = abs(gap) <= max(rest_m, rest_frac * height)
-        near = gap <= max(rest_m, gap_frac * height)
-        if box.start_bottom is not None:       # the box as predicted stood near the floor
-            near = near or abs(box.start_bottom[0] - floor) <= max(rest_m,
-                                                                   gap_frac * box.start_bottom[1])
+        start, start_height = box.start_bottom   # the box as predicted stood near the floor
+        near = (gap <= max(rest_m, gap_frac * height)
+                or abs(start - floor) <= max(rest_m, gap_frac * start_height))
         if not box.on_floor and gap > 0 and near:
             box.on_floor = _gap_is_filled(field, box, floor, device)
         if box.on_floor:
-            delta = bottom - floor                 # > 0: the bottom moves down
-            box.centre = box.centre - box.up * (delta / 2)
-            box.half = box.half.copy()
-            box.half[box.v] = max(box.half[box.v] + delta / 2, 1e-6)
+            box.shift_face(box.v, -1.0, gap)      # gap > 0: the bottom moves down
 
 
 def _profile_faces(field, boxes: list[_Box], device, *, samples: int = 12,
                    extent: float = 0.8, quantile: float = 0.75, inside_m: float = 0.03,
                    outside_m: float = 0.02, step_m: float = 0.001, floor_gap_m: float = 0.003
                    ) -> None:
-    """Move each face to the half-peak point of its density profile (and rest boxes on the
-    floor's), in place.
+    """Move each face to the half-peak point of its density profile, in place (the bottom of
+    a box resting on the floor is left to :func:`_profile_floor`).
 
     For every face, the ``quantile`` of sigma over a ``samples``^2 grid covering ``extent`` of
     the face is taken at offsets along the outward normal from ``inside_m`` inside (at most
     half the box) to ``outside_m`` outside, every ``step_m`` metres; the face goes where this
-    profile, walking outwards from its peak, falls to half the peak. Points at or below a
-    known floor (+ ``floor_gap_m``) are left out of the vertical faces. For a box resting on
-    the floor (``on_floor``), the floor is profiled the same way upwards over a ring around the
-    footprint (median), and the bottom face goes to the floor's top.
+    profile, walking outwards from its peak, falls to half the peak (with several quantiles,
+    the outermost such point). Points at or below a known floor (+ ``floor_gap_m``) are left
+    out of the vertical faces. All faces are measured on the boxes as given, then moved.
     """
     jobs = []            # (b, axis, sign, local points (P, 3), offsets (D,))
     for b, box in enumerate(boxes):
@@ -896,11 +881,8 @@ def _profile_faces(field, boxes: list[_Box], device, *, samples: int = 12,
         profiles.append(q)
     moves = []
     for (b, axis, sign, _, offs), prof in zip(jobs, profiles):
-        xs = [x for x in (_half_peak_crossing(offs, pq, 0) for pq in prof) if x is not None]
+        xs = [x for x in (_half_peak_crossing(offs, pq) for pq in prof) if x is not None]
         if xs:
             moves.append((b, axis, sign, max(xs)))
     for b, axis, sign, x in moves:       # all faces measured on the same boxes, then moved
-        box = boxes[b]
-        box.centre = box.centre + box.frame[:, axis] * (sign * x / 2)
-        box.half = box.half.copy()
-        box.half[axis] = max(box.half[axis] + x / 2, 1e-6)
+        boxes[b].shift_face(axis, sign, x)
