@@ -60,15 +60,15 @@ def main() -> None:
 def synth(out: Path, num_clips: int, seed: int, frames: int, size: str,
           categories: str | None) -> None:
     """Write synthetic clips in the exact Objectron format to OUT/<clip>/."""
-    from .io.synth import CATEGORIES, generate_clips
+    from .io.synth import generate_clips
+    from .io.synth_scene import check_category_pool
     width, height = _parse_size(size)
     pool = None
     if categories is not None:
-        pool = [c.strip() for c in categories.split(",") if c.strip()]
-        bad = [c for c in pool if c not in CATEGORIES]
-        if bad or not pool:
-            raise click.BadParameter(f"unknown {', '.join(bad) or 'empty list'}; choose from "
-                                     f"{', '.join(CATEGORIES)}", param_hint="--categories")
+        try:
+            pool = check_category_pool(c.strip() for c in categories.split(",") if c.strip())
+        except ValueError as exc:
+            raise click.BadParameter(str(exc), param_hint="--categories")
     paths = generate_clips(out, num_clips=num_clips, seed=seed, num_frames=frames,
                            width=width, height=height, progress=True, category_pool=pool)
     for p in paths:

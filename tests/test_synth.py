@@ -393,6 +393,8 @@ def test_category_pool_restricts_and_default_is_unchanged(tmp_path):
     assert info["categories"] == ["bottle"] and info["category_pool"] == ["bottle"]
     res = CliRunner().invoke(main, ["synth", str(out), "--categories", "cup,sofa"])
     assert res.exit_code == 2 and "sofa" in res.output
+    res = CliRunner().invoke(main, ["synth", str(out), "--categories", ",,"])
+    assert res.exit_code == 2 and "empty" in res.output
 
 
 # ----------------------------------------------------------- ray casting, independently

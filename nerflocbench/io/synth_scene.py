@@ -937,6 +937,17 @@ def _room_textures(rng: np.random.Generator) -> tuple[Texture, Texture, Texture]
     return floor, walls, ceiling
 
 
+def check_category_pool(pool: Sequence[str]) -> list[str]:
+    """``pool`` as a list; ValueError when it is empty or names a class not in ``CATEGORIES``."""
+    pool = list(pool)
+    unknown = sorted(set(pool) - set(CATEGORIES))
+    if unknown:
+        raise ValueError(f"unknown categories {unknown}; choose from {', '.join(CATEGORIES)}")
+    if not pool:
+        raise ValueError("the category pool is empty")
+    return pool
+
+
 def build_scene(rng: np.random.Generator, num_objects: int | None = None,
                 categories: list[str] | None = None,
                 category_pool: Sequence[str] | None = None) -> Scene:
@@ -952,11 +963,7 @@ def build_scene(rng: np.random.Generator, num_objects: int | None = None,
     3-5 m from the origin. ``scene_to_world`` is left as identity.
     """
     if categories is None:
-        pool = CATEGORIES if category_pool is None else list(category_pool)
-        unknown = sorted(set(pool) - set(CATEGORIES))
-        if unknown or not pool:
-            raise ValueError(f"unknown categories {unknown}; choose from {', '.join(CATEGORIES)}"
-                             if unknown else "category_pool is empty")
+        pool = CATEGORIES if category_pool is None else check_category_pool(category_pool)
         n = int(rng.integers(1, 4)) if num_objects is None else int(num_objects)
         categories = list(rng.choice(pool, size=min(n, len(pool)), replace=False))
     built = [build_object(str(cat), rng) for cat in categories]
