@@ -59,17 +59,17 @@ def perturb(corners_world: np.ndarray, rng: np.random.Generator, difficulty: str
 
 
 def measure(field, gt_world: np.ndarray, poses: np.ndarray, rng, n_perturb: int, opts: dict,
-            views: list | None = None, categories=None, difficulty: str = "easy"):
+            views: dict | None = None, categories=None, difficulty: str = "easy"):
     """Refine perturbed and exact boxes; returns IoU arrays and seconds per box.
 
-    With ``views`` (a list), one scoring record per perturbation round is appended to it:
-    the clip's gt boxes and their perturbed copies (before) / refined copies (after) as
-    predictions of a simulated detector, in the camera frame of a random frame, for
+    With ``views`` (``{"before": [], "after": []}``), one scoring record per perturbation
+    round is appended to each list: the clip's gt boxes with their perturbed (before) or
+    refined (after) copies as a simulated detector's predictions, world frame, for
     :func:`nerflocbench.evaluation.evaluate`."""
     from nerflocbench.evaluation.refine import refine_boxes
     from nerflocbench.geometry import iou_3d
     before, after, exact, seconds, count = [], [], [], 0.0, 0
-    rounds = [[None] * len(gt_world) for _ in range(n_perturb)]
+    rounds = [[None] * len(gt_world) for _ in range(n_perturb)]   # (start, refined) per box
     for gi, g in enumerate(gt_world):
         starts = np.stack([perturb(g, rng, difficulty) for _ in range(n_perturb)] + [g])
         pose = poses[rng.integers(len(poses))]
@@ -90,23 +90,21 @@ def measure(field, gt_world: np.ndarray, poses: np.ndarray, rng, n_perturb: int,
     if views is not None:
         for r in range(n_perturb):
             score = rng.uniform(0.5, 1.0, len(gt_world))
-            for which in ("before", "after"):
-                pred = np.stack([rounds[r][gi][0 if which == "before" else 1]
-                                 for gi in range(len(gt_world))])
-                views.append({"which": which, "gt_corners": gt_world,
-                              "gt_categories": list(categories), "pred_corners": pred,
-                              "pred_categories": list(categories), "pred_scores": score})
+            for k, which in enumerate(("before", "after")):
+                pred = np.stack([pair[k] for pair in rounds[r]])
+                views[which].append({"gt_corners": gt_world, "gt_categories": list(categories),
+                                     "pred_corners": pred, "pred_categories": list(categories),
+                                     "pred_scores": score})
     return np.array(before), np.array(after), np.array(exact), seconds / max(1, count)
 
 
-def print_map(name: str, views: list) -> dict:
+def print_map(name: str, views: dict) -> dict:
     """mAP (ranked protocol, as ``nerflocbench score``) of the simulated detector's boxes
     before and after refinement, at IoU 0.5 / 0.7 / 0.9, in percent."""
     from nerflocbench.evaluation import evaluate
     out = {}
     for which in ("before", "after"):
-        recs = [{k: v for k, v in x.items() if k != "which"} for x in views if x["which"] == which]
-        res = evaluate(recs, "ranked")
+        res = evaluate(views[which], "ranked")
         out[which] = {k: 100 * res["mAP"][k] for k in ("0.5", "0.7", "0.9")}
         out[which]["per_class@0.9"] = {c: 100 * v["0.9"] for c, v in res["per_class"].items()}
     b, a = out["before"], out["after"]
@@ -203,7 +201,7 @@ def main() -> None:
     # ---- synthetic clips with fitted NeRFs
     w, h = (int(x) for x in args.size.lower().split("x"))
     all_rows = {v: [] for v in variants}
-    all_views = {v: [] for v in variants}
+    all_views = {v: {"before": [], "after": []} for v in variants}
     all_cats: list[str] = []
     for i in range(args.clips):
         clip = make_synthetic_clip(args.seed + i, num_frames=args.frames, width=w, height=h)
