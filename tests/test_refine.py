@@ -246,3 +246,40 @@ def test_small_offset_boxes_are_regrown():
     assert after.min() > 0.97, after
     once = np.asarray(iou_3d(to_world(refine_boxes(field, to_cam(starts), POSE, grow=0)), gts))
     assert once.min() < 0.9, once                      # without regrowing some stay short
+
+
+class FaintBaseField(GreyField):
+    """A box standing on a floor slab (top at y = 0) whose lower ``base`` metres are
+    ``faint`` x as dense as the rest (a bottle's dark base), or empty (``faint`` = 0: a box
+    floating above the floor)."""
+
+    def __init__(self, rot, centre, size, base=0.08, faint=0.3, density=1e5):
+        super().__init__()
+        self.rot, self.centre, self.half = np.asarray(rot), np.asarray(centre), np.asarray(size) / 2
+        self.base, self.faint, self.value = base, faint, density
+
+    def density(self, xyz):
+        x = xyz.double()
+        q = (x - torch.as_tensor(self.centre)) @ torch.as_tensor(self.rot)
+        inside = (q.abs() <= torch.as_tensor(self.half)).all(-1)
+        low = x[..., 1] < self.centre[1] - self.half[1] + self.base
+        sig = torch.where(inside, torch.full_like(q[..., 0], self.value), torch.zeros_like(q[..., 0]))
+        sig = torch.where(inside & low, sig * self.faint, sig)
+        slab = (x[..., 1] <= 0.0) & (x[..., 1] > -0.05)
+        return torch.where(slab, torch.full_like(sig, self.value), sig).to(xyz.dtype)
+
+
+def test_faint_base_rests_on_the_floor_an_empty_gap_does_not():
+    rot, c, s = yaw(0.3), np.array([0.0, 0.15, 0.0]), np.array([0.08, 0.30, 0.08])
+    start = corners(rot, c + [0.004, 0.01, -0.003], s * [1.05, 0.95, 1.05])[None]
+    gt = corners(rot, c, s)[None]
+    # the base is below the search's threshold; the gap under the dense part holds matter
+    ref, info = refine_boxes(FaintBaseField(rot, c, s), to_cam(start), POSE, return_info=True)
+    assert info["on_floor"][0]
+    assert abs(to_world(ref)[0, :, 1].min()) < 0.003
+    assert float(iou_3d(to_world(ref), gt)[0]) > 0.95
+    # the same dense part with nothing under it stays where the matter is
+    ref, info = refine_boxes(FaintBaseField(rot, c, s, faint=0.0), to_cam(start), POSE,
+                             return_info=True)
+    assert not info["on_floor"][0]
+    assert abs(to_world(ref)[0, :, 1].min() - 0.08) < 0.003
