@@ -289,7 +289,10 @@ _PROTOCOLS = ["ranked", "objectron", "nerfloc-paper"]
 @main.command()
 @click.option("--method", default=None,
               help="Method of the checkpoint (any registered in the trainer's METHODS); "
-                   "with --predictions only a label for the leaderboard.")
+                   "with --predictions only a label for the leaderboard. Alone (no "
+                   "--checkpoint, no --predictions), 'prior' or 'oracle' scores that "
+                   "reference row: per-class mean training box / gt snapped to the sample "
+                   "grid (nerflocbench.evaluation.reference).")
 @click.option("--checkpoint", type=click.Path(exists=True, dir_okay=False, path_type=Path),
               default=None, help="Trained checkpoint (last.pt) to run over the split.")
 @click.option("--predictions", "predictions_file",
@@ -306,7 +309,8 @@ _PROTOCOLS = ["ranked", "objectron", "nerfloc-paper"]
               help="Also score after test-time refinement against the NeRF density.")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Output folder (default: score-SPLIT-PROTOCOL beside the checkpoint or "
-                   "the predictions file).")
+                   "the predictions file; for prior / oracle "
+                   "BENCH/../reference/KIND/score-SPLIT-PROTOCOL).")
 @click.option("--batch-size", type=click.IntRange(min=1), default=8, show_default=True,
               help="Views per forward pass (speed only).")
 @click.option("--device", default="auto", show_default=True, help="auto, cpu or cuda.")
@@ -317,12 +321,23 @@ _PROTOCOLS = ["ranked", "objectron", "nerfloc-paper"]
               help="Views drawn in qualitative/.")
 def score(method, checkpoint, predictions_file, bench, split, protocol, symmetric, refine,
           out_dir, batch_size, device, top_k, no_figures, qualitative) -> None:
-    """Score a checkpoint or a predictions.json on a benchmark split; print the table."""
+    """Score a checkpoint, a predictions.json or a reference row (--method prior|oracle alone)
+    on a benchmark split; print the table."""
+    from .evaluation.reference import REFERENCE_KINDS, score_reference
     from .evaluation.reports import format_table
     from .evaluation.scoring import save_result, score_checkpoint, score_predictions
-    if (checkpoint is None) == (predictions_file is None):
+    if method in REFERENCE_KINDS:
+        if checkpoint is not None or predictions_file is not None:
+            raise click.UsageError(f"--method {method} is a reference row computed from the "
+                                   f"benchmark; give neither --checkpoint nor --predictions")
+    elif (checkpoint is None) == (predictions_file is None):
         raise click.UsageError("give exactly one of --checkpoint and --predictions")
-    if checkpoint is not None:
+    if method in REFERENCE_KINDS:
+        result = score_reference(bench, split, method, protocol, symmetric=symmetric,
+                                 top_k=top_k, refine=refine,
+                                 device=None if device == "auto" else device)
+        base = bench.resolve().parent / "reference" / method
+    elif checkpoint is not None:
         result = score_checkpoint(checkpoint, bench, split, protocol, method=method,
                                   batch_size=batch_size, device=device, top_k=top_k,
                                   symmetric=symmetric, refine=refine)

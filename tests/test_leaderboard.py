@@ -1,7 +1,10 @@
-"""The leaderboard: collecting scored runs, CSV and Markdown export, CLI."""
+"""The leaderboard: collecting scored runs, CSV and Markdown export, margins over the
+prior reference row, CLI."""
 
 import io
 import json
+import shutil
+from pathlib import Path
 
 import pandas as pd
 import pytest
@@ -11,7 +14,7 @@ from click.testing import CliRunner
 from nerflocbench.cli import main
 from nerflocbench.dataset.manifest import manifest_hash
 from nerflocbench.errors import NerfLocBenchError
-from nerflocbench.evaluation.leaderboard import COLUMNS, export_leaderboard
+from nerflocbench.evaluation.leaderboard import COLUMNS, MARGIN_COLUMNS, export_leaderboard
 from nerflocbench.evaluation.scoring import load_ground_truth, save_result, score_predictions
 from nerflocbench.training.fake_bench import make_fake_bench
 
@@ -133,3 +136,54 @@ def test_cli_leaderboard_export(runs, tmp_path):
     empty.mkdir()
     res = runner.invoke(main, ["leaderboard", "export", "--runs", str(empty)])
     assert res.exit_code == 1 and "no scored run" in res.output
+
+
+def test_margins_over_the_prior(runs, tmp_path):
+    root, expected, bench = runs
+    board = Path(shutil.copytree(root, tmp_path / "runs"))
+    # a prior row of the same bench, split and protocol with non-trivial numbers (the real
+    # prior scores 0 on this tiny bench, which would not tell a margin from a value)
+    p = dict(expected["shifty"], method="prior")
+    p["mAP"] = {k: 0.5 * v for k, v in p["mAP"].items()}
+    p["average"] = 0.5 * p["average"]
+    assert 0 < p["mAP"]["0.5"] and 0 < p["average"]
+    (board / "prior").mkdir()
+    (board / "prior" / "metrics.json").write_text(json.dumps(p))
+    other = score_predictions({"views": _views(bench), "meta": {"method": "objy"}}, bench,
+                              "test-scenes", "objectron")  # no prior of this protocol
+    save_result(other, board / "objy", figures=False)
+    refined = dict(expected["shifty"])
+    refined["refined"] = {k: expected["oracle"][k] for k in ("mAP", "average", "recall",
+                                                             "num_views", "num_gt")}
+    (board / "refined").mkdir()
+    (board / "refined" / "metrics.json").write_text(json.dumps(refined))
+    df = pd.read_csv(io.StringIO(export_leaderboard(board, "csv")[0]))
+    cols = list(COLUMNS)
+    at = cols.index("Average") + 1
+    assert list(df.columns) == cols[:at] + list(MARGIN_COLUMNS) + cols[at:]
+    assert list(MARGIN_COLUMNS) == ["margin_mAP@0.1", "margin_mAP@0.5", "margin_mAP@0.9",
+                                    "margin_average"]
+    ranked = df[(df["protocol"] == "ranked") & (df["method"] != "prior")]
+    assert len(ranked) == 5  # oracle, shifty, nothing, refined's two rows
+    for _, row in ranked.iterrows():
+        for col, base in (("margin_mAP@0.1", "0.1"), ("margin_mAP@0.5", "0.5"),
+                          ("margin_mAP@0.9", "0.9")):
+            assert row[col] == pytest.approx(row[f"mAP@{base}"] - p["mAP"][base], abs=1e-12)
+        assert row["margin_average"] == pytest.approx(row["Average"] - p["average"], abs=1e-12)
+    top = ranked.iloc[0]
+    assert top["margin_average"] == pytest.approx(1.0 - p["average"])
+    nothing = df[df["method"] == "nothing"].iloc[0]
+    assert nothing["margin_mAP@0.5"] == pytest.approx(-p["mAP"]["0.5"])
+    assert df[df["method"] == "prior"][list(MARGIN_COLUMNS)].isna().all().all()
+    assert df[df["protocol"] == "objectron"][list(MARGIN_COLUMNS)].isna().all().all()
+    md = export_leaderboard(board, "md")[0].splitlines()
+    header = [c.strip() for c in md[0].strip("|").split("|")]
+    assert "margin_average (pp)" in header
+    i = int(ranked.index[0])  # the perfect run: the prior's margin, signed, in points
+    cells = dict(zip(header, [c.strip() for c in md[2 + i].strip("|").split("|")]))
+    assert cells["method"] == "oracle" and cells["margin_average (pp)"].startswith("+")
+    assert cells["margin_average (pp)"] == f"{100 * (1.0 - p['average']):+.2f}"
+    prior_cells = dict(zip(header, [c.strip() for c in
+                                    md[2 + int(df.index[df["method"] == "prior"][0])]
+                                    .strip("|").split("|")]))
+    assert prior_cells["margin_mAP@0.1 (pp)"] == "-"

@@ -11,6 +11,8 @@
   :func:`load_ground_truth`, :func:`save_result` (``metrics.json``, ``predictions.json``).
 - :mod:`.reports` - printed table, ``per_class.csv``, PR-curve and qualitative PNGs.
 - :mod:`.leaderboard` - :func:`export_leaderboard` (one row per scored run).
+- :mod:`.reference` - :func:`score_reference`, :func:`reference_predictions` (the ``prior``
+  and ``oracle`` reference rows).
 - :mod:`.ablate` - :func:`run_ablation` (modality / fusion / streams / baselines grid).
 - :mod:`.refine` - :func:`refine_boxes`, :func:`refine_predictions` (test-time refinement
   of boxes against the NeRF density).
@@ -64,6 +66,8 @@ __all__ = [
     "save_result",
     "format_table",
     "export_leaderboard",
+    "reference_predictions",
+    "score_reference",
     "run_ablation",
     "refine_boxes",
     "refine_predictions",
@@ -76,6 +80,7 @@ _LAZY = {
     "ScoreResult": "scoring", "PredictionsError": "scoring", "load_ground_truth": "scoring",
     "score_predictions": "scoring", "score_checkpoint": "scoring", "save_result": "scoring",
     "format_table": "reports", "export_leaderboard": "leaderboard", "run_ablation": "ablate",
+    "reference_predictions": "reference", "score_reference": "reference",
     "refine_boxes": "refine", "refine_predictions": "refine", "track_clip": "track",
     "write_track": "track", "write_overlay": "track",
 }

@@ -12,6 +12,14 @@ mAP@0.9, Average, recall@0.5, views, objects, toolkit_version, git_commit, confi
 run (the run's folder relative to the searched one). CSV keeps fractions and full hashes;
 Markdown prints percentages with two decimals and 12-character hashes. Rows are sorted by
 split, protocol, then Average (best first).
+
+Margins over the ``prior`` reference row (:mod:`.reference`): when some run has method
+``prior``, the columns :data:`MARGIN_COLUMNS` (``margin_mAP@0.1``, ``margin_mAP@0.5``,
+``margin_mAP@0.9``, ``margin_average``) follow ``Average``: for every other row, its value
+minus the prior's (``mAP@...`` and ``Average``), from the prior's unrefined row of the same
+split, protocol and manifest_hash (the first such run by path); empty for the prior itself and
+for rows without such a prior. CSV keeps the differences as fractions, Markdown in
+percentage points with a sign. Without a prior run the columns are absent.
 """
 
 from __future__ import annotations
@@ -23,8 +31,8 @@ from pathlib import Path
 from ..errors import NerfLocBenchError
 from .scoring import METRICS_FORMAT, validate_against_schema
 
-__all__ = ["COLUMNS", "PERCENT_COLUMNS", "collect_runs", "leaderboard_frame", "to_markdown",
-           "export_leaderboard"]
+__all__ = ["COLUMNS", "PERCENT_COLUMNS", "MARGIN_COLUMNS", "collect_runs", "leaderboard_frame",
+           "to_markdown", "export_leaderboard"]
 
 COLUMNS = ("method", "modality", "fusion", "streams", "refined", "split", "protocol",
            "dataset_version", "manifest_hash", "mAP@0.1", "mAP@0.5", "mAP@0.9", "Average",
@@ -32,6 +40,9 @@ COLUMNS = ("method", "modality", "fusion", "streams", "refined", "split", "proto
            "date", "run")
 PERCENT_COLUMNS = ("mAP@0.1", "mAP@0.5", "mAP@0.9", "Average", "recall@0.5")
 _HASH_COLUMNS = ("manifest_hash", "git_commit", "config_hash")
+#: margin column -> the column it is the difference of (row minus the prior's row).
+MARGIN_COLUMNS = {"margin_mAP@0.1": "mAP@0.1", "margin_mAP@0.5": "mAP@0.5",
+                  "margin_mAP@0.9": "mAP@0.9", "margin_average": "Average"}
 
 
 def collect_runs(runs_dir: str | os.PathLike) -> tuple[list[dict], list[str]]:
@@ -74,8 +85,27 @@ def _row(m: dict, block: dict, refined: bool) -> dict:
     }
 
 
+def _add_margins(rows: list[dict]) -> bool:
+    """Fill :data:`MARGIN_COLUMNS` of ``rows`` in place (see the module docstring); False,
+    and nothing added, when no row is a ``prior`` run."""
+    priors: dict[tuple, dict] = {}
+    for r in rows:
+        if r["method"] == "prior" and r["refined"] == "no":
+            priors.setdefault((r["split"], r["protocol"], r["manifest_hash"]), r)
+    if not any(r["method"] == "prior" for r in rows):
+        return False
+    for r in rows:
+        p = priors.get((r["split"], r["protocol"], r["manifest_hash"]))
+        for col, base in MARGIN_COLUMNS.items():
+            ok = (p is not None and r["method"] != "prior" and r[base] is not None
+                  and p[base] is not None)
+            r[col] = float(r[base]) - float(p[base]) if ok else None
+    return True
+
+
 def leaderboard_frame(runs: list[dict]):
-    """pandas DataFrame with :data:`COLUMNS`, one row per run (two with ``refined``)."""
+    """pandas DataFrame with :data:`COLUMNS` (plus :data:`MARGIN_COLUMNS` after ``Average``
+    when a ``prior`` run is among ``runs``), one row per run (two with ``refined``)."""
     import pandas as pd
 
     rows = []
@@ -83,7 +113,11 @@ def leaderboard_frame(runs: list[dict]):
         rows.append(_row(m, m, False))
         if m.get("refined"):
             rows.append(_row(m, m["refined"], True))
-    df = pd.DataFrame(rows, columns=list(COLUMNS))
+    cols = list(COLUMNS)
+    if _add_margins(rows):
+        at = cols.index("Average") + 1
+        cols[at:at] = list(MARGIN_COLUMNS)
+    df = pd.DataFrame(rows, columns=cols)
     if len(df):
         df["_avg"] = df["Average"].astype(float).fillna(-1.0)
         df = df.sort_values(["split", "protocol", "_avg", "run"],
@@ -95,6 +129,8 @@ def leaderboard_frame(runs: list[dict]):
 def _cell(col: str, v) -> str:
     if v is None or (isinstance(v, float) and v != v):
         return "-"
+    if col in MARGIN_COLUMNS:
+        return f"{100.0 * float(v):+.2f}"
     if col in PERCENT_COLUMNS:
         return f"{100.0 * float(v):.2f}"
     if col in _HASH_COLUMNS:
@@ -105,9 +141,10 @@ def _cell(col: str, v) -> str:
 def to_markdown(df) -> str:
     """A pipe table of :func:`leaderboard_frame`: AP and recall in percent, two decimals."""
     cols = list(df.columns)
-    head = [c + (" (%)" if c in PERCENT_COLUMNS else "") for c in cols]
-    align = ["---:" if c in PERCENT_COLUMNS or c in ("views", "objects") else "---"
-             for c in cols]
+    head = [c + (" (%)" if c in PERCENT_COLUMNS else " (pp)" if c in MARGIN_COLUMNS else "")
+            for c in cols]
+    align = ["---:" if c in PERCENT_COLUMNS or c in MARGIN_COLUMNS or c in ("views", "objects")
+             else "---" for c in cols]
     lines = ["| " + " | ".join(head) + " |", "| " + " | ".join(align) + " |"]
     for rec in df.to_dict("records"):
         lines.append("| " + " | ".join(_cell(c, rec[c]) for c in cols) + " |")
