@@ -26,7 +26,7 @@ def synthetic_bench(root: Path, views: int) -> Path:
     rng = np.random.default_rng(0)
     h, w, n = 240, 180, 64
     arrays = {"views/frame_index": np.arange(views), "views/cam_to_world": np.tile(np.eye(4), (views, 1, 1)),
-              "views/is_novel": np.zeros(views, np.uint8),
+              "views/is_novel": np.zeros(views, np.uint8), "views/up": np.tile([0.0, -1.0, 0.0], (views, 1)),
               "views/gt_corners": rng.normal(size=(views, 2, 9, 3)),
               "views/gt_visibility": np.ones((views, 2)), "objects/category": ["cup", "book"],
               "objects/category_id": [6, 1], "objects/instance_id": [0, 1],
@@ -44,11 +44,12 @@ def synthetic_bench(root: Path, views: int) -> Path:
         arrays[f"views/{s}/rgb"] = rng.integers(0, 255, (views, h, w, 3), dtype=np.uint8)
         arrays[f"views/{s}/depth"] = rng.uniform(size=(views, h, w))
         arrays[f"views/{s}/opacity"] = rng.uniform(size=(views, h, w))
-        arrays[f"views/{s}/t"] = np.linspace(0.3, 5, n, endpoint=False)
+        arrays[f"views/{s}/t"] = np.tile(np.linspace(0.3, 5, n, endpoint=False), (views, 1))
     (root / "shards").mkdir(parents=True, exist_ok=True)
     path = write_shard(root / "shards" / "synthetic.h5", arrays, {
         "clip_id": "synthetic", "nerf_psnr_heldout": 30.0, "config_hash": "x", "near": 0.3,
-        "far": 5.0, "classes": list(OBJECTRON_CLASSES), "coarse_focal_divisor": 1.5})
+        "far": 5.0, "classes": list(OBJECTRON_CLASSES), "coarse_focal_divisor": 1.5,
+        "sample_spacing": 4.7 / n, "fit_iterations": 0})
     from nerflocbench.dataset.build import _manifest_entry
     cfg = BuildConfig(PRESETS["default"], fractions=(1.0, 0.0, 0.0))
     write_manifest(root, [_manifest_entry(path, cfg)], cfg, {})

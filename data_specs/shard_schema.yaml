@@ -5,7 +5,9 @@
 # Dimensions: V views, O objects, H x W rays per view (portrait), N samples per ray.
 # Conventions: cameras OpenCV (x right, y down, z forward); boxes as 9 keypoints (centre, then the
 # 8 corners in Objectron order); metres; sigma per metre; pixel centres at +0.5.
-schema_version: 1
+# Version 2: per-view sample depths (views/{stream}/t is [V, N]), views/up, sample_spacing and
+# fit_iterations attributes. Version 1 shards are refused with a message to rebuild.
+schema_version: 2
 name: nerflocbench-shard
 
 streams: [fine, coarse]
@@ -16,8 +18,10 @@ attributes:
   clip_id: {type: str, doc: "clip id, e.g. chair/batch-24/33"}
   nerf_psnr_heldout: {type: float, doc: "held-out PSNR of the clip's fitted NeRF, dB"}
   config_hash: {type: str, doc: "sha256 of the build configuration (preset and options) as canonical JSON"}
-  near: {type: float, doc: "nearest sample depth z (metres), from the fitted scene bounds"}
-  far: {type: float, doc: "far end of the last segment (metres), from the fitted scene bounds"}
+  near: {type: float, doc: "nearest sample depth z over all views (metres)"}
+  far: {type: float, doc: "far end of the last segment over all views (metres)"}
+  sample_spacing: {type: float, doc: "mean spacing of the sample depths t over the views, metres"}
+  fit_iterations: {type: int, doc: "training iterations of the clip's NeRF fit"}
   classes: {type: str_list, doc: "class list; the nine Objectron classes in alphabetical order first"}
   conventions: {type: str, doc: "JSON text naming the camera, box and unit conventions"}
   coarse_focal_divisor: {type: float, doc: "delta: the coarse camera's focal length is f / delta"}
@@ -33,7 +37,8 @@ datasets:
   "views/{stream}/rgb": {shape: [V, H, W, 3], dtype: uint8, doc: "the field's full colour render (with background)"}
   "views/{stream}/depth": {shape: [V, H, W], dtype: float32, doc: "D = sum_k T_k (1 - exp(-sigma_k delta_k)) t_k, metres (not divided by opacity)"}
   "views/{stream}/opacity": {shape: [V, H, W], dtype: float32, doc: "A = sum_k T_k (1 - exp(-sigma_k delta_k))"}
-  "views/{stream}/t": {shape: [N], dtype: float32, doc: "sample camera depths z, metres, equally spaced from near"}
+  "views/{stream}/t": {shape: [V, N], dtype: float32, doc: "per view, sample camera depths z, metres, equally spaced over the view's range (the same for both streams)"}
+  views/up: {shape: [V, 3], dtype: float32, doc: "the capture's up direction (against gravity) in the view's camera frame, unit"}
   views/gt_corners: {shape: [V, O, 9, 3], dtype: float32, doc: "ground-truth keypoints in the view's camera frame, metres, Objectron order"}
   views/gt_visibility: {shape: [V, O], dtype: float32, doc: "fraction of the 8 corners in front of the camera and inside the fine image"}
   objects/category: {shape: [O], dtype: str, doc: "class name of each object"}

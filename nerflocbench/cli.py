@@ -105,8 +105,16 @@ def synth(out: Path, num_clips: int, seed: int, frames: int, size: str,
               help="Observation views per clip (default: the preset's; tiny 6, default 20).")
 @click.option("--nerf-preset", type=click.Choice(["tiny", "default"]), default=None,
               help="NeRF fit preset (default: the build preset's own).")
+@click.option("--novel-views", type=click.IntRange(min=0), default=None,
+              help="Novel poses per clip, interpolated between its cameras and rendered from "
+                   "its NeRF (default: the preset's; 0).")
+@click.option("--time-budget", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="Cap each NeRF fit at this many training seconds (default: none, the fit "
+                   "preset's fixed iteration count; a budget makes shards depend on the "
+                   "machine's speed and is recorded in the manifest).")
 def build(clips, out_dir, preset, workers, keep_going, input_format, clip_ids, index_file, splits,
-          min_psnr, seed, device, threads, executor, views, nerf_preset) -> None:
+          min_psnr, seed, device, threads, executor, views, nerf_preset, novel_views,
+          time_budget) -> None:
     """Build NeRFLocBench shards from CLIPS (clip folders, nerfstudio scenes, or a public-layout root)."""
     from .dataset.build import build as run_build
     from .dataset.splits import parse_fractions
@@ -118,7 +126,8 @@ def build(clips, out_dir, preset, workers, keep_going, input_format, clip_ids, i
                        input_format=input_format, clip_ids=clip_ids, index_file=index_file,
                        seed=seed, fractions=fractions, min_psnr=min_psnr, device=device,
                        threads=threads, executor=executor, views=views,
-                       nerf_preset=nerf_preset)
+                       nerf_preset=nerf_preset, novel_views=novel_views,
+                       time_budget=time_budget)
     click.echo(f"built {result['built']} shard(s); manifest {result['manifest']}")
     if result["failed"]:
         for cid, reason in result["failed"].items():

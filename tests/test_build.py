@@ -80,9 +80,16 @@ def test_shard_contents_follow_the_preset(bench, clips):
         fi = int(shard["views/frame_index"][0])
         np.testing.assert_allclose(kf[0, 0], clip.intrinsics[fi][0, 0] * p.width / clip.width)
         np.testing.assert_allclose(shard["views/cam_to_world"][0], clip.cam_to_world[fi])
-        t = shard["views/fine/t"][()]
-        assert np.allclose(np.diff(t), np.diff(t)[0], rtol=1e-4)
-        assert shard.attrs["near"] <= t[0] and t[-1] < shard.attrs["far"]
+        t = shard["views/fine/t"][()]                       # (V, N): each view's own range
+        assert t.shape == (v, p.num_samples)
+        np.testing.assert_array_equal(t, shard["views/coarse/t"][()])
+        assert np.allclose(np.diff(t, axis=1), np.diff(t, axis=1)[:, :1], rtol=1e-3)
+        assert shard.attrs["near"] <= t.min() and t.max() < shard.attrs["far"]
+        spacing = np.diff(t, axis=1).mean()
+        assert abs(shard.attrs["sample_spacing"] - spacing) < 1e-3 * spacing + 1e-6
+        # the up direction is the capture's (ARKit +y) in each view's camera frame
+        up = np.stack([c[:3, :3].T @ [0.0, 1.0, 0.0] for c in shard["views/cam_to_world"][()]])
+        np.testing.assert_allclose(shard["views/up"][()], up, atol=1e-6)
         # ground truth = the clip's world boxes in the view's camera frame
         w2c = np.linalg.inv(clip.cam_to_world[fi])
         kp = clip.objects[0].keypoints_world()
@@ -199,3 +206,77 @@ def test_ray_executor_matches_local(bench, clips, tmp_path):
     for key in a:
         if key != "attrs":
             np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+
+
+def _clip_and_field(bench, clips):
+    from nerflocbench.io import read_clip
+    from nerflocbench.nerf import load_field
+    entry = json.loads((bench / "manifest.json").read_text())["shards"][0]
+    clip = read_clip(next(c for c in clips if c.name == entry["clip_id"]), video=False)
+    field = load_field(bench / "fields" / Path(entry["file"]).stem)
+    lo, hi = (np.asarray(b.detach().cpu(), np.float64) for b in field.bounds)
+    return clip, field, (lo, hi)
+
+
+def test_moving_an_annotation_changes_no_input(bench, clips):
+    """Sample ranges and every input dataset come from the capture, never the boxes."""
+    from dataclasses import replace as dc_replace
+    from nerflocbench.dataset.build import PRESETS, build_clip_arrays
+    clip, field, bounds = _clip_and_field(bench, clips)
+    preset = dc_replace(PRESETS["tiny"], num_views=4, novel_views=2)
+    before, attrs_before = build_clip_arrays(clip, field, bounds, preset, seed=0)
+    obj = clip.objects[0]
+    clip.objects[0] = dc_replace(obj, translation=obj.translation + np.array([0.3, 0.0, -0.25]),
+                                 scale=obj.scale * 1.5)
+    after, attrs_after = build_clip_arrays(clip, field, bounds, preset, seed=0)
+    changed = [k for k in before if not k.startswith(("views/gt_", "objects/"))
+               and not np.array_equal(np.asarray(before[k]), np.asarray(after[k]))]
+    assert changed == []
+    assert not np.allclose(before["views/gt_corners"], after["views/gt_corners"])
+    assert attrs_before["sample_spacing"] == attrs_after["sample_spacing"]
+
+
+def test_sample_ranges_resolve_the_objects(bench, clips):
+    """Per-view focus ranges are finer than the one-range-per-clip rule of schema v1 and
+    still hold the objects the views see."""
+    from dataclasses import replace as dc_replace
+    from nerflocbench.dataset.build import PRESETS, build_clip_arrays
+    clip, field, bounds = _clip_and_field(bench, clips)
+    focus, fa = build_clip_arrays(clip, field, bounds, PRESETS["tiny"])
+    _, sa = build_clip_arrays(clip, field, bounds, dc_replace(PRESETS["tiny"],
+                                                              sample_range="scene"))
+    assert fa["sample_spacing"] < 0.6 * sa["sample_spacing"], (fa, sa)
+    t, gt = focus["views/fine/t"], focus["views/gt_corners"]
+    vis = focus["views/gt_visibility"] > 0.5
+    z = gt[..., 0, 2]
+    inside = (z >= t[:, :1]) & (z <= t[:, -1:])
+    assert inside[vis].all(), (z[vis], t[:, [0, -1]])
+
+
+def test_novel_poses_stay_inside_the_capture():
+    from nerflocbench.dataset.build import novel_poses
+    from nerflocbench.io.synth import make_synthetic_clip
+    clip = make_synthetic_clip(5, num_frames=20, width=60, height=80)
+    c2w = np.asarray(clip.cam_to_world)
+    a, sa = novel_poses(c2w, 8, np.random.default_rng(3), 0.02, 2.0)
+    b, sb = novel_poses(c2w, 8, np.random.default_rng(3), 0.02, 2.0)
+    assert sa == sb and all(np.array_equal(x, y) for x, y in zip(a, b))
+    centres = c2w[:, :3, 3]
+    for pose, src in zip(a, sa):
+        r = pose[:3, :3]
+        np.testing.assert_allclose(r.T @ r, np.eye(3), atol=1e-9)
+        assert np.linalg.det(r) > 0
+        # near the capture's path and looking the way its cameras looked
+        assert np.linalg.norm(centres - pose[:3, 3], axis=1).min() < 0.25
+        assert pose[:3, 2] @ c2w[src, :3, 2] > np.cos(np.deg2rad(30))
+
+
+def test_old_schema_shards_are_refused(bench, tmp_path):
+    from nerflocbench.dataset.shards import ShardError
+    entry = json.loads((bench / "manifest.json").read_text())["shards"][0]
+    old = tmp_path / "old.h5"
+    shutil.copy(bench / entry["file"], old)
+    with h5py.File(old, "r+") as f:
+        f.attrs["schema_version"] = 1
+    with pytest.raises(ShardError, match="schema version 1.*rebuild"):
+        open_shard(old)

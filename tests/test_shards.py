@@ -15,6 +15,7 @@ def fake_arrays(v=3, o=2, h=6, w=4, n=5, seed=0):
         "views/frame_index": np.arange(v) * 3,
         "views/cam_to_world": np.tile(np.eye(4), (v, 1, 1)),
         "views/is_novel": np.zeros(v, np.uint8),
+        "views/up": np.tile([0.0, -1.0, 0.0], (v, 1)),
         "views/gt_corners": rng.normal(size=(v, o, 9, 3)).astype(np.float32),
         "views/gt_visibility": rng.uniform(size=(v, o)).astype(np.float32),
         "objects/category": ["cup", "chair"][:o],
@@ -30,13 +31,13 @@ def fake_arrays(v=3, o=2, h=6, w=4, n=5, seed=0):
         arrays[f"views/{s}/rgb"] = rng.integers(0, 255, size=(v, h, w, 3), dtype=np.uint8)
         arrays[f"views/{s}/depth"] = rng.uniform(size=(v, h, w))
         arrays[f"views/{s}/opacity"] = rng.uniform(size=(v, h, w))
-        arrays[f"views/{s}/t"] = np.linspace(0.5, 4.0, n)
+        arrays[f"views/{s}/t"] = np.tile(np.linspace(0.5, 4.0, n), (v, 1))
     return arrays
 
 
 ATTRS = {"clip_id": "cup/batch-1/2", "nerf_psnr_heldout": 27.5, "config_hash": "abc",
          "near": 0.5, "far": 4.2, "classes": list(sh.OBJECTRON_CLASSES),
-         "coarse_focal_divisor": 1.5}
+         "coarse_focal_divisor": 1.5, "sample_spacing": 0.7, "fit_iterations": 260}
 
 
 def test_round_trip(tmp_path):
@@ -101,7 +102,7 @@ def test_validate_finds_problems(tmp_path):
 def test_validate_value_checks(tmp_path):
     arrays = fake_arrays()
     arrays["objects/category_id"] = np.array([6, 6])  # says cup, cup; categories say cup, chair
-    arrays["views/fine/t"] = arrays["views/fine/t"][::-1].copy()
+    arrays["views/fine/t"] = arrays["views/fine/t"][:, ::-1].copy()
     path = sh.write_shard(tmp_path / "a.h5", arrays, ATTRS)
     problems = " | ".join(sh.validate_shard(path))
     assert "disagrees with category_id" in problems

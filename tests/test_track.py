@@ -9,7 +9,7 @@ import torch
 from click.testing import CliRunner
 
 from nerflocbench.cli import main
-from nerflocbench.dataset.build import BuildPreset, build_clip_arrays
+from nerflocbench.dataset.build import BuildPreset, build_clip_arrays, view_intrinsics, view_ranges
 from nerflocbench.evaluation.track import (draw_boxes, frame_inputs, track_clip, write_overlay,
                                            write_track)
 from nerflocbench.nerf import fit_clip, save_field
@@ -55,10 +55,15 @@ def test_frame_inputs_equal_the_builders_views(clip, field):
     preset = BuildPreset("t", H, W, N, 3, "tiny")
     arrays, attrs = build_clip_arrays(clip, field[0], [b.detach().numpy() for b in field[0].bounds],
                                       preset)
-    t = arrays["views/fine/t"].astype(np.float64)
-    t = np.linspace(attrs["near"], attrs["far"], N, endpoint=False)
+    ks = [view_intrinsics(clip.intrinsics[int(fi)], clip.width, clip.height, W, H, 1.5)
+          for fi in arrays["views/frame_index"]]
+    nf = view_ranges(clip, [b.detach().numpy() for b in field[0].bounds],
+                     list(arrays["views/cam_to_world"]), ks, preset)
     for v, fi in enumerate(arrays["views/frame_index"]):
-        item = frame_inputs(field[0], clip, int(fi), preset, t, attrs["far"])
+        t = np.linspace(*nf[v], N, endpoint=False)
+        np.testing.assert_allclose(t, arrays["views/fine/t"][v], rtol=1e-6)
+        item = frame_inputs(field[0], clip, int(fi), preset, t, float(nf[v, 1]))
+        np.testing.assert_allclose(item["up"].numpy(), arrays["views/up"][v], atol=1e-6)
         for s in ("fine", "coarse"):
             np.testing.assert_allclose(item[f"{s}_K"].numpy(), arrays[f"views/{s}/K"][v])
             np.testing.assert_array_equal(item[f"{s}_samples"].numpy(),

@@ -12,8 +12,12 @@ Per view (see ``data_specs/shard_schema.yaml``):
 - the fine camera is the frame's intrinsics rescaled to H x W (focal f), the coarse camera the
   same pose with focal f / delta and the same principal point (a wider view), delta = 1.5;
 - both streams sample N camera depths t_1..t_N equally spaced in [near, far] along rays through
-  the pixel centres with unit camera-z direction; near and far come from the fitted scene
-  bounds (cameras and capture points, never the annotations), one pair per clip;
+  the pixel centres with unit camera-z direction; the range is the view's own
+  (:func:`sample_range`): centred on the camera depth of the point the capture looks at (the
+  least-squares convergence of its optical axes), half-width ``focus_halfwidth`` x the median
+  camera distance to it, clipped to the fine frustum's range inside the fitted scene bounds;
+  poses and capture points only, never the annotations;
+- ``views/up``: the capture's up direction (gravity, ``Clip.world_up``) in the view's camera;
 - ground truth: the 9 keypoints of every object of the clip in the view's camera frame;
   visibility = fraction of the 8 corners in front of the camera and inside the fine image.
   Objects out of view stay, with visibility 0.
@@ -53,13 +57,16 @@ class BuildPreset:
     novel_views: int = 0
     novel_jitter_m: float = 0.05
     novel_jitter_deg: float = 5.0
+    sample_range: str = "focus"        # focus (per view, see sample_range) | scene (v1 rule)
+    focus_halfwidth: float = 0.5       # x the median camera distance to the focus point
 
 
 PRESETS = {
     # The paper's: 240 x 180 rays, 64 samples, about 20 views per clip.
     "default": BuildPreset("default", 240, 180, 64, 20, "default"),
-    # Tests and the demo: the whole field of view at a lower resolution, few samples and views.
-    "tiny": BuildPreset("tiny", 48, 36, 16, 6, "tiny"),
+    # Tests and the demo: the whole field of view at a lower resolution, few views; 32 samples
+    # over the focus range (about 4-5 cm apart on demo clips).
+    "tiny": BuildPreset("tiny", 48, 36, 32, 6, "tiny"),
 }
 
 
@@ -71,6 +78,9 @@ class BuildConfig:
     min_psnr: float | None = None
     device: str = "auto"
     threads: int | None = None
+    #: NeRF training seconds (None: the fit preset's fixed iteration count only). A budget
+    #: makes shards depend on the machine's speed; it is recorded in the config and manifest.
+    time_budget: float | None = None
 
     def to_json(self) -> dict:
         d = asdict(self)
@@ -126,36 +136,104 @@ def _jitter_pose(pose: np.ndarray, rng: np.random.Generator, metres: float, degr
     return out
 
 
+def novel_poses(cam_to_world: np.ndarray, count: int, rng: np.random.Generator,
+                metres: float, degrees: float) -> tuple[list[np.ndarray], list[int]]:
+    """``count`` novel observation poses inside the region the capture's cameras covered.
+
+    Each: a random frame i and a frame j at most a quarter of the clip away, a pose
+    interpolated between them at a uniform fraction (centres linearly, rotations by slerp),
+    then jittered (``metres``, ``degrees`` rms). Returns the (4, 4) OpenCV poses and, per pose,
+    the nearer source frame (whose intrinsics it uses). Deterministic for a given ``rng``.
+    """
+    from scipy.spatial.transform import Rotation, Slerp
+    n = len(cam_to_world)
+    reach = max(1, n // 4)
+    poses, sources = [], []
+    for _ in range(count):
+        i = int(rng.integers(0, n))
+        j = int(np.clip(i + rng.integers(-reach, reach + 1), 0, n - 1))
+        s = float(rng.uniform())
+        a, b = np.asarray(cam_to_world[i]), np.asarray(cam_to_world[j])
+        pose = np.eye(4)
+        rots = Rotation.from_matrix(np.stack([a[:3, :3], b[:3, :3]]))
+        pose[:3, :3] = Slerp([0.0, 1.0], rots)([s]).as_matrix()[0]
+        pose[:3, 3] = (1 - s) * a[:3, 3] + s * b[:3, 3]
+        poses.append(_jitter_pose(pose, rng, metres, degrees))
+        sources.append(i if s < 0.5 else j)
+    return poses, sources
+
+
+def sample_range(bounds, focus, radius: float, pose: np.ndarray, k_fine: np.ndarray,
+                 height: int, width: int, halfwidth: float, min_near: float = 0.05
+                 ) -> tuple[float, float]:
+    """(near, far) camera depths (metres) of one view's samples.
+
+    ``[z* - h, z* + h]`` with z* the camera depth of ``focus`` (the capture's convergence
+    point, :func:`~nerflocbench.nerf.capture_focus`) and ``h = halfwidth * radius`` (the
+    median camera distance to it), intersected with the fine frustum's depth range inside
+    ``bounds`` (:func:`~nerflocbench.nerf.near_far_for_view`); near >= ``min_near``. A view
+    that does not face the focus point (or whose intersection is under a quarter of h) keeps
+    the frustum range. Camera poses and capture points only: moving an annotation changes
+    nothing.
+    """
+    from ..geometry.cameras import invert_pose
+    from ..nerf import near_far_for_view
+    lo_b, hi_b = near_far_for_view(bounds, pose, k_fine, height, width, min_near)
+    w2c = invert_pose(np.asarray(pose, np.float64))
+    z = float(w2c[2, :3] @ np.asarray(focus, np.float64) + w2c[2, 3])
+    h = halfwidth * float(radius)
+    near, far = max(z - h, lo_b, min_near), min(z + h, hi_b)
+    if z <= min_near or far - near < 0.25 * h:
+        return lo_b, hi_b
+    return near, far
+
+
+def view_ranges(clip, bounds, poses, ks, preset: BuildPreset) -> np.ndarray:
+    """(V, 2) sample ranges (near, far), metres of camera depth, of views of ``clip`` with
+    (4, 4) ``poses`` and (fine, coarse) intrinsics ``ks``, by ``preset.sample_range``:
+    ``focus`` (per view, :func:`sample_range`) or ``scene`` (schema v1's rule: one range
+    for every view, the union of the coarse frustums inside ``bounds``). Views i get
+    ``t = linspace(near_i, far_i, N, endpoint=False)``."""
+    from ..nerf import capture_focus, near_far_for_view
+    if preset.sample_range == "focus":
+        focus, radius = capture_focus(clip.cam_to_world)
+        return np.array([sample_range(bounds, focus, radius, p, kf, preset.height,
+                                      preset.width, preset.focus_halfwidth)
+                         for p, (kf, _) in zip(poses, ks)]).reshape(-1, 2)
+    if preset.sample_range == "scene":
+        nf = np.array([near_far_for_view(bounds, p, kc, preset.height, preset.width)
+                       for p, (_, kc) in zip(poses, ks)]).reshape(-1, 2)
+        nf[:] = nf[:, 0].min(), nf[:, 1].max()
+        return nf
+    raise NerfLocBenchError(f"unknown sample_range rule {preset.sample_range!r}; choose focus "
+                            f"or scene")
+
+
 def build_clip_arrays(clip, field, bounds, preset: BuildPreset, seed: int = 0,
                       progress=None) -> tuple[dict, dict]:
-    """All datasets of one shard (numpy) and the per-clip attributes ``near``/``far``.
+    """All datasets of one shard (numpy) and the per-clip attributes (``near``/``far``: the
+    extremes of the views' sample ranges, ``sample_spacing``: their mean spacing, metres).
 
     ``field`` is any radiance field (``query(xyz, dirs)``); ``bounds`` the scene bounds
     (lo (3,), hi (3,)) from :func:`nerflocbench.nerf.scene_bounds`.
     """
-    from ..nerf import near_far_for_view
-
     frames = choose_views(clip.num_frames, preset.num_views)
     poses = [clip.cam_to_world[i] for i in frames]
     frame_index = list(frames)
-    novel = [0] * len(frames)
     rng = np.random.default_rng(seed)
-    for j in range(preset.novel_views):
-        src = int(frames[j % len(frames)])
-        poses.append(_jitter_pose(clip.cam_to_world[src], rng, preset.novel_jitter_m,
-                                  preset.novel_jitter_deg))
-        frame_index.append(src)
-        novel.append(1)
+    extra, sources = novel_poses(np.asarray(clip.cam_to_world), preset.novel_views, rng,
+                                 preset.novel_jitter_m, preset.novel_jitter_deg)
+    novel = [0] * len(poses) + [1] * len(extra)
+    poses += extra
+    frame_index += sources
 
     ks = [view_intrinsics(clip.intrinsics[i], clip.width, clip.height, preset.width,
                           preset.height, preset.coarse_focal_divisor) for i in frame_index]
-    nf = np.array([near_far_for_view(bounds, p, kc, preset.height, preset.width)
-                   for p, (_, kc) in zip(poses, ks)])
-    near, far = float(nf[:, 0].min()), float(nf[:, 1].max())
-    t = np.linspace(near, far, preset.num_samples, endpoint=False, dtype=np.float64)
+    nf = view_ranges(clip, bounds, poses, ks, preset)
+    ts = np.stack([np.linspace(a, b, preset.num_samples, endpoint=False) for a, b in nf])
 
     streams = {"fine": [], "coarse": []}
-    for pose, (kf, kc) in zip(poses, ks):
+    for pose, (kf, kc), t, (_, far) in zip(poses, ks, ts, nf):
         for stream, arrs in render_streams(field, pose, kf, kc, preset, t, far).items():
             streams[stream].append(arrs)
         if progress is not None:
@@ -165,15 +243,17 @@ def build_clip_arrays(clip, field, bounds, preset: BuildPreset, seed: int = 0,
         arrays[f"views/{stream}/K"] = np.stack([kf if stream == "fine" else kc for kf, kc in ks])
         for name in ("samples", "rgb", "depth", "opacity"):
             arrays[f"views/{stream}/{name}"] = np.stack([view[name] for view in views])
-        arrays[f"views/{stream}/t"] = t.astype(np.float32)
+        arrays[f"views/{stream}/t"] = ts.astype(np.float32)
 
     gt_vis = [view_ground_truth(clip, pose, kf, preset) for pose, (kf, _) in zip(poses, ks)]
     classes, category_ids = clip_classes(clip)
     o = len(clip.objects)
+    up = clip.world_up()
     arrays.update({
         "views/frame_index": np.asarray(frame_index, np.int32),
         "views/cam_to_world": np.stack(poses).astype(np.float64),
         "views/is_novel": np.asarray(novel, np.uint8),
+        "views/up": np.stack([np.asarray(p)[:3, :3].T @ up for p in poses]).astype(np.float32),
         "views/gt_corners": np.stack([g for g, _ in gt_vis]).astype(np.float32),
         "views/gt_visibility": np.stack([v for _, v in gt_vis]).astype(np.float32),
         "objects/category": [obj.category for obj in clip.objects],
@@ -181,7 +261,9 @@ def build_clip_arrays(clip, field, bounds, preset: BuildPreset, seed: int = 0,
         "objects/instance_id": np.asarray([obj.object_id for obj in clip.objects], np.int32),
         "objects/scale": np.asarray([obj.scale for obj in clip.objects], np.float32).reshape(o, 3),
     })
-    return arrays, {"near": near, "far": far, "classes": classes}
+    spacing = float(np.mean((nf[:, 1] - nf[:, 0]) / preset.num_samples))
+    return arrays, {"near": float(nf[:, 0].min()), "far": float(nf[:, 1].max()),
+                    "sample_spacing": spacing, "classes": classes}
 
 
 def render_streams(field, pose: np.ndarray, k_fine: np.ndarray, k_coarse: np.ndarray,
@@ -266,7 +348,7 @@ def build_one(job: ClipJob) -> dict:
     clip = _read_job_clip(job)
     from ..nerf import fit_clip, save_field
     result = fit_clip(clip, cfg.preset.nerf_preset, seed=cfg.seed, device=cfg.device,
-                      threads=cfg.threads, progress=False)
+                      threads=cfg.threads, progress=False, time_budget=cfg.time_budget)
     field_dir = out / "fields" / shard_path.stem
     save_field(result, field_dir)
     (field_dir / "metrics.json").write_text(json.dumps(_jsonable(result.metrics), indent=2))
@@ -275,6 +357,7 @@ def build_one(job: ClipJob) -> dict:
     write_shard(shard_path, arrays, {
         **attrs, "clip_id": clip.clip_id if job.clip_id is None else job.clip_id,
         "nerf_psnr_heldout": float(result.metrics["psnr_heldout"]),
+        "fit_iterations": int(result.metrics["iterations"]),
         "config_hash": cfg.hash(), "coarse_focal_divisor": cfg.preset.coarse_focal_divisor,
     })
     entry = _manifest_entry(shard_path, cfg)
@@ -307,6 +390,8 @@ def _manifest_entry(shard_path: Path, cfg: BuildConfig) -> dict:
             "categories": shard.categories(),
             "nerf_psnr_heldout": psnr,
             "config_hash": shard.attrs["config_hash"],
+            "sample_spacing": float(shard.attrs["sample_spacing"]),
+            "fit_iterations": int(shard.attrs["fit_iterations"]),
         }
     entry["bytes"] = shard_path.stat().st_size
     entry["sha256"] = file_sha256(shard_path)
@@ -357,13 +442,17 @@ def build(inputs: Sequence[str], out_dir: str | os.PathLike, *, preset: str = "d
           fractions: tuple[float, float, float] = (0.7, 0.1, 0.2),
           min_psnr: float | None = None, device: str = "auto", threads: int | None = None,
           executor: str = "local", progress: bool = True, views: int | None = None,
-          nerf_preset: str | None = None) -> dict:
+          nerf_preset: str | None = None, novel_views: int | None = None,
+          time_budget: float | None = None) -> dict:
     """Build a dataset. Returns ``{"manifest": path, "built": n, "failed": {clip: reason}}``.
 
     ``views`` overrides the preset's number of observation views per clip, ``nerf_preset``
     its NeRF fit preset (``tiny``, ``default``: e.g. tiny shards sampled from default-preset
-    fields, sharper for ``score --refine``); both are part of the config hash, so a bench
-    built otherwise is rebuilt, not mixed.
+    fields, sharper for ``score --refine``), ``novel_views`` the number of novel poses per
+    clip (:func:`novel_poses`); ``time_budget`` caps each NeRF fit at that many training
+    seconds (default: none, the fit preset's fixed iteration count, so that a shard never
+    depends on the machine's speed). All are part of the config hash, so a bench built
+    otherwise is rebuilt, not mixed.
 
     Finished shards are skipped, so a rerun after a crash completes the rest. Without
     ``keep_going`` the first failure raises :class:`NerfLocBenchError` with its one-line reason.
@@ -380,6 +469,12 @@ def build(inputs: Sequence[str], out_dir: str | os.PathLike, *, preset: str = "d
     if views is not None and views < 1:
         raise NerfLocBenchError(f"views must be >= 1, got {views}")
     chosen = PRESETS[preset] if views is None else replace(PRESETS[preset], num_views=int(views))
+    if novel_views is not None:
+        if novel_views < 0:
+            raise NerfLocBenchError(f"novel views must be >= 0, got {novel_views}")
+        chosen = replace(chosen, novel_views=int(novel_views))
+    if time_budget is not None and not time_budget > 0:
+        raise NerfLocBenchError(f"time budget must be > 0 seconds, got {time_budget}")
     if nerf_preset is not None:
         from ..nerf.presets import PRESETS as FIT_PRESETS
         if nerf_preset not in FIT_PRESETS:
@@ -387,7 +482,8 @@ def build(inputs: Sequence[str], out_dir: str | os.PathLike, *, preset: str = "d
                                     f"{', '.join(FIT_PRESETS)}")
         chosen = replace(chosen, nerf_preset=nerf_preset)
     config = BuildConfig(chosen, seed=seed, fractions=tuple(fractions),
-                         min_psnr=min_psnr, device=device, threads=threads)
+                         min_psnr=min_psnr, device=device, threads=threads,
+                         time_budget=time_budget)
     jobs = collect_jobs(inputs, out, config, input_format, clip_ids, index_file)
     if not jobs:
         raise NerfLocBenchError("no clips to build")

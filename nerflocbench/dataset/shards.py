@@ -244,6 +244,11 @@ class Shard:
         if version < 1:
             self.close()
             raise ShardError(f"{self.path}: unknown shard schema version {version}")
+        if version < schema.version:
+            self.close()
+            raise ShardError(f"{self.path}: written with shard schema version {version}; this "
+                             f"toolkit reads version {schema.version} (per-view sample ranges):"
+                             f" rebuild the benchmark")
 
     def __getitem__(self, name: str) -> h5py.Dataset:
         try:
@@ -273,7 +278,7 @@ class Shard:
         out = {}
         for n in names:
             ds = self.file[n]
-            out[n] = ds[()] if n.endswith("/t") else ds[i]
+            out[n] = ds[i]
         return out
 
     def close(self) -> None:
@@ -339,9 +344,9 @@ def _check_values(shard: Shard, schema: Schema) -> list[str]:
             problems.append(f"views/cam_to_world rotations are not orthonormal (error {err:.2e})")
     for stream in schema.streams:
         t = shard.file[f"views/{stream}/t"][()]
-        if t.size > 1 and not np.all(np.diff(t) > 0):
+        if t.shape[-1] > 1 and not np.all(np.diff(t, axis=-1) > 0):
             problems.append(f"views/{stream}/t is not increasing")
-        if t.size and (t[0] < shard.attrs["near"] - 1e-4 or t[-1] > shard.attrs["far"] + 1e-4):
+        if t.size and (t.min() < shard.attrs["near"] - 1e-4 or t.max() > shard.attrs["far"] + 1e-4):
             problems.append(f"views/{stream}/t leaves [near, far]")
     vis = shard.file["views/gt_visibility"][()]
     if vis.size and (np.nanmin(vis) < 0 or np.nanmax(vis) > 1):

@@ -68,7 +68,8 @@ class NeRFLocDataset(Dataset):
         ``{s}_samples`` (H, W, N, 4) float16 (as stored; cast on the device) rgb + sigma
         (1/m), if X;
         ``{s}_rgb`` (H, W, 3) float32 in [0, 1], if C; ``{s}_depth`` (H, W) metres, if D;
-        ``{s}_opacity`` (H, W) with D; ``{s}_K`` (3, 3); ``t`` (N,) sample depths, metres;
+        ``{s}_opacity`` (H, W) with D; ``{s}_K`` (3, 3); ``t`` (N,) the view's sample
+        depths, metres; ``up`` (3,) the capture's up direction in the camera frame (unit);
         ``gt_corners`` (O, 9, 3) metres camera frame; ``gt_category_id`` (O,) int64;
         ``gt_visibility`` (O,); ``gt_ignore`` (O,) bool, the scorer's ignore rule (centre
         behind the camera or outside the full-size fine image, for every stream choice);
@@ -128,7 +129,8 @@ class NeRFLocDataset(Dataset):
                 for name in ("depth", "opacity"):
                     arr = shard[f"views/{s}/{name}"][v].astype(np.float32)
                     item[f"{s}_{name}"] = torch.from_numpy(np.ascontiguousarray(pool_hw(arr, k)))
-        item["t"] = torch.from_numpy(shard[f"views/{self.streams[0]}/t"][()].astype(np.float32))
+        item["t"] = torch.from_numpy(shard[f"views/{self.streams[0]}/t"][v].astype(np.float32))
+        item["up"] = torch.from_numpy(shard["views/up"][v].astype(np.float32))
         item["gt_corners"] = torch.from_numpy(shard["views/gt_corners"][v].astype(np.float32))
         item["gt_category_id"] = torch.from_numpy(
             shard["objects/category_id"][()].astype(np.int64))

@@ -65,13 +65,14 @@ def frame_inputs(field, clip, frame: int, preset, t: np.ndarray, far: float,
         clip: the :class:`~nerflocbench.io.clip.Clip`.
         frame: frame index.
         preset: a :class:`~nerflocbench.dataset.build.BuildPreset` (H, W, N, coarse divisor).
-        t: (N,) camera depths, metres; ``far``: where the last segment ends, metres.
+        t: (N,) camera depths, metres; ``far``: where the last segment ends, metres (the
+            frame's range, :func:`~nerflocbench.dataset.build.view_ranges`).
         downsample: average-pool factor on H, W (K divided by it), as the dataset does.
 
     Returns:
         dict of tensors: ``{s}_K`` (3, 3); with X ``{s}_samples`` (H, W, N, 4) float16; with C
         ``{s}_rgb`` (H, W, 3) in [0, 1]; with D ``{s}_depth``, ``{s}_opacity`` (H, W) metres;
-        ``t`` (N,); ``gt_corners`` (O, 9, 3) camera frame, metres; ``gt_category_id`` (O,);
+        ``t`` (N,); ``up`` (3,) camera frame; ``gt_corners`` (O, 9, 3) camera frame, metres; ``gt_category_id`` (O,);
         ``gt_visibility`` (O,); ``shard`` (clip id); ``view`` (the frame index).
     """
     from ..dataset.build import clip_classes, render_streams, view_intrinsics, view_ground_truth
@@ -99,6 +100,7 @@ def frame_inputs(field, clip, frame: int, preset, t: np.ndarray, far: float,
                 item[f"{s}_{name}"] = torch.from_numpy(np.ascontiguousarray(
                     pool_hw(r[name], downsample)))
     item["t"] = torch.from_numpy(np.asarray(t, np.float32))
+    item["up"] = torch.from_numpy((pose[:3, :3].T @ clip.world_up()).astype(np.float32))
     cam, vis = view_ground_truth(clip, pose, kf, preset)
     _, ids = clip_classes(clip)
     item["gt_corners"] = torch.from_numpy(np.asarray(cam, np.float32))
@@ -154,7 +156,6 @@ def track_clip(model, checkpoint: dict, field, clip, *, every: int = 1, frames=N
         the track document (JSON-able dict) with ``frames`` in order.
     """
     from ..dataset.torch_dataset import STREAMS, collate_views
-    from ..nerf import near_far_for_view
     from ..progress import Progress
     from ..training.detections import decode, to_device
     from ..training.trainer import STREAM_CHOICES
@@ -168,24 +169,22 @@ def track_clip(model, checkpoint: dict, field, clip, *, every: int = 1, frames=N
     idx = list(range(0, clip.num_frames, max(1, int(every)))) if frames is None else list(frames)
     if not idx:
         raise NerfLocBenchError(f"clip {clip.clip_id}: no frames to track")
-    from ..dataset.build import view_intrinsics
+    from ..dataset.build import view_intrinsics, view_ranges
     bounds = _bounds(field, clip)
-    nf = []
-    for i in range(clip.num_frames):   # over all frames: a frame's boxes never depend on ``every``
-        _, kc = view_intrinsics(clip.intrinsics[i], clip.width, clip.height, preset.width,
-                                preset.height, preset.coarse_focal_divisor)
-        nf.append(near_far_for_view(bounds, clip.cam_to_world[i], kc, preset.height,
-                                    preset.width))
-    nf = np.asarray(nf)
+    # over all frames (the ``scene`` rule pools them): a frame's boxes never depend on ``every``
+    ks = [view_intrinsics(clip.intrinsics[i], clip.width, clip.height, preset.width,
+                          preset.height, preset.coarse_focal_divisor)
+          for i in range(clip.num_frames)]
+    nf = view_ranges(clip, bounds, list(clip.cam_to_world), ks, preset)
     near, far = float(nf[:, 0].min()), float(nf[:, 1].max())
-    t = np.linspace(near, far, preset.num_samples, endpoint=False, dtype=np.float64)
     model = model.to(device).eval()
     out_frames = []
     with Progress(f"track {clip.clip_id}", total=len(idx), enabled=progress) as bar:
         for s in range(0, len(idx), batch_size):
             chunk = idx[s:s + batch_size]
-            items = [frame_inputs(field, clip, i, preset, t, far, streams, modality, ds)
-                     for i in chunk]
+            items = [frame_inputs(field, clip, i, preset,
+                                  np.linspace(*nf[i], preset.num_samples, endpoint=False),
+                                  float(nf[i, 1]), streams, modality, ds) for i in chunk]
             batch = to_device(collate_views(items), device)
             views = decode(model(batch), batch["t"], top_k)
             for i, boxes in zip(chunk, views):

@@ -80,6 +80,9 @@ class Clip:
         plane_transforms: (A, 4, 4) float64, plane anchors' plane-to-world transforms.
         source_format: ``"objectron"``, ``"nerfstudio"`` or ``"memory"``.
         path: where the clip was read from (``None`` for in-memory clips).
+        up_world: (3,) unit "up" (against gravity) in the world frame, from the capture
+            (ARKit's world +y for Objectron and synthetic clips; readers of other formats
+            set it from their own poses); ``None`` -> +y. Never from the annotations.
     """
 
     clip_id: str
@@ -94,6 +97,7 @@ class Clip:
     plane_transforms: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 4)))
     source_format: str = "memory"
     path: str | None = None
+    up_world: np.ndarray | None = None
     #: frame i -> (H, W, 3) uint8 RGB; ``None`` when the clip was read without its video.
     frame_reader: Callable[[int], np.ndarray] | None = field(default=None, repr=False)
     #: optional fast sequential iterator over all frames (a decoder reads in order cheaply).
@@ -158,6 +162,12 @@ class Clip:
         return float(self._annotation(i, object_id).visibility)
 
     # ----------------------------------------------------------------- helpers
+    def world_up(self) -> np.ndarray:
+        """(3,) unit up direction in the world frame (``up_world``, default ARKit's +y)."""
+        up = np.array([0.0, 1.0, 0.0]) if self.up_world is None else \
+            np.asarray(self.up_world, dtype=np.float64).reshape(3)
+        return up / max(float(np.linalg.norm(up)), 1e-12)
+
     def world_to_camera(self, i: int) -> np.ndarray:
         """(4, 4) world -> OpenCV camera of frame ``i``."""
         from ..geometry.cameras import invert_pose

@@ -193,7 +193,16 @@ def _read_nerfstudio(folder: Path, name: str) -> Clip:
     return Clip(clip_id=name, width=width, height=height, intrinsics=intrinsics,
                 cam_to_world=c2w, timestamps=timestamps, objects=objects,
                 annotations=annotations, points_world=points, source_format="nerfstudio",
-                path=str(folder), frame_reader=reader)
+                path=str(folder), frame_reader=reader, up_world=mean_camera_up(c2w))
+
+
+def mean_camera_up(cam_to_world: np.ndarray) -> np.ndarray:
+    """(3,) unit mean of the cameras' up axes (-y of OpenCV cameras) in the world frame: the
+    scene's up for a hand-held capture whose world frame has no gravity axis (nerfstudio
+    scenes), as nerfstudio's "up" orientation assumes. Poses only."""
+    up = -np.asarray(cam_to_world, dtype=np.float64)[:, :3, 1].mean(axis=0)
+    n = float(np.linalg.norm(up))
+    return up / n if n > 1e-9 else np.array([0.0, 1.0, 0.0])
 
 
 def _read_ply(path: Path, name: str) -> np.ndarray:

@@ -4,7 +4,7 @@ World frame of the clip, metres; camera conventions of :mod:`nerflocbench.geomet
 """
 
 from .analytic import BoxDensityField
-from .bounds import check_poses, scene_bounds
+from .bounds import capture_focus, check_poses, scene_bounds
 from .field import GridField, RadianceField, register_field
 from .fit import FitResult, fit_clip, load_field, save_field
 from .presets import PRESETS, FitPreset, get_preset
@@ -12,6 +12,6 @@ from .render import near_far_for_view, render_view, volume_render
 from .vanilla import VanillaNeRF, fit_vanilla
 
 __all__ = ["RadianceField", "GridField", "register_field", "volume_render", "render_view",
-           "near_far_for_view", "scene_bounds", "check_poses", "fit_clip", "FitResult",
+           "near_far_for_view", "scene_bounds", "capture_focus", "check_poses", "fit_clip", "FitResult",
            "save_field", "load_field", "FitPreset", "PRESETS", "get_preset", "VanillaNeRF",
            "fit_vanilla", "BoxDensityField"]

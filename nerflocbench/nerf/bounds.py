@@ -63,6 +63,16 @@ def convergence_point(cam_to_world: np.ndarray) -> np.ndarray:
     return p
 
 
+def capture_focus(cam_to_world: np.ndarray) -> tuple[np.ndarray, float]:
+    """Where a capture looks and from how far: ``(p*, r)``, the convergence point (3,) of the
+    optical axes of (N, 4, 4) OpenCV cameras (:func:`convergence_point`) and the median
+    camera distance to it (metres, at least 1 cm). Poses only: never the annotations."""
+    c2w = np.asarray(cam_to_world, dtype=np.float64)
+    p = convergence_point(c2w)
+    r = float(np.median(np.linalg.norm(c2w[:, :3, 3] - p, axis=1)))
+    return p, max(r, 1e-2)
+
+
 def looked_at_points(clip, points: np.ndarray, central: float = 0.6, step: int = 3) -> np.ndarray:
     """Mask (P,) of points seen in front of some camera (every ``step``-th frame) inside the
     central ``central`` fraction of its image (what the cameras look at)."""
@@ -98,10 +108,7 @@ def scene_bounds(clip, margin: float = 0.15, percentile: float = 5.0) -> tuple[n
     Without (8 or more) usable points: a cube of half size ``0.6 r`` around ``p*``.
     """
     check_poses(clip)
-    c2w = np.asarray(clip.cam_to_world, dtype=np.float64)
-    p = convergence_point(c2w)
-    r = float(np.median(np.linalg.norm(c2w[:, :3, 3] - p, axis=1)))
-    r = max(r, 1e-2)
+    p, r = capture_focus(clip.cam_to_world)
     pts = np.asarray(clip.points_world, dtype=np.float64).reshape(-1, 3)
     planes = np.asarray(clip.plane_transforms, dtype=np.float64).reshape(-1, 4, 4)
     if len(planes):

@@ -11,16 +11,17 @@ class FitPreset:
 
     Sizes are pixels of the portrait training frames; ``res_schedule`` is
     ``((iteration, grid vertices per axis), ...)`` (coarse-to-fine growth);
-    ``time_budget`` seconds of training (None: run ``iterations``). The training trajectory
-    depends only on iterations (never on the clock), so a shorter budget stops the same run
-    earlier.
+    ``time_budget`` seconds of training (None, every preset's default: run exactly
+    ``iterations``, so that a fit, and every shard built from it, does not depend on how busy
+    the machine was). The training trajectory depends only on iterations (never on the
+    clock), so a budget stops the same run earlier.
     """
 
     name: str
     width: int = 180
     height: int = 240
-    iterations: int = 20000
-    time_budget: float | None = 90.0
+    iterations: int = 600
+    time_budget: float | None = None
     batch_rays: int = 2048
     res_schedule: tuple = ((0, 64), (100, 96), (250, 128), (450, 160))
     inner_fraction: float = 0.75
@@ -42,9 +43,11 @@ class FitPreset:
 
 
 PRESETS: dict[str, FitPreset] = {
-    "tiny": FitPreset(name="tiny", width=90, height=120, iterations=260, time_budget=45.0,
+    # 260 iterations: about 21 s on 2 quiet cores (the old 45 s budget's cap).
+    "tiny": FitPreset(name="tiny", width=90, height=120, iterations=260,
                       batch_rays=2048, res_schedule=((0, 48), (80, 64), (160, 80)),
                       lr_decay_iters=1000),
+    # 600 iterations: about 90 s on 2 quiet cores (what the old 90 s budget reached there).
     "default": FitPreset(name="default"),
 }
 

@@ -124,6 +124,8 @@ def make_fake_bench(out_dir: str | os.PathLike, clips: int = 4, views: int = 5,
             "views/frame_index": np.arange(views) * 3,
             "views/cam_to_world": np.stack(arrays["c2w"]),
             "views/is_novel": np.zeros(views, np.uint8),
+            "views/up": np.stack([c[:3, :3].T @ np.array([0.0, -1.0, 0.0])
+                                  for c in arrays["c2w"]]),
             "views/gt_corners": np.asarray(arrays["gt"], np.float32),
             "views/gt_visibility": np.asarray(arrays["vis"], np.float32),
             "objects/category": [OBJECTRON_CLASSES[FAKE_CLASSES[k][0]] for k in cls],
@@ -135,11 +137,12 @@ def make_fake_bench(out_dir: str | os.PathLike, clips: int = 4, views: int = 5,
             for key, vals in streams[s].items():
                 data[f"views/{s}/{key}"] = np.stack(vals)
             data[f"views/{s}/K"] = np.tile(kmat, (views, 1, 1))
-            data[f"views/{s}/t"] = t
+            data[f"views/{s}/t"] = np.tile(t, (views, 1))
         clip_id = f"fake/batch-{seed}/{c}"
         attrs = {"clip_id": clip_id, "nerf_psnr_heldout": 30.0, "config_hash": cfg.hash(),
                  "near": near, "far": far, "classes": list(OBJECTRON_CLASSES),
-                 "coarse_focal_divisor": 1.5}
+                 "coarse_focal_divisor": 1.5, "sample_spacing": float(t[1] - t[0]),
+                 "fit_iterations": 0}
         path = write_shard(out / "shards" / f"fake_{seed}_{c}.h5", data, attrs)
         entry = _manifest_entry(path, cfg)
         entry["split"] = splits[c]
