@@ -172,3 +172,69 @@ def test_rotation_6d_and_box_head_give_true_boxes():
     assert corners.shape == (2, 7, 8, 3)
     refit = np.asarray(corners_from_box(*box_from_corners(corners.detach().numpy())))[..., 1:, :]
     np.testing.assert_allclose(refit, corners.detach().numpy(), atol=1e-8)
+
+
+# ---------------------------------------------------------------- symmetries (issue: twins)
+def _box(rot, centre, size):
+    from nerflocbench.geometry.boxes import corners_from_box
+    return torch.as_tensor(np.asarray(corners_from_box(rot, centre, size))[1:], dtype=torch.float32)
+
+
+def _yaw(deg):
+    a = np.deg2rad(deg)
+    return np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+
+
+def test_cube_rotation_group():
+    from nerflocbench.training.symmetry import CUBE_PERMS
+    assert CUBE_PERMS.shape == (24, 8) and (CUBE_PERMS[0] == np.arange(8)).all()
+    assert len({tuple(p) for p in CUBE_PERMS}) == 24
+    assert all(sorted(p) == list(range(8)) for p in CUBE_PERMS)
+
+
+def test_a_box_and_its_180_degree_twin_cost_the_same():
+    from nerflocbench.training.matcher import cost_matrix
+    from nerflocbench.training.symmetry import symmetric_l1, valid_symmetries
+    rot, c, s = _yaw(20), np.array([0.1, 0.0, 0.3]), np.array([0.3, 0.2, 0.1])
+    box = _box(rot, c, s)
+    twin = _box(rot @ _yaw(180), c, s)           # the same points, another corner order
+    assert not torch.allclose(box, twin)
+    pred = box[None] + 0.01 * torch.randn(1, 8, 3, generator=torch.Generator().manual_seed(0))
+    a = symmetric_l1(pred, box[None])[0]
+    b = symmetric_l1(pred, twin[None])[0]
+    torch.testing.assert_close(a, b)
+    logits = torch.zeros(1, 10)
+    labels = torch.tensor([0])
+    torch.testing.assert_close(cost_matrix(logits, pred, labels, box[None]),
+                               cost_matrix(logits, pred, labels, twin[None]))
+    crit = SetCriterion(num_classes=9)
+    out = {"logits": logits[None].requires_grad_(), "corners": pred[None].requires_grad_()}
+    la = crit(out, [{"labels": labels, "corners": box[None]}])
+    lb = crit(out, [{"labels": labels, "corners": twin[None]}])
+    torch.testing.assert_close(la["loss"], lb["loss"])
+    torch.testing.assert_close(la["loss_l1"], lb["loss_l1"])
+    # the plain L1 in one order would charge the twin heavily
+    assert (pred - twin).abs().mean() > 10 * (pred - box).abs().mean()
+    # a generic box has the 4 half-turns only; a square footprint adds quarter turns about y
+    assert int(valid_symmetries(box[None]).sum()) == 4
+    square = _box(rot, c, np.array([0.2, 0.3, 0.2]))
+    assert int(valid_symmetries(square[None]).sum()) == 8
+    quarter = _box(rot @ _yaw(90), c, np.array([0.2, 0.3, 0.2]))
+    torch.testing.assert_close(symmetric_l1(pred, square[None])[0],
+                               symmetric_l1(pred, quarter[None])[0])
+
+
+def test_the_symmetric_loss_never_rewards_a_shrunk_blend():
+    """Half the targets in one order, half in the twin's: the plain L1 is minimised by the
+    blend (a shrunk box; L1 ties it with the box), the symmetric one by the box only."""
+    from nerflocbench.training.symmetry import nearest_orders
+    rot, c, s = _yaw(0), np.zeros(3), np.array([0.4, 0.2, 0.2])
+    box, twin = _box(rot, c, s), _box(rot @ _yaw(180), c, s)
+    gts = torch.stack([box, twin])
+    blend = 0.5 * (box + twin)
+    def sym(p):
+        return (p[None].expand(2, -1, -1) - nearest_orders(p[None].expand(2, -1, -1), gts)).abs().mean()
+    def plain(p):
+        return (p[None] - gts).abs().mean()
+    assert plain(blend) <= plain(box) + 1e-7
+    assert sym(box) < 1e-7 < sym(blend)

@@ -101,7 +101,9 @@ class SetCriterion:
 
     CE over all J queries (unmatched ones target the no-object class C, whose weight is
     ``no_object_weight``); L1 = mean absolute corner error (normalised units) over matched
-    boxes; the IoU term is averaged over matched boxes. Defaults follow DETR (1, 5, 2, 0.1).
+    boxes, each ground-truth box taken in the corner order of its symmetries that is nearest
+    the prediction (:mod:`.symmetry`, as the matcher does); the IoU term is averaged over
+    matched boxes. Defaults follow DETR (1, 5, 2, 0.1).
     """
 
     num_classes: int = 9
@@ -128,6 +130,8 @@ class SetCriterion:
         g = torch.cat(gt_sel) if gt_sel else corners.new_zeros(0, 8, 3)
         n = p.shape[0]
         if n:
+            from .symmetry import nearest_orders
+            g = nearest_orders(p, g)
             loss_l1 = (p - g).abs().mean()
             loss_iou = (1.0 - aligned_iou_giou(p, g)[1]).mean()
         else:  # keep the graph connected so DDP sees every parameter used

@@ -2,10 +2,11 @@
 
 Cost of assigning query j to gt box g (all in the normalised frame of :mod:`.detections`)::
 
-    C[j, g] = w_cls * (-p_j(class_g)) + w_l1 * mean|corners_j - corners_g| + w_iou * (-GIoU_jg)
+    C[j, g] = w_cls * (-p_j(class_g)) + w_l1 * L1_jg + w_iou * (-GIoU_jg)
 
-with p_j the softmax class probabilities and GIoU the differentiable aligned GIoU of
-:mod:`.losses`. Solved per view with ``scipy.optimize.linear_sum_assignment``; every gt box gets
+with p_j the softmax class probabilities, L1_jg the mean absolute corner difference with box
+g in its best admissible corner order (:func:`.symmetry.symmetric_l1`: a box and its
+180-degree twin cost the same) and GIoU the differentiable aligned GIoU of :mod:`.losses`. Solved per view with ``scipy.optimize.linear_sum_assignment``; every gt box gets
 one query when G <= J (otherwise the J cheapest are matched).
 """
 
@@ -22,10 +23,11 @@ def cost_matrix(logits: torch.Tensor, corners: torch.Tensor, labels: torch.Tenso
                 weight_iou: float = 2.0) -> torch.Tensor:
     """(J, C+1) logits, (J, 8, 3) corners, (G,) labels, (G, 8, 3) gt corners -> (J, G) cost."""
     from .losses import pairwise_giou
+    from .symmetry import symmetric_l1
     prob = logits.float().softmax(-1)
     cost_cls = -prob[:, labels]
     p, g = corners.float(), gt_corners.float()
-    cost_l1 = (p[:, None] - g[None]).abs().mean(dim=(-1, -2))
+    cost_l1 = symmetric_l1(p, g)[0]
     cost_iou = -pairwise_giou(p, g)
     cost = weight_class * cost_cls + weight_l1 * cost_l1 + weight_iou * cost_iou
     return torch.nan_to_num(cost, nan=1e6, posinf=1e6, neginf=-1e6)
