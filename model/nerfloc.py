@@ -42,13 +42,14 @@ class NeRFLocConfig:
     ``num_samples`` (N), ``height`` and ``width`` (H, W rays) come from the benchmark.
     """
 
-    modality: str = "X+C+D"
+    modality: str = "X"
     streams: str = "both"          # both | fine | coarse
     fusion: str = "attention"      # attention | mlp
     head: str = "corners"          # corners | box
     tokens: str = "auto"           # auto (slice with X, else patch) | slice | patch
     patch: int = 10                # rays per patch side (patch tokens)
     slice_pool: int = 4            # H, W pooling of depth-slice tokens
+    up: bool = False               # tokens' positional encoding holds the view's up direction
     d_model: int = 256
     num_heads: int = 8
     enc_layers: int = 4
@@ -105,10 +106,10 @@ class NeRFLoc(nn.Module):
         for s in self.streams:
             if self.token_kind == "patch":
                 tok = PatchTokenizer(s, self.modality, cfg.num_samples, cfg.patch, d,
-                                     cfg.proj_hidden)
+                                     cfg.proj_hidden, use_up=cfg.up)
             elif self.token_kind == "slice":
                 tok = SliceTokenizer(s, self.modality, cfg.num_samples, cfg.height, cfg.width,
-                                     cfg.slice_pool, d, cfg.proj_hidden)
+                                     cfg.slice_pool, d, cfg.proj_hidden, use_up=cfg.up)
             else:
                 raise ValueError(f"tokens must be patch or slice, got {cfg.tokens!r}")
             self.tokenizers[s] = tok

@@ -12,6 +12,11 @@ one more token holds the pooled rendered colour / depth (2-layer MLP). N (+1) to
 stream; the fine and coarse streams share t, so token k of both is the same depth plane (the
 alignment the MLP fusion uses).
 
+With ``use_up`` (NeRF-Loc's ``up`` option, on in both presets) the positional encoding of
+every token of either kind also holds the capture's up direction in the view's camera frame
+(``up``, from the capture's gravity, never the annotations): boxes stand upright in the world,
+and the camera's pitch (12-45 degrees on the demo clips) is otherwise left to guess.
+
 **Ray-bundle patches** (``PatchTokenizer``): the H x W ray grid is cut into p x p patches; a
 token concatenates the per-ray features of its p*p rays (X: N * 4, C: 3, D: 2), a 3-layer MLP
 maps it to d, and a positional encoding of the patch centre's ray direction ``K^{-1}[u, v, 1]``
@@ -95,6 +100,15 @@ def pixel_features(batch: dict, stream: str, modality: tuple[str, ...]) -> torch
     return torch.cat(feats, dim=-1)
 
 
+def view_up(batch: dict) -> torch.Tensor:
+    """(B, 3) the capture's up direction in each view's camera frame (``up`` of the batch,
+    unit; see ``views/up`` of the shard schema)."""
+    if "up" not in batch:
+        raise ValueError("this network uses the up direction: the batch has no 'up' (build the "
+                         "benchmark with shard schema 2 or later)")
+    return batch["up"].float()
+
+
 def feature_dim(modality: tuple[str, ...], num_samples: int) -> int:
     """F of :func:`pixel_features`: 4N [X] + 3 [C] + 2 [D]."""
     return 4 * num_samples * ("X" in modality) + 3 * ("C" in modality) + 2 * ("D" in modality)
@@ -128,13 +142,14 @@ class PatchTokenizer(nn.Module):
     """
 
     def __init__(self, stream: str, modality: tuple[str, ...], num_samples: int, patch: int,
-                 d_model: int, hidden: int, num_freqs: int = 6):
+                 d_model: int, hidden: int, num_freqs: int = 6, use_up: bool = False):
         super().__init__()
         self.stream, self.modality, self.patch = stream, tuple(modality), int(patch)
         in_dim = self.patch ** 2 * feature_dim(self.modality, num_samples)
         self.proj = mlp([in_dim, hidden, hidden, d_model])       # l^F or l^C: 3 layers
         self.num_freqs = num_freqs
-        self.pos = nn.Linear(4 * (1 + 2 * num_freqs), d_model)
+        self.use_up = bool(use_up)
+        self.pos = nn.Linear((4 + 3 * self.use_up) * (1 + 2 * num_freqs), d_model)
 
     def grid(self, h: int, w: int) -> tuple[int, int]:
         return -(-h // self.patch), -(-w // self.patch)
@@ -151,9 +166,10 @@ class PatchTokenizer(nn.Module):
         dirs = ray_directions(batch[f"{self.stream}_K"].float(), rows, cols, p)
         t = batch["t"].float()
         rng = torch.stack([t[:, 0], t[:, -1]], dim=-1).clamp_min(1e-3).log()  # (B, 2)
-        pe_in = torch.cat([dirs.reshape(b, rows * cols, 2),
-                           rng[:, None, :].expand(-1, rows * cols, -1)], dim=-1)
-        return tokens + self.pos(fourier(pe_in, self.num_freqs))
+        pe_in = [dirs.reshape(b, rows * cols, 2), rng[:, None, :].expand(-1, rows * cols, -1)]
+        if self.use_up:
+            pe_in.append(view_up(batch)[:, None, :].expand(-1, rows * cols, -1))
+        return tokens + self.pos(fourier(torch.cat(pe_in, dim=-1), self.num_freqs))
 
 
 class SliceTokenizer(nn.Module):
@@ -166,7 +182,8 @@ class SliceTokenizer(nn.Module):
     """
 
     def __init__(self, stream: str, modality: tuple[str, ...], num_samples: int, height: int,
-                 width: int, pool: int, d_model: int, hidden: int, num_freqs: int = 6):
+                 width: int, pool: int, d_model: int, hidden: int, num_freqs: int = 6,
+                 use_up: bool = False):
         super().__init__()
         if "X" not in modality:
             raise ValueError("depth-slice tokens need the samples (X)")
@@ -176,7 +193,8 @@ class SliceTokenizer(nn.Module):
         extra = 3 * ("C" in modality) + 2 * ("D" in modality)
         self.image_proj = mlp([self.hp * self.wp * extra, hidden, d_model]) if extra else None
         self.num_freqs = num_freqs
-        self.pos = nn.Linear(5 * (1 + 2 * num_freqs), d_model)
+        self.use_up = bool(use_up)
+        self.pos = nn.Linear((5 + 3 * self.use_up) * (1 + 2 * num_freqs), d_model)
 
     def forward(self, batch: dict) -> torch.Tensor:
         f = pixel_features(batch, self.stream, self.modality)    # (B, H, W, F)
@@ -191,8 +209,10 @@ class SliceTokenizer(nn.Module):
         tokens = self.proj(x.reshape(b, n, -1))
         t = batch["t"].float()
         tn = (t - t[:, :1]) / (t[:, -1:] - t[:, :1]).clamp_min(1e-6)
-        pe_in = torch.cat([tn[..., None], intr[:, None, :].expand(-1, n, -1)], dim=-1)
-        tokens = tokens + self.pos(fourier(pe_in, self.num_freqs))
+        pe_in = [tn[..., None], intr[:, None, :].expand(-1, n, -1)]
+        if self.use_up:
+            pe_in.append(view_up(batch)[:, None, :].expand(-1, n, -1))
+        tokens = tokens + self.pos(fourier(torch.cat(pe_in, dim=-1), self.num_freqs))
         if self.image_proj is not None:
             img = self.image_proj(f[..., 4 * n:].reshape(b, 1, -1))
             tokens = torch.cat([tokens, img], dim=1)

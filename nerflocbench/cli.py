@@ -57,8 +57,10 @@ def main() -> None:
               help="Portrait frame size WIDTHxHEIGHT.")
 @click.option("--categories", default=None, metavar="A,B,...",
               help="Draw the objects' categories from these only (default: all nine).")
+@click.option("--objects", "num_objects", type=click.IntRange(min=1, max=3), default=None,
+              help="Distinct objects per clip (default: 1 to 3 at random).")
 def synth(out: Path, num_clips: int, seed: int, frames: int, size: str,
-          categories: str | None) -> None:
+          categories: str | None, num_objects: int | None) -> None:
     """Write synthetic clips in the exact Objectron format to OUT/<clip>/."""
     from .io.synth import generate_clips
     from .io.synth_scene import check_category_pool
@@ -70,7 +72,8 @@ def synth(out: Path, num_clips: int, seed: int, frames: int, size: str,
         except ValueError as exc:
             raise click.BadParameter(str(exc), param_hint="--categories")
     paths = generate_clips(out, num_clips=num_clips, seed=seed, num_frames=frames,
-                           width=width, height=height, progress=True, category_pool=pool)
+                           width=width, height=height, progress=True, category_pool=pool,
+                           num_objects=num_objects)
     for p in paths:
         click.echo(str(p))
 
@@ -179,8 +182,9 @@ def inspect(path: Path, no_video: bool, draw: Path | None) -> None:
               help="Registered method (nerflocbench.training.METHODS).")
 @click.option("--bench", required=True, type=click.Path(exists=True, file_okay=False, path_type=Path),
               help="Built benchmark folder (manifest.json + shards/).")
-@click.option("--modality", default="X+C+D", show_default=True,
-              help="Non-empty subset of X (samples), C (colour), D (depth), joined by '+'.")
+@click.option("--modality", default=None,
+              help="Non-empty subset of X (samples), C (colour), D (depth), joined by '+' "
+                   "(default: X for nerfloc, as in the paper; X+C+D for the baselines).")
 @click.option("--fusion", type=click.Choice(["attention", "mlp"]), default="attention",
               show_default=True)
 @click.option("--streams", type=click.Choice(["both", "fine", "coarse"]), default="both",
@@ -206,7 +210,8 @@ def train_model(method, bench, modality, fusion, streams, head, tokens, preset, 
     from .dataset.torch_dataset import parse_modality
     from .training.trainer import TrainConfig, train
     try:
-        parse_modality(modality)
+        if modality is not None:
+            parse_modality(modality)
     except NerfLocBenchError as exc:
         raise click.BadParameter(str(exc), param_hint="--modality")
     result = train(TrainConfig(bench=str(bench), out=str(out_dir), method=method, preset=preset,

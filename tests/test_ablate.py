@@ -19,13 +19,14 @@ def test_grid():
     assert skipped == list(BASELINES)
     assert [r.label for r in rows if r.group == "modality"] == list(MODALITIES)
     assert [(r.fusion, r.modality) for r in rows if r.group == "fusion"] == \
-        [("attention", "X+C+D"), ("mlp", "X+C+D")]
+        [("attention", "X"), ("mlp", "X")]      # NeRF-Loc's default modality, the paper's
     assert [r.streams for r in rows if r.group == "streams"] == ["fine", "coarse", "both"]
     assert len(rows) == 12 and not [r for r in rows if r.group == "baselines"]
     rows, skipped = ablation_grid({"nerfloc", "cdpn"})
     assert skipped == ["3detr", "detr3d"]
-    base = [(r.label, r.method, r.streams) for r in rows if r.group == "baselines"]
-    assert base == [("cdpn single-view", "cdpn", "fine"), ("cdpn multi-view", "cdpn", "both")]
+    base = [(r.label, r.method, r.streams, r.modality) for r in rows if r.group == "baselines"]
+    assert base == [("cdpn single-view", "cdpn", "fine", "X+C+D"),
+                    ("cdpn multi-view", "cdpn", "both", "X+C+D")]
 
 
 @pytest.fixture
@@ -56,9 +57,9 @@ def test_run_ablation_and_resume(tmp_path, methods, monkeypatch):
     assert any("skipping baselines not registered in METHODS: 3detr, detr3d" in l for l in logs)
     # the stand-in baseline was built for training and for scoring, in both modes
     assert methods == ["fine", "fine", "both", "both"]
-    # X+C+D / attention / both appears in three groups and is trained once
+    # X / attention / both appears in three groups and is trained once
     same = [r for r in rows if (r["modality"], r["fusion"], r["streams"], r["method"])
-            == ("X+C+D", "attention", "both", "nerfloc")]
+            == ("X", "attention", "both", "nerfloc")]
     assert len(same) == 3 and len({r["run"] for r in same}) == 1
     assert sorted(r["status"] for r in same) == ["trained"] * 3
     dirs = {r["run"] for r in rows}

@@ -143,3 +143,60 @@ def test_test_views_are_not_in_train():
     assert [v for v in range(10) if view_in_split("test-views", "train", v)] == [4, 9]
     assert not view_in_split("train", "val", 0)
     assert view_in_split("val", "val", 4)
+
+
+def test_horizontal_flip_is_the_mirrored_view(tmp_path):
+    """Mirroring a view: the box's corners project onto the mirrored pixels, the mirrored box
+    is a true right-handed box in Objectron order with the same sizes, and twice is identity."""
+    import torch
+    from nerflocbench.dataset.torch_dataset import flip_horizontal
+    from nerflocbench.geometry.boxes import box_from_corners, corners_from_box
+    h, w = 6, 8
+    k = torch.tensor([[7.0, 0, 3.1], [0, 7.0, 2.9], [0, 0, 1]], dtype=torch.float64)
+    rot = np.array([[0.8, 0, 0.6], [0, 1, 0], [-0.6, 0, 0.8]])
+    kp = torch.as_tensor(np.asarray(corners_from_box(rot, [0.2, 0.1, 2.0], [0.3, 0.2, 0.1])),
+                         dtype=torch.float32)[None]
+    rays = torch.arange(h * w * 3, dtype=torch.float32).reshape(h, w, 3)
+    item = {"fine_K": k, "fine_rgb": rays, "up": torch.tensor([0.1, -0.9, 0.2]),
+            "gt_corners": kp, "gt_visibility": torch.ones(1), "gt_ignore": torch.zeros(1, dtype=torch.bool)}
+    out = flip_horizontal(item)
+    torch.testing.assert_close(out["fine_rgb"][:, 0], rays[:, -1])
+    def proj(kk, p):
+        return (p[..., :2] / p[..., 2:]) * torch.stack([kk[0, 0], kk[1, 1]]).float() + \
+            torch.stack([kk[0, 2], kk[1, 2]]).float()
+    u0 = proj(k, kp[0])
+    u1 = proj(out["fine_K"], out["gt_corners"][0])
+    # the mirror of keypoint i sits at pixel W - u (centre) / its relabelled corner
+    torch.testing.assert_close(u1[0], torch.stack([w - u0[0, 0], u0[0, 1]]))
+    order = [0] + [1 + (c ^ 4) for c in range(8)]
+    torch.testing.assert_close(u1, torch.stack([w - u0[order, 0], u0[order, 1]], -1))
+    r, c, s = box_from_corners(out["gt_corners"][0, 1:].double().numpy())
+    assert np.linalg.det(r) > 0.999
+    np.testing.assert_allclose(s, [0.3, 0.2, 0.1], atol=1e-5)
+    np.testing.assert_allclose(np.asarray(corners_from_box(r, c, s)), out["gt_corners"][0].numpy(),
+                               atol=1e-5)
+    torch.testing.assert_close(out["up"], torch.tensor([-0.1, -0.9, 0.2]))
+    back = flip_horizontal(out)
+    for key in ("fine_K", "fine_rgb", "up", "gt_corners"):
+        torch.testing.assert_close(back[key], item[key])
+
+
+def test_augmentations_are_deterministic_per_seed_and_epoch(tmp_path):
+    import torch
+    from nerflocbench.dataset.torch_dataset import NeRFLocDataset
+    from nerflocbench.training.fake_bench import make_fake_bench
+    bench = make_fake_bench(tmp_path / "b", clips=1, views=4, splits=["train"])
+    def draw(epoch, seed=0):
+        ds = NeRFLocDataset(bench, "train", modality="X+C", augment=True, seed=seed)
+        ds.set_epoch(epoch)
+        return [ds[i] for i in range(len(ds))]
+    a, b, c = draw(0), draw(0), draw(1)
+    for x, y in zip(a, b):
+        for key in x:
+            if torch.is_tensor(x[key]):
+                torch.testing.assert_close(x[key], y[key])
+    assert any(not torch.equal(x["fine_rgb"], y["fine_rgb"]) for x, y in zip(a, c))
+    plain = NeRFLocDataset(bench, "train", modality="X+C")
+    flipped = [not torch.allclose(x["gt_corners"], p["gt_corners"]) for x, p in
+               zip(draw(0) + draw(1) + draw(2), [plain[i] for i in range(len(plain))] * 3)]
+    assert 0 < sum(flipped) < len(flipped)

@@ -70,7 +70,7 @@ def test_checkpoint_and_exact_resume(bench, tmp_path):
     train(_cfg(bench, tmp_path / "a", stop_after=2), log=logs.append)
     state = torch.load(tmp_path / "a" / "last.pt", map_location="cpu", weights_only=True)
     assert state["epoch"] == 2 and state["manifest_hash"] == manifest_hash(bench)
-    assert state["config"]["model"]["modality"] == "X+C+D"
+    assert state["config"]["model"]["modality"] == "X"          # NeRF-Loc's default, the paper's
     assert state["config"]["train"]["epochs"] == 4
     assert not (tmp_path / "a" / "last.pt.tmp").exists()
     assert "val_loss" in state["history"][1] and "val_mAP" in state["history"][1]
@@ -218,10 +218,11 @@ def test_ddp_two_gloo_processes(bench, tmp_path):
 
 def test_tiny_preset_learns(tmp_path):
     """60 tiny epochs on a fabricated bench: mAP@0.1 on the training views far above an
-    untrained model's (about 0.55 vs 0.0 when this was written)."""
+    untrained model's (about 0.55 vs 0.0 when this was written). Fitting the training views
+    is what is tested, so without the augmentations (with them: 0.24 after 60 epochs)."""
     b = make_fake_bench(tmp_path / "learn", clips=6, views=5, splits=["train"] * 5 + ["val"])
     train(TrainConfig(bench=str(b), out=str(tmp_path / "run"), preset="tiny", epochs=60,
-                      progress=False), log=lambda *_: None)
+                      progress=False, train_overrides={"augment": False}), log=lambda *_: None)
     model, state = load_model(tmp_path / "run" / "last.pt")
     dl = loader(b)
     trained = score_views(predict(model, dl, include_gt=True))["mAP"]["0.1"]
@@ -229,3 +230,12 @@ def test_tiny_preset_learns(tmp_path):
     untrained_model = build_model(state["config"], state["info"])
     untrained = score_views(predict(untrained_model, dl, include_gt=True))["mAP"]["0.1"]
     assert trained > 0.3 and trained > untrained + 0.25, (trained, untrained)
+
+
+def test_default_modality_is_x_for_nerfloc_only():
+    """The paper's headline NeRF-Loc row uses the samples X alone; baselines keep X+C+D."""
+    from nerflocbench.training.trainer import TrainConfig
+    assert TrainConfig(bench="b", method="nerfloc").resolve()["model"]["modality"] == "X"
+    assert TrainConfig(bench="b", method="cdpn").resolve()["model"]["modality"] == "X+C+D"
+    assert TrainConfig(bench="b", method="nerfloc",
+                       modality="d+x").resolve()["model"]["modality"] == "X+D"

@@ -63,6 +63,9 @@ class NeRFLocDataset(Dataset):
         modality: subset of X (samples), C (rendered colour), D (rendered depth).
         downsample: average-pool factor on H and W (K scaled by 1/k, exact for pixel areas).
         exclude_poor_fits: drop clips the manifest marks as poor NeRF fits.
+        augment: training augmentations, deterministic per (``seed``, epoch, item): a
+            horizontal mirror with probability 1/2 (:func:`flip_horizontal`, exact) and a
+            colour jitter (:func:`jitter_colour`); call :meth:`set_epoch` every epoch.
 
     Each item is a dict (per stream s):
         ``{s}_samples`` (H, W, N, 4) float16 (as stored; cast on the device) rgb + sigma
@@ -78,7 +81,7 @@ class NeRFLocDataset(Dataset):
 
     def __init__(self, bench_dir: str | os.PathLike, split: str = "train",
                  streams: Sequence[str] = STREAMS, modality: str = "X+C+D", downsample: int = 1,
-                 exclude_poor_fits: bool = True):
+                 exclude_poor_fits: bool = True, augment: bool = False, seed: int = 0):
         self.bench_dir = Path(bench_dir)
         self.manifest = load_manifest(bench_dir)
         self.split = split
@@ -97,6 +100,11 @@ class NeRFLocDataset(Dataset):
                     self.items.append((entry["file"], entry["clip_id"], v))
         self._handles: dict[str, object] = {}
         self._pid = None
+        self.augment, self.seed, self.epoch = bool(augment), int(seed), 0
+
+    def set_epoch(self, epoch: int) -> None:
+        """Choose the augmentations of ``epoch`` (the same epoch draws the same ones)."""
+        self.epoch = int(epoch)
 
     def __len__(self) -> int:
         return len(self.items)
@@ -136,6 +144,11 @@ class NeRFLocDataset(Dataset):
             shard["objects/category_id"][()].astype(np.int64))
         item["gt_visibility"] = torch.from_numpy(shard["views/gt_visibility"][v].astype(np.float32))
         item["gt_ignore"] = torch.from_numpy(_ignored(shard, v, item["gt_corners"].numpy()))
+        if self.augment:
+            rng = np.random.default_rng([self.seed, self.epoch, idx])
+            if rng.uniform() < 0.5:
+                item = flip_horizontal(item)
+            item = jitter_colour(item, rng)
         return item
 
     def close(self) -> None:
@@ -147,6 +160,58 @@ class NeRFLocDataset(Dataset):
         state = dict(self.__dict__)
         state["_handles"], state["_pid"] = {}, None
         return state
+
+
+#: Objectron corner k = 4 [x > 0] + 2 [y > 0] + [z > 0]: mirroring x swaps k and k ^ 4.
+_FLIP_X_ORDER = [0] + [1 + (k ^ 4) for k in range(8)]
+
+
+def flip_horizontal(item: dict) -> dict:
+    """The item seen in a mirror: image columns reversed, exactly.
+
+    Pixel u of a W-wide view becomes W - u, so the camera frame's x is negated: every ray
+    array (samples, renders) is reversed along W, each K gets ``cx' = W - cx`` (zero skew),
+    ``up`` and the keypoints get x -> -x, and the corners are relabelled (k <-> k ^ 4) so
+    that the mirrored box is again a right-handed box in Objectron order (a box with its
+    local x axis negated). ``gt_visibility`` and ``gt_ignore`` are unchanged (the mirror
+    of an inside point is inside).
+    """
+    out = dict(item)
+    for key, val in item.items():
+        if not torch.is_tensor(val):
+            continue
+        if key.endswith(("_samples", "_rgb", "_depth", "_opacity")):
+            out[key] = torch.flip(val, dims=[1])
+        elif key.endswith("_K"):
+            stream = key[:-2]
+            rays = [item[f"{stream}_{n}"] for n in ("samples", "rgb", "depth")
+                    if f"{stream}_{n}" in item]
+            if not rays:
+                raise NerfLocBenchError(f"cannot mirror {key}: no ray array of stream {stream}")
+            k = val.clone()
+            k[0, 2] = rays[0].shape[1] - k[0, 2]           # W - cx
+            out[key] = k
+    sign = torch.tensor([-1.0, 1.0, 1.0])
+    out["up"] = item["up"] * sign
+    out["gt_corners"] = (item["gt_corners"] * sign)[:, _FLIP_X_ORDER]
+    return out
+
+
+def jitter_colour(item: dict, rng: np.random.Generator, strength: float = 0.15) -> dict:
+    """Photometric augmentation: one gain per channel and one offset (``strength``: their
+    spread) applied to every colour of the view (sample rgb and rendered C alike), clipped to
+    [0, 1]; geometry (sigma, depth, K, boxes) untouched."""
+    gain = torch.as_tensor(1.0 + rng.uniform(-strength, strength, 3), dtype=torch.float32)
+    offset = float(rng.uniform(-strength, strength) * 0.5)
+    out = dict(item)
+    for key, val in item.items():
+        if key.endswith("_samples"):
+            s = val.float().clone()
+            s[..., :3] = (s[..., :3] * gain + offset).clamp(0, 1)
+            out[key] = s.to(val.dtype)
+        elif key.endswith("_rgb"):
+            out[key] = (val * gain + offset).clamp(0, 1)
+    return out
 
 
 def _ignored(shard, v: int, corners: np.ndarray) -> np.ndarray:

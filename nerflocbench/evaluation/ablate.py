@@ -1,6 +1,7 @@
 """The paper's ablations in one call (``nerflocbench ablate``): train and score a grid of runs.
 
-Grid (:func:`ablation_grid`), NeRF-Loc unless stated, defaults X+C+D / attention / both:
+Grid (:func:`ablation_grid`), NeRF-Loc unless stated, defaults X (NeRF-Loc's; the baselines
+X+C+D, see ``trainer.default_modality``) / attention / both:
 
 * modality: X, C, D, X+C, X+D, C+D, X+C+D (EVALUATION.md, "Modality ablation");
 * fusion: attention, mlp;
@@ -9,7 +10,7 @@ Grid (:func:`ablation_grid`), NeRF-Loc unless stated, defaults X+C+D / attention
   (``streams both``) mode - only those registered in the trainer's ``METHODS``; the others are
   listed in ``skipped`` (and printed), never dropped silently.
 
-Rows that describe the same configuration (X+C+D / attention / both appears in all three
+Rows that describe the same configuration (X / attention / both appears in all three
 NeRF-Loc groups) share one trained run. Each run lives in
 ``OUT/<method>_<modality>_<fusion>_<streams>-<config hash[:10]>/`` (trainer files) with its
 scores in ``score-<split>-<protocol>/`` (``metrics.json`` etc., see :mod:`.scoring`).
@@ -52,7 +53,7 @@ class AblationRun:
     group: str
     label: str
     method: str = "nerfloc"
-    modality: str = "X+C+D"
+    modality: str = "X"
     fusion: str = "attention"
     streams: str = "both"
 
@@ -60,15 +61,18 @@ class AblationRun:
 def ablation_grid(methods: Collection[str]) -> tuple[list[AblationRun], list[str]]:
     """``(rows, skipped)``: the grid of the module doc for the registered ``methods``;
     ``skipped`` names the baselines that are not registered."""
+    from ..training.trainer import default_modality
     rows = [AblationRun("modality", m, modality=m) for m in MODALITIES]
-    rows += [AblationRun("fusion", f, fusion=f) for f in FUSIONS]
-    rows += [AblationRun("streams", s, streams=s) for s in STREAMS]
+    base = default_modality("nerfloc")
+    rows += [AblationRun("fusion", f, modality=base, fusion=f) for f in FUSIONS]
+    rows += [AblationRun("streams", s, modality=base, streams=s) for s in STREAMS]
     skipped = []
     for b in BASELINES:
         if b not in methods:
             skipped.append(b)
             continue
-        rows += [AblationRun("baselines", f"{b} {mode}", method=b, streams=s)
+        rows += [AblationRun("baselines", f"{b} {mode}", method=b, modality=default_modality(b),
+                             streams=s)
                  for mode, s in BASELINE_MODES]
     return rows, skipped
 

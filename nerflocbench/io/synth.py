@@ -227,7 +227,8 @@ def build_synthetic_capture(seed: int, num_frames: int = 90, width: int = 360, h
                             clip_id: str | None = None, supersample: int = 2,
                             categories: list[str] | None = None,
                             progress: Progress | None = None,
-                            category_pool: Sequence[str] | None = None) -> SyntheticCapture:
+                            category_pool: Sequence[str] | None = None,
+                            num_objects: int | None = None) -> SyntheticCapture:
     """Build and render one synthetic capture (see the module docstring).
 
     Args:
@@ -238,13 +239,15 @@ def build_synthetic_capture(seed: int, num_frames: int = 90, width: int = 360, h
         supersample: rays per pixel per axis (2 = 2 x 2, 1 = one ray through each pixel centre).
         categories: force the objects' categories (default: 1-3 distinct random ones).
         category_pool: draw the random categories from these only (default: all nine).
+        num_objects: how many objects (default: 1-3 at random; capped at the pool's size).
         progress: an open :class:`Progress` to advance once per rendered frame.
     """
     if num_frames < 1:
         raise ValueError(f"num_frames must be >= 1, got {num_frames}")
     ss = np.random.SeedSequence(int(seed))
     r_scene, r_cam, r_pts = (np.random.default_rng(s) for s in ss.spawn(3))
-    scene = build_scene(r_scene, categories=categories, category_pool=category_pool)
+    scene = build_scene(r_scene, num_objects=num_objects, categories=categories,
+                        category_pool=category_pool)
     poses_scene = _camera_path(r_cam, scene, num_frames)
     scene.scene_to_world = _arkit_world(poses_scene[0])
     t = scene.scene_to_world
@@ -320,10 +323,13 @@ def make_synthetic_clip(seed: int, num_frames: int = 90, width: int = 360, heigh
 
 def generate_clips(out_dir, num_clips: int = 1, seed: int = 0, num_frames: int = 90,
                    width: int = 360, height: int = 480, progress: bool = True,
-                   category_pool: Sequence[str] | None = None) -> list[Path]:
+                   category_pool: Sequence[str] | None = None,
+                   num_objects: int | None = None) -> list[Path]:
     """Write ``num_clips`` synthetic clips in the Objectron format; clip i uses ``seed + i``.
 
-    ``category_pool`` restricts the objects' random categories (default: all nine).
+    ``category_pool`` restricts the objects' random categories (default: all nine);
+    ``num_objects`` fixes how many distinct ones each clip holds (default: 1-3 at random),
+    e.g. every class of a pool of three in every clip (classes balanced).
 
     Each goes to ``out_dir/synth_<seed+i:05d>/`` (video.MOV, geometry.pbdata,
     annotation.pbdata, plus ``synth_info.json``); the clip id is the folder name.
@@ -339,7 +345,7 @@ def generate_clips(out_dir, num_clips: int = 1, seed: int = 0, num_frames: int =
             s = int(seed) + i
             name = f"synth_{s:05d}"
             cap = build_synthetic_capture(s, num_frames, width, height, clip_id=name, progress=bar,
-                                          category_pool=category_pool)
+                                          category_pool=category_pool, num_objects=num_objects)
             folder = out_dir / name
             folder.mkdir(parents=True, exist_ok=True)
             write_objectron_clip(folder, cap.clip, frames=cap.frames, fps=FPS,
@@ -349,6 +355,7 @@ def generate_clips(out_dir, num_clips: int = 1, seed: int = 0, num_frames: int =
                     "generator_version": GENERATOR_VERSION, "num_frames": num_frames,
                     "width": width, "height": height,
                     "category_pool": None if category_pool is None else list(category_pool),
+                    "num_objects": num_objects,
                     "categories": [o.category for o in cap.clip.objects]}
             (folder / "synth_info.json").write_text(json.dumps(info, indent=2) + "\n")
             paths.append(folder)

@@ -18,6 +18,11 @@ Schedule. AdamW; the learning rate is a pure function of the global step: linear
 ``warmup_lr`` to ``lr`` over ``warmup_epochs`` epochs, then a cosine to ``min_lr`` at the last
 epoch; gradients clipped to ``clip_norm`` (global L2 norm).
 
+Augmentation (``train.augment``, on in both presets): each training view is mirrored with
+probability 1/2 and colour-jittered, drawn from (seed, epoch, item) (see
+:class:`~nerflocbench.dataset.torch_dataset.NeRFLocDataset`), so a resumed run sees the same
+augmentations. Validation and scoring never augment.
+
 Determinism and resume. The model is initialised after ``torch.manual_seed(seed)``; the data
 order of epoch e is that of ``DistributedSampler(seed=seed).set_epoch(e)`` (also with one
 process); after every epoch a checkpoint (model, optimiser, CPU/CUDA RNG states, epoch, step,
@@ -66,6 +71,15 @@ from .losses import SetCriterion, targets_from_batch
 CHECKPOINT_FORMAT = "nerflocbench-checkpoint"
 CHECKPOINT_VERSION = 1
 STREAM_CHOICES = {"both": ("fine", "coarse"), "fine": ("fine",), "coarse": ("coarse",)}
+#: A method's modality when none is asked: NeRF-Loc's headline row uses the samples X alone
+#: (the paper's Table 1 equals the X row of its modality table); the baselines all three.
+DEFAULT_MODALITY = {"nerfloc": "X"}
+FALLBACK_MODALITY = "X+C+D"
+
+
+def default_modality(method: str) -> str:
+    """The modality ``method`` trains on when none is given (see :data:`DEFAULT_MODALITY`)."""
+    return DEFAULT_MODALITY.get(method, FALLBACK_MODALITY)
 
 METHODS: dict[str, Callable[[dict, dict], nn.Module]] = {}
 
@@ -97,19 +111,19 @@ PRESETS: dict[str, dict] = {
     "default": {
         "model": {"d_model": 256, "num_heads": 8, "enc_layers": 4, "dec_layers": 4,
                   "ff_dim": 1024, "dropout": 0.1, "proj_hidden": 256, "num_queries": 100,
-                  "patch": 10, "slice_pool": 6, "tokens": "auto"},
+                  "patch": 10, "slice_pool": 6, "tokens": "auto", "up": True},
         "train": {"epochs": 500, "batch_size": 8, "lr": 5e-4, "warmup_epochs": 9,
                   "warmup_lr": 1e-6, "min_lr": 0.0, "weight_decay": 1e-4, "clip_norm": 0.1,
-                  "val_every": 10, "downsample": 1, "num_workers": 2},
+                  "val_every": 10, "downsample": 1, "num_workers": 2, "augment": True},
     },
     # Small enough to train on the tiny demo shards on 2 CPU cores within minutes.
     "tiny": {
         "model": {"d_model": 64, "num_heads": 4, "enc_layers": 2, "dec_layers": 2,
                   "ff_dim": 128, "dropout": 0.0, "proj_hidden": 128, "num_queries": 12,
-                  "patch": 4, "slice_pool": 3, "tokens": "auto"},
+                  "patch": 4, "slice_pool": 3, "tokens": "auto", "up": True},
         "train": {"epochs": 200, "batch_size": 4, "lr": 1e-3, "warmup_epochs": 2,
                   "warmup_lr": 1e-6, "min_lr": 1e-5, "weight_decay": 1e-4, "clip_norm": 1.0,
-                  "val_every": 20, "downsample": 1, "num_workers": 0},
+                  "val_every": 20, "downsample": 1, "num_workers": 0, "augment": True},
     },
 }
 
@@ -122,7 +136,7 @@ class TrainConfig:
     out: str = "runs/nerfloc"
     method: str = "nerfloc"
     preset: str = "default"
-    modality: str = "X+C+D"
+    modality: str | None = None        # None: default_modality(method)
     fusion: str = "attention"
     streams: str = "both"
     head: str = "corners"
@@ -149,7 +163,7 @@ class TrainConfig:
                                     f"{', '.join(PRESETS)}")
         if self.streams not in STREAM_CHOICES:
             raise NerfLocBenchError(f"streams must be both, fine or coarse, got {self.streams!r}")
-        modality = "+".join(parse_modality(self.modality))
+        modality = "+".join(parse_modality(self.modality or default_modality(self.method)))
         model = {**PRESETS[self.preset]["model"], **self.model_overrides,
                  "modality": modality, "fusion": self.fusion, "streams": self.streams,
                  "head": self.head}
@@ -314,7 +328,8 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> dict:
 
     streams = STREAM_CHOICES[mo["streams"]]
     train_ds = NeRFLocDataset(cfg.bench, "train", streams=streams, modality=mo["modality"],
-                              downsample=tr["downsample"])
+                              downsample=tr["downsample"], augment=bool(tr.get("augment")),
+                              seed=config["seed"])
     info = dataset_info(train_ds) if state is None else state["info"]
     val_ds = NeRFLocDataset(cfg.bench, "val", streams=streams, modality=mo["modality"],
                             downsample=tr["downsample"])
@@ -363,6 +378,7 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> dict:
                   enabled=is_main and cfg.progress) as bar:
         for epoch in range(start_epoch, end_epoch):
             sampler.set_epoch(epoch)
+            train_ds.set_epoch(epoch)
             net.train()
             sums = {"loss": 0.0, "loss_ce": 0.0, "loss_l1": 0.0, "loss_iou": 0.0}
             nb = 0
