@@ -1,30 +1,26 @@
 """Fixtures shared by several test files."""
 
 import json
-import os
 from pathlib import Path
 
 import pytest
 
-
-def _shared_data() -> Path:
-    """The project's shared test data: ``$NERFLOCBENCH_SHARED_DATA``, else ``../shared/data``
-    beside the checkout, else ``/work/shared/data`` (a clone elsewhere on this machine)."""
-    env = os.environ.get("NERFLOCBENCH_SHARED_DATA")
-    if env:
-        return Path(env)
-    beside = Path(__file__).resolve().parents[2] / "shared" / "data"
-    return beside if beside.exists() else Path("/work/shared/data")
+#: The reference data the suite reads, kept in the repository (copied from the project's
+#: shared test data; ``tests/data/README.md`` says what each file is). A missing file is an
+#: error, never a skip: a clone anywhere tests the same things.
+DATA = Path(__file__).resolve().parent / "data"
+SHARED_DATA = DATA  # the name the test modules import
 
 
-#: The project's shared test data (see :func:`_shared_data`).
-SHARED_DATA = _shared_data()
+def data_file(name: str) -> Path:
+    """``tests/data/<name>``; fails the test loudly when it is missing."""
+    path = DATA / name
+    if not path.exists():
+        pytest.fail(f"test data {path} is missing from the checkout", pytrace=False)
+    return path
 
 
 @pytest.fixture(scope="session")
 def iou_cases():
     """The 100 cases of ``iou3d_vectors.json`` (boxes, keypoints, expected IoU)."""
-    path = SHARED_DATA / "iou3d_vectors.json"
-    if not path.exists():
-        pytest.skip(f"test vectors not found at {path}")
-    return json.loads(path.read_text())["cases"]
+    return json.loads(data_file("iou3d_vectors.json").read_text())["cases"]

@@ -19,15 +19,14 @@ from nerflocbench.evaluation import (
     select_best_gt,
 )
 
-from conftest import SHARED_DATA
+from conftest import SHARED_DATA, data_file
 
 VECTORS = SHARED_DATA / "objectron_ap_vectors.json"
 
 
 @pytest.fixture(scope="module")
 def vectors():
-    if not VECTORS.exists():
-        pytest.skip(f"{VECTORS} not found")
+    data_file(VECTORS.name)
     return json.loads(VECTORS.read_text())
 
 
