@@ -134,7 +134,8 @@ def test_refine_predictions_on_a_bench(tmp_path):
     out = refine_predictions(views, bench, ground=False)
     assert len(out) == 1 and out[0]["view"] == 1 and out[0]["shard"] == entry["clip_id"]
     for b_in, b_out, g in zip(views[0]["boxes"], out[0]["boxes"], gt_cam[1]):
-        assert b_out["refined"] is True and b_out["corners"] == b_in["corners"]
+        assert b_out["refined"] is True and b_out["raw_corners"] == b_in["corners"]
+        assert b_out["corners"] == b_out["fitted_corners"]    # the refined box is what is scored
         assert b_out["category"] == "cup" and b_out["score"] == 0.9
         fitted = np.asarray(b_out["fitted_corners"])
         assert fitted.shape == (8, 3)

@@ -326,7 +326,8 @@ def test_refine_missing_module_and_refined_block(bench, monkeypatch):
         good = {(v["shard"], v["view"]): v for v in perfect(bench)["views"]}
         out = []
         for v in views:
-            boxes = [{**b, "fitted_corners": g["fitted_corners"], "refined": True}
+            boxes = [{**b, "corners": g["fitted_corners"], "fitted_corners": g["fitted_corners"],
+                      "refined": True}
                      for b, g in zip(v["boxes"], good[(v["shard"], v["view"])]["boxes"])]
             out.append({**v, "boxes": boxes})
         return out
@@ -378,7 +379,7 @@ def test_metrics_json_has_every_key(bench, checkpoint, tmp_path):
     assert m["manifest_hash"] == manifest_hash(bench)
     assert m["checkpoint_hash"] == sha256_file(checkpoint)
     assert (m["method"], m["modality"], m["fusion"], m["streams"], m["head"]) == \
-        ("nerfloc", "X+C+D", "attention", "both", "corners")
+        ("nerfloc", "X", "attention", "both", "corners")
     assert len(m["config_hash"]) == 64 and m["toolkit_version"] == "0.1.0"
     assert m["git_commit"] is None or len(m["git_commit"]) >= 7
     assert m["date"].endswith("+00:00") and m["symmetric"]["symmetric_classes"]
@@ -449,3 +450,30 @@ def test_cli_score_checkpoint(bench, checkpoint, tmp_path):
     assert not (out / "pr_curves").exists()
     res = runner.invoke(main, args[:1] + ["--method", "no-such-method"] + args[3:])
     assert res.exit_code == 1 and "unknown method 'no-such-method'" in res.output
+
+
+def test_a_file_cannot_choose_its_own_iou():
+    """Issue: fitted_corners = c + 1.944 (gt[[3,0,6,1,7,5,4,2]] - c) once scored 100 % AP. The
+    scorer fits the raw corners itself and refuses a fitted_corners that is not that fit."""
+    from nerflocbench.evaluation.scoring import BenchIndex, PredictionsError, check_predictions
+    from nerflocbench.geometry.boxes import corners_from_box
+    gt = np.asarray(corners_from_box(np.eye(3), [0.1, 0.0, 1.5], [0.3, 0.2, 0.1]))[1:]
+    c = gt.mean(0)
+    fake = c + 1.944 * (gt[[3, 0, 6, 1, 7, 5, 4, 2]] - c)
+    index = BenchIndex(views={"s": 1}, in_split={("s", 0)}, classes=["cup"])
+    doc = {"views": [{"shard": "s", "view": 0, "boxes": [
+        {"corners": fake.tolist(), "fitted_corners": (c + 1.944 * (gt - c)).tolist(),
+         "category": "cup", "score": 0.9}]}]}
+    with pytest.raises(PredictionsError, match=r"views\[0\].*boxes\[0\]\.fitted_corners"):
+        check_predictions(doc, index)
+    del doc["views"][0]["boxes"][0]["fitted_corners"]
+    preds, _ = check_predictions(doc, index)
+    from nerflocbench.geometry.iou import iou_3d
+    scored = preds[("s", 0)].fitted[0]
+    centre = scored.mean(0)
+    iou = float(iou_3d(np.concatenate([centre[None], scored])[None],
+                       np.concatenate([c[None], gt])[None])[0])
+    assert iou < 0.2, iou              # what the points really are, not 1.0
+    # a consistent fitted_corners (our own writer's) is accepted
+    doc["views"][0]["boxes"][0]["fitted_corners"] = scored.tolist()
+    check_predictions(doc, index)

@@ -664,8 +664,9 @@ def refine_predictions(views: list[dict], bench_dir, split: str | None = None, *
         opts: keyword options of :func:`refine_boxes`.
 
     Returns:
-        New view dicts (other keys copied): each box's ``fitted_corners`` is the refined box
-        (camera frame, metres), ``corners`` the raw prediction, plus ``"refined": True``. A
+        New view dicts (other keys copied): each refined box's ``corners`` and
+        ``fitted_corners`` are the refined true box (camera frame, metres: what is scored),
+        ``raw_corners`` the network's raw prediction, plus ``"refined": True``. A
         clip whose field is missing raises :class:`NerfLocBenchError` naming the file.
     """
     from ..dataset.shards import open_shard, shard_filename
@@ -698,7 +699,10 @@ def refine_predictions(views: list[dict], bench_dir, split: str | None = None, *
                                    dtype=np.float64).reshape(-1, 8, 3)
                 ref = refine_boxes(field, start, poses[int(v["view"])], **opts)
                 for j, r in zip(todo, ref):
-                    new["boxes"][j] = {**boxes[j], "fitted_corners": r.tolist(), "refined": True}
+                    new["boxes"][j] = {**boxes[j], "corners": r.tolist(),
+                                       "fitted_corners": r.tolist(), "refined": True,
+                                       "raw_corners": boxes[j].get("raw_corners",
+                                                                   boxes[j]["corners"])}
             out[i] = new
     return out  # type: ignore[return-value]
 

@@ -12,9 +12,11 @@ Pipeline (:func:`score_predictions`, :func:`score_checkpoint`):
    trainer's validation uses.
 2. Predictions in the shared format (``data_specs/predictions.schema.json``), validated by hand
    against that schema (one-line errors naming the entry), then against the benchmark
-   (unknown shard, view out of range, duplicate views). ``fitted_corners`` are scored; when
-   absent they are fitted from ``corners`` with
-   :func:`~nerflocbench.geometry.boxes.box_from_corners`. Views of the split missing from the
+   (unknown shard, view out of range, duplicate views). The raw ``corners`` are the
+   submission: the scorer fits every set to its nearest true box itself
+   (:func:`~nerflocbench.geometry.boxes.box_from_corners`) and scores that; a file's
+   ``fitted_corners`` are only checked against that fit (to 1e-6 m) and a disagreeing one is
+   refused naming the view and box, so a file cannot choose its own IoU. Views of the split missing from the
    file are views without predictions; entries for views outside the split are skipped
    (counted in ``num_views_outside_split``).
 3. IoUs (:func:`pair_ious`) of same-class pairs whose bounding spheres meet, in one batched
@@ -187,8 +189,8 @@ def read_predictions_file(path: str | os.PathLike) -> dict:
 @dataclass
 class _ViewPreds:
     corners: np.ndarray            # (P, 8, 3) raw, metres
-    fitted: np.ndarray | None      # (P, 8, 3) or None where every box lacks fitted_corners
-    need_fit: np.ndarray           # (P,) bool: fitted from corners
+    fitted: np.ndarray             # (P, 8, 3) the scorer's fit of ``corners``, metres
+    given: np.ndarray              # (P, 8, 3) the file's fitted_corners (NaN where absent)
     categories: list[str]
     scores: np.ndarray             # (P,)
     extra: list[dict] = field(default_factory=list)  # other keys of each box (raw_corners...)
@@ -211,8 +213,9 @@ def check_predictions(doc, index: BenchIndex, where: str = "predictions.json",
     Raises:
         PredictionsError: one line naming the entry - schema deviations (missing keys, wrong
         types, wrong corner shape, non-finite values), unknown shard, view out of range,
-        a view listed twice.
+        a view listed twice, ``fitted_corners`` that are not the fit of the box's ``corners``.
     """
+    fit_tol = 1e-6
     if isinstance(doc, list):
         doc = {"views": doc}
     validate_against_schema(doc, "predictions.schema.json", where, PredictionsError)
@@ -241,31 +244,36 @@ def check_predictions(doc, index: BenchIndex, where: str = "predictions.json",
             boxes = [boxes[j] for j in sorted(order[:top_k])]
         n = len(boxes)
         corners = np.asarray([b["corners"] for b in boxes], dtype=np.float64).reshape(n, 8, 3)
-        need = np.asarray(["fitted_corners" not in b for b in boxes], dtype=bool).reshape(n)
-        fitted = np.zeros((n, 8, 3))
-        if n and not need.all():
-            fitted[~need] = np.asarray([b["fitted_corners"] for b in boxes if
-                                        "fitted_corners" in b], dtype=np.float64)
+        given = np.full((n, 8, 3), np.nan)
+        for j, b in enumerate(boxes):
+            if "fitted_corners" in b:
+                given[j] = np.asarray(b["fitted_corners"], dtype=np.float64).reshape(8, 3)
         cats = [b["category"] for b in boxes]
         for c in cats:
             if c not in index.classes:
                 unknown[c] = unknown.get(c, 0) + 1
         extra = [{k: b[k] for k in b if k not in ("corners", "fitted_corners", "category",
                                                    "score")} for b in boxes]
-        vp = _ViewPreds(corners, fitted, need, cats,
+        vp = _ViewPreds(corners, np.zeros((n, 8, 3)), given, cats,
                         np.asarray([b["score"] for b in boxes], dtype=np.float64).reshape(n),
                         extra)
         preds[(shard, view)] = vp
-        if need.any():
-            to_fit.append(vp)
-    if to_fit:  # one batched fit for every box without fitted corners
-        raw = np.concatenate([vp.corners[vp.need_fit] for vp in to_fit])
-        fit = _fit_boxes(raw)
+        to_fit.append((label, vp))
+    if to_fit:  # one batched fit of every submitted corner set
+        fit = _fit_boxes(np.concatenate([vp.corners for _, vp in to_fit]))
         start = 0
-        for vp in to_fit:
-            k = int(vp.need_fit.sum())
-            vp.fitted[vp.need_fit] = fit[start:start + k]
+        for label, vp in to_fit:
+            k = len(vp.corners)
+            vp.fitted = fit[start:start + k]
             start += k
+            err = np.abs(vp.given - vp.fitted).max(axis=(1, 2)) if k else np.zeros(0)
+            bad = np.flatnonzero(err > fit_tol)             # NaN (absent) never compares >
+            if bad.size:
+                j = int(bad[0])
+                raise PredictionsError(
+                    f"{label}: boxes[{j}].fitted_corners is not the true box fitted to its "
+                    f"corners (off by {err[j]:.3g} m); the scorer fits corners itself: drop "
+                    f"fitted_corners or give that fit")
     meta = doc.get("meta") if isinstance(doc.get("meta"), dict) else {}
     return preds, {"num_views_outside_split": outside, "unknown_categories": unknown,
                    "meta": meta}
@@ -579,7 +587,8 @@ def predict_split(checkpoint: str | os.PathLike, bench_dir: str | os.PathLike,
 
     from ..dataset.torch_dataset import NeRFLocDataset, collate_views
     from ..training.detections import predict
-    from ..training.trainer import METHODS, STREAM_CHOICES, _load_plugins, load_model, pick_device
+    from ..training.trainer import (METHODS, STREAM_CHOICES, _load_plugins, check_bench_config,
+                                    load_model, pick_device)
 
     _check_split(split)
     _load_plugins()
@@ -589,6 +598,7 @@ def predict_split(checkpoint: str | os.PathLike, bench_dir: str | os.PathLike,
     if not Path(checkpoint).is_file():
         raise NerfLocBenchError(f"{checkpoint}: no such checkpoint")
     model, state = load_model(checkpoint)
+    check_bench_config(state, bench_dir, str(checkpoint))
     cfg = state["config"]
     if method is not None and cfg["method"] != method:
         raise NerfLocBenchError(f"{checkpoint} is a {cfg['method']!r} checkpoint, not "
