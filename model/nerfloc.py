@@ -1,6 +1,7 @@
 """The NeRF-Loc network: fine / coarse token streams, fusion, DETR-style decoder, heads.
 
     tokens  I^F = l^F(fine view),  I^C = l^C(coarse view)       (B, L, d) each, see .tokens
+            (depth slices, ray-bundle patches, or spatial cells with 3D encodings)
     encode  I^F <- E^F(I^F),       I^C <- E^C(I^C)              transformer encoders
     fuse    attention: Ī = I^F + g(I^F, I^C), g = cross-attention (queries I^F, keys and
                        values I^C);
@@ -30,7 +31,7 @@ from torch import nn
 from nerflocbench.dataset.torch_dataset import parse_modality
 
 from .heads import BoxHead, CornerHead
-from .tokens import PatchTokenizer, SliceTokenizer, mlp
+from .tokens import PatchTokenizer, SliceTokenizer, SpatialTokenizer, mlp
 
 STREAM_CHOICES = {"both": ("fine", "coarse"), "fine": ("fine",), "coarse": ("coarse",)}
 
@@ -46,8 +47,9 @@ class NeRFLocConfig:
     streams: str = "both"          # both | fine | coarse
     fusion: str = "attention"      # attention | mlp
     head: str = "corners"          # corners | box
-    tokens: str = "auto"           # auto (slice with X, else patch) | slice | patch
-    patch: int = 10                # rays per patch side (patch tokens)
+    tokens: str = "auto"           # auto (slice with X, else patch) | slice | patch | spatial
+    patch: int = 10                # rays per patch side (patch and spatial tokens)
+    depth_group: int = 8           # samples per spatial token along the ray
     slice_pool: int = 4            # H, W pooling of depth-slice tokens
     up: bool = False               # tokens' positional encoding holds the view's up direction
     d_model: int = 256
@@ -110,8 +112,11 @@ class NeRFLoc(nn.Module):
             elif self.token_kind == "slice":
                 tok = SliceTokenizer(s, self.modality, cfg.num_samples, cfg.height, cfg.width,
                                      cfg.slice_pool, d, cfg.proj_hidden, use_up=cfg.up)
+            elif self.token_kind == "spatial":
+                tok = SpatialTokenizer(s, self.modality, cfg.num_samples, cfg.patch,
+                                       cfg.depth_group, d, cfg.proj_hidden, use_up=cfg.up)
             else:
-                raise ValueError(f"tokens must be patch or slice, got {cfg.tokens!r}")
+                raise ValueError(f"tokens must be patch, slice or spatial, got {cfg.tokens!r}")
             self.tokenizers[s] = tok
             self.encoders[s] = _encoder(cfg)
         if len(self.streams) == 2:
@@ -128,6 +133,8 @@ class NeRFLoc(nn.Module):
         self.queries = nn.Parameter(torch.randn(cfg.num_queries, d) * 0.1)
         self.class_head = nn.Linear(d, cfg.num_classes + 1)
         self.box_head = CornerHead(d) if cfg.head == "corners" else BoxHead(d)
+        if self.token_kind == "spatial":   # reference points: attention-weighted cell centres
+            self.ref_q, self.ref_k = nn.Linear(d, d), nn.Linear(d, d)
 
     @property
     def required_streams(self) -> tuple[str, ...]:
@@ -152,7 +159,19 @@ class NeRFLoc(nn.Module):
         memory = self.encode(batch)
         tgt = self.queries[None].expand(memory.shape[0], -1, -1)
         h = self.decoder(tgt, memory)                              # (B, J, d)
-        return {"logits": self.class_head(h), "corners": self.box_head(h)}
+        corners = self.box_head(h)
+        if self.token_kind == "spatial":
+            corners = corners + self.reference_points(h, memory)[:, :, None, :]
+        return {"logits": self.class_head(h), "corners": corners}
+
+    def reference_points(self, h: torch.Tensor, memory: torch.Tensor) -> torch.Tensor:
+        """(B, J, 3) normalised: per query, the softmax(q k^T / sqrt(d))-weighted mean of the
+        fine stream's cell centres (spatial tokens; fused memory is token-aligned with the fine
+        stream). The box head predicts corners relative to it, so a query that attends to an
+        object's cells follows the object wherever it is."""
+        pos = self.tokenizers[self.streams[0]].positions           # (B, L, 3)
+        att = self.ref_q(h) @ self.ref_k(memory).transpose(1, 2) / h.shape[-1] ** 0.5
+        return att.softmax(-1) @ pos
 
 
 def build_nerfloc(options: dict, info: dict) -> NeRFLoc:

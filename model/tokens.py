@@ -217,3 +217,68 @@ class SliceTokenizer(nn.Module):
             img = self.image_proj(f[..., 4 * n:].reshape(b, 1, -1))
             tokens = torch.cat([tokens, img], dim=1)
         return tokens
+
+
+class SpatialTokenizer(nn.Module):
+    """Spatial tokens: one per 3D cell of the view's sample grid, with a 3D positional encoding.
+
+    The H x W x N samples are cut into cells of ``patch`` x ``patch`` rays by ``depth_group``
+    consecutive samples (zero-padded at the bottom / right / far end); a token is the shared
+    MLP of its cell's ``patch^2 * depth_group * 4`` sample features (rgb, alpha as in
+    :func:`pixel_features`; with C / D the cell's rays' rendered colour / depth are appended),
+    so the same content makes the same feature wherever it is: translation equivariant. Its
+    positional encoding is that of the cell centre in the normalised camera frame of
+    :func:`nerflocbench.training.detections.reference_frame` (x = z (u - cx) / fx, y likewise,
+    z = the mean depth of the cell's samples; minus (0, 0, t_mid), divided by the range), plus
+    the up direction with ``use_up``. ``forward`` returns tokens (B, L, d) and stores the
+    centres (B, L, 3) in ``self.positions`` for the decoder's reference points.
+    L = ceil(H/p) * ceil(W/p) * ceil(N/g).
+    """
+
+    def __init__(self, stream: str, modality: tuple[str, ...], num_samples: int, patch: int,
+                 depth_group: int, d_model: int, hidden: int, num_freqs: int = 6,
+                 use_up: bool = False):
+        super().__init__()
+        if "X" not in modality:
+            raise ValueError("spatial tokens need the samples (X)")
+        self.stream, self.modality = stream, tuple(modality)
+        self.patch, self.group = int(patch), int(depth_group)
+        extra = 3 * ("C" in modality) + 2 * ("D" in modality)
+        self.extra = extra
+        in_dim = self.patch ** 2 * (self.group * 4 + extra)
+        self.proj = mlp([in_dim, hidden, hidden, d_model])
+        self.num_freqs = num_freqs
+        self.use_up = bool(use_up)
+        self.pos = nn.Linear((3 + 3 * self.use_up) * (1 + 2 * num_freqs), d_model)
+        self.positions: torch.Tensor | None = None
+
+    def forward(self, batch: dict) -> torch.Tensor:
+        from nerflocbench.training.detections import normalise
+        f = pixel_features(batch, self.stream, self.modality)    # (B, H, W, F)
+        t = batch["t"].float()
+        b, h, w, _ = f.shape
+        n = t.shape[1]
+        p, g = self.patch, self.group
+        rows, cols, slabs = -(-h // p), -(-w // p), -(-n // g)
+        x = f[..., :4 * n].reshape(b, h, w, n, 4)
+        x = nn.functional.pad(x, (0, 0, 0, slabs * g - n, 0, cols * p - w, 0, rows * p - h))
+        x = x.reshape(b, rows, p, cols, p, slabs, g, 4).permute(0, 1, 3, 5, 2, 4, 6, 7)
+        x = x.reshape(b, rows, cols, slabs, p * p * g * 4)
+        if self.extra:
+            e = nn.functional.pad(f[..., 4 * n:], (0, 0, 0, cols * p - w, 0, rows * p - h))
+            e = e.reshape(b, rows, p, cols, p, self.extra).permute(0, 1, 3, 2, 4, 5)
+            e = e.reshape(b, rows, cols, 1, -1).expand(-1, -1, -1, slabs, -1)
+            x = torch.cat([x, e], dim=-1)
+        tokens = self.proj(x.reshape(b, rows * cols * slabs, -1))
+        # cell centres: ray of the patch centre (clamped to the image) at the slab's mean depth
+        tp = nn.functional.pad(t, (0, slabs * g - n), value=float("nan")).reshape(b, slabs, g)
+        z = torch.nanmean(tp, dim=-1)                                          # (B, S)
+        dirs = ray_directions(batch[f"{self.stream}_K"].float(), rows, cols, p)  # (B, R, C, 2)
+        xyz = torch.cat([dirs[:, :, :, None, :] * z[:, None, None, :, None],
+                         z[:, None, None, :, None].expand(-1, rows, cols, -1, -1)], dim=-1)
+        pos = normalise(xyz.reshape(b, -1, 3), t)                              # (B, L, 3)
+        self.positions = pos
+        pe_in = [pos]
+        if self.use_up:
+            pe_in.append(view_up(batch)[:, None, :].expand(-1, pos.shape[1], -1))
+        return tokens + self.pos(fourier(torch.cat(pe_in, dim=-1), self.num_freqs))

@@ -164,3 +164,47 @@ def test_slice_tokens():
     torch.manual_seed(0)
     out = NeRFLoc(small_cfg(tokens="slice", slice_pool=2))(fake_batch(2))
     assert out["corners"].shape == (2, 5, 8, 3)
+
+
+# ------------------------------------------------------------------- spatial tokens
+@pytest.mark.parametrize("modality", ["X", "X+C+D"])
+@pytest.mark.parametrize("streams", ["both", "coarse"])
+def test_spatial_tokens_shapes(modality, streams):
+    torch.manual_seed(0)
+    model = NeRFLoc(small_cfg(modality=modality, tokens="spatial", depth_group=4, streams=streams,
+                              up=True))
+    batch = fake_batch()
+    batch["up"] = torch.tensor([0.0, -0.9, 0.3]).repeat(3, 1)
+    out = model(batch)
+    assert out["logits"].shape == (3, 5, 10) and out["corners"].shape == (3, 5, 8, 3)
+    tok = model.tokenizers[model.streams[0]]
+    assert tok.positions.shape == (3, 4 * 3 * 2, 3)       # ceil(10/3) x ceil(7/3) x ceil(6/4)
+    with pytest.raises(ValueError, match="'up'"):
+        model({k: v for k, v in batch.items() if k != "up"})
+
+
+def test_spatial_cell_centres_and_equivariant_features():
+    """A cell's position is its centre ray at the mean depth of its samples (normalised
+    frame); the same content in another cell gives the same content feature."""
+    from nerflocbench.model.tokens import SpatialTokenizer
+    from nerflocbench.training.detections import normalise
+    torch.manual_seed(0)
+    tok = SpatialTokenizer("fine", ("X",), N, 3, 4, 16, 16)
+    batch = fake_batch(b=1)
+    batch["fine_samples"].zero_()
+    blob = torch.rand(3, 3, 4, 4, generator=torch.Generator().manual_seed(1))
+    batch["fine_samples"][0, 0:3, 0:3, 0:4] = blob         # cell (0, 0, 0)
+    batch["fine_samples"][0, 3:6, 3:6, 0:4] = blob         # cell (1, 1, 0): same content
+    tokens = tok(batch)
+    k, t = batch["fine_K"][0], batch["t"]
+    # cell (row 1, col 2, slab 0): pixels rows 3..5, cols 6..8 -> centre (7.5, 4.5); z mean t[0:4]
+    z = t[0, :4].mean()
+    want = torch.stack([(7.5 - k[0, 2]) / k[0, 0] * z, (4.5 - k[1, 2]) / k[1, 1] * z, z])
+    idx = (1 * 3 + 2) * 2 + 0
+    torch.testing.assert_close(tok.positions[0, idx], normalise(want[None, None], t)[0, 0])
+    # content only (positions aside): the same content gives the same feature in either cell
+    from nerflocbench.model.tokens import fourier
+    content = tokens - tok.pos(fourier(tok.positions, tok.num_freqs))
+    a, b, empty = 0, (1 * 3 + 1) * 2, 1
+    torch.testing.assert_close(content[0, a], content[0, b])
+    assert not torch.allclose(content[0, a], content[0, empty])
