@@ -57,14 +57,18 @@ class BoxHead(nn.Module):
         with torch.no_grad():  # start near the identity rotation
             self.net[-1].bias[6:] = torch.tensor([1.0, 0, 0, 0, 1.0, 0])
 
-    def parts(self, h: torch.Tensor):
-        """centre (B, J, 3), size (B, J, 3) (full edges), rotation (B, J, 3, 3); normalised."""
+    def parts(self, h: torch.Tensor, size_prior: torch.Tensor | None = None):
+        """centre (B, J, 3), size (B, J, 3) (full edges), rotation (B, J, 3, 3); normalised.
+        ``size_prior`` (B, J, 3): a log size the predicted log size is relative to."""
         out = self.net(h)
         centre = out[..., :3]
-        size = torch.exp((out[..., 3:6] + self.log_init).clamp(-8.0, 4.0))
+        log_size = out[..., 3:6] + self.log_init
+        if size_prior is not None:
+            log_size = log_size + size_prior
+        size = torch.exp(log_size.clamp(-8.0, 4.0))
         return centre, size, rotation_6d(out[..., 6:])
 
-    def forward(self, h: torch.Tensor) -> torch.Tensor:
-        centre, size, rot = self.parts(h)
+    def forward(self, h: torch.Tensor, size_prior: torch.Tensor | None = None) -> torch.Tensor:
+        centre, size, rot = self.parts(h, size_prior)
         local = size[..., None, :] * self.unit.to(h.dtype)     # (B, J, 8, 3)
         return local @ rot.transpose(-1, -2) + centre[..., None, :]

@@ -47,11 +47,12 @@ class NeRFLocConfig:
     streams: str = "both"          # both | fine | coarse
     fusion: str = "attention"      # attention | mlp
     head: str = "corners"          # corners | box
-    tokens: str = "auto"           # auto (slice with X, else patch) | slice | patch | spatial
+    tokens: str = "auto"           # auto (slice with X) | slice | patch | spatial; without X: patch
     patch: int = 10                # rays per patch side (patch and spatial tokens)
     depth_group: int = 8           # samples per spatial token along the ray
     slice_pool: int = 4            # H, W pooling of depth-slice tokens
     up: bool = False               # tokens' positional encoding holds the view's up direction
+    class_sizes: bool = False      # box head: log sizes relative to a learned per-class size
     d_model: int = 256
     num_heads: int = 8
     enc_layers: int = 4
@@ -102,6 +103,8 @@ class NeRFLoc(nn.Module):
         self.token_kind = cfg.tokens
         if cfg.tokens == "auto":
             self.token_kind = "slice" if "X" in self.modality else "patch"
+        elif cfg.tokens in ("slice", "spatial") and "X" not in self.modality:
+            self.token_kind = "patch"      # both cut the samples X; renders alone are patches
         d = cfg.d_model
         self.tokenizers = nn.ModuleDict()
         self.encoders = nn.ModuleDict()
@@ -133,6 +136,8 @@ class NeRFLoc(nn.Module):
         self.queries = nn.Parameter(torch.randn(cfg.num_queries, d) * 0.1)
         self.class_head = nn.Linear(d, cfg.num_classes + 1)
         self.box_head = CornerHead(d) if cfg.head == "corners" else BoxHead(d)
+        if cfg.class_sizes and cfg.head == "box":   # one learned log size per class (+ none)
+            self.class_log_size = nn.Parameter(torch.zeros(cfg.num_classes + 1, 3))
         if self.token_kind == "spatial":   # reference points: attention-weighted cell centres
             self.ref_q, self.ref_k = nn.Linear(d, d), nn.Linear(d, d)
 
@@ -159,10 +164,17 @@ class NeRFLoc(nn.Module):
         memory = self.encode(batch)
         tgt = self.queries[None].expand(memory.shape[0], -1, -1)
         h = self.decoder(tgt, memory)                              # (B, J, d)
-        corners = self.box_head(h)
+        logits = self.class_head(h)
+        if hasattr(self, "class_log_size"):
+            # the size a query's class suggests (its class probabilities, no gradient into
+            # them: a size error never changes the class), refined by the head
+            prior = logits.detach().softmax(-1) @ self.class_log_size  # (B, J, 3)
+            corners = self.box_head(h, prior)
+        else:
+            corners = self.box_head(h)
         if self.token_kind == "spatial":
             corners = corners + self.reference_points(h, memory)[:, :, None, :]
-        return {"logits": self.class_head(h), "corners": corners}
+        return {"logits": logits, "corners": corners}
 
     def reference_points(self, h: torch.Tensor, memory: torch.Tensor) -> torch.Tensor:
         """(B, J, 3) normalised: per query, the softmax(q k^T / sqrt(d))-weighted mean of the

@@ -115,12 +115,24 @@ def synth(out: Path, num_clips: int, seed: int, frames: int, size: str,
               help="Cap each NeRF fit at this many training seconds (default: none, the fit "
                    "preset's fixed iteration count; a budget makes shards depend on the "
                    "machine's speed and is recorded in the manifest).")
-def build(clips, out_dir, preset, workers, keep_going, input_format, clip_ids, index_file, splits,
-          min_psnr, seed, device, threads, executor, views, nerf_preset, novel_views,
-          time_budget) -> None:
+@click.option("--like", "like", type=click.Path(exists=True, file_okay=False, path_type=Path),
+              default=None, help="Build with exactly the configuration of this built bench "
+                                 "(preset, views, sampling, NeRF preset, seed, splits), so that "
+                                 "its models can be scored on the new shards.")
+@click.pass_context
+def build(ctx, clips, out_dir, preset, workers, keep_going, input_format, clip_ids, index_file,
+          splits, min_psnr, seed, device, threads, executor, views, nerf_preset, novel_views,
+          time_budget, like) -> None:
     """Build NeRFLocBench shards from CLIPS (clip folders, nerfstudio scenes, or a public-layout root)."""
     from .dataset.build import build as run_build
     from .dataset.splits import parse_fractions
+    if like is not None:
+        src = click.core.ParameterSource.COMMANDLINE
+        clash = [f"--{n.replace('_', '-')}" for n in ("preset", "seed", "splits", "min_psnr")
+                 if ctx.get_parameter_source(n) == src]
+        if clash:
+            raise click.UsageError(f"--like takes the whole configuration of {like}; leave "
+                                   f"out {', '.join(clash)}")
     try:
         fractions = parse_fractions(splits)
     except ValueError as exc:
@@ -130,7 +142,7 @@ def build(clips, out_dir, preset, workers, keep_going, input_format, clip_ids, i
                        seed=seed, fractions=fractions, min_psnr=min_psnr, device=device,
                        threads=threads, executor=executor, views=views,
                        nerf_preset=nerf_preset, novel_views=novel_views,
-                       time_budget=time_budget)
+                       time_budget=time_budget, like=like)
     click.echo(f"built {result['built']} shard(s); manifest {result['manifest']}")
     if result["failed"]:
         for cid, reason in result["failed"].items():
@@ -189,9 +201,11 @@ def inspect(path: Path, no_video: bool, draw: Path | None) -> None:
               show_default=True)
 @click.option("--streams", type=click.Choice(["both", "fine", "coarse"]), default="both",
               show_default=True)
-@click.option("--head", type=click.Choice(["corners", "box"]), default="corners", show_default=True)
-@click.option("--tokens", type=click.Choice(["auto", "slice", "patch"]), default=None,
-              help="NeRF-Loc input tokens (default: the preset's, auto = slices with X).")
+@click.option("--head", type=click.Choice(["corners", "box"]), default=None,
+              help="Box head (default: the preset's; tiny box, default corners, the paper's).")
+@click.option("--tokens", type=click.Choice(["auto", "slice", "patch", "spatial"]), default=None,
+              help="NeRF-Loc input tokens (default: the preset's; tiny: spatial cells with 3D "
+                   "encodings, default: auto = the paper's depth slices with X).")
 @click.option("--preset", type=click.Choice(["tiny", "default"]), default="default",
               show_default=True)
 @click.option("--out", "out_dir", default="runs/nerfloc", show_default=True,

@@ -9,8 +9,11 @@ presets), every stage a real study runs:
    ``epochs`` each), each under ``DIR/runs/<method>/``;
 4. ``score``: each (its ``best.pt``, the best validation checkpoint) on ``test-scenes``
    (ranked protocol) into the same run folder (predictions.json, metrics.json,
-   per_class.csv, plots);
-5. ``leaderboard``: ``DIR/leaderboard.csv`` and ``DIR/leaderboard.md``.
+   per_class.csv, plots), and the reference rows ``prior`` (the training split's mean box
+   per class, looks at no input) and ``oracle`` (the ground truth snapped to the sample
+   grid) under ``DIR/runs/prior/`` and ``DIR/runs/oracle/``;
+5. ``leaderboard``: ``DIR/leaderboard.csv`` and ``DIR/leaderboard.md``, every learned row
+   with its margin over ``prior``.
 
 Every stage is resumable: rerunning the demo skips what is finished (in a folder holding a
 demo of another configuration it stops with an error instead of mixing the two).
@@ -37,9 +40,10 @@ DEMO_CATEGORIES = ("cereal_box", "cup", "laptop")
 @dataclass(frozen=True)
 class DemoConfig:
     """The embedded default. Seeds 0..15 split (clip-id hash, 70/10/20) into 9 train, 3 val
-    and 4 test-scenes clips; ``views`` observation views per clip (tiny build preset:
-    48 x 36 rays, 16 samples); ``epochs`` per method (None: the tiny presets' 200), scored
-    with the best validation checkpoint."""
+    and 4 test-scenes clips, each holding ``objects`` objects (all three classes: balanced);
+    ``views`` observation views and ``novel_views`` novel poses rendered from its NeRF per
+    clip (tiny build preset: 48 x 36 rays, 32 samples); ``epochs`` per method (None: the tiny
+    presets' 200), scored with the best validation checkpoint."""
 
     num_clips: int = 16
     num_frames: int = 30
@@ -50,6 +54,9 @@ class DemoConfig:
     epochs: int | None = 60
     categories: tuple[str, ...] | None = DEMO_CATEGORIES
     views: int | None = 12
+    novel_views: int | None = 8
+    objects: int | None = 3
+    references: tuple[str, ...] = ("prior", "oracle")
 
 
 def run_demo(out_dir: str | os.PathLike = "demo_out", config: DemoConfig = DemoConfig(), *,
@@ -76,7 +83,8 @@ def run_demo(out_dir: str | os.PathLike = "demo_out", config: DemoConfig = DemoC
 
     log(f"{stamp()} 2/5 build (NeRF fits and shards) -> {out / 'bench'}")
     result = build([str(c) for c in clips], out / "bench", preset="tiny", seed=config.seed,
-                   device=device, threads=threads, progress=progress, views=config.views)
+                   device=device, threads=threads, progress=progress, views=config.views,
+                   novel_views=config.novel_views)
     if result["failed"]:
         raise NerfLocBenchError(f"demo build failed for {', '.join(result['failed'])}")
 
@@ -96,6 +104,10 @@ def run_demo(out_dir: str | os.PathLike = "demo_out", config: DemoConfig = DemoC
         log(f"{stamp()} 4/5 score {method} ({chosen.name}) on test-scenes")
         scored = score_checkpoint(chosen, out / "bench", "test-scenes", "ranked", device=device)
         save_result(scored, run_dir)
+    from .evaluation.reference import score_reference
+    for kind in config.references:
+        log(f"{stamp()} 4/5 score the {kind} reference on test-scenes")
+        save_result(score_reference(out / "bench", "test-scenes", kind), runs / kind)
 
     log(f"{stamp()} 5/5 leaderboard -> {out / 'leaderboard.csv'}")
     export_leaderboard(runs, "csv", out / "leaderboard.csv")
@@ -140,7 +152,7 @@ def _synth_resumable(root: Path, config: DemoConfig, generate_clips, progress: b
                                                      "annotation.pbdata")):
             generate_clips(root, num_clips=1, seed=seed, num_frames=config.num_frames,
                            width=config.width, height=config.height, progress=progress,
-                           category_pool=config.categories)
+                           category_pool=config.categories, num_objects=config.objects)
         paths.append(folder)
     return paths
 

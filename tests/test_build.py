@@ -280,3 +280,31 @@ def test_old_schema_shards_are_refused(bench, tmp_path):
         f.attrs["schema_version"] = 1
     with pytest.raises(ShardError, match="schema version 1.*rebuild"):
         open_shard(old)
+
+
+def test_build_like_takes_the_bench_configuration(bench, clips, tmp_path):
+    """--like: new clips built with exactly the bench's configuration (same config hash);
+    a model trained on a bench refuses shards of another configuration."""
+    from nerflocbench.dataset.build import config_like
+    from nerflocbench.io.synth import generate_clips
+    new = generate_clips(tmp_path / "new", num_clips=1, seed=40, num_frames=12, width=60,
+                         height=80, progress=False)
+    out = tmp_path / "like"
+    res = CliRunner().invoke(main, ["build", str(new[0]), "--out", str(out), "--like", str(bench),
+                                    "--threads", "2"])
+    assert res.exit_code == 0, res.output
+    a = json.loads((bench / "manifest.json").read_text())
+    b = json.loads((out / "manifest.json").read_text())
+    assert a["config_hash"] == b["config_hash"] and a["config"] == b["config"]
+    assert config_like(bench).hash() == a["config_hash"]
+    res = CliRunner().invoke(main, ["build", str(new[0]), "--out", str(tmp_path / "x"),
+                                    "--like", str(bench), "--views", "3"])
+    assert res.exit_code != 0 and "--like" in res.output
+    res = CliRunner().invoke(main, ["build", str(new[0]), "--out", str(tmp_path / "x"),
+                                    "--like", str(bench), "--preset", "tiny"])
+    assert res.exit_code == 2 and "--preset" in res.output
+    # scoring across configurations
+    from nerflocbench.training.trainer import check_bench_config
+    check_bench_config({"bench_config_hash": a["config_hash"]}, out, "run/last.pt")
+    with pytest.raises(NerfLocBenchError, match="build --like"):
+        check_bench_config({"bench_config_hash": "0" * 64}, out, "run/last.pt")

@@ -15,7 +15,12 @@ def test_demo_writes_every_output(tmp_path):
     cfg = DemoConfig(num_clips=4, num_frames=24, epochs=2)   # seed 3 is in test-scenes
     result = run_demo(out, cfg, threads=2, log=logs.append, progress=False)
     rows = list(csv.DictReader(open(out / "leaderboard.csv")))
-    assert sorted(r["method"] for r in rows) == sorted(cfg.methods)
+    assert sorted(r["method"] for r in rows) == sorted(cfg.methods + cfg.references)
+    prior = next(r for r in rows if r["method"] == "prior")
+    for r in rows:       # every learned row shows its margin over the prior
+        if r["method"] in cfg.methods:
+            assert float(r["margin_mAP@0.1"]) == pytest.approx(
+                float(r["mAP@0.1"]) - float(prior["mAP@0.1"]), abs=1e-9)
     for method in cfg.methods:
         run = out / "runs" / method
         for name in ("last.pt", "predictions.json", "metrics.json", "per_class.csv"):
@@ -56,6 +61,7 @@ def test_demo_refuses_a_folder_of_another_configuration(tmp_path):
     cats = {}
     for i, sp in enumerate(splits):   # the scene draw of build_synthetic_capture, no rendering
         rng = np.random.default_rng(np.random.SeedSequence(cfg.seed + i).spawn(3)[0])
-        scene = build_scene(rng, category_pool=cfg.categories)
+        scene = build_scene(rng, num_objects=cfg.objects, category_pool=cfg.categories)
+        assert sorted(o.category for o in scene.objects) == sorted(cfg.categories)  # balanced
         cats.setdefault(sp, set()).update(o.category for o in scene.objects)
     assert cats["test-scenes"] <= cats["train"] and cats["train"] == set(cfg.categories)

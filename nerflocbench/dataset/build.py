@@ -31,7 +31,7 @@ import os
 import time
 import traceback
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Iterable, Sequence
 
@@ -93,6 +93,30 @@ class BuildConfig:
         text = json.dumps({"config": self.to_json(), "schema": load_schema().version},
                           sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()
+
+
+def config_like(bench_dir: str | os.PathLike) -> "BuildConfig":
+    """The build configuration of an existing benchmark (its ``manifest.json``): preset
+    (sizes, views, sampling rule, NeRF preset), seed, split fractions, PSNR threshold and
+    time budget, so that new clips are built exactly as its shards were."""
+    from .manifest import MANIFEST_NAME
+    path = Path(bench_dir) / MANIFEST_NAME
+    if not path.is_file():
+        raise NerfLocBenchError(f"--like {bench_dir}: no {MANIFEST_NAME}; not a built benchmark")
+    try:
+        doc = json.loads(path.read_text())["config"]
+        known = {f.name for f in fields(BuildPreset)}
+        unknown = sorted(set(doc["preset"]) - known)
+        if unknown:
+            raise NerfLocBenchError(f"--like {bench_dir}: its preset has fields this toolkit "
+                                    f"does not know ({', '.join(unknown)}); upgrade nerflocbench")
+        cfg = BuildConfig(BuildPreset(**doc["preset"]), seed=int(doc["seed"]),
+                          fractions=tuple(doc["fractions"]), min_psnr=doc.get("min_psnr"),
+                          time_budget=doc.get("time_budget"))
+    except (KeyError, TypeError, ValueError, json.JSONDecodeError) as exc:
+        raise NerfLocBenchError(f"--like {bench_dir}: its manifest holds no readable build "
+                                f"configuration ({type(exc).__name__}: {exc})") from None
+    return cfg
 
 
 def choose_views(num_frames: int, num_views: int) -> np.ndarray:
@@ -443,7 +467,7 @@ def build(inputs: Sequence[str], out_dir: str | os.PathLike, *, preset: str = "d
           min_psnr: float | None = None, device: str = "auto", threads: int | None = None,
           executor: str = "local", progress: bool = True, views: int | None = None,
           nerf_preset: str | None = None, novel_views: int | None = None,
-          time_budget: float | None = None) -> dict:
+          time_budget: float | None = None, like: str | os.PathLike | None = None) -> dict:
     """Build a dataset. Returns ``{"manifest": path, "built": n, "failed": {clip: reason}}``.
 
     ``views`` overrides the preset's number of observation views per clip, ``nerf_preset``
@@ -452,7 +476,9 @@ def build(inputs: Sequence[str], out_dir: str | os.PathLike, *, preset: str = "d
     clip (:func:`novel_poses`); ``time_budget`` caps each NeRF fit at that many training
     seconds (default: none, the fit preset's fixed iteration count, so that a shard never
     depends on the machine's speed). All are part of the config hash, so a bench built
-    otherwise is rebuilt, not mixed.
+    otherwise is rebuilt, not mixed. ``like`` (a built benchmark) takes its whole
+    configuration instead (:func:`config_like`; the sizing options must then be left unset),
+    so that a model trained there can be scored on the new shards.
 
     Finished shards are skipped, so a rerun after a crash completes the rest. Without
     ``keep_going`` the first failure raises :class:`NerfLocBenchError` with its one-line reason.
@@ -465,6 +491,14 @@ def build(inputs: Sequence[str], out_dir: str | os.PathLike, *, preset: str = "d
     if preset not in PRESETS:
         raise NerfLocBenchError(f"unknown preset {preset!r}; choose from {', '.join(PRESETS)}")
     out = Path(out_dir)
+    if like is not None:
+        given = [name for name, v in (("views", views), ("nerf_preset", nerf_preset),
+                                      ("novel_views", novel_views),
+                                      ("time_budget", time_budget)) if v is not None]
+        if given:
+            raise NerfLocBenchError(f"--like takes the whole configuration of {like}; leave "
+                                    f"out {', '.join(given)}")
+        like_cfg = config_like(like)
     (out / "shards").mkdir(parents=True, exist_ok=True)
     if views is not None and views < 1:
         raise NerfLocBenchError(f"views must be >= 1, got {views}")
@@ -484,6 +518,8 @@ def build(inputs: Sequence[str], out_dir: str | os.PathLike, *, preset: str = "d
     config = BuildConfig(chosen, seed=seed, fractions=tuple(fractions),
                          min_psnr=min_psnr, device=device, threads=threads,
                          time_budget=time_budget)
+    if like is not None:
+        config = replace(like_cfg, device=device, threads=threads)
     jobs = collect_jobs(inputs, out, config, input_format, clip_ids, index_file)
     if not jobs:
         raise NerfLocBenchError("no clips to build")

@@ -111,16 +111,19 @@ PRESETS: dict[str, dict] = {
     "default": {
         "model": {"d_model": 256, "num_heads": 8, "enc_layers": 4, "dec_layers": 4,
                   "ff_dim": 1024, "dropout": 0.1, "proj_hidden": 256, "num_queries": 100,
-                  "patch": 10, "slice_pool": 6, "tokens": "auto", "up": True},
+                  "patch": 10, "slice_pool": 6, "tokens": "auto", "up": True, "head": "corners"},
         "train": {"epochs": 500, "batch_size": 8, "lr": 5e-4, "warmup_epochs": 9,
                   "warmup_lr": 1e-6, "min_lr": 0.0, "weight_decay": 1e-4, "clip_norm": 0.1,
                   "val_every": 10, "downsample": 1, "num_workers": 2, "augment": True},
     },
-    # Small enough to train on the tiny demo shards on 2 CPU cores within minutes.
+    # Small enough to train on the tiny demo shards on 2 CPU cores within minutes. NeRF-Loc's
+    # tokens, head and sizes chosen by measurement on the demo's bench (README, "Choices"):
+    # spatial cells of 4 x 4 rays x 8 samples, the box head with per-class sizes.
     "tiny": {
         "model": {"d_model": 64, "num_heads": 4, "enc_layers": 2, "dec_layers": 2,
                   "ff_dim": 128, "dropout": 0.0, "proj_hidden": 128, "num_queries": 12,
-                  "patch": 4, "slice_pool": 3, "tokens": "auto", "up": True},
+                  "patch": 4, "slice_pool": 3, "tokens": "spatial", "depth_group": 8,
+                  "up": True, "head": "box", "class_sizes": True},
         "train": {"epochs": 200, "batch_size": 4, "lr": 1e-3, "warmup_epochs": 2,
                   "warmup_lr": 1e-6, "min_lr": 1e-5, "weight_decay": 1e-4, "clip_norm": 1.0,
                   "val_every": 20, "downsample": 1, "num_workers": 0, "augment": True},
@@ -139,7 +142,7 @@ class TrainConfig:
     modality: str | None = None        # None: default_modality(method)
     fusion: str = "attention"
     streams: str = "both"
-    head: str = "corners"
+    head: str | None = None            # None: the preset's (tiny box, default corners)
     seed: int = 0
     device: str = "auto"
     epochs: int | None = None
@@ -166,7 +169,7 @@ class TrainConfig:
         modality = "+".join(parse_modality(self.modality or default_modality(self.method)))
         model = {**PRESETS[self.preset]["model"], **self.model_overrides,
                  "modality": modality, "fusion": self.fusion, "streams": self.streams,
-                 "head": self.head}
+                 "head": self.head or PRESETS[self.preset]["model"].get("head", "corners")}
         train = {**PRESETS[self.preset]["train"], **self.train_overrides}
         if self.epochs is not None:
             train["epochs"] = int(self.epochs)
@@ -218,6 +221,25 @@ def dataset_info(ds: NeRFLocDataset) -> dict:
             break
     return {"num_samples": int(item["t"].shape[0]), "height": int(h), "width": int(w),
             "num_classes": len(OBJECTRON_CLASSES)}
+
+
+def bench_config_hash(bench_dir: str | os.PathLike) -> str | None:
+    """The build configuration hash of a benchmark (its manifest's ``config_hash``): shards
+    of equal hashes were sampled alike, so a model trained on one bench can be scored on the
+    other (``nerflocbench build --like``)."""
+    from ..dataset.torch_dataset import load_manifest
+    return load_manifest(bench_dir).get("config_hash")
+
+
+def check_bench_config(state: dict, bench_dir: str | os.PathLike, where: str) -> None:
+    """Refuse to run a checkpoint on shards built with another configuration than the ones it
+    was trained on (checkpoints from before this check carry no hash and pass)."""
+    trained = state.get("bench_config_hash")
+    here = bench_config_hash(bench_dir)
+    if trained and here and trained != here:
+        raise NerfLocBenchError(f"{where} was trained on shards of build configuration "
+                                f"{trained[:12]}..., {bench_dir} holds {here[:12]}...: build the "
+                                f"clips with `nerflocbench build --like <training bench>`")
 
 
 def build_model(config: dict, info: dict) -> nn.Module:
@@ -306,6 +328,7 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> dict:
     out = Path(cfg.out)
     ckpt_path = out / "last.pt"
     bench_hash = manifest_hash(cfg.bench)
+    bench_config = bench_config_hash(cfg.bench)
 
     state = None
     if ckpt_path.is_file():
@@ -421,7 +444,7 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> dict:
                 ckpt = {
                     "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION,
                     "config": config, "info": info, "manifest_hash": bench_hash,
-                    "epoch": epoch + 1, "step": step, "history": history,
+                    "bench_config_hash": bench_config, "epoch": epoch + 1, "step": step, "history": history,
                     "model": model.state_dict(), "optimizer": opt.state_dict(),
                     "rng_cpu": torch.get_rng_state(),
                     "rng_cuda": torch.cuda.get_rng_state_all() if device.type == "cuda" else [],
