@@ -379,7 +379,7 @@ def test_metrics_json_has_every_key(bench, checkpoint, tmp_path):
     assert m["manifest_hash"] == manifest_hash(bench)
     assert m["checkpoint_hash"] == sha256_file(checkpoint)
     assert (m["method"], m["modality"], m["fusion"], m["streams"], m["head"]) == \
-        ("nerfloc", "X", "attention", "both", "corners")
+        ("nerfloc", "X", "attention", "both", "box")     # the tiny preset's
     assert len(m["config_hash"]) == 64 and m["toolkit_version"] == "0.1.0"
     assert m["git_commit"] is None or len(m["git_commit"]) >= 7
     assert m["date"].endswith("+00:00") and m["symmetric"]["symmetric_classes"]
