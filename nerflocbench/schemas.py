@@ -3,7 +3,8 @@
 ``jsonschema`` is not a dependency; the schema files stay standard JSON Schema, so other tools
 can validate against them too. Checked keywords: ``type`` (also lists of types), ``required``,
 ``properties``, ``items``, ``minItems`` / ``maxItems``, ``minimum`` / ``exclusiveMinimum``;
-every number must also be finite.
+every number must also be finite (an integer within float range; ``true`` is never a number)
+and every string printable (no NUL or other control characters).
 """
 
 from __future__ import annotations
@@ -58,6 +59,14 @@ def _numeric_shape(schema: Mapping) -> tuple[int, ...] | None:
     return tuple(shape)
 
 
+_FLOAT_MAX = 1.7976931348623157e308
+
+
+def _holds_bool(value) -> bool:
+    """Whether a nested list holds a JSON ``true`` / ``false`` anywhere."""
+    return any(_holds_bool(v) if isinstance(v, list) else isinstance(v, bool) for v in value)
+
+
 def _entry_label(path: str, item) -> str:
     if isinstance(item, dict) and "shard" in item:
         return f"{path} (shard {item.get('shard')!r}, view {item.get('view')!r})"
@@ -73,6 +82,10 @@ def _check(value, schema: Mapping, path: str) -> str | None:
             return f"{path}: expected {' or '.join(allowed)}, got {_type_name(value)}"
     if isinstance(value, float) and not math.isfinite(value):
         return f"{path}: non-finite number {value}"
+    if _TYPES["integer"](value) and abs(value) > _FLOAT_MAX:    # e.g. 10**400: no float
+        return f"{path}: integer out of range ({len(str(abs(value)))} digits)"
+    if isinstance(value, str) and not value.isprintable():
+        return f"{path}: string holds a non-printable character ({value!r:.60})"
     if _TYPES["number"](value):
         if "minimum" in schema and value < schema["minimum"]:
             return f"{path}: {value} is below the minimum {schema['minimum']}"
@@ -86,8 +99,8 @@ def _check(value, schema: Mapping, path: str) -> str | None:
             except (ValueError, TypeError):
                 arr = None
             if (arr is not None and arr.shape == shape and arr.dtype.kind in "iuf"
-                    and np.isfinite(arr).all()):
-                return None
+                    and np.isfinite(arr).all() and not _holds_bool(value)):
+                return None       # (true among numbers becomes 1.0 in numpy: slow path)
         lo, hi = schema.get("minItems"), schema.get("maxItems")
         if lo is not None and len(value) < lo or hi is not None and len(value) > hi:
             want = f"{lo}" if lo == hi else f"{lo or 0} to {hi if hi is not None else 'any'}"

@@ -477,3 +477,21 @@ def test_a_file_cannot_choose_its_own_iou():
     # a consistent fitted_corners (our own writer's) is accepted
     doc["views"][0]["boxes"][0]["fitted_corners"] = scored.tolist()
     check_predictions(doc, index)
+
+
+@pytest.mark.parametrize("mutate,message", [
+    (lambda b: b["corners"][0].__setitem__(0, 10 ** 400), "integer out of range"),
+    (lambda b: b["corners"][0].__setitem__(1, True), "expected number, got boolean"),
+    (lambda b: b.__setitem__("category", "cup\x00"), "non-printable"),
+    (lambda b: b.__setitem__("score", 10 ** 400), "integer out of range"),
+])
+def test_numbers_are_numbers_and_strings_printable(bench, mutate, message):
+    """Issue: 10**400 gave an OverflowError traceback, `true` among corners was read as 1.0,
+    a NUL in a category name reached per_class.csv. Each is now a one-line PredictionsError."""
+    from nerflocbench.evaluation.scoring import PredictionsError
+    doc = perfect(bench)
+    i = next(i for i, v in enumerate(doc["views"]) if v["boxes"])
+    mutate(doc["views"][i]["boxes"][0])
+    with pytest.raises(PredictionsError, match=message) as info:
+        score_predictions(doc, bench, "test-scenes")
+    assert "\n" not in str(info.value) and f"views[{i}]" in str(info.value)
