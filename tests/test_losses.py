@@ -238,3 +238,13 @@ def test_the_symmetric_loss_never_rewards_a_shrunk_blend():
         return (p[None] - gts).abs().mean()
     assert plain(blend) <= plain(box) + 1e-7
     assert sym(box) < 1e-7 < sym(blend)
+
+
+def test_half_turns_are_the_rotations_that_exchange_no_axes():
+    from nerflocbench.training.symmetry import CUBE_AXES, CUBE_PERMS, HALF_TURNS, SIGNS
+    keep = [i for i, a in enumerate(CUBE_AXES) if list(a) == [0, 1, 2]]
+    assert len(keep) == 4 == len(HALF_TURNS)
+    # the corner permutation of each half turn D: corner k sits where D^T s_k was
+    from_mats = sorted(tuple(int(np.flatnonzero((SIGNS == s).all(1))[0]) for s in SIGNS @ d)
+                       for d in HALF_TURNS)
+    assert from_mats == sorted(tuple(CUBE_PERMS[i]) for i in keep)

@@ -26,6 +26,7 @@ from typing import Sequence
 import numpy as np
 
 from ..errors import NerfLocBenchError
+from ..training.symmetry import HALF_TURNS
 
 __all__ = ["REFERENCE_KINDS", "BOX_SYMMETRIES", "view_data", "mean_rotation", "prior_boxes",
            "prior_predictions", "snap_to_grid", "oracle_predictions", "reference_predictions",
@@ -33,11 +34,9 @@ __all__ = ["REFERENCE_KINDS", "BOX_SYMMETRIES", "view_data", "mean_rotation", "p
 
 REFERENCE_KINDS = ("prior", "oracle")
 
-#: (4, 3, 3) the rotations that map a box onto itself with its sizes on the same axes:
-#: identity and 180 degrees about the local x, y and z axes. ``R @ D`` and ``R`` describe the
-#: same box (only the corner order differs).
-BOX_SYMMETRIES = np.array([np.diag(d) for d in ((1.0, 1, 1), (1.0, -1, -1), (-1.0, 1, -1),
-                                                (-1.0, -1, 1))])
+#: (4, 3, 3) the rotations that map a box onto itself with its sizes on the same axes
+#: (identity, 180 degrees about local x, y, z): the training's :data:`HALF_TURNS`, one home.
+BOX_SYMMETRIES = HALF_TURNS
 
 
 def view_data(bench_dir: str | os.PathLike, split: str) -> dict[tuple[str, int], dict]:

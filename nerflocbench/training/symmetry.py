@@ -26,9 +26,17 @@ import itertools
 import numpy as np
 import torch
 
-#: (8, 3) corner signs in Objectron order.
-SIGNS = np.array([[(k >> 2 & 1) * 2 - 1, (k >> 1 & 1) * 2 - 1, (k & 1) * 2 - 1]
-                  for k in range(8)], dtype=np.int64)
+from ..geometry.boxes import UNIT_BOX_KEYPOINTS
+
+#: (8, 3) corner signs in Objectron order (of the geometry's unit box).
+SIGNS = np.rint(2 * UNIT_BOX_KEYPOINTS[1:]).astype(np.int64)
+
+#: (4, 3, 3) the half turns that map every box onto itself with its sizes on the same axes:
+#: identity and 180 degrees about the local x, y and z axes (``R @ D`` and ``R`` describe the
+#: same box, only the corner order differs); among :data:`CUBE_PERMS` they are the rotations
+#: that exchange no axes.
+HALF_TURNS = np.array([np.diag(d) for d in ((1.0, 1, 1), (1.0, -1, -1), (-1.0, 1, -1),
+                                            (-1.0, -1, 1))])
 
 
 def _rotation_group() -> tuple[np.ndarray, np.ndarray]:
@@ -90,23 +98,24 @@ def symmetric_l1(pred: torch.Tensor, gt: torch.Tensor, rel_tol: float = 0.02
         cost (J, G): ``min over admissible orders pi of mean |pred_j - gt_g[pi]|``, and
         best (J, G) int64: the index into :data:`CUBE_PERMS` attaining it (ties: the lowest).
     """
-    perms = torch.as_tensor(CUBE_PERMS, device=gt.device)         # (24, 8)
-    orders = gt[:, perms]                                         # (G, 24, 8, 3)
-    l1 = (pred[:, None, None] - orders[None]).abs().mean(dim=(-1, -2))   # (J, G, 24)
-    ok = valid_symmetries(gt, rel_tol)                            # (G, 24)
-    l1 = l1.masked_fill(~ok[None], float("inf"))
-    cost, best = l1.min(dim=-1)
-    return cost, best
+    return _order_l1(pred[:, None, None], gt, rel_tol).min(dim=-1)   # over (J, G, 24)
 
 
 def nearest_orders(pred: torch.Tensor, gt: torch.Tensor, rel_tol: float = 0.02) -> torch.Tensor:
     """Matched pairs (M, 8, 3) each -> (M, 8, 3): every ground-truth box relabelled into its
     admissible corner order nearest (L1) its prediction. No gradient flows into the choice."""
-    perms = torch.as_tensor(CUBE_PERMS, device=gt.device)
-    orders = gt[:, perms]                                         # (M, 24, 8, 3)
-    l1 = (pred.detach()[:, None] - orders.detach()).abs().mean(dim=(-1, -2))
-    l1 = l1.masked_fill(~valid_symmetries(gt, rel_tol), float("inf"))
-    return reorder(gt, l1.argmin(-1))
+    with torch.no_grad():
+        best = _order_l1(pred[:, None], gt, rel_tol).argmin(-1)   # (M, 24) -> (M,)
+    return reorder(gt, best)
+
+
+def _order_l1(pred: torch.Tensor, gt: torch.Tensor, rel_tol: float) -> torch.Tensor:
+    """Mean corner L1 of ``pred`` (..., 8, 3), broadcast against (G, 24, 8, 3), with every
+    order of :data:`CUBE_PERMS` of each gt box (G, 8, 3) -> (..., G, 24); inf where the
+    order is not one of the box's symmetries."""
+    perms = torch.as_tensor(CUBE_PERMS, device=gt.device)         # (24, 8)
+    l1 = (pred - gt[:, perms]).abs().mean(dim=(-1, -2))
+    return l1.masked_fill(~valid_symmetries(gt, rel_tol), float("inf"))
 
 
 def reorder(gt: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
