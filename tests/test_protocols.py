@@ -146,9 +146,11 @@ def test_objectron_is_not_one_to_one():
     assert evaluate([view], "ranked", [0.5])["mAP"]["0.5"] == pytest.approx(0.5, abs=1e-12)
 
 
-def test_objectron_dataset_order_and_no_ignore():
+def test_objectron_dataset_order_and_view_with_ignored_centre():
     views = [
-        # view 0: a cup gt (marked ignored: objectron counts it anyway), no prediction
+        # view 0: its only cup gt is marked ignored (centre outside the image or behind the
+        # camera; no K / image size to tell otherwise), no prediction: the view does not take
+        # part in the cup sequence (EVALUATION.md, objectron rule 1)
         {"gt_categories": ["cup"], "gt_ignore": [True], "pred_categories": [],
          "pred_scores": [], "ious": np.zeros((0, 1))},
         # view 1: only a book (no cup at all): adds nothing to the cup sequence
@@ -159,23 +161,167 @@ def test_objectron_dataset_order_and_no_ignore():
          "ious": [[0.7]], "gt_2d": _kp(10, 10)[None], "pred_2d": _kp(11, 10)[None]},
     ]
     out = evaluate(views, "objectron", [0.5, 0.8])
-    # cup sequence: [{ious [], gt 1}, {ious [.7], gt 1}] -> t .5: points (0, 0), (.5, 1)
-    # -> AP .5; t .8: 0. book: one hit of one -> 1, 0 at .8 (.95 >= .8 -> 1 too)
-    cup = objectron_sequence_ap([{"ious": [], "num_gt": 1}, {"ious": [0.7], "num_gt": 1}],
-                                [0.5, 0.8])
-    assert cup == pytest.approx([0.5, 0.0], abs=1e-12)
+    # cup sequence: [{ious [.7], gt 1}] -> t .5: (1, 1) -> AP 1; t .8: 0. book: one hit of
+    # one -> 1 at both (.95 >= .8)
+    cup = objectron_sequence_ap([{"ious": [0.7], "num_gt": 1}], [0.5, 0.8])
+    assert cup == pytest.approx([1.0, 0.0], abs=1e-12)
     assert [out["per_class"]["cup"][k] for k in ("0.5", "0.8")] == pytest.approx(cup)
     assert out["per_class"]["book"]["0.8"] == pytest.approx(1.0)
-    assert out["per_class_num_gt"]["cup"] == 2 and out["num_gt_ignored"] == 0
-    assert out["mAP"]["0.5"] == pytest.approx(0.75, abs=1e-12)
+    assert out["per_class_num_gt"]["cup"] == 1 and out["num_gt_ignored"] == 1
+    assert out["mAP"]["0.5"] == pytest.approx(1.0, abs=1e-12)
     # ranked on the same views: the ignored gt is not counted -> cup AP 1 at .5
     assert evaluate(views, "ranked", [0.5])["per_class"]["cup"]["0.5"] == pytest.approx(1.0)
+
+    # dataset order, not score order: a miss (IoU .2, score .9) then a hit (IoU .7, score
+    # .1): (r 0, p 0), (r .5, p .5) -> AP .25; the other way round (.5, 1), (.5, .5) -> .5
+    miss = {"gt_categories": ["cup"], "pred_categories": ["cup"], "pred_scores": [0.9],
+            "ious": [[0.2]], "gt_2d": _kp(10, 10)[None], "pred_2d": _kp(11, 10)[None]}
+    hit = dict(miss, pred_scores=[0.1], ious=[[0.7]])
+    assert evaluate([miss, hit], "objectron", [0.5])["mAP"]["0.5"] == pytest.approx(0.25)
+    assert evaluate([hit, miss], "objectron", [0.5])["mAP"]["0.5"] == pytest.approx(0.5)
 
 
 def test_objectron_needs_projections():
     view = {"gt_categories": ["cup"], "pred_categories": ["cup"], "ious": [[0.7]]}
     with pytest.raises(EvaluationError, match="gt_2d"):
         evaluate([view], "objectron")
+
+
+def _c8(x, y):
+    """(8, 2) projected corners all at pixel (x, y)."""
+    return np.tile([float(x), float(y)], (8, 1))
+
+
+def test_objectron_nearest_box_is_frobenius_norm_of_the_8_corners():
+    # Rule 2. Prediction: its 8 corners at (0, 0). Box A: the same but corner 4 at (8, 0):
+    # Frobenius norm 8 px (mean corner distance 8 / 8 = 1). Box B: all 8 corners at
+    # (1.414, 1.414), each 1.414 * sqrt(2) = 1.99970 px away: Frobenius sqrt(8) * 1.99970
+    # = 5.6560 px < 8 (mean 1.99970 > 1). IoU .9 with A, .2 with B.
+    pred = _c8(0, 0)
+    box_a = _c8(0, 0)
+    box_a[3] = (8.0, 0.0)
+    box_b = _c8(1.414, 1.414)
+    view = {"gt_categories": ["cup", "cup"], "pred_categories": ["cup"], "ious": [[0.9, 0.2]],
+            "gt_2d": np.stack([box_a, box_b]), "pred_2d": pred[None]}
+    out = evaluate([view], "objectron", [0.1, 0.5])
+    # matched B (IoU .2), one view with 2 instances: t .1 hit -> (r .5, p 1) -> AP .5;
+    # t .5 miss -> AP 0 (matching A would give .5 at .5)
+    assert out["mAP"]["0.5"] == 0.0
+    assert out["mAP"]["0.1"] == pytest.approx(0.5, abs=1e-12)
+
+    # the centre keypoint is left out: with 9 keypoints, centres pred (0, 0), A (0, 0),
+    # B (10, 0). Counting the centre, B would be sqrt(32 + 100) = 11.49 px away and A 8 px
+    # (A matched, AP .5 at .5); on the 8 corners B is still nearest -> AP 0 at .5.
+    view9 = dict(view, gt_2d=np.stack([np.vstack([[0.0, 0.0], box_a]),
+                                       np.vstack([[10.0, 0.0], box_b])]),
+                 pred_2d=np.vstack([[0.0, 0.0], pred])[None])
+    assert evaluate([view9], "objectron", [0.5])["mAP"]["0.5"] == 0.0
+    # ties go to the first box: two boxes at the same 2D place, IoU .2 with the first
+    tie = dict(view, gt_2d=np.stack([box_b, box_b]), ious=[[0.2, 0.9]])
+    assert evaluate([tie], "objectron", [0.5])["mAP"]["0.5"] == 0.0
+
+
+@pytest.mark.parametrize("first", ["no gt", "book gt only", "cup gt visibility 0.1"])
+def test_objectron_view_without_taking_part_gt_adds_nothing(first):
+    # Rule 1. View 0 has two cup predictions (IoU .2 with whatever cup box there is, a miss
+    # at .5) and no taking-part cup gt: none at all, only a book, or a cup box whose
+    # visibility .1 is not > .1. View 1: one cup gt, one prediction with IoU .7.
+    views = {
+        "no gt": {"gt_categories": [], "pred_categories": ["cup", "cup"],
+                  "ious": np.zeros((2, 0))},
+        "book gt only": {"gt_categories": ["book"], "pred_categories": ["cup", "cup"],
+                         "ious": np.zeros((2, 1)), "gt_2d": _kp(5, 5)[None],
+                         "pred_2d": np.stack([_kp(6, 6), _kp(7, 7)])},
+        "cup gt visibility 0.1": {"gt_categories": ["cup"], "gt_visibility": [0.1],
+                                  "pred_categories": ["cup", "cup"], "ious": [[0.2], [0.2]],
+                                  "gt_2d": _kp(5, 5)[None],
+                                  "pred_2d": np.stack([_kp(6, 6), _kp(7, 7)])},
+    }
+    seq = [views[first],
+           {"gt_categories": ["cup"], "pred_categories": ["cup"], "ious": [[0.7]],
+            "gt_2d": _kp(10, 10)[None], "pred_2d": _kp(11, 10)[None]}]
+    out = evaluate(seq, "objectron", [0.5], classes=["cup"])
+    # only view 1 counts: (r 1, p 1) -> AP 1, recall 1, 1 instance. (Counting view 0's two
+    # misses: (0, 0), (r 1, p 1/3) or (r .5, p 1/3) -> AP 1/3 or 1/6.)
+    assert out["mAP"]["0.5"] == pytest.approx(1.0, abs=1e-12)
+    assert out["recall"]["0.5"] == pytest.approx(1.0, abs=1e-12)
+    assert out["num_gt"] == 1
+    assert out["num_gt_ignored"] == (1 if first == "cup gt visibility 0.1" else 0)
+    assert out["num_predictions"] == 3  # every prediction of the class, counted or not
+
+
+_K512 = np.array([[512.0, 0.0, 320.0], [0.0, 512.0, 240.0], [0.0, 0.0, 1.0]])
+
+
+def _centre_view(centre, **extra):
+    """One cup gt: the unit cube (9 keypoints) at ``centre``, no prediction, K = _K512,
+    640 x 480 image."""
+    return dict({"gt_corners": _box(centre)[None], "gt_categories": ["cup"],
+                 "pred_corners": np.zeros((0, 8, 3)), "pred_categories": [],
+                 "K": _K512, "height": 480, "width": 640}, **extra)
+
+
+@pytest.mark.parametrize("centre", [
+    (1.4, 0.0, 2.0),  # u = 512 * .7 + 320 = 678.4 > 640 (its corners nearest the camera
+    #                   project inside: u = 512 * .9 / 2.5 + 320 = 504.3)
+    (-1.25, 0.0, 2.0),  # u = -320 + 320 = 0 exactly: on the border, not strictly inside
+    (0.0, 0.0, -3.0),  # behind the camera (it would project to (320, 240))
+    None,  # no geometry: the record's gt_ignore mask says the centre is outside
+])
+def test_objectron_view_whose_gt_centre_is_outside_adds_nothing(centre):
+    # Rule 1. View 0: one cup gt whose centre is not strictly inside the image / in front of
+    # the camera, no prediction. View 1: one cup gt at (0, 0, 3) (centre (320, 240)) and one
+    # prediction with IoU .7 -> only view 1 counts: AP 1 at .5. (Counting view 0: two
+    # instances, (r .5, p 1) -> .5.)
+    if centre is None:
+        first = {"gt_categories": ["cup"], "gt_ignore": [True], "pred_categories": [],
+                 "ious": np.zeros((0, 1))}
+    else:
+        first = _centre_view(centre)
+    second = _centre_view((0.0, 0.0, 3.0), pred_corners=_box((0.1, 0.0, 3.0))[None],
+                          pred_categories=["cup"], ious=[[0.7]])
+    out = evaluate([first, second], "objectron", [0.5])
+    assert out["mAP"]["0.5"] == pytest.approx(1.0, abs=1e-12)
+    assert out["num_gt"] == 1 and out["num_gt_ignored"] == 1
+    # control: centre at u = 1 (x = -319 * 2 / 512 = -1.24609375) is inside -> AP .5
+    inside = _centre_view((-1.24609375, 0.0, 2.0))
+    assert evaluate([inside, second], "objectron", [0.5])["mAP"]["0.5"] == pytest.approx(0.5)
+
+
+def test_objectron_matched_box_with_low_visibility_is_a_miss():
+    # Rule 2. gt0 at (100, 100), visibility .9 (the view takes part); gt1 at (300, 300),
+    # visibility .05. The prediction, at (301, 300), matches gt1, IoU .8 with it.
+    view = {"gt_categories": ["cup", "cup"], "gt_visibility": [0.9, 0.05],
+            "pred_categories": ["cup"], "ious": [[0.0, 0.8]],
+            "gt_2d": np.stack([_kp(100, 100), _kp(300, 300)]), "pred_2d": _kp(301, 300)[None]}
+    # visibility .05 < .1: a miss at every threshold -> AP 0, 2 instances
+    out = evaluate([view], "objectron", [0.1, 0.5])
+    assert out["mAP"]["0.1"] == 0.0 and out["mAP"]["0.5"] == 0.0 and out["num_gt"] == 2
+    # visibility exactly .1 is not < .1: IoU .8 counts -> hit -> (r .5, p 1) -> AP .5
+    view["gt_visibility"] = [0.9, 0.1]
+    assert evaluate([view], "objectron", [0.5])["mAP"]["0.5"] == pytest.approx(0.5, abs=1e-12)
+
+
+def test_objectron_instances_are_every_box_of_a_taking_part_view():
+    # Rule 4. View 0 takes part (gt0 visible, centre inside); gt1 (visibility 0) and gt2
+    # (gt_ignore: centre outside) do not qualify but are still instances: 3. One prediction
+    # nearest gt0, IoU .9. View 1 does not take part (its only gt has visibility .05): its
+    # prediction (IoU .95) adds nothing.
+    views = [
+        {"gt_categories": ["cup"] * 3, "gt_visibility": [0.9, 0.0, 1.0],
+         "gt_ignore": [False, False, True], "pred_categories": ["cup"],
+         "ious": [[0.9, 0.0, 0.0]],
+         "gt_2d": np.stack([_kp(100, 100), _kp(300, 300), _kp(500, 500)]),
+         "pred_2d": _kp(101, 100)[None]},
+        {"gt_categories": ["cup"], "gt_visibility": [0.05], "pred_categories": ["cup"],
+         "ious": [[0.95]], "gt_2d": _kp(10, 10)[None], "pred_2d": _kp(11, 10)[None]},
+    ]
+    out = evaluate(views, "objectron", [0.5])
+    # one hit of 3 instances: (r 1/3, p 1) -> AP 1/3, recall 1/3 (counting only the
+    # qualifying box would give 1; counting view 1 too: .25, .5 -> .5)
+    assert out["mAP"]["0.5"] == pytest.approx(1 / 3, abs=1e-12)
+    assert out["recall"]["0.5"] == pytest.approx(1 / 3, abs=1e-12)
+    assert out["num_gt"] == 3 and out["num_gt_ignored"] == 1
 
 
 # --------------------------------------------------------------------------------------------

@@ -8,12 +8,18 @@ Protocols (names are what every output carries in ``"protocol"``):
   is ignored are dropped; thresholds 0.1, 0.2, ..., 0.9; Average = mean of the nine mAPs.
 * ``nerfloc-paper``: the same with TP iff IoU > t (strictly), thresholds
   0.1, 0.2, 0.25, 0.3, 0.4, ..., 0.9 (ten); Average = mean of those ten.
-* ``objectron``: the public Objectron evaluator: no ranking; each prediction is matched to the
-  same-class gt box nearest in projected 2D keypoints (not one to one), hit iff its 3D IoU with
-  that box >= t; per class, each view adds one PR point in dataset order
-  (:func:`~nerflocbench.evaluation.ap.objectron_sequence_ap`); thresholds 0.1, ..., 0.9. That
-  evaluator has no notion of ignored boxes, so here every gt box counts and the ignore mask is
-  not used.
+* ``objectron``: the public Objectron evaluator, rule for rule (``EVALUATION.md``), per class
+  and in dataset order, no ranking. A view takes part only if one of its gt boxes of the class
+  has visibility > 0.1 and its centre in front of the camera and strictly inside the image;
+  a view that does not take part adds nothing (neither its predictions nor its boxes). In a
+  taking-part view each prediction is matched to the same-class gt box whose 8 projected
+  corners (centre excluded) are nearest in the Frobenius norm of the 8 x 2 difference (pixels;
+  ties: the first box; not one to one); a matched box with visibility < 0.1 makes it a miss,
+  otherwise it is a hit iff its 3D IoU with that box >= t. The view adds one PR point
+  (:func:`~nerflocbench.evaluation.ap.objectron_sequence_ap`) and ALL its gt boxes of the
+  class to the instance count. Thresholds 0.1, ..., 0.9. The ranked protocols' ignore rule
+  (drop predictions whose best box is ignored) does not apply; ``gt_ignore`` only stands in
+  for the centre test when a record lacks the geometry for it (see :func:`evaluate`).
 
 In all three, mAP@t = mean AP over the classes that have (counted) ground truth in the split;
 classes with predictions but no such ground truth are listed with ``None`` and left out.
@@ -49,12 +55,19 @@ RANKED_THRESHOLDS: tuple[float, ...] = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 
 PAPER_THRESHOLDS: tuple[float, ...] = (0.1, 0.2, 0.25, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
 OBJECTRON_THRESHOLDS: tuple[float, ...] = RANKED_THRESHOLDS
 
+#: Visibility threshold of the public Objectron evaluator (fraction): a gt box helps its view
+#: take part iff its visibility is > this; a prediction matched to a box whose visibility is
+#: < this is a miss.
+OBJECTRON_VISIBILITY_THRESHOLD = 0.1
+
 
 @dataclass(frozen=True)
 class Protocol:
     """One scoring protocol: ``name``, default ``thresholds``, ``strict`` (TP iff IoU > t
     rather than >= t), ``ranked`` (confidence-ranked VOC matching vs the Objectron sequence),
-    ``uses_ignore`` (whether the gt ignore mask applies)."""
+    ``uses_ignore`` (whether the ranked protocols' gt ignore rule applies: ignored boxes not
+    counted, predictions whose best box is ignored dropped; ``objectron`` has its own
+    taking-part rule instead)."""
 
     name: str
     thresholds: tuple[float, ...]
@@ -100,6 +113,8 @@ class _View:
     ious: np.ndarray | None  # (P, G) precomputed, optional
     gt_2d: np.ndarray | None  # (G, K', 2)
     pred_2d: np.ndarray | None  # (P, K', 2)
+    gt_vis: np.ndarray | None = None  # (G,) visibility fractions (objectron only)
+    gt_centre_ok: np.ndarray | None = None  # (G,) bool centre in front and inside (objectron)
 
 
 def _boxes(value, what: str, index: int) -> np.ndarray:
@@ -137,6 +152,48 @@ def _project(corners: np.ndarray, k) -> np.ndarray:
     return project(corners, np.asarray(k, dtype=np.float64))
 
 
+def _centres_inside(gt: np.ndarray, k, height, width) -> np.ndarray:
+    """(G,) bool: the centre of each gt box (G, 8|9, 3) (keypoint 0 if there are 9, else the
+    mean of the 8 corners; OpenCV camera frame, metres) is in front of the camera (z > 0) and
+    projects with K (3, 3) (pixels) strictly inside the ``width`` x ``height`` image (pixels):
+    u / width and v / height both in the open interval (0, 1)."""
+    centre = gt[:, 0] if gt.shape[1] == 9 else gt.mean(axis=1)  # (G, 3)
+    front = centre[:, 2] > 0
+    z = np.where(front, centre[:, 2], 1.0)  # avoid dividing by 0 for boxes behind
+    uv = _project(np.concatenate([centre[:, :2], z[:, None]], axis=1), k)  # (G, 2) px
+    nu, nv = uv[:, 0] / float(width), uv[:, 1] / float(height)
+    return front & (nu > 0) & (nu < 1) & (nv > 0) & (nv < 1)
+
+
+def _objectron_gt(rec: Mapping[str, Any], gt: np.ndarray, ign: np.ndarray, n_gt: int,
+                  index: int) -> tuple[np.ndarray, np.ndarray]:
+    """(visibility (G,), centre_ok (G,) bool) of a view's gt boxes for protocol ``objectron``.
+
+    Visibility: the record's ``gt_visibility`` (G,) fractions, 1 for every box when absent.
+    Centre test: computed by :func:`_centres_inside` when the record has ``gt_corners``,
+    ``K``, ``height`` and ``width``; otherwise ``~gt_ignore`` (the ignore mask marks exactly
+    the boxes whose centre is behind the camera or projects outside the image)."""
+    vis = rec.get("gt_visibility")
+    if vis is None:
+        vis = np.ones(n_gt)
+    else:
+        vis = np.asarray(vis, dtype=np.float64).reshape(-1)
+        if vis.size != n_gt:
+            raise EvaluationError(
+                f"view {index}: gt_visibility has {vis.size} entries for {n_gt} boxes")
+        if not np.all(np.isfinite(vis)):
+            raise EvaluationError(f"view {index}: gt_visibility contains NaN or inf")
+    if (n_gt and "gt_corners" in rec and rec.get("K") is not None
+            and rec.get("height") is not None and rec.get("width") is not None):
+        h, w = float(rec["height"]), float(rec["width"])
+        if not (h > 0 and w > 0):
+            raise EvaluationError(f"view {index}: image size {w} x {h} must be positive")
+        centre_ok = _centres_inside(gt, rec["K"], h, w)
+    else:
+        centre_ok = ~ign
+    return vis, centre_ok
+
+
 def _parse_view(rec: Mapping[str, Any], index: int, protocol: Protocol) -> _View:
     ious = rec.get("ious")
     gt = _boxes(rec.get("gt_corners", np.zeros((0, 8, 3))), "gt_corners", index)
@@ -164,19 +221,26 @@ def _parse_view(rec: Mapping[str, Any], index: int, protocol: Protocol) -> _View
             raise EvaluationError(f"view {index}: {scores.size} scores for {n_pred} predictions")
     elif protocol.ranked and n_pred:
         raise EvaluationError(f"view {index}: protocol {protocol.name!r} needs pred_scores")
-    gt_2d = pred_2d = None
+    gt_2d = pred_2d = gt_vis = centre_ok = None
+    if not protocol.ranked:
+        gt_vis, centre_ok = _objectron_gt(rec, gt, ign, n_gt, index)
     if not protocol.ranked and n_pred and n_gt:
         if rec.get("gt_2d") is not None and rec.get("pred_2d") is not None:
             gt_2d = _reshape(np.asarray(rec["gt_2d"], np.float64), (n_gt, -1, 2), "gt_2d", index)
             pred_2d = _reshape(np.asarray(rec["pred_2d"], np.float64), (n_pred, -1, 2),
                                "pred_2d", index)
+            for what, arr in (("gt_2d", gt_2d), ("pred_2d", pred_2d)):
+                if arr.shape[1] not in (8, 9):
+                    raise EvaluationError(
+                        f"view {index}: {what} needs 8 or 9 keypoints, got {arr.shape[1]}")
         elif rec.get("K") is not None and "gt_corners" in rec and "pred_corners" in rec:
             gt_2d, pred_2d = _project(gt, rec["K"]), _project(pred, rec["K"])
         else:
             raise EvaluationError(
                 f"view {index}: protocol 'objectron' needs gt_2d and pred_2d, or K")
     return _View(gt if "gt_corners" in rec else None, gt_cat, ign,
-                 pred if "pred_corners" in rec else None, pred_cat, scores, ious, gt_2d, pred_2d)
+                 pred if "pred_corners" in rec else None, pred_cat, scores, ious, gt_2d, pred_2d,
+                 gt_vis, centre_ok)
 
 
 # --------------------------------------------------------------------------------------------
@@ -285,10 +349,15 @@ def evaluate(views: Sequence[Mapping[str, Any]], protocol: str = "ranked",
             keypoints already fitted to true boxes, same frame and units;
             ``pred_categories`` (P,); ``pred_scores`` (P,) confidences (ranked protocols);
             for ``objectron`` either ``gt_2d`` (G, K, 2) and ``pred_2d`` (P, K, 2) projected
-            keypoints in pixels, or ``K`` (3, 3) OpenCV intrinsics (pixels) used to project
-            the keypoints (OpenCV camera axes, z forward). Optional ``ious`` (P, G): IoUs
-            already computed (then the corners may be left out). Labels are compared as
-            ``str``.
+            keypoints in pixels (K = 8 or 9; only the last 8, the corners, are compared), or
+            ``K`` (3, 3) OpenCV intrinsics (pixels) used to project the keypoints (OpenCV
+            camera axes, z forward); optional ``gt_visibility`` (G,) fractions (default 1 for
+            every box); optional ``height`` and ``width`` (pixels) of the image: with
+            ``gt_corners`` and ``K`` they decide whether a box's centre (keypoint 0 of 9, else
+            the mean of the corners) is in front of the camera (z > 0) and strictly inside the
+            image (normalised coordinates in (0, 1)); without them ``~gt_ignore`` is used for
+            that test. Optional ``ious`` (P, G): IoUs already computed (then the corners may
+            be left out). Labels are compared as ``str``.
         protocol: ``ranked``, ``nerfloc-paper`` or ``objectron``.
         thresholds: IoU thresholds overriding the protocol's (fractions in (0, 1]; rounded
             to 10 decimals).
@@ -301,10 +370,13 @@ def evaluate(views: Sequence[Mapping[str, Any]], protocol: str = "ranked",
         over the thresholds); ``per_class`` {class: {key: AP or None}}; ``recall`` {key: mean
         final recall over the classes in the mean}; ``per_class_recall``; ``num_views``;
         ``num_gt`` (counted gt boxes of the scored classes: non-ignored ones for the ranked
-        protocols, all for ``objectron``); ``num_gt_ignored``; ``num_predictions``;
+        protocols; for ``objectron`` every box of the class in the views that take part for
+        that class); ``num_gt_ignored`` (the others: ignored boxes, resp. the class's boxes
+        in views that do not take part); ``num_predictions`` (every prediction of the scored
+        classes, also those dropped or in views that do not take part);
         ``per_class_num_gt``; ``classes_in_mean``. AP and recall are fractions in [0, 1]
-        (``objectron`` can exceed 1 when several predictions hit one box: that protocol does
-        not match one to one, and recall = hits / gt).
+        (``objectron`` recall can exceed 1 when several predictions hit one box: that
+        protocol does not match one to one, and recall = hits / instances).
 
     IoUs (same-class pairs only) are computed with :mod:`nerflocbench.geometry.iou`
     (imported here, on first use): pairs whose bounding spheres are apart are 0, the rest go
@@ -397,30 +469,50 @@ def _ranked_class(parsed: list[_View], cls: str, thr, proto: Protocol):
     return res.ap, res.recall, n_gt, n_ign, s.size
 
 
+def _frobenius_nearest(p2: np.ndarray, g2: np.ndarray) -> np.ndarray:
+    """(P,) int64 index of the nearest gt box of each prediction: ``p2`` (P, 8|9, 2) and ``g2``
+    (G, 8|9, 2) projected keypoints in pixels; the last 8 (the corners) are compared, the
+    distance is the Frobenius norm of the (8, 2) difference, ties go to the lowest index."""
+    diff = p2[:, None, -8:, :] - g2[None, :, -8:, :]  # (P, G, 8, 2) px
+    dist = np.sqrt(np.sum(diff * diff, axis=(-2, -1)))  # (P, G) px
+    return np.argmin(dist, axis=1)  # first minimum
+
+
 def _objectron_class(parsed: list[_View], cls: str, thr):
-    """Same tuple as :func:`_ranked_class`, for the ``objectron`` protocol (no ignore)."""
+    """Same tuple as :func:`_ranked_class`, for the ``objectron`` protocol: (ap (T,),
+    recall (T,), instances (int), gt boxes of the class in views that do not take part
+    (int), predictions of the class (int)); ap and recall NaN when there are no instances.
+
+    Per view, in dataset order (EVALUATION.md, protocol ``objectron``, rules 1-5): the view
+    takes part iff one of its gt boxes of ``cls`` has visibility > 0.1 and its centre in front
+    of the camera and strictly inside the image (``view.gt_centre_ok``); otherwise it adds
+    nothing. In a taking-part view each prediction is matched to the gt box of ``cls``
+    nearest by :func:`_frobenius_nearest`; its IoU is that box's (0 if the box's visibility
+    is < 0.1); the view adds those IoUs and all its ``cls`` boxes as instances.
+    """
+    vis_t = OBJECTRON_VISIBILITY_THRESHOLD
     images = []
-    n_pred = 0
+    n_pred = n_out = 0
     for v in parsed:
         pi, gi = _indices(v.pred_cat, cls), _indices(v.gt_cat, cls)
-        if pi.size == 0 and gi.size == 0:
-            continue  # would add a point equal to the previous one (or (0, 0))
-        ious = np.zeros(pi.size)
-        if pi.size and gi.size:
-            p2, g2 = v.pred_2d[pi], v.gt_2d[gi]
-            if p2.shape[1] != g2.shape[1]:  # 9 vs 8 keypoints: compare the 8 corners
-                p2, g2 = p2[:, -8:], g2[:, -8:]
-            d = np.linalg.norm(p2[:, None] - g2[None, :], axis=-1).mean(axis=-1)  # (p, g) px
-            nearest = np.argmin(d, axis=1)  # ties: lowest index
-            full = _class_iou(v, pi, gi)
-            ious = full[np.arange(pi.size), nearest]
-        images.append({"ious": ious, "num_gt": int(gi.size)})
         n_pred += pi.size
+        if gi.size == 0:
+            continue  # no gt of the class: the view does not take part
+        vis = v.gt_vis[gi]  # (g,)
+        if not np.any((vis > vis_t) & v.gt_centre_ok[gi]):
+            n_out += gi.size
+            continue
+        ious = np.zeros(pi.size)
+        if pi.size:
+            nearest = _frobenius_nearest(v.pred_2d[pi], v.gt_2d[gi])  # (p,)
+            full = _class_iou(v, pi, gi)  # (p, g)
+            ious = np.where(vis[nearest] < vis_t, 0.0, full[np.arange(pi.size), nearest])
+        images.append({"ious": ious, "num_gt": int(gi.size)})
     n_gt = sum(im["num_gt"] for im in images)
     if n_gt == 0:
         nan = np.full(len(thr), np.nan)
-        return nan, nan, 0, 0, n_pred
+        return nan, nan, 0, n_out, n_pred
     ap = np.asarray(objectron_sequence_ap(images, thr))
-    all_ious = np.concatenate([im["ious"] for im in images])  # (n_pred,)
+    all_ious = np.concatenate([im["ious"] for im in images])  # (counted predictions,)
     hits = (all_ious[:, None] >= np.asarray(thr)[None, :]).sum(axis=0).astype(np.float64)
-    return ap, hits / n_gt, n_gt, 0, n_pred
+    return ap, hits / n_gt, n_gt, n_out, n_pred
