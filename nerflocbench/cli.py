@@ -157,8 +157,12 @@ def build(ctx, clips, out_dir, preset, workers, keep_going, input_format, clip_i
 def validate(path: Path) -> None:
     """Check a shard (.h5) or a built benchmark folder (manifest + shards) against the schema."""
     from .dataset.manifest import validate_bench
-    from .dataset.shards import validate_shard
-    problems = validate_bench(path) if path.is_dir() else validate_shard(path)
+    from .dataset.shards import bench_entry_problems, validate_shard
+    if path.is_dir():
+        problems = validate_bench(path)
+        problems += [p for p in bench_entry_problems(path) if p not in problems]
+    else:
+        problems = validate_shard(path)
     if problems:
         for line in problems:
             click.echo(line, err=True)
@@ -221,6 +225,7 @@ def inspect(path: Path, no_video: bool, draw: Path | None) -> None:
 def train_model(method, bench, modality, fusion, streams, head, tokens, preset, out_dir, resume,
                 seed, device, epochs, batch_size, stop_after) -> None:
     """Train a localization network on a benchmark (under torchrun: one process per GPU)."""
+    from .dataset.shards import verify_bench
     from .dataset.torch_dataset import parse_modality
     from .training.trainer import TrainConfig, train
     try:
@@ -228,6 +233,7 @@ def train_model(method, bench, modality, fusion, streams, head, tokens, preset, 
             parse_modality(modality)
     except NerfLocBenchError as exc:
         raise click.BadParameter(str(exc), param_hint="--modality")
+    verify_bench(bench, ["train", "val"])  # schema version, checksums, finite ground truth
     result = train(TrainConfig(bench=str(bench), out=str(out_dir), method=method, preset=preset,
                                modality=modality, fusion=fusion, streams=streams, head=head,
                                seed=seed, device=device, epochs=epochs, batch_size=batch_size,
@@ -351,9 +357,11 @@ def score(method, checkpoint, predictions_file, bench, split, protocol, symmetri
           out_dir, batch_size, device, top_k, no_figures, qualitative) -> None:
     """Score a checkpoint, a predictions.json or a reference row (--method prior|oracle alone)
     on a benchmark split; print the table."""
+    from .dataset.shards import verify_bench
     from .evaluation.reference import REFERENCE_KINDS, score_reference
     from .evaluation.reports import format_table
-    from .evaluation.scoring import save_result, score_checkpoint, score_predictions
+    from .evaluation.scoring import (check_output_folder, save_result, score_checkpoint,
+                                     score_predictions)
     if method in REFERENCE_KINDS:
         if checkpoint is not None or predictions_file is not None:
             raise click.UsageError(f"--method {method} is a reference row computed from the "
@@ -361,23 +369,27 @@ def score(method, checkpoint, predictions_file, bench, split, protocol, symmetri
     elif (checkpoint is None) == (predictions_file is None):
         raise click.UsageError("give exactly one of --checkpoint and --predictions")
     if method in REFERENCE_KINDS:
+        base = bench.resolve().parent / "reference" / method
+    else:
+        base = (checkpoint if checkpoint is not None else predictions_file).parent
+    out_dir = out_dir or base / f"score-{split}-{protocol}"
+    check_output_folder(out_dir, {"--predictions": predictions_file})
+    # what is read is checked first: the prior also reads the train split
+    verify_bench(bench, [split] + (["train"] if method == "prior" else []))
+    if method in REFERENCE_KINDS:
         result = score_reference(bench, split, method, protocol, symmetric=symmetric,
                                  top_k=top_k, refine=refine,
                                  device=None if device == "auto" else device)
-        base = bench.resolve().parent / "reference" / method
     elif checkpoint is not None:
         result = score_checkpoint(checkpoint, bench, split, protocol, method=method,
                                   batch_size=batch_size, device=device, top_k=top_k,
                                   symmetric=symmetric, refine=refine)
-        base = checkpoint.parent
     else:
         result = score_predictions(predictions_file, bench, split, protocol,
                                    symmetric=symmetric, top_k=top_k, refine=refine,
                                    device=None if device == "auto" else device)
         if method:
             result.metrics["method"] = method
-        base = predictions_file.parent
-    out_dir = out_dir or base / f"score-{split}-{protocol}"
     save_result(result, out_dir, figures=not no_figures, num_qualitative=qualitative)
     for w in result.metrics.get("warnings", []):
         click.echo(f"warning: {w}", err=True)

@@ -284,8 +284,11 @@ def test_ignore_rule(tmp_path):
     n_obj = gts[0].gt_corners.shape[0]
     assert m["num_gt_ignored"] == 2 and m["num_gt"] == 3 * n_obj - 2
     assert all(v == 1.0 for v in m["mAP"].values())
-    # objectron has no notion of ignored boxes: every box counts
-    assert score_predictions(doc, b, "test-scenes", "objectron").metrics["num_gt"] == 3 * n_obj
+    # objectron has no ignore rule but its own: a view whose only box has its centre outside
+    # the image (or behind the camera) takes no part, and adds no instance
+    assert n_obj == 1
+    om = score_predictions(doc, b, "test-scenes", "objectron").metrics
+    assert om["num_gt"] == 1 and om["num_gt_ignored"] == 2
 
 
 def test_symmetric_block(bench):

@@ -20,6 +20,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import time
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -351,7 +352,184 @@ def _check_values(shard: Shard, schema: Schema) -> list[str]:
     vis = shard.file["views/gt_visibility"][()]
     if vis.size and (np.nanmin(vis) < 0 or np.nanmax(vis) > 1):
         problems.append("views/gt_visibility outside [0, 1]")
+    problems.extend(nonfinite_problems(shard, GROUND_TRUTH_DATASETS + tuple(
+        f"views/{s}/K" for s in schema.streams) + ("views/up",)))
     return problems
+
+
+#: The float datasets holding ground truth: none may hold NaN or infinity (``validate``
+#: reports them; ``score`` and ``train-model`` refuse the shard).
+GROUND_TRUTH_DATASETS = ("views/gt_corners", "views/gt_visibility", "objects/scale")
+
+
+def nonfinite_problems(shard: Shard, names=GROUND_TRUTH_DATASETS) -> list[str]:
+    """``"<dataset> has non-finite values"`` for each of ``names`` holding NaN or infinity."""
+    return [f"{n} has non-finite values" for n in names
+            if n in shard.file and not np.all(np.isfinite(shard.file[n][()]))]
+
+
+def entry_problems(shard: Shard, entry: Mapping[str, Any]) -> list[str]:
+    """Where a manifest entry disagrees with its shard (clip id, view and object counts)."""
+    problems = []
+    if shard.attrs.get("clip_id") != entry.get("clip_id"):
+        problems.append(f"manifest.json lists clip {entry.get('clip_id')!r}, the shard is "
+                        f"{shard.attrs.get('clip_id')!r}")
+    for key, have in (("views", shard.num_views), ("objects", shard.num_objects)):
+        if key in entry and entry[key] != have:
+            problems.append(f"manifest.json lists {entry[key]} {key}, the shard has {have}")
+    return problems
+
+
+def bench_entry_problems(bench_dir: str | os.PathLike) -> list[str]:
+    """Disagreements of a benchmark's manifest entries with their (readable) shards, as
+    ``"<file>: <problem>"`` lines; what :func:`~.manifest.validate_bench` reports
+    (missing files, unreadable shards, a broken manifest) is left to it."""
+    bench = Path(bench_dir)
+    try:
+        manifest = json.loads((bench / "manifest.json").read_text())
+        entries = list(manifest["shards"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return []
+    problems = []
+    for entry in entries:
+        if not isinstance(entry, dict) or not (bench / str(entry.get("file", ""))).is_file():
+            continue
+        try:
+            shard = open_shard(bench / entry["file"])
+        except ShardError:
+            continue
+        with shard:
+            problems.extend(f"{entry['file']}: {p}" for p in entry_problems(shard, entry))
+    return problems
+
+
+# --------------------------------------------------------------------------------------------
+# what score and train-model check before reading a benchmark
+# --------------------------------------------------------------------------------------------
+#: The benchmark's record of shards already checked against the manifest (``BENCH/<this>``):
+#: relative file -> size, mtime_ns, ctime_ns, inode and sha256 when it was hashed.
+VERIFY_CACHE_NAME = ".verify_cache.json"
+#: A file changed less than this many seconds before it was hashed is not remembered (a
+#: second change within the file system's time resolution would not show in its stat).
+_RACY_SECONDS = 2.0
+#: This process's memory of hashed files: (resolved path, stat key) -> sha256.
+_VERIFIED: dict[tuple, str] = {}
+
+
+def _stat_key(st: os.stat_result) -> list[int]:
+    return [int(st.st_size), int(st.st_mtime_ns), int(st.st_ctime_ns), int(st.st_ino)]
+
+
+def _load_verify_cache(bench: Path) -> dict:
+    try:
+        doc = json.loads((bench / VERIFY_CACHE_NAME).read_text())
+        files = doc["files"]
+        return files if isinstance(files, dict) else {}
+    except (OSError, ValueError, KeyError, TypeError):
+        return {}
+
+
+def _save_verify_cache(bench: Path, files: dict) -> None:
+    """Best effort: a read-only benchmark is verified again next time, nothing more."""
+    path = bench / VERIFY_CACHE_NAME
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_text(json.dumps({"format": "nerflocbench-verify-cache", "files": files}))
+        os.replace(tmp, path)
+    except OSError:
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
+
+
+def _cached_sha256(path: Path, rel: str, disk: dict) -> tuple[str, bool]:
+    """(sha256 of ``path``, whether ``disk`` changed): from this process's memory or the
+    benchmark's cache when the file's size, times and inode are those it was hashed with,
+    else hashed with :func:`~.manifest.file_sha256` (the function ``validate`` uses)."""
+    from . import manifest as _manifest  # manifest imports this module
+    st = os.stat(path)
+    key = _stat_key(st)
+    mem_key = (str(path.resolve()), tuple(key))
+    if mem_key in _VERIFIED:
+        return _VERIFIED[mem_key], False
+    rec = disk.get(rel)
+    if isinstance(rec, dict) and rec.get("stat") == key and isinstance(rec.get("sha256"), str):
+        _VERIFIED[mem_key] = rec["sha256"]
+        return rec["sha256"], False
+    digest = _manifest.file_sha256(path)
+    changed_at = max(st.st_mtime_ns, st.st_ctime_ns) / 1e9
+    if _stat_key(os.stat(path)) == key and time.time() - changed_at >= _RACY_SECONDS:
+        _VERIFIED[mem_key] = digest
+        disk[rel] = {"stat": key, "sha256": digest}
+        return digest, True
+    return digest, False
+
+
+def verify_bench(bench_dir: str | os.PathLike, splits=None) -> dict:
+    """Check a benchmark before ``score`` or ``train-model`` reads it; return its manifest.
+
+    The manifest must have this toolkit's shard schema version; every shard with views in
+    ``splits`` (None: every shard) must exist with the manifest's size and sha256 (hashed
+    once per file: remembered in this process and in ``BENCH/.verify_cache.json``, keyed by
+    size, modification / change times and inode), agree with its entry (views, objects) and
+    hold finite ground truth (:data:`GROUND_TRUTH_DATASETS`).
+
+    Raises:
+        ShardError: one line naming the file, for the first problem found.
+    """
+    from .splits import view_in_split
+    bench = Path(bench_dir)
+    path = bench / "manifest.json"
+    if not path.is_file():
+        raise ShardError(f"{bench}: no manifest.json; build the benchmark first")
+    try:
+        manifest = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise ShardError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(manifest, dict) or not isinstance(manifest.get("shards"), list):
+        raise ShardError(f"{path}: not a benchmark manifest (no list of shards)")
+    version, supported = manifest.get("schema_version"), load_schema().version
+    if version != supported:
+        if isinstance(version, int) and version > supported:
+            hint = "upgrade nerflocbench"
+        else:
+            hint = "rebuild the benchmark"
+        raise ShardError(f"{path}: shard schema version {version!r}; this toolkit reads "
+                         f"version {supported}: {hint}")
+    disk = _load_verify_cache(bench)
+    dirty = False
+    try:
+        for entry in manifest["shards"]:
+            file = entry.get("file") if isinstance(entry, dict) else None
+            if not isinstance(file, str):
+                raise ShardError(f"{path}: a shard entry without a file")
+            if splits is not None and not any(
+                    view_in_split(s, entry.get("split"), v)
+                    for s in splits for v in range(int(entry.get("views", 0)))):
+                continue
+            f = bench / file
+            if not f.is_file():
+                raise ShardError(f"{f}: missing (listed in {path})")
+            size = f.stat().st_size
+            if size != entry.get("bytes"):
+                raise ShardError(f"{f}: size {size} bytes, the manifest's is "
+                                 f"{entry.get('bytes')}: the shard changed after the build; "
+                                 f"rebuild it (`nerflocbench validate` lists every problem)")
+            digest, changed = _cached_sha256(f, file, disk)
+            dirty |= changed
+            if digest != entry.get("sha256"):
+                raise ShardError(f"{f}: checksum differs from the manifest's: the shard "
+                                 f"changed after the build; rebuild it (`nerflocbench "
+                                 f"validate` lists every problem)")
+            with open_shard(f) as shard:
+                problems = entry_problems(shard, entry) + nonfinite_problems(shard)
+            if problems:
+                raise ShardError(f"{f}: {'; '.join(problems)}")
+    finally:
+        if dirty:
+            _save_verify_cache(bench, disk)
+    return manifest
 
 
 _SAFE = re.compile(r"[^A-Za-z0-9._-]+")

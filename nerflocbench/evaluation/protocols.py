@@ -478,18 +478,11 @@ def _frobenius_nearest(p2: np.ndarray, g2: np.ndarray) -> np.ndarray:
     return np.argmin(dist, axis=1)  # first minimum
 
 
-def _objectron_class(parsed: list[_View], cls: str, thr):
-    """Same tuple as :func:`_ranked_class`, for the ``objectron`` protocol: (ap (T,),
-    recall (T,), instances (int), gt boxes of the class in views that do not take part
-    (int), predictions of the class (int)); ap and recall NaN when there are no instances.
-
-    Per view, in dataset order (EVALUATION.md, protocol ``objectron``, rules 1-5): the view
-    takes part iff one of its gt boxes of ``cls`` has visibility > 0.1 and its centre in front
-    of the camera and strictly inside the image (``view.gt_centre_ok``); otherwise it adds
-    nothing. In a taking-part view each prediction is matched to the gt box of ``cls``
-    nearest by :func:`_frobenius_nearest`; its IoU is that box's (0 if the box's visibility
-    is < 0.1); the view adds those IoUs and all its ``cls`` boxes as instances.
-    """
+def _objectron_images(parsed: list[_View], cls: str) -> tuple[list[dict], int, int]:
+    """The views of class ``cls`` that take part, as the public evaluator walks them:
+    (images, gt boxes of the class in views that do not take part, predictions of the class).
+    ``images`` is, in dataset order, ``{"ious": (p,) IoU of each prediction with its matched
+    box, "num_gt": int instances}`` per taking-part view (rules of :func:`_objectron_class`)."""
     vis_t = OBJECTRON_VISIBILITY_THRESHOLD
     images = []
     n_pred = n_out = 0
@@ -508,6 +501,33 @@ def _objectron_class(parsed: list[_View], cls: str, thr):
             full = _class_iou(v, pi, gi)  # (p, g)
             ious = np.where(vis[nearest] < vis_t, 0.0, full[np.arange(pi.size), nearest])
         images.append({"ious": ious, "num_gt": int(gi.size)})
+    return images, n_out, n_pred
+
+
+def objectron_images(views: Sequence[Mapping[str, Any]], cls: str) -> list[dict]:
+    """Per taking-part view of class ``cls`` (dataset order), ``{"ious": (p,), "num_gt": int}``
+    exactly as protocol ``objectron`` scores them (``views`` as for :func:`evaluate`); what
+    :func:`~nerflocbench.evaluation.ap.objectron_sequence_ap` and the PR curves of
+    :mod:`.reports` accumulate."""
+    proto = get_protocol("objectron")
+    parsed = [_parse_view(rec, i, proto) for i, rec in enumerate(views)]
+    _fill_ious(parsed, [str(cls)])
+    return _objectron_images(parsed, str(cls))[0]
+
+
+def _objectron_class(parsed: list[_View], cls: str, thr):
+    """Same tuple as :func:`_ranked_class`, for the ``objectron`` protocol: (ap (T,),
+    recall (T,), instances (int), gt boxes of the class in views that do not take part
+    (int), predictions of the class (int)); ap and recall NaN when there are no instances.
+
+    Per view, in dataset order (EVALUATION.md, protocol ``objectron``, rules 1-5): the view
+    takes part iff one of its gt boxes of ``cls`` has visibility > 0.1 and its centre in front
+    of the camera and strictly inside the image (``view.gt_centre_ok``); otherwise it adds
+    nothing. In a taking-part view each prediction is matched to the gt box of ``cls``
+    nearest by :func:`_frobenius_nearest`; its IoU is that box's (0 if the box's visibility
+    is < 0.1); the view adds those IoUs and all its ``cls`` boxes as instances.
+    """
+    images, n_out, n_pred = _objectron_images(parsed, cls)
     n_gt = sum(im["num_gt"] for im in images)
     if n_gt == 0:
         nan = np.full(len(thr), np.nan)

@@ -205,23 +205,12 @@ def pr_curves(records: Sequence[Mapping], protocol: str = "ranked",
             args = (cat(s, float), cat(bi, float), cat(bg, np.int64), cat(dr, bool), n_gt)
             out[cls] = {threshold_key(t): _ranked_walk(*args, t, proto.strict) for t in thr}
         else:
-            hits, npred = [], []
-            n_gt = 0
-            for r in records:
-                pi = np.asarray([i for i, c in enumerate(r["pred_categories"]) if c == cls], int)
-                gi = np.asarray([i for i, c in enumerate(r["gt_categories"]) if c == cls], int)
-                if pi.size == 0 and gi.size == 0:
-                    continue
-                n_gt += gi.size
-                ious = np.zeros(pi.size)
-                if pi.size and gi.size:
-                    p2 = _project(np.asarray(r["pred_corners"])[pi][:, -8:], r["K"])
-                    g2 = _project(np.asarray(r["gt_corners"])[gi][:, -8:], r["K"])
-                    d = np.linalg.norm(p2[:, None] - g2[None], axis=-1).mean(axis=-1)
-                    nearest = np.argmin(d, axis=1)
-                    ious = np.asarray(r[ious_key])[np.ix_(pi, gi)][np.arange(pi.size), nearest]
-                hits.append((ious[:, None] >= np.asarray(thr)[None]).sum(axis=0))
-                npred.append(pi.size)
+            from .protocols import objectron_images
+            views = [{**r, "ious": r[ious_key]} for r in records]
+            images = objectron_images(views, cls)
+            n_gt = sum(im["num_gt"] for im in images)
+            hits = [(im["ious"][:, None] >= np.asarray(thr)[None]).sum(axis=0) for im in images]
+            npred = [im["ious"].size for im in images]
             if n_gt == 0:
                 continue
             ch = np.cumsum(np.asarray(hits, np.float64).reshape(-1, len(thr)), axis=0)

@@ -65,7 +65,7 @@ __all__ = [
     "load_json_schema", "validate_against_schema", "load_ground_truth", "read_predictions_file",
     "check_predictions", "build_records", "pair_ious", "score_records", "score_predictions",
     "predict_split", "score_checkpoint", "save_result", "config_hash", "git_commit",
-    "sha256_file", "run_metadata",
+    "sha256_file", "run_metadata", "check_output_folder",
 ]
 
 SCORING_SPLITS = ("train", "val", "test-scenes", "test-views", "all")
@@ -98,6 +98,7 @@ class GroundTruthView:
     K: np.ndarray
     height: int
     width: int
+    gt_visibility: np.ndarray | None = None   # (G,) fraction of corners in the fine image
 
 
 @dataclass
@@ -126,7 +127,7 @@ def load_ground_truth(bench_dir: str | os.PathLike, split: str = "test-scenes",
     import torch
 
     from ..dataset.manifest import manifest_hash
-    from ..dataset.shards import OBJECTRON_CLASSES, open_shard
+    from ..dataset.shards import OBJECTRON_CLASSES, nonfinite_problems, open_shard
     from ..dataset.torch_dataset import NeRFLocDataset
     from ..training.detections import gt_ignore
 
@@ -141,9 +142,14 @@ def load_ground_truth(bench_dir: str | os.PathLike, split: str = "test-scenes",
     classes: set = set(OBJECTRON_CLASSES)
     for file in by_file:
         with open_shard(Path(bench_dir) / file) as sh:
+            bad = nonfinite_problems(sh)
+            if bad:
+                raise NerfLocBenchError(f"{sh.path}: {'; '.join(bad)}: the ground truth cannot "
+                                        f"be scored")
             corners = np.asarray(sh["views/gt_corners"][()], dtype=np.float64)  # (V, O, 9, 3)
             kmats = np.asarray(sh["views/fine/K"][()], dtype=np.float64)  # (V, 3, 3)
             h, w = sh["views/fine/rgb"].shape[1:3]
+            vis = np.asarray(sh["views/gt_visibility"][()], dtype=np.float64)  # (V, O)
             names = list(sh.classes) if "classes" in sh.attrs else list(OBJECTRON_CLASSES)
             ids = np.asarray(sh["objects/category_id"][()], dtype=np.int64)
         cats = [names[i] if 0 <= i < len(names) else str(int(i)) for i in ids]
@@ -155,12 +161,12 @@ def load_ground_truth(bench_dir: str | os.PathLike, split: str = "test-scenes",
         else:
             ign = np.zeros(corners.shape[:2], bool)
         cache[file] = {"corners": corners, "K": kmats, "hw": (int(h), int(w)), "cats": cats,
-                       "ignore": ign}
+                       "ignore": ign, "vis": vis}
     views = []
     for file, clip_id, v in ds.items:
         c = cache[file]
         views.append(GroundTruthView(clip_id, int(v), file, c["corners"][v], list(c["cats"]),
-                                     c["ignore"][v], c["K"][v], *c["hw"]))
+                                     c["ignore"][v], c["K"][v], *c["hw"], c["vis"][v]))
     index = BenchIndex({e["clip_id"]: int(e["views"]) for e in manifest["shards"]},
                        {(g.shard, g.view) for g in views}, classes)
     excluded = [e["clip_id"] for e in manifest["shards"]
@@ -291,7 +297,8 @@ def build_records(gt: Sequence[GroundTruthView], preds: Mapping) -> list[dict]:
     """Per-view records for :func:`~nerflocbench.evaluation.evaluate`, in ground-truth order:
     ``shard``, ``view``, ``gt_corners`` (G, 9, 3), ``gt_categories``, ``gt_ignore``,
     ``pred_corners`` (P, 8, 3) fitted, ``raw_corners`` (P, 8, 3), ``pred_categories``,
-    ``pred_scores`` (P,), ``K`` (3, 3), ``height``, ``width``, ``file``. A view without an
+    ``pred_scores`` (P,), ``K`` (3, 3), ``height``, ``width``, ``gt_visibility`` (G,) (None
+    when unknown: every box visible), ``file``. A view without an
     entry in ``preds`` gets P = 0."""
     records = []
     empty = np.zeros((0, 8, 3))
@@ -301,6 +308,7 @@ def build_records(gt: Sequence[GroundTruthView], preds: Mapping) -> list[dict]:
             "shard": g.shard, "view": g.view, "file": g.file,
             "gt_corners": g.gt_corners, "gt_categories": g.gt_categories,
             "gt_ignore": g.gt_ignore, "K": g.K, "height": g.height, "width": g.width,
+            "gt_visibility": g.gt_visibility,
             "pred_corners": p.fitted if p is not None else empty,
             "raw_corners": p.corners if p is not None else empty,
             "pred_categories": p.categories if p is not None else [],
@@ -407,12 +415,10 @@ def score_records(records: list[dict], protocol: str = "ranked",
 # run metadata
 # --------------------------------------------------------------------------------------------
 def sha256_file(path: str | os.PathLike) -> str:
-    """Hex sha256 of a file's bytes."""
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+    """Hex sha256 of a file's bytes (:func:`nerflocbench.dataset.manifest.file_sha256`, the
+    checksum of the manifest and ``validate``)."""
+    from ..dataset.manifest import file_sha256
+    return file_sha256(Path(path))
 
 
 def config_hash(config: Mapping | None) -> str | None:
@@ -649,6 +655,33 @@ def _write_json(path: Path, doc) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(doc, indent=1, default=_json_default, allow_nan=False))
     os.replace(tmp, path)
+
+
+#: The files :func:`save_result` writes that an input could be (JSON documents).
+OUTPUT_JSON_FILES = ("predictions.json", "metrics.json", "predictions_refined.json")
+
+
+def check_output_folder(out_dir: str | os.PathLike, inputs: Mapping[str, str | os.PathLike]
+                        ) -> None:
+    """Refuse an output folder where :func:`save_result` would overwrite one of ``inputs``
+    (option name -> path, e.g. ``{"--predictions": path}``): the same resolved path (``..``,
+    symbolic links) or the same file (hard links). Raises :class:`NerfLocBenchError`."""
+    out = Path(out_dir)
+    for option, given in inputs.items():
+        if given is None:
+            continue
+        src = Path(given)
+        for name in OUTPUT_JSON_FILES:
+            target = out / name
+            same = target.resolve() == src.resolve()
+            if not same and target.exists() and src.exists():
+                try:
+                    same = os.path.samefile(target, src)
+                except OSError:
+                    same = False
+            if same:
+                raise NerfLocBenchError(f"--out {out} would overwrite the {option} file {src} "
+                                        f"(as {name}): choose another --out")
 
 
 def save_result(result: ScoreResult, out_dir: str | os.PathLike, *, figures: bool = True,

@@ -340,6 +340,38 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> dict:
             raise NerfLocBenchError(f"{ckpt_path} was trained on a benchmark with another "
                                     f"manifest (hash {state['manifest_hash'][:12]}...)")
         config = state["config"]
+
+        def flat(d, prefix=""):  # {"model": {"fusion": ...}} -> {"model.fusion": ...}
+            items = {}
+            for key, value in d.items():
+                if isinstance(value, dict):
+                    items.update(flat(value, f"{prefix}{key}."))
+                else:
+                    items[f"{prefix}{key}"] = value
+            return items
+
+        def canonical(d):
+            return flat(json.loads(json.dumps(d, sort_keys=True, default=str)))
+
+        # Everything but the epoch count (more epochs continue the run) must be the run's:
+        # checked before anything in OUT is written, so a refused resume changes nothing.
+        ran, asked = canonical(config), canonical(cfg.resolve())
+        absent = object()
+        differ = sorted((k for k in set(ran) | set(asked)
+                         if k != "train.epochs" and ran.get(k, absent) != asked.get(k, absent)),
+                        key=lambda k: (k.count("."), k))  # method, preset, seed first
+
+        def shown_value(d, k):
+            return repr(d[k]) if k in d else "unset"
+
+        if differ:
+            shown = ", ".join(f"{k} ({shown_value(ran, k)} in the run, {shown_value(asked, k)} "
+                              f"asked)" for k in differ[:4])
+            more = f" and {', '.join(differ[4:])}" if len(differ) > 4 else ""
+            raise NerfLocBenchError(f"{ckpt_path}: --resume asks for another configuration "
+                                    f"than the run's: {shown}{more}; resume with the run's "
+                                    f"options (see {out / 'config.json'}) or choose another "
+                                    f"--out")
         if cfg.epochs is not None:
             config["train"]["epochs"] = int(cfg.epochs)
         say(f"resuming {ckpt_path} after epoch {state['epoch']}")
