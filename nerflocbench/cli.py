@@ -1,32 +1,72 @@
 """The ``nerflocbench`` command line: click commands only, each a thin layer over the Python API.
 
-Errors a user can cause print one line: usage errors exit 2 (click), runtime failures exit 1.
+Errors a user can cause print one line: usage errors exit 2 (click), runtime failures exit 1,
+Ctrl-C prints "interrupted" and exits 130. ``nerflocbench --debug COMMAND ...`` prints the
+traceback instead of the one line.
 """
 
 from __future__ import annotations
 
 import sys
+import traceback
+import warnings
 from pathlib import Path
 
 import click
 
 from . import __version__
-from .errors import NerfLocBenchError
+from .errors import NerfLocBenchError, one_line
 
 
 class _Group(click.Group):
-    """A click group that turns the toolkit's errors into one line and exit status 1."""
+    """A click group that turns every error of a command into one line and exit status 1
+    (Ctrl-C: "interrupted", exit status 130); with the root's ``--debug``, the traceback."""
 
     def invoke(self, ctx):
         try:
             return super().invoke(ctx)
         except (click.ClickException, click.exceptions.Exit, click.exceptions.Abort):
             raise
-        except NerfLocBenchError as exc:
-            raise click.ClickException(str(exc)) from None
-        except (OSError, ValueError, KeyError, RuntimeError) as exc:
-            # Anything else reaching here is still reported as one line, never a traceback.
-            raise click.ClickException(f"{type(exc).__name__}: {exc}") from None
+        except KeyboardInterrupt:
+            if ctx.find_root().params.get("debug"):
+                traceback.print_exc()
+            click.echo("interrupted", err=True)
+            raise click.exceptions.Exit(130) from None
+        except Exception as exc:  # noqa: BLE001 - every failure a user can cause is one line
+            if ctx.find_root().params.get("debug"):
+                traceback.print_exc()
+                raise click.exceptions.Exit(1) from None
+            if isinstance(exc, NerfLocBenchError):
+                raise click.ClickException(str(exc)) from None
+            raise click.ClickException(f"{one_line(exc)} (nerflocbench --debug ... shows the "
+                                       f"traceback)") from None
+
+
+def _load_model(checkpoint: Path):
+    """``load_model(checkpoint)``; anything wrong with the file (empty, truncated, not a
+    checkpoint, a foreign pickle refused by ``weights_only``) becomes one
+    :class:`NerfLocBenchError` naming it."""
+    from .training.trainer import load_model
+    try:
+        with warnings.catch_warnings():  # torch warns (two lines) about foreign pickles
+            warnings.simplefilter("ignore")
+            return load_model(checkpoint)
+    except NerfLocBenchError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - whatever the bytes are, one line naming the file
+        if isinstance(exc, EOFError):
+            reason = "empty file" if checkpoint.stat().st_size == 0 else "truncated file"
+        else:
+            reason = one_line(exc, limit=160)
+        raise NerfLocBenchError(f"{checkpoint}: not a nerflocbench checkpoint ({reason})") \
+            from exc
+
+
+def _threads(threads: int | None, workers: int = 1) -> int:
+    """Apply the thread policy (``--threads``, else ``OMP_NUM_THREADS``, else the default of
+    :mod:`nerflocbench.threads`); returns the count."""
+    from .threads import apply_threads
+    return apply_threads(threads, workers=workers)
 
 
 def _parse_size(value: str) -> tuple[int, int]:
@@ -42,8 +82,12 @@ def _parse_size(value: str) -> tuple[int, int]:
 
 @click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="nerflocbench")
-def main() -> None:
+@click.option("--debug", is_flag=True,
+              help="On an error, print the full traceback instead of one line.")
+def main(debug: bool) -> None:
     """NeRFLocBench: build, train and score 3D object localization inside NeRFs."""
+    from .threads import env_threads
+    env_threads()  # an invalid OMP_NUM_THREADS: one line, before torch is imported
 
 
 @main.command()
@@ -101,7 +145,8 @@ def synth(out: Path, num_clips: int, seed: int, frames: int, size: str,
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--device", default="auto", show_default=True, help="auto, cpu or cuda.")
 @click.option("--threads", type=click.IntRange(min=1), default=None,
-              help="torch threads per worker (default: cores / workers).")
+              help="torch threads per worker (default: OMP_NUM_THREADS, else half the CPUs "
+                   "this process may use / workers, at most 8; nerflocbench.threads).")
 @click.option("--executor", type=click.Choice(["local", "ray"]), default="local", show_default=True,
               help="local processes, or one task per clip on a Ray cluster (RAY_ADDRESS, else local).")
 @click.option("--views", type=click.IntRange(min=1), default=None,
@@ -137,6 +182,7 @@ def build(ctx, clips, out_dir, preset, workers, keep_going, input_format, clip_i
         fractions = parse_fractions(splits)
     except ValueError as exc:
         raise click.BadParameter(str(exc), param_hint="--splits")
+    threads = _threads(threads, workers)
     result = run_build(list(clips), out_dir, preset=preset, workers=workers, keep_going=keep_going,
                        input_format=input_format, clip_ids=clip_ids, index_file=index_file,
                        seed=seed, fractions=fractions, min_psnr=min_psnr, device=device,
@@ -222,8 +268,11 @@ def inspect(path: Path, no_video: bool, draw: Path | None) -> None:
               help="Override the preset's (per process).")
 @click.option("--stop-after", type=click.IntRange(min=1), default=None,
               help="Stop after this many epochs in this invocation (continue with --resume).")
+@click.option("--threads", type=click.IntRange(min=1), default=None,
+              help="torch CPU threads (default: OMP_NUM_THREADS, else half the CPUs "
+                   "this process may use, at most 8; nerflocbench.threads).")
 def train_model(method, bench, modality, fusion, streams, head, tokens, preset, out_dir, resume,
-                seed, device, epochs, batch_size, stop_after) -> None:
+                seed, device, epochs, batch_size, stop_after, threads) -> None:
     """Train a localization network on a benchmark (under torchrun: one process per GPU)."""
     from .dataset.shards import verify_bench
     from .dataset.torch_dataset import parse_modality
@@ -234,6 +283,9 @@ def train_model(method, bench, modality, fusion, streams, head, tokens, preset, 
     except NerfLocBenchError as exc:
         raise click.BadParameter(str(exc), param_hint="--modality")
     verify_bench(bench, ["train", "val"])  # schema version, checksums, finite ground truth
+    if resume and (out_dir / "last.pt").is_file():
+        _load_model(out_dir / "last.pt")  # a broken last.pt: one line naming it
+    _threads(threads)
     result = train(TrainConfig(bench=str(bench), out=str(out_dir), method=method, preset=preset,
                                modality=modality, fusion=fusion, streams=streams, head=head,
                                seed=seed, device=device, epochs=epochs, batch_size=batch_size,
@@ -254,7 +306,8 @@ def train_model(method, bench, modality, fusion, streams, head, tokens, preset, 
 @click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto",
               show_default=True, help="Torch device (auto: CUDA when available).")
 @click.option("--threads", type=click.IntRange(min=1), default=None,
-              help="Torch CPU threads (default: torch's).")
+              help="Torch CPU threads (default: OMP_NUM_THREADS, else half the CPUs "
+                   "this process may use, at most 8; nerflocbench.threads).")
 @click.option("--time-budget", type=click.FloatRange(min=0), default=None,
               help="Training seconds (default: the preset's).")
 def fit(clip_path: Path, preset: str, out_dir: Path, seed: int, device: str,
@@ -262,6 +315,7 @@ def fit(clip_path: Path, preset: str, out_dir: Path, seed: int, device: str,
     """Fit a radiance field to CLIP; write field.pt, metrics.json and heldout.png to --out."""
     from .io import read_clip
     from .nerf.fit import fit_clip, save_field, write_fit_report
+    threads = _threads(threads)
     clip = read_clip(clip_path)
     result = fit_clip(clip, preset, seed=seed, device=device, threads=threads,
                       time_budget=time_budget, progress=True)
@@ -294,13 +348,16 @@ def fit(clip_path: Path, preset: str, out_dir: Path, seed: int, device: str,
 @click.option("--min-score", type=float, default=0.5, show_default=True,
               help="Draw predictions scoring at least this (the best one otherwise).")
 @click.option("--device", default="cpu", show_default=True, help="cpu or cuda.")
+@click.option("--threads", type=click.IntRange(min=1), default=None,
+              help="torch CPU threads (default: OMP_NUM_THREADS, else half the CPUs "
+                   "this process may use, at most 8; nerflocbench.threads).")
 def track(checkpoint, clip_path, bench_dir, field_path, out_dir, every, as_gif, no_overlay,
-          min_score, device) -> None:
+          min_score, device, threads) -> None:
     """Run a trained model along CLIP's trajectory through its NeRF; write per-frame boxes."""
     from .evaluation.track import resolve_field, track_clip, write_overlay, write_track
     from .io import read_clip
-    from .training.trainer import load_model
-    model, state = load_model(checkpoint)
+    model, state = _load_model(checkpoint)
+    _threads(threads)
     clip = read_clip(clip_path)
     field = resolve_field(clip, field_path=field_path, bench_dir=bench_dir,
                           log=lambda m: click.echo(m, err=True))
@@ -353,8 +410,11 @@ _PROTOCOLS = ["ranked", "objectron", "nerfloc-paper"]
 @click.option("--no-figures", is_flag=True, help="Skip the PR-curve and qualitative PNGs.")
 @click.option("--qualitative", type=click.IntRange(min=0), default=4, show_default=True,
               help="Views drawn in qualitative/.")
+@click.option("--threads", type=click.IntRange(min=1), default=None,
+              help="torch CPU threads (default: OMP_NUM_THREADS, else half the CPUs "
+                   "this process may use, at most 8; nerflocbench.threads).")
 def score(method, checkpoint, predictions_file, bench, split, protocol, symmetric, refine,
-          out_dir, batch_size, device, top_k, no_figures, qualitative) -> None:
+          out_dir, batch_size, device, top_k, no_figures, qualitative, threads) -> None:
     """Score a checkpoint, a predictions.json or a reference row (--method prior|oracle alone)
     on a benchmark split; print the table."""
     from .dataset.shards import verify_bench
@@ -374,8 +434,11 @@ def score(method, checkpoint, predictions_file, bench, split, protocol, symmetri
         base = (checkpoint if checkpoint is not None else predictions_file).parent
     out_dir = out_dir or base / f"score-{split}-{protocol}"
     check_output_folder(out_dir, {"--predictions": predictions_file})
+    if checkpoint is not None:
+        _load_model(checkpoint)  # a broken checkpoint: one line naming it
     # what is read is checked first: the prior also reads the train split
     verify_bench(bench, [split] + (["train"] if method == "prior" else []))
+    _threads(threads)
     if method in REFERENCE_KINDS:
         result = score_reference(bench, split, method, protocol, symmetric=symmetric,
                                  top_k=top_k, refine=refine,
@@ -441,10 +504,14 @@ def leaderboard_export(runs_dir, fmt, out_file) -> None:
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--device", default="auto", show_default=True, help="auto, cpu or cuda.")
 @click.option("--figures", is_flag=True, help="Also write PR curves and qualitative PNGs.")
+@click.option("--threads", type=click.IntRange(min=1), default=None,
+              help="torch CPU threads (default: OMP_NUM_THREADS, else half the CPUs "
+                   "this process may use, at most 8; nerflocbench.threads).")
 def ablate(bench, preset, out_dir, split, protocol, epochs, batch_size, seed, device,
-           figures) -> None:
+           figures, threads) -> None:
     """Train and score the modality, fusion, stream and baseline ablations (resumable)."""
     from .evaluation.ablate import run_ablation
+    _threads(threads)
     res = run_ablation(bench, preset, out_dir, split, protocol, epochs=epochs,
                        batch_size=batch_size, seed=seed, device=device, figures=figures,
                        log=click.echo)
@@ -463,13 +530,16 @@ def ablate(bench, preset, out_dir, split, protocol, epochs, batch_size, seed, de
 @click.option("--epochs", type=click.IntRange(min=1), default=None,
               help="Epochs of every method (default 60).")
 @click.option("--device", default="auto", show_default=True, help="auto, cpu or cuda.")
-@click.option("--threads", type=click.IntRange(min=1), default=None, help="torch threads.")
+@click.option("--threads", type=click.IntRange(min=1), default=None,
+              help="torch CPU threads (default: OMP_NUM_THREADS, else half the CPUs "
+                   "this process may use, at most 8; nerflocbench.threads).")
 def demo(out_dir: Path, num_clips: int | None, epochs: int | None, device: str,
          threads: int | None) -> None:
     """Synth, build, train NeRF-Loc and the three baselines, score on test-scenes, leaderboard."""
     from .demo import DemoConfig, run_demo
     given = {k: v for k, v in (("num_clips", num_clips), ("epochs", epochs)) if v is not None}
-    run_demo(out_dir, DemoConfig(**given), device=device, threads=threads, log=click.echo)
+    run_demo(out_dir, DemoConfig(**given), device=device, threads=_threads(threads),
+             log=click.echo)
 
 
 if __name__ == "__main__":  # pragma: no cover

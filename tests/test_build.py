@@ -189,7 +189,9 @@ def test_keep_going_records_a_broken_clip(bench, clips, tmp_path):
     failures = json.loads((out / "build_failures.json").read_text())
     assert list(failures) == ["broken_clip"] and "\n" not in failures["broken_clip"]
     manifest = json.loads((out / "manifest.json").read_text())
-    assert [e["clip_id"] for e in manifest["shards"]] == [clips[0].name]
+    # the manifest merges: the bench's other clips stay listed beside the rebuilt one
+    listed = [e["clip_id"] for e in manifest["shards"]]
+    assert sorted(listed) == sorted(c.name for c in clips) and "broken_clip" not in listed
     result = CliRunner().invoke(main, args)
     assert result.exit_code == 1 and "broken_clip" in result.output
     assert "Traceback" not in result.output

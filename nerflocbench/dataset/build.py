@@ -28,6 +28,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import sys
 import time
 import traceback
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -38,9 +39,11 @@ from typing import Iterable, Sequence
 import numpy as np
 
 from ..errors import NerfLocBenchError
-from .shards import (OBJECTRON_CLASSES, load_schema, open_shard, shard_filename, store_samples,
-                     write_shard)
-from .manifest import FAILURES_NAME, MANIFEST_NAME, file_sha256, write_manifest
+from ..locking import holds_folder_lock
+from .shards import (OBJECTRON_CLASSES, clip_shard_name, load_schema, open_shard,
+                     shard_filename, store_samples, write_shard)
+from .manifest import (FAILURES_NAME, MANIFEST_NAME, file_sha256, merge_into_manifest,
+                       write_json_atomic, write_manifest)
 from .splits import split_of_clip
 
 @dataclass(frozen=True)
@@ -357,12 +360,44 @@ def job_clip_id(job: ClipJob) -> str:
     return job.clip_id or Path(job.source).name
 
 
+def clip_shard_path(out_dir: str | os.PathLike, clip_id: str) -> Path:
+    """The shard of ``clip_id`` under ``out_dir/shards``: :func:`clip_shard_name`, or the
+    name of toolkits before it (:func:`~nerflocbench.dataset.shards.shard_filename`) when
+    that file exists and holds exactly this clip (benches built before stay reusable)."""
+    shards = Path(out_dir) / "shards"
+    path = shards / clip_shard_name(clip_id)
+    legacy = shards / shard_filename(clip_id)
+    if legacy != path and not path.exists() and legacy.is_file():
+        try:
+            with open_shard(legacy) as shard:
+                if shard.attrs.get("clip_id") == clip_id:
+                    return legacy
+        except Exception:  # noqa: BLE001 - unreadable: not this clip's
+            pass
+    return path
+
+
+def check_shard_config(shard_path: Path, cfg: BuildConfig) -> None:
+    """Refuse (one line) to reuse a finished shard built with another configuration."""
+    with open_shard(shard_path) as shard:
+        have = shard.attrs.get("config_hash")
+        views = shard.num_views
+    if have != cfg.hash():
+        raise NerfLocBenchError(
+            f"{shard_path} was built with another configuration (config hash "
+            f"{str(have)[:12]}, {views} views) than the one asked ({cfg.hash()[:12]}, "
+            f"{cfg.preset.num_views} views); build into another --out, or rebuild after "
+            f"removing the shard")
+
+
 def build_one(job: ClipJob) -> dict:
-    """Build one clip's shard (or find it already built). Returns its manifest entry."""
+    """Build one clip's shard, or reuse it when already built with the same configuration
+    hash (another one is refused: :func:`check_shard_config`). Returns its manifest entry."""
     out = Path(job.out_dir)
     cid = job_clip_id(job)
-    shard_path = out / "shards" / shard_filename(cid)
+    shard_path = clip_shard_path(out, cid)
     if shard_path.exists():
+        check_shard_config(shard_path, job.config)
         return _manifest_entry(shard_path, job.config)
     cfg = job.config
     if cfg.threads:
@@ -430,7 +465,8 @@ def collect_jobs(inputs: Sequence[str], out_dir: Path, config: BuildConfig,
     """Turn the command's inputs into jobs.
 
     ``inputs`` are clip folders (Objectron or nerfstudio) or, with ``clip_ids``/``index_file``,
-    one public-layout root.
+    one public-layout root. An input that is ``out_dir`` or inside it (``build in/* --out
+    in/bench`` picks ``in/bench`` on a rerun) is skipped with one warning line on stderr.
     """
     ids = list(clip_ids or [])
     if index_file:
@@ -446,8 +482,14 @@ def collect_jobs(inputs: Sequence[str], out_dir: Path, config: BuildConfig,
         for cid in ids:
             jobs.append(ClipJob(str(inputs[0]), cid, "objectron", str(out_dir), config))
         return jobs
+    out_real = Path(out_dir).resolve()
     for src in inputs:
         p = Path(src)
+        real = p.resolve()
+        if real == out_real or out_real in real.parents:
+            print(f"warning: skipping {p}: it is the output folder {out_dir}"
+                  f"{'' if real == out_real else ' (inside it)'}, not a clip", file=sys.stderr)
+            continue
         fmt = input_format
         if fmt == "auto":
             fmt = "nerfstudio" if (p / "transforms.json").exists() else "objectron"
@@ -460,6 +502,7 @@ def collect_jobs(inputs: Sequence[str], out_dir: Path, config: BuildConfig,
     return jobs
 
 
+@holds_folder_lock(lambda a: a["out_dir"], "build")
 def build(inputs: Sequence[str], out_dir: str | os.PathLike, *, preset: str = "default",
           workers: int = 1, keep_going: bool = False, input_format: str = "auto",
           clip_ids: Iterable[str] | None = None, index_file: str | None = None, seed: int = 0,
@@ -480,8 +523,20 @@ def build(inputs: Sequence[str], out_dir: str | os.PathLike, *, preset: str = "d
     configuration instead (:func:`config_like`; the sizing options must then be left unset),
     so that a model trained there can be scored on the new shards.
 
-    Finished shards are skipped, so a rerun after a crash completes the rest. Without
-    ``keep_going`` the first failure raises :class:`NerfLocBenchError` with its one-line reason.
+    Finished shards are reused only when built with the same configuration hash (their
+    ``config_hash`` attribute), so a rerun after a crash completes the rest. A rerun into an
+    existing bench with another configuration (``views``, preset, seed, splits, ...) is
+    refused with one line before anything is written, whether the manifest or a shard tells
+    it: a bench never lists shards of two configurations; build into another ``out_dir``, or
+    add clips with ``like=out_dir``. Building some clips into an existing bench merges its
+    manifest (:func:`~nerflocbench.dataset.manifest.merge_into_manifest`): the other clips stay
+    listed with their splits. Without ``keep_going`` the first failure raises
+    :class:`NerfLocBenchError` with its one-line reason.
+
+    One build at a time per ``out_dir``: it holds ``out_dir``'s lock
+    (:mod:`nerflocbench.locking`), a second writer is refused with the holder's pid, the lock
+    of a dead build is taken over. An input that is ``out_dir`` itself is skipped with a
+    warning (:func:`collect_jobs`).
 
     ``executor="local"`` runs ``workers`` local processes (1: in this process);
     ``executor="ray"`` sends one task per clip to a Ray cluster (the one ``RAY_ADDRESS`` names,
@@ -523,6 +578,11 @@ def build(inputs: Sequence[str], out_dir: str | os.PathLike, *, preset: str = "d
     jobs = collect_jobs(inputs, out, config, input_format, clip_ids, index_file)
     if not jobs:
         raise NerfLocBenchError("no clips to build")
+    _check_bench_config(out, config)
+    for job in jobs:  # finished shards of another configuration: refused before any work
+        shard_path = clip_shard_path(out, job_clip_id(job))
+        if shard_path.exists():
+            check_shard_config(shard_path, config)
     if workers > 1 and threads is None:
         config.threads = max(1, (os.cpu_count() or 1) // workers)
         jobs = [replace(j, config=config) for j in jobs]
@@ -535,7 +595,7 @@ def build(inputs: Sequence[str], out_dir: str | os.PathLike, *, preset: str = "d
             reason = _one_line(exc)
             failures[job_clip_id(job)] = reason
             if not keep_going:
-                write_manifest(out, entries, config, failures)
+                write_manifest(out, *_merged(out, entries, config, failures))
                 prefix = f"clip {job_clip_id(job)}"
                 raise NerfLocBenchError(reason if reason.startswith(prefix)
                                         else f"{prefix}: {reason}") from None
@@ -557,13 +617,49 @@ def build(inputs: Sequence[str], out_dir: str | os.PathLike, *, preset: str = "d
                 for fut in as_completed(futures):
                     record(futures[fut], fut.result)
                     bar.advance(info=job_clip_id(futures[fut]))
-    write_manifest(out, entries, config, failures)
+    write_manifest(out, *_merged(out, entries, config, failures))
     failures_path = out / FAILURES_NAME
     if failures:
-        failures_path.write_text(json.dumps(failures, indent=2))
+        write_json_atomic(failures_path, failures)
     elif failures_path.exists():
         failures_path.unlink()
     return {"manifest": str(out / MANIFEST_NAME), "built": len(entries), "failed": failures}
+
+
+def _merged(out: Path, entries: list[dict], config: BuildConfig, failures: dict):
+    """``write_manifest``'s (entries, config, failures), merged with ``out``'s manifest."""
+    all_entries, all_failures = merge_into_manifest(out, entries, failures, config.hash())
+    return all_entries, config, all_failures
+
+
+def _check_bench_config(out: Path, config: BuildConfig) -> None:
+    """Refuse (one line) to build into a bench whose manifest lists shards of another
+    configuration hash, naming the settings that differ."""
+    path = out / MANIFEST_NAME
+    try:
+        doc = json.loads(path.read_text()) if path.is_file() else {}
+    except (OSError, json.JSONDecodeError):
+        return  # unreadable: each shard's own hash decides (check_shard_config)
+    if not isinstance(doc, dict) or not doc.get("shards") or \
+            doc.get("config_hash") == config.hash():
+        return
+
+    def flat(d, prefix=""):
+        items = {}
+        for k, v in (d or {}).items():
+            if isinstance(v, dict):
+                items.update(flat(v, f"{prefix}{k}."))
+            else:
+                items[f"{prefix}{k}"] = json.loads(json.dumps(v))
+        return items
+
+    there, asked = flat(doc.get("config")), flat(config.to_json())
+    differ = [k for k in sorted(set(there) | set(asked)) if there.get(k) != asked.get(k)]
+    shown = ", ".join(f"{k.removeprefix('preset.')} {there.get(k)!r} there, "
+                      f"{asked.get(k)!r} asked" for k in differ[:3]) or "schema version"
+    raise NerfLocBenchError(f"{out} holds {len(doc['shards'])} shard(s) built with another "
+                            f"configuration ({shown}); build into another --out, or add clips "
+                            f"to it with --like {out}")
 
 
 def _run_on_ray(jobs: list[ClipJob], workers: int):

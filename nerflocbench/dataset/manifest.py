@@ -48,11 +48,45 @@ def write_manifest(out_dir: Path, entries: list[dict], config,
         "poor_fits": [e["clip_id"] for e in entries if e.get("poor_fit")],
         "failures": failures,
     }
-    path = out_dir / MANIFEST_NAME
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(manifest, indent=2))
-    os.replace(tmp, path)
+    return write_json_atomic(out_dir / MANIFEST_NAME, manifest)
+
+
+def write_json_atomic(path: Path, doc) -> Path:
+    """``doc`` as JSON to ``path.<pid>.tmp`` (unique per process), then renamed onto ``path``."""
+    path = Path(path)
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_text(json.dumps(doc, indent=2))
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
     return path
+
+
+def merge_into_manifest(out_dir: str | os.PathLike, entries: list[dict],
+                        failures: dict[str, str], config_hash: str
+                        ) -> tuple[list[dict], dict[str, str]]:
+    """The shard entries and failures of a build of some clips into ``out_dir``, merged with
+    the manifest already there: a clip of this build replaces its old entry (and its old
+    failure), every other listed clip stays listed (with its split) while its shard file is
+    still there, and other clips' failures stay recorded. An existing manifest of another
+    ``config_hash`` must have been refused before (:func:`~nerflocbench.dataset.build.build`);
+    its entries are never merged."""
+    path = Path(out_dir) / MANIFEST_NAME
+    try:
+        old = json.loads(path.read_text()) if path.is_file() else {}
+    except (OSError, json.JSONDecodeError):
+        old = {}
+    if not isinstance(old, dict) or old.get("config_hash") != config_hash:
+        return list(entries), dict(failures)
+    new_ids = {e["clip_id"] for e in entries} | set(failures)
+    kept = [e for e in old.get("shards", [])
+            if isinstance(e, dict) and e.get("clip_id") not in new_ids
+            and (Path(out_dir) / str(e.get("file", ""))).is_file()]
+    built = {e["clip_id"] for e in entries}
+    old_failures = {c: r for c, r in (old.get("failures") or {}).items()
+                    if c not in built and c not in failures}
+    return kept + list(entries), {**old_failures, **failures}
 
 
 def manifest_hash(bench_dir: str | os.PathLike) -> str:

@@ -641,9 +641,9 @@ def _fit_true(world: np.ndarray) -> np.ndarray:
 
 def _field_path(bench_dir: Path, clip_id: str, shard_file: str | None = None) -> Path:
     """``BENCH/fields/<shard stem>/field.pt`` (the stem of the manifest's file, else of
-    ``shard_filename(clip_id)``)."""
-    from ..dataset.shards import shard_filename
-    stem = Path(shard_file).stem if shard_file else Path(shard_filename(clip_id)).stem
+    ``clip_shard_name(clip_id)``)."""
+    from ..dataset.shards import clip_shard_name
+    stem = Path(shard_file).stem if shard_file else Path(clip_shard_name(clip_id)).stem
     return Path(bench_dir) / "fields" / stem / "field.pt"
 
 
@@ -669,7 +669,7 @@ def refine_predictions(views: list[dict], bench_dir, split: str | None = None, *
         ``raw_corners`` the network's raw prediction, plus ``"refined": True``. A
         clip whose field is missing raises :class:`NerfLocBenchError` naming the file.
     """
-    from ..dataset.shards import open_shard, shard_filename
+    from ..dataset.shards import clip_shard_name, open_shard
     from ..dataset.torch_dataset import load_manifest
     from ..nerf import load_field
     bench = Path(bench_dir)
@@ -679,7 +679,7 @@ def refine_predictions(views: list[dict], bench_dir, split: str | None = None, *
         by_clip.setdefault(v["shard"], []).append(i)
     out: list[dict | None] = [None] * len(views)
     for clip_id, idx in by_clip.items():
-        rel = files.get(clip_id, f"shards/{shard_filename(clip_id)}")
+        rel = files.get(clip_id, f"shards/{clip_shard_name(clip_id)}")
         shard_path = bench / rel
         fpath = _field_path(bench, clip_id, rel)
         if not fpath.is_file():

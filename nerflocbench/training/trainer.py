@@ -63,6 +63,7 @@ from ..dataset.manifest import manifest_hash
 from ..dataset.shards import OBJECTRON_CLASSES
 from ..dataset.torch_dataset import NeRFLocDataset, collate_views, parse_modality
 from ..errors import NerfLocBenchError
+from ..locking import holds_folder_lock
 from ..progress import Progress
 from .detections import (decode, gt_ignore, gt_record, score_views, to_device,
                          write_predictions)
@@ -250,8 +251,9 @@ def build_model(config: dict, info: dict) -> nn.Module:
 
 
 def save_checkpoint(path: Path, state: dict) -> None:
-    """``torch.save`` to ``path.tmp``, fsync, then ``os.replace`` onto ``path``."""
-    tmp = path.with_name(path.name + ".tmp")
+    """``torch.save`` to ``path.<pid>.tmp`` (unique per process), fsync, then ``os.replace``
+    onto ``path``."""
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
     with open(tmp, "wb") as fh:
         torch.save(state, fh)
         fh.flush()
@@ -315,9 +317,13 @@ def _fmt_time(s: float) -> str:
     return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
 
 
+@holds_folder_lock(lambda a: a["cfg"].out if _dist_info()[1] == 0 else None, "train-model")
 def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> dict:
     """Train (or resume) one run; returns ``{"out", "checkpoint", "epoch", "history",
-    "best_checkpoint"}`` (``best_checkpoint``: ``OUT/best.pt`` or None)."""
+    "best_checkpoint"}`` (``best_checkpoint``: ``OUT/best.pt`` or None).
+
+    The main process holds the lock of ``OUT`` (:mod:`nerflocbench.locking`) for the whole
+    run: a second run into the same folder is refused, a dead run's lock taken over."""
     world, rank, local_rank = _dist_info()
     distributed = world > 1
     device = pick_device(cfg.device, local_rank)
