@@ -11,7 +11,13 @@
                        C/D image token of each), with patches token i is the same (row,
                        column) cell of the common H x W ray grid;
             single stream (``streams`` fine or coarse): Ī = that stream's encoded tokens.
-    decode  J learned queries attend to Ī (transformer decoder)  (B, J, d)
+    decode  queries (the paper's): J learned queries attend to Ī (transformer decoder)
+            (B, J, d), trained with Hungarian matching;
+            dense (spatial or patch tokens): every fused token is a prediction (J = L) whose
+            box is relative to its cell centre (a patch's: its centre ray at the middle of
+            the range), the "anchors" of the output; trained one-to-many
+            by location (training.matcher.anchor_match) and de-duplicated at decoding
+            (training.detections.suppress_duplicates), as CenterNet / FCOS do.
     heads   class logits (B, J, C + 1), index C = no object; corners (B, J, 8, 3) normalised
             (see .heads and nerflocbench.training.detections.reference_frame).
 
@@ -48,11 +54,14 @@ class NeRFLocConfig:
     fusion: str = "attention"      # attention | mlp
     head: str = "corners"          # corners | box
     tokens: str = "auto"           # auto (slice with X) | slice | patch | spatial; without X: patch
+    decoder: str = "queries"       # queries (J learned queries, the paper's) | dense (per token)
     patch: int = 10                # rays per patch side (patch and spatial tokens)
     depth_group: int = 8           # samples per spatial token along the ray
     slice_pool: int = 4            # H, W pooling of depth-slice tokens
     up: bool = False               # tokens' positional encoding holds the view's up direction
     class_sizes: bool = False      # box head: log sizes relative to a learned per-class size
+    metric_sizes: bool = False     # class sizes in metres (divided by each view's range)
+    upright: bool = False          # box head: a yaw about the view's up (box y = up)
     d_model: int = 256
     num_heads: int = 8
     enc_layers: int = 4
@@ -82,7 +91,8 @@ def _encoder(cfg: NeRFLocConfig) -> nn.TransformerEncoder:
 
 
 class NeRFLoc(nn.Module):
-    """forward(batch) -> {"logits": (B, J, C+1), "corners": (B, J, 8, 3) normalised}.
+    """forward(batch) -> {"logits": (B, J, C+1), "corners": (B, J, 8, 3) normalised}, and
+    with the dense decoder "anchors" (B, J, 3) normalised (J = L tokens).
 
     ``batch`` holds, per used stream s, ``{s}_samples`` (B, H, W, N, 4) float32 (X),
     ``{s}_rgb`` (B, H, W, 3) (C), ``{s}_depth`` / ``{s}_opacity`` (B, H, W) (D), ``{s}_K``
@@ -99,6 +109,8 @@ class NeRFLoc(nn.Module):
             raise ValueError(f"fusion must be attention or mlp, got {cfg.fusion!r}")
         if cfg.head not in ("corners", "box"):
             raise ValueError(f"head must be corners or box, got {cfg.head!r}")
+        if cfg.decoder not in ("queries", "dense"):
+            raise ValueError(f"decoder must be queries or dense, got {cfg.decoder!r}")
         self.streams = STREAM_CHOICES[cfg.streams]
         self.token_kind = cfg.tokens
         if cfg.tokens == "auto":
@@ -130,15 +142,24 @@ class NeRFLoc(nn.Module):
                                                        batch_first=True)
             else:
                 self.fuse_mlp = mlp([2 * d, d, d])
-        dec_layer = nn.TransformerDecoderLayer(d, cfg.num_heads, cfg.ff_dim, cfg.dropout,
-                                               batch_first=True)
-        self.decoder = nn.TransformerDecoder(dec_layer, cfg.dec_layers, norm=nn.LayerNorm(d))
-        self.queries = nn.Parameter(torch.randn(cfg.num_queries, d) * 0.1)
+        self.dense = cfg.decoder == "dense"
+        if self.dense and self.token_kind == "slice":
+            raise ValueError("the dense decoder needs spatial or patch tokens (their centres "
+                             "are its anchors), not depth slices")
+        if not self.dense:
+            dec_layer = nn.TransformerDecoderLayer(d, cfg.num_heads, cfg.ff_dim, cfg.dropout,
+                                                   batch_first=True)
+            self.decoder = nn.TransformerDecoder(dec_layer, cfg.dec_layers,
+                                                 norm=nn.LayerNorm(d))
+            self.queries = nn.Parameter(torch.randn(cfg.num_queries, d) * 0.1)
         self.class_head = nn.Linear(d, cfg.num_classes + 1)
-        self.box_head = CornerHead(d) if cfg.head == "corners" else BoxHead(d)
+        if cfg.upright and cfg.head != "box":
+            raise ValueError("upright boxes need the box head")
+        self.box_head = CornerHead(d) if cfg.head == "corners" else BoxHead(d, upright=cfg.upright)
         if cfg.class_sizes and cfg.head == "box":   # one learned log size per class (+ none)
             self.class_log_size = nn.Parameter(torch.zeros(cfg.num_classes + 1, 3))
-        if self.token_kind == "spatial":   # reference points: attention-weighted cell centres
+        if self.token_kind == "spatial" and not self.dense:
+            # reference points: attention-weighted cell centres
             self.ref_q, self.ref_k = nn.Linear(d, d), nn.Linear(d, d)
 
     @property
@@ -162,16 +183,28 @@ class NeRFLoc(nn.Module):
 
     def forward(self, batch: dict) -> dict:
         memory = self.encode(batch)
-        tgt = self.queries[None].expand(memory.shape[0], -1, -1)
-        h = self.decoder(tgt, memory)                              # (B, J, d)
+        if self.dense:
+            h = memory                                             # (B, L, d), J = L
+        else:
+            tgt = self.queries[None].expand(memory.shape[0], -1, -1)
+            h = self.decoder(tgt, memory)                          # (B, J, d)
         logits = self.class_head(h)
         if hasattr(self, "class_log_size"):
             # the size a query's class suggests (its class probabilities, no gradient into
             # them: a size error never changes the class), refined by the head
             prior = logits.detach().softmax(-1) @ self.class_log_size  # (B, J, 3)
-            corners = self.box_head(h, prior)
+            if self.cfg.metric_sizes:   # learned sizes in metres; the frame's unit is the range
+                from nerflocbench.training.detections import reference_frame
+                prior = prior - torch.log(reference_frame(batch["t"])[1])[:, None, None]
+            corners = self.box_head(h, prior, batch.get("up") if self.cfg.upright else None)
+        elif self.cfg.head == "box":
+            corners = self.box_head(h, None, batch.get("up") if self.cfg.upright else None)
         else:
             corners = self.box_head(h)
+        if self.dense:
+            anchors = self.tokenizers[self.streams[0]].positions   # (B, L, 3)
+            return {"logits": logits, "corners": corners + anchors[:, :, None, :],
+                    "anchors": anchors}
         if self.token_kind == "spatial":
             corners = corners + self.reference_points(h, memory)[:, :, None, :]
         return {"logits": logits, "corners": corners}

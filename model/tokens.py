@@ -169,6 +169,13 @@ class PatchTokenizer(nn.Module):
         pe_in = [dirs.reshape(b, rows * cols, 2), rng[:, None, :].expand(-1, rows * cols, -1)]
         if self.use_up:
             pe_in.append(view_up(batch)[:, None, :].expand(-1, rows * cols, -1))
+        # anchors of a dense decoder: the patch's centre ray at the middle of the sampled range
+        # (a patch has no depth of its own), normalised frame
+        from nerflocbench.training.detections import normalise
+        zmid = 0.5 * (t[:, 0] + t[:, -1])                                   # (B,)
+        xy = dirs.reshape(b, rows * cols, 2) * zmid[:, None, None]
+        self.positions = normalise(torch.cat([xy, zmid[:, None, None].expand(-1, rows * cols, 1)],
+                                             dim=-1), t)
         return tokens + self.pos(fourier(torch.cat(pe_in, dim=-1), self.num_freqs))
 
 

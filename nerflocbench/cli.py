@@ -256,6 +256,10 @@ def inspect(path: Path, no_video: bool, draw: Path | None) -> None:
 @click.option("--tokens", type=click.Choice(["auto", "slice", "patch", "spatial"]), default=None,
               help="NeRF-Loc input tokens (default: the preset's; tiny: spatial cells with 3D "
                    "encodings, default: auto = the paper's depth slices with X).")
+@click.option("--decoder", type=click.Choice(["queries", "dense"]), default=None,
+              help="NeRF-Loc decoder (default: the preset's; queries = the paper's J learned "
+                   "queries with Hungarian matching, dense = one box per spatial token, "
+                   "assigned by location; tiny: dense).")
 @click.option("--preset", type=click.Choice(["tiny", "default"]), default="default",
               show_default=True)
 @click.option("--out", "out_dir", default="runs/nerfloc", show_default=True,
@@ -271,8 +275,8 @@ def inspect(path: Path, no_video: bool, draw: Path | None) -> None:
 @click.option("--threads", type=click.IntRange(min=1), default=None,
               help="torch CPU threads (default: OMP_NUM_THREADS, else half the CPUs "
                    "this process may use, at most 8; nerflocbench.threads).")
-def train_model(method, bench, modality, fusion, streams, head, tokens, preset, out_dir, resume,
-                seed, device, epochs, batch_size, stop_after, threads) -> None:
+def train_model(method, bench, modality, fusion, streams, head, tokens, decoder, preset, out_dir,
+                resume, seed, device, epochs, batch_size, stop_after, threads) -> None:
     """Train a localization network on a benchmark (under torchrun: one process per GPU)."""
     from .dataset.shards import verify_bench
     from .dataset.torch_dataset import parse_modality
@@ -290,7 +294,8 @@ def train_model(method, bench, modality, fusion, streams, head, tokens, preset, 
                                modality=modality, fusion=fusion, streams=streams, head=head,
                                seed=seed, device=device, epochs=epochs, batch_size=batch_size,
                                resume=resume, stop_after=stop_after,
-                               model_overrides={"tokens": tokens} if tokens else {}),
+                               model_overrides={k: v for k, v in (("tokens", tokens),
+                                                                  ("decoder", decoder)) if v}),
                   log=click.echo)
     click.echo(f"checkpoint {result['checkpoint']} (epoch {result['epoch']})")
 
@@ -533,13 +538,16 @@ def ablate(bench, preset, out_dir, split, protocol, epochs, batch_size, seed, de
 @click.option("--threads", type=click.IntRange(min=1), default=None,
               help="torch CPU threads (default: OMP_NUM_THREADS, else half the CPUs "
                    "this process may use, at most 8; nerflocbench.threads).")
+@click.option("--lanes", type=click.IntRange(min=1), default=None,
+              help="Processes building clips and training methods side by side (default: the "
+                   "usable CPUs / threads). Results depend on --threads, never on --lanes.")
 def demo(out_dir: Path, num_clips: int | None, epochs: int | None, device: str,
-         threads: int | None) -> None:
+         threads: int | None, lanes: int | None) -> None:
     """Synth, build, train NeRF-Loc and the three baselines, score on test-scenes, leaderboard."""
     from .demo import DemoConfig, run_demo
     given = {k: v for k, v in (("num_clips", num_clips), ("epochs", epochs)) if v is not None}
     run_demo(out_dir, DemoConfig(**given), device=device, threads=_threads(threads),
-             log=click.echo)
+             lanes=lanes, log=click.echo)
 
 
 if __name__ == "__main__":  # pragma: no cover

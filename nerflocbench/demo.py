@@ -60,19 +60,26 @@ class DemoConfig:
 
 
 def run_demo(out_dir: str | os.PathLike = "demo_out", config: DemoConfig = DemoConfig(), *,
-             device: str = "auto", threads: int | None = None,
+             device: str = "auto", threads: int | None = None, lanes: int | None = None,
              log: Callable[[str], None] = print, progress: bool = True) -> dict:
-    """Run the demo; returns ``{"leaderboard": csv path, "table": markdown text, ...}``."""
+    """Run the demo; returns ``{"leaderboard": csv path, "table": markdown text, ...}``.
+
+    ``threads``: torch threads per process (None: :mod:`nerflocbench.threads`' default);
+    ``lanes``: processes that build clips and train methods side by side (None: the usable
+    CPUs divided by ``threads``; 1 runs everything in this process). No result depends on
+    the lanes, only on ``threads`` (torch's sums are split by thread)."""
     import torch
 
     from .dataset.build import build
     from .evaluation.leaderboard import export_leaderboard
-    from .evaluation.scoring import save_result, score_checkpoint
+    from .evaluation.scoring import save_result
     from .io.synth import generate_clips
-    from .training.trainer import TrainConfig, train
+    from .threads import resolve_threads, usable_cpus
 
-    if threads:
-        torch.set_num_threads(threads)
+    threads = resolve_threads(threads)[0]
+    torch.set_num_threads(threads)
+    if lanes is None:
+        lanes = max(1, usable_cpus() // threads)
     out = Path(out_dir)
     t0 = time.perf_counter()
     stamp = lambda: f"[{time.perf_counter() - t0:6.0f} s]"  # noqa: E731
@@ -84,26 +91,32 @@ def run_demo(out_dir: str | os.PathLike = "demo_out", config: DemoConfig = DemoC
     log(f"{stamp()} 2/5 build (NeRF fits and shards) -> {out / 'bench'}")
     result = build([str(c) for c in clips], out / "bench", preset="tiny", seed=config.seed,
                    device=device, threads=threads, progress=progress, views=config.views,
-                   novel_views=config.novel_views)
+                   novel_views=config.novel_views, workers=max(1, lanes))
     if result["failed"]:
         raise NerfLocBenchError(f"demo build failed for {', '.join(result['failed'])}")
 
     runs = out / "runs"
-    for i, method in enumerate(config.methods):
-        run_dir = runs / method
-        log(f"{stamp()} 3/5 train {method} ({i + 1}/{len(config.methods)}) -> {run_dir}")
-        ckpt = run_dir / "last.pt"
-        trained = ckpt.is_file() and _finished(ckpt)
-        if not trained:
-            train(TrainConfig(bench=str(out / "bench"), out=str(run_dir), method=method,
-                              preset="tiny", seed=config.seed, device=device,
-                              epochs=config.epochs, resume=ckpt.is_file(),
-                              progress=progress), log=lambda s: None)
-        best = run_dir / "best.pt"
-        chosen = best if best.is_file() else ckpt
-        log(f"{stamp()} 4/5 score {method} ({chosen.name}) on test-scenes")
-        scored = score_checkpoint(chosen, out / "bench", "test-scenes", "ranked", device=device)
-        save_result(scored, run_dir)
+    jobs = [dict(bench=str(out / "bench"), run_dir=str(runs / m), method=m, seed=config.seed,
+                 device=device, epochs=config.epochs, threads=threads) for m in config.methods]
+    if lanes <= 1 or len(jobs) <= 1:
+        for i, job in enumerate(jobs):
+            log(f"{stamp()} 3/5 train and score {job['method']} ({i + 1}/{len(jobs)}) -> "
+                f"{job['run_dir']}")
+            _train_and_score(**job, progress=progress)
+    else:
+        # one process per lane, each with ``threads`` threads: the cores are used without
+        # more threads than cores per process (results depend on the thread count only)
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+        log(f"{stamp()} 3/5 train and score {', '.join(config.methods)} in {lanes} processes "
+            f"of {threads} thread(s) -> {runs}/<method>")
+        with ProcessPoolExecutor(max_workers=min(lanes, len(jobs)),
+                                 mp_context=mp.get_context("spawn")) as pool:
+            futures = {pool.submit(_train_and_score, **job, progress=False): job["method"]
+                       for job in jobs}
+            for fut in as_completed(futures):
+                fut.result()
+                log(f"{stamp()} 4/5 {futures[fut]} trained and scored on test-scenes")
     from .evaluation.reference import score_reference
     for kind in config.references:
         log(f"{stamp()} 4/5 score the {kind} reference on test-scenes")
@@ -118,6 +131,29 @@ def run_demo(out_dir: str | os.PathLike = "demo_out", config: DemoConfig = DemoC
     return {"leaderboard": str(out / "leaderboard.csv"), "table": table,
             "bench": str(out / "bench"), "runs": str(runs),
             "seconds": time.perf_counter() - t0}
+
+
+def _train_and_score(bench: str, run_dir: str, method: str, seed: int, device: str,
+                     epochs: int | None, threads: int | None, progress: bool = False) -> str:
+    """Train ``method`` on ``bench`` into ``run_dir`` (resuming an unfinished run, skipping a
+    finished one) and score its best validation checkpoint on test-scenes (ranked) into the
+    same folder. Runs in the demo's process or in one of its lanes (a worker process)."""
+    import torch
+
+    from .evaluation.scoring import save_result, score_checkpoint
+    from .training.trainer import TrainConfig, train
+    if threads:
+        torch.set_num_threads(int(threads))
+    run = Path(run_dir)
+    ckpt = run / "last.pt"
+    if not (ckpt.is_file() and _finished(ckpt)):
+        train(TrainConfig(bench=bench, out=run_dir, method=method, preset="tiny", seed=seed,
+                          device=device, epochs=epochs, resume=ckpt.is_file(),
+                          progress=progress), log=lambda s: None)
+    best = run / "best.pt"
+    chosen = best if best.is_file() else ckpt
+    save_result(score_checkpoint(chosen, bench, "test-scenes", "ranked", device=device), run)
+    return str(chosen)
 
 
 def _check_config(out: Path, config: DemoConfig) -> None:

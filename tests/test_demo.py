@@ -13,7 +13,8 @@ def test_demo_writes_every_output(tmp_path):
     out = tmp_path / "demo"
     logs = []
     cfg = DemoConfig(num_clips=4, num_frames=24, epochs=2)   # seed 3 is in test-scenes
-    result = run_demo(out, cfg, threads=2, log=logs.append, progress=False)
+    # two lanes (processes) of one thread: the path the demo takes on a 2-core machine
+    result = run_demo(out, cfg, threads=1, lanes=2, log=logs.append, progress=False)
     rows = list(csv.DictReader(open(out / "leaderboard.csv")))
     assert sorted(r["method"] for r in rows) == sorted(cfg.methods + cfg.references)
     prior = next(r for r in rows if r["method"] == "prior")
@@ -29,8 +30,8 @@ def test_demo_writes_every_output(tmp_path):
         assert metrics["split"] == "test-scenes" and metrics["num_views"] > 0
     assert (out / "bench" / "manifest.json").is_file()
     assert any("done." in line for line in logs)
-    # a rerun skips what is finished
-    again = run_demo(out, cfg, threads=2, log=lambda s: None, progress=False)
+    # a rerun (in one process) skips what is finished
+    again = run_demo(out, cfg, threads=1, lanes=1, log=lambda s: None, progress=False)
     assert again["seconds"] < result["seconds"]
 
 

@@ -90,9 +90,46 @@ def _fit(corners: np.ndarray) -> np.ndarray:
     return np.asarray(corners_from_box(rot, centre, scale))[:, 1:]
 
 
+def suppress_duplicates(corners: torch.Tensor, labels: torch.Tensor, order: torch.Tensor,
+                        keep_at_most: int, radius: float = 0.5) -> list[int]:
+    """Greedy non-maximum suppression for dense outputs, by centre distance.
+
+    Walks ``order`` (indices, best score first) and keeps a box unless a kept box of the same
+    class has its centre within ``radius`` times the kept box's mean edge length (metres or
+    normalised alike: the rule is scale-free). Returns at most ``keep_at_most`` indices, in
+    score order.
+
+    Args:
+        corners: (J, 8, 3) corners (any frame).
+        labels: (J,) int class of each box.
+        order: (M,) int64 candidate indices sorted by decreasing score.
+    """
+    centre = corners.mean(-2)                                    # (J, 3)
+    edges = (corners[:, 4] - corners[:, 0], corners[:, 2] - corners[:, 0],
+             corners[:, 1] - corners[:, 0])                      # Objectron order: x, y, z
+    size = torch.stack([e.norm(dim=-1) for e in edges], -1).mean(-1)   # (J,)
+    kept: list[int] = []
+    for j in order.tolist():
+        if len(kept) >= keep_at_most:
+            break
+        ok = True
+        for i in kept:
+            if labels[i] == labels[j] and \
+                    float((centre[i] - centre[j]).norm()) < radius * float(size[i]):
+                ok = False
+                break
+        if ok:
+            kept.append(j)
+    return kept
+
+
 def decode(outputs: dict, t: torch.Tensor, top_k: int = 10,
            classes: Sequence[str] = OBJECTRON_CLASSES) -> list[list[dict]]:
     """Network outputs of a batch -> per view, up to ``top_k`` boxes sorted by score.
+
+    Dense outputs (``anchors`` present: one prediction per token, trained one-to-many) pass
+    through :func:`suppress_duplicates` first; set predictions (Hungarian-trained queries) are
+    taken as they are, as DETR does.
 
     Args:
         outputs: ``logits`` (B, J, C + 1), ``corners`` (B, J, 8, 3) normalised.
@@ -101,11 +138,17 @@ def decode(outputs: dict, t: torch.Tensor, top_k: int = 10,
     prob = outputs["logits"].detach().float().softmax(-1)[..., :-1]  # (B, J, C)
     score, label = prob.max(-1)
     corners = denormalise(outputs["corners"].detach().float(), t)  # (B, J, 8, 3) metres
+    dense = "anchors" in outputs
     views = []
     for b in range(prob.shape[0]):
-        k = min(top_k, score.shape[1])
-        top = torch.topk(score[b], k).indices  # sorted, ties by index (deterministic on CPU)
-        raw = corners[b, top].detach().cpu().double().numpy()
+        if dense:
+            order = torch.topk(score[b], min(score.shape[1], 20 * top_k)).indices
+            top = torch.tensor(suppress_duplicates(corners[b], label[b], order, top_k),
+                               dtype=torch.int64)
+        else:
+            k = min(top_k, score.shape[1])
+            top = torch.topk(score[b], k).indices  # sorted, ties by index (deterministic on CPU)
+        raw = corners[b, top].detach().cpu().double().numpy().reshape(-1, 8, 3)
         fitted = _fit(raw)
         views.append([{"corners": raw[i].tolist(), "fitted_corners": fitted[i].tolist(),
                        "category": classes[int(label[b, j])], "score": float(score[b, j])}

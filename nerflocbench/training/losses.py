@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
-from .matcher import hungarian_match
+from .matcher import anchor_match, hungarian_match
 
 _SIGNS = torch.tensor([[(k >> 2 & 1) * 2.0 - 1, (k >> 1 & 1) * 2.0 - 1, (k & 1) * 2.0 - 1]
                        for k in range(8)])  # (8, 3) corner signs, Objectron order
@@ -104,6 +104,16 @@ class SetCriterion:
     boxes, each ground-truth box taken in the corner order of its symmetries that is nearest
     the prediction (:mod:`.symmetry`, as the matcher does); the IoU term is averaged over
     matched boxes. Defaults follow DETR (1, 5, 2, 0.1).
+
+    With ``weight_size`` > 0 a size term is added: the mean absolute difference of the log
+    half sizes (:func:`box_frame`) of each matched prediction and its box, in the box's
+    nearest corner order, so axis by axis. Unlike the corner L1 (flat in the size while the
+    centre is off by more than the size error) and the IoU (which grows a box whose centre is
+    uncertain), it pulls every box to its object's size whatever its centre error.
+
+    Dense outputs (``outputs["anchors"]`` (B, J, 3) present: one prediction per token at a
+    fixed anchor) are assigned by location instead (:func:`.matcher.anchor_match`, the
+    ``anchor_k`` anchors nearest each box centre are its positives); the terms are the same.
     """
 
     num_classes: int = 9
@@ -111,12 +121,17 @@ class SetCriterion:
     weight_l1: float = 5.0
     weight_iou: float = 2.0
     no_object_weight: float = 0.1
+    anchor_k: int = 4
+    weight_size: float = 0.0
 
     def __call__(self, outputs: dict, targets: list[dict]) -> dict:
         logits, corners = outputs["logits"], outputs["corners"]
         b, j, c1 = logits.shape
-        matches = hungarian_match(logits, corners, targets, self.weight_class, self.weight_l1,
-                                  self.weight_iou)
+        if "anchors" in outputs:
+            matches = anchor_match(outputs["anchors"], targets, self.anchor_k)
+        else:
+            matches = hungarian_match(logits, corners, targets, self.weight_class,
+                                      self.weight_l1, self.weight_iou)
         target_cls = torch.full((b, j), c1 - 1, dtype=torch.long, device=logits.device)
         pred_sel, gt_sel = [], []
         for i, (pi, gi) in enumerate(matches):
@@ -134,9 +149,14 @@ class SetCriterion:
             g = nearest_orders(p, g)
             loss_l1 = (p - g).abs().mean()
             loss_iou = (1.0 - aligned_iou_giou(p, g)[1]).mean()
+            loss_size = (torch.log(box_frame(p)[2].clamp_min(1e-6))
+                         - torch.log(box_frame(g)[2].clamp_min(1e-6))).abs().mean()
         else:  # keep the graph connected so DDP sees every parameter used
             loss_l1 = corners.sum() * 0.0
             loss_iou = corners.sum() * 0.0
+            loss_size = corners.sum() * 0.0
         loss = self.weight_class * loss_ce + self.weight_l1 * loss_l1 + self.weight_iou * loss_iou
+        if self.weight_size:
+            loss = loss + self.weight_size * loss_size
         return {"loss": loss, "loss_ce": loss_ce.detach(), "loss_l1": loss_l1.detach(),
-                "loss_iou": loss_iou.detach(), "num_boxes": n}
+                "loss_iou": loss_iou.detach(), "loss_size": loss_size.detach(), "num_boxes": n}

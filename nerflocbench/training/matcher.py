@@ -57,3 +57,41 @@ def hungarian_match(logits: torch.Tensor, corners: torch.Tensor, targets: list[d
         out.append((torch.as_tensor(rows[order], dtype=torch.long, device=logits.device),
                     torch.as_tensor(cols[order], dtype=torch.long, device=logits.device)))
     return out
+
+
+@torch.no_grad()
+def anchor_match(anchors: torch.Tensor, targets: list[dict], k: int = 4
+                 ) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """One-to-many assignment for dense predictions (one per token with a fixed anchor).
+
+    Each gt box claims the ``k`` anchors nearest its centre (Euclidean, normalised frame); an
+    anchor claimed by several boxes goes to the box whose centre is nearest. The result does not
+    depend on the network's outputs, so every box gets the same, stable positives from the
+    first step on (as CenterNet / FCOS assign by location instead of by cost).
+
+    Args:
+        anchors: (B, J, 3) normalised anchor positions (e.g. token cell centres).
+        targets: per view, ``corners`` (G, 8, 3) normalised.
+        k: positives per gt box (clamped to J).
+
+    Returns:
+        Per view b, (anchor indices, gt indices) int64 tensors of equal length, sorted by anchor.
+    """
+    out = []
+    for b, tgt in enumerate(targets):
+        g = tgt["corners"]
+        if g.shape[0] == 0:
+            empty = torch.zeros(0, dtype=torch.int64)
+            out.append((empty, empty))
+            continue
+        a = anchors[b].float()
+        dist = torch.cdist(a, g.to(a).mean(1))                     # (J, G)
+        kk = min(int(k), a.shape[0])
+        near = torch.topk(dist, kk, dim=0, largest=False).indices  # (kk, G)
+        claim = torch.zeros_like(dist, dtype=torch.bool)
+        claim.scatter_(0, near, True)
+        masked = torch.where(claim, dist, torch.full_like(dist, float("inf")))
+        best = masked.argmin(1)                                    # (J,)
+        pos = torch.isfinite(masked.min(1).values).nonzero().squeeze(1)
+        out.append((pos.cpu().to(torch.int64), best[pos].cpu().to(torch.int64)))
+    return out

@@ -118,13 +118,15 @@ PRESETS: dict[str, dict] = {
                   "val_every": 10, "downsample": 1, "num_workers": 2, "augment": True},
     },
     # Small enough to train on the tiny demo shards on 2 CPU cores within minutes. NeRF-Loc's
-    # tokens, head and sizes chosen by measurement on the demo's bench (README, "Choices"):
-    # spatial cells of 4 x 4 rays x 8 samples, the box head with per-class sizes.
+    # tokens, decoder, head and sizes chosen by measurement on the demo's bench (README,
+    # "Choices"): spatial cells of 4 x 4 rays x 8 samples, the dense decoder (one box per
+    # cell), upright boxes with per-class sizes in metres.
     "tiny": {
         "model": {"d_model": 64, "num_heads": 4, "enc_layers": 2, "dec_layers": 2,
                   "ff_dim": 128, "dropout": 0.0, "proj_hidden": 128, "num_queries": 12,
                   "patch": 4, "slice_pool": 3, "tokens": "spatial", "depth_group": 8,
-                  "up": True, "head": "box", "class_sizes": True},
+                  "up": True, "head": "box", "class_sizes": True, "decoder": "dense",
+                  "metric_sizes": True, "upright": True},
         "train": {"epochs": 200, "batch_size": 4, "lr": 1e-3, "warmup_epochs": 2,
                   "warmup_lr": 1e-6, "min_lr": 1e-5, "weight_decay": 1e-4, "clip_norm": 1.0,
                   "val_every": 20, "downsample": 1, "num_workers": 0, "augment": True},
@@ -410,7 +412,9 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> dict:
     if distributed:
         net = nn.parallel.DistributedDataParallel(
             model, device_ids=[device.index] if device.type == "cuda" else None)
-    criterion = SetCriterion(num_classes=info["num_classes"])
+    weights = {k: float(tr[k]) for k in ("weight_l1", "weight_iou", "weight_size") if k in tr}
+    criterion = SetCriterion(num_classes=info["num_classes"], anchor_k=int(tr.get("anchor_k", 4)),
+                             **weights)
     method_loss = getattr(model, "loss", None)  # a method's own training loss, if it has one
     if not callable(method_loss):
         method_loss = None
