@@ -239,6 +239,41 @@ def inspect(path: Path, no_video: bool, draw: Path | None) -> None:
         click.echo(f"wrote {draw}")
 
 
+@main.command()
+@click.option("--root", type=click.Path(file_okay=False, path_type=Path), default=Path("objectron"),
+              show_default=True, help="Folder to fill in the bucket's layout (videos/, "
+                                      "annotations/, v1/index/); read_clip(ROOT, clip_id=...) reads it.")
+@click.option("--classes", default=None, metavar="A,B,...",
+              help="Download clips listed in these classes' index (bike, book, bottle, camera, "
+                   "cereal_box, chair, cup, laptop, shoe).")
+@click.option("--split", default=None, metavar="train|test",
+              help="The index split read with --classes (default: train).")
+@click.option("--limit", type=click.IntRange(min=1), default=None,
+              help="At most N clips per class (the index's first); with --ids, the first N ids.")
+@click.option("--ids", "ids_file", type=click.Path(exists=True, dir_okay=False, path_type=Path),
+              default=None, help="File of clip ids, one per line (e.g. chair/batch-24/33), "
+                                 "instead of --classes.")
+@click.option("--base-url", default=None,
+              help="The bucket's HTTP(S) address (default: https://storage.googleapis.com/objectron).")
+@click.option("--workers", type=click.IntRange(min=1), default=4, show_default=True,
+              help="Parallel downloads (threads).")
+def download(root: Path, classes: str | None, split: str | None, limit: int | None,
+             ids_file: Path | None, base_url: str | None, workers: int) -> None:
+    """Fetch Objectron clips (video, geometry, annotation) over HTTPS into ROOT (resumable)."""
+    from .io.download import download_clips, format_summary
+    if classes is None and ids_file is None:
+        raise click.UsageError("name the clips: --classes A,B,... (from the index) or --ids FILE")
+    if classes is not None and ids_file is not None:
+        raise click.UsageError("--classes reads the index, --ids names the clips: give one")
+    summary = download_clips(root, classes=classes, split=split, limit=limit, ids=ids_file,
+                             base_url=base_url, workers=workers, progress=True)
+    click.echo(format_summary(summary))
+    if summary["failed"]:
+        for cid, reason in summary["failed"].items():
+            click.echo(f"failed: {cid}: {reason}", err=True)
+        sys.exit(1)
+
+
 @main.command("train-model")
 @click.option("--method", default="nerfloc", show_default=True,
               help="Registered method (nerflocbench.training.METHODS).")
