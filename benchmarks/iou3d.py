@@ -57,7 +57,27 @@ def main(argv=None) -> int:
     parser.add_argument("--chunk", type=int, default=CHUNK_PAIRS, help="pairs per chunk")
     parser.add_argument("--repeats", type=int, default=3, help="timed runs of iou_3d (best)")
     parser.add_argument("--atol", type=float, default=1e-6, help="agreement tolerance")
+    parser.add_argument("--busy", type=int, default=0,
+                        help="busy-looping processes kept running through the whole run (the "
+                             "reference and iou_3d under the same load; 1 on 2 cores: one core "
+                             "busy)")
     args = parser.parse_args(argv)
+    if args.busy:
+        import subprocess
+        import sys
+        hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"],
+                                 stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                 stderr=subprocess.DEVNULL) for _ in range(args.busy)]
+        try:
+            return _run(args, parser)
+        finally:
+            for h in hogs:
+                h.kill()
+                h.wait()
+    return _run(args, parser)
+
+
+def _run(args, parser) -> int:
     if args.pairs < 1 or not 0 < args.ref_pairs <= args.pairs:
         parser.error("need --pairs >= 1 and 0 < --ref-pairs <= --pairs")
 
@@ -65,7 +85,8 @@ def main(argv=None) -> int:
     ta, tb = torch.from_numpy(a), torch.from_numpy(b)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
-          f"load average {load:.2f}, torch {torch.__version__}, float64, chunk {args.chunk}")
+          f"load average {load:.2f}, torch {torch.__version__}, float64, chunk {args.chunk}, "
+          f"{args.busy} busy process(es)")
 
     # The reference first, so that no torch worker threads are still spinning beside it.
     reference_iou_3d(a[0], b[0])                                         # warm-up (imports)

@@ -15,7 +15,9 @@ wall-clock second. The ``busy`` column repeats everything while one ``python -c 
 pass"`` per usable CPU keeps the machine loaded (started before and killed right after that
 column). The ``quiet`` column is only as quiet as the machine is: the load average is printed.
 
-    python benchmarks/threads.py [--threads 1,2] [--pairs 4000] [--seconds 3]
+    python benchmarks/threads.py [--threads 1,2] [--pairs 4000] [--seconds 3] [--busy 1]
+
+``--busy 1`` on a 2-core machine is the issue's case: one of the two cores busy.
 """
 
 from __future__ import annotations
@@ -84,6 +86,32 @@ def step_workload(tokens: int, batch: int, seed: int):
     return run, "steps/s", label
 
 
+def fit_workload(seed: int):
+    from nerflocbench.nerf.field import GridField
+    from nerflocbench.nerf.presets import get_preset
+    p = get_preset("tiny")
+    torch.manual_seed(seed)
+    field = GridField(np.zeros(3), np.ones(3), res=p.res_schedule[-1][1],
+                      inner_fraction=p.inner_fraction, bg_res=p.bg_res, init_sigma=p.init_sigma,
+                      samples_per_voxel=p.samples_per_voxel, samples_front=p.samples_front,
+                      occ_threshold=p.occ_threshold, cull_transmittance=p.cull_transmittance)
+    opt = torch.optim.Adam(field.parameters(), lr=1e-2)
+    g = torch.Generator().manual_seed(seed)
+    origins = torch.nn.functional.normalize(torch.randn(p.batch_rays, 3, generator=g), dim=-1) * 2
+    dirs = torch.nn.functional.normalize(torch.randn(p.batch_rays, 3, generator=g) * 0.2
+                                         - origins, dim=-1)
+    colours = torch.rand(p.batch_rays, 3, generator=g)
+
+    def run() -> float:
+        out = field.render_rays(origins, dirs)
+        loss = torch.mean((out["color"] - colours) ** 2)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        return 1.0
+    return run, "iterations/s", f"fit iteration, tiny ({p.batch_rays} rays, res {field.res})"
+
+
 def rate(run, threads: int, seconds: float) -> float:
     """Work per wall-clock second of ``run`` with ``threads`` torch threads."""
     torch.set_num_threads(threads)
@@ -137,7 +165,8 @@ def main(argv=None) -> int:
           f"{default_threads(cpus)}; busy = {busy} spinning process(es)")
 
     workloads = [iou_workload(args.pairs, args.seed),
-                 step_workload(args.tokens, args.batch, args.seed)]
+                 step_workload(args.tokens, args.batch, args.seed),
+                 fit_workload(args.seed)]
     results: dict[tuple[int, int, str], float] = {}
     for condition in ("quiet", "busy"):
         procs = start_busy(busy) if condition == "busy" else []
