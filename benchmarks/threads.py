@@ -32,34 +32,14 @@ import time
 import numpy as np
 import torch
 
-from nerflocbench.geometry import corners_from_box, iou_3d
+from nerflocbench.geometry import iou_3d
 from nerflocbench.threads import default_threads, usable_cpus
 from nerflocbench.training.trainer import PRESETS
 
 
-def random_pairs(n: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Two (n, 9, 3) float64 keypoint tensors of boxes that mostly overlap."""
-    rng = np.random.default_rng(seed)
-
-    def rotations():
-        q = rng.normal(size=(n, 4))
-        q /= np.linalg.norm(q, axis=1, keepdims=True)
-        w, x, y, z = q.T
-        return np.stack([
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
-            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
-            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
-        ], axis=1)
-
-    centre = rng.uniform(-1.0, 1.0, size=(n, 3))
-    a = corners_from_box(rotations(), centre, rng.uniform(0.3, 1.0, size=(n, 3)))
-    b = corners_from_box(rotations(), centre + rng.normal(scale=0.1, size=(n, 3)),
-                         rng.uniform(0.3, 1.0, size=(n, 3)))
-    return torch.from_numpy(np.asarray(a)), torch.from_numpy(np.asarray(b))
-
-
 def iou_workload(pairs: int, seed: int):
-    a, b = random_pairs(pairs, seed)
+    from iou3d import overlapping_pairs    # this folder's IoU benchmark (on sys.path)
+    a, b = (torch.from_numpy(np.asarray(x)) for x in overlapping_pairs(pairs, seed))
 
     def run() -> float:
         iou_3d(a, b)

@@ -66,6 +66,15 @@ def _one_line(output):
     return lines[0]
 
 
+def _assert_refused_by(res, folder, proc):
+    """A second writer was refused in one line naming the folder and the holder's pid (the
+    holder still running)."""
+    assert proc.poll() is None
+    assert res.exit_code == 1, res.output
+    line = _one_line(res.output)
+    assert str(folder) in line and f"pid {proc.pid}" in line
+
+
 # --------------------------------------------------------------------------- shard names
 def test_shard_names_are_unique_per_clip_id():
     from nerflocbench.dataset.shards import clip_shard_name
@@ -190,10 +199,7 @@ def test_a_second_build_into_a_folder_in_use_is_refused(inputs, tmp_path):
     try:
         _wait_for(out / "shards", proc)    # made once the first build holds the folder
         res = CliRunner().invoke(main, _build_args(folders[:1], out, "--views", "1"))
-        assert proc.poll() is None
-        assert res.exit_code == 1, res.output
-        line = _one_line(res.output)
-        assert str(out) in line and f"pid {proc.pid}" in line
+        _assert_refused_by(res, out, proc)
     finally:
         _stop(proc)
 
@@ -239,10 +245,7 @@ def test_a_second_train_into_a_run_folder_in_use_is_refused(tmp_path):
     try:
         _wait_for(run / "config.json", proc)
         res = CliRunner().invoke(main, [*args, "--epochs", "1"])
-        assert proc.poll() is None
-        assert res.exit_code == 1, res.output
-        line = _one_line(res.output)
-        assert str(run) in line and f"pid {proc.pid}" in line
+        _assert_refused_by(res, run, proc)
     finally:
         _stop(proc)
     # killed -9: its lock is taken over by the next run of the folder
