@@ -69,6 +69,18 @@ def _threads(threads: int | None, workers: int = 1) -> int:
     return apply_threads(threads, workers=workers)
 
 
+def _parse_rgb(value: str) -> tuple[int, int, int]:
+    """``"R,G,B"`` (0..255 integers) -> a tuple; a bad value is one line."""
+    try:
+        rgb = tuple(int(v) for v in value.split(","))
+    except ValueError:
+        rgb = ()
+    if len(rgb) != 3 or not all(0 <= v <= 255 for v in rgb):
+        raise click.BadParameter(f"expected white, black or R,G,B with 0..255 integers, got "
+                                 f"{value!r}", param_hint="--background")
+    return rgb
+
+
 def _parse_size(value: str) -> tuple[int, int]:
     try:
         w, h = value.lower().split("x")
@@ -350,13 +362,26 @@ def train_model(method, bench, modality, fusion, streams, head, tokens, decoder,
                    "this process may use, at most 8; nerflocbench.threads).")
 @click.option("--time-budget", type=click.FloatRange(min=0), default=None,
               help="Training seconds (default: the preset's).")
+@click.option("--strict", is_flag=True,
+              help="nerfstudio scenes: a frame whose image is missing is an error (default: "
+                   "skipped, with one warning that counts them).")
+@click.option("--background", default=None,
+              help="nerfstudio scenes: background under RGBA images, white, black or R,G,B "
+                   "(default white).")
 def fit(clip_path: Path, preset: str, out_dir: Path, seed: int, device: str,
-        threads: int | None, time_budget: float | None) -> None:
+        threads: int | None, time_budget: float | None, strict: bool,
+        background: str | None) -> None:
     """Fit a radiance field to CLIP; write field.pt, metrics.json and heldout.png to --out."""
     from .io import read_clip
     from .nerf.fit import fit_clip, save_field, write_fit_report
     threads = _threads(threads)
-    clip = read_clip(clip_path)
+    opts = {}
+    if strict:
+        opts["strict"] = True
+    if background is not None:
+        opts["background"] = (background if background in ("white", "black") else
+                              _parse_rgb(background))
+    clip = read_clip(clip_path, **opts)
     result = fit_clip(clip, preset, seed=seed, device=device, threads=threads,
                       time_budget=time_budget, progress=True)
     save_field(result, out_dir)

@@ -445,3 +445,64 @@ def test_unsupported_cameras_are_one_line_errors(tmp_path, keys, match):
     with pytest.raises(ClipFormatError, match=match) as err:
         read_nerfstudio(scene)
     assert "\n" not in str(err.value)
+
+
+def test_read_clip_takes_split_only_folders_and_reader_options(tmp_path):
+    from nerflocbench.io import read_clip
+    img = np.full((8, 10, 3), 9, np.uint8)
+    folder = tmp_path / "lego"
+    frames = [{"file_path": f"./train/r_{i}", "transform_matrix": POSES[i].tolist()}
+              for i in range(2)]
+    _write(folder, {"camera_angle_x": 0.8, "frames": frames + [
+        {"file_path": "./train/missing", "transform_matrix": POSES[2].tolist()}]},
+        {f"train/r_{i}.png": img for i in range(2)}, name="transforms_train.json")
+    with pytest.warns(UserWarning, match="1 of 3 frames"):
+        assert read_clip(folder).num_frames == 2        # no transforms.json: the split files
+    with pytest.raises(ClipFormatError, match="no image file"):
+        read_clip(folder, strict=True)
+    objectron_like = tmp_path / "clip"
+    objectron_like.mkdir()
+    with pytest.raises(ClipFormatError, match="only apply to nerfstudio"):
+        read_clip(objectron_like, strict=True)
+
+
+def test_fit_cli_strict_background_and_report(tmp_path, monkeypatch):
+    """``fit --strict`` refuses a scene with a missing image in one line; ``--background``
+    reaches the reader, and metrics.json records what the reader reported."""
+    import json
+
+    from click.testing import CliRunner
+
+    from nerflocbench.cli import main
+    rng = np.random.default_rng(1)
+    bgra = rng.integers(0, 256, size=(H, W, 4), dtype=np.uint8)
+    scene = _write(tmp_path / "s", {"camera_angle_x": 0.7, "frames": _frames(4)},
+                   {f"images/f00{i}.png": bgra for i in range(3)})
+    out = tmp_path / "fit"
+    res = CliRunner().invoke(main, ["fit", str(scene), "--strict", "--out", str(out)])
+    assert res.exit_code == 1 and "no image file" in res.output and not out.exists()
+    res = CliRunner().invoke(main, ["fit", str(scene), "--background", "1,2,300", "--out",
+                                    str(out)])
+    assert res.exit_code == 2 and "--background" in res.output
+    seen = {}
+
+    def fake_fit(clip, preset, **kw):   # the reader's options, without a real NeRF fit
+        seen["bg"] = clip.source_info["background_rgb"]
+        raise SystemExit(0)
+    monkeypatch.setattr("nerflocbench.nerf.fit.fit_clip", fake_fit)
+    with pytest.warns(UserWarning):
+        CliRunner().invoke(main, ["fit", str(scene), "--background", "10,20,30",
+                                  "--out", str(out)])
+    assert seen["bg"] == [10, 20, 30]
+    from nerflocbench.nerf.fit import FitResult, write_fit_report
+    from nerflocbench.io import read_clip
+    with pytest.warns(UserWarning):
+        clip = read_clip(scene, background="black")
+    result = FitResult(field=None, metrics={"train_size": [4, 4], "psnr_heldout": 1.0},
+                       bounds=None, heldout_indices=[])
+    monkeypatch.setattr("nerflocbench.nerf.fit.render_image",
+                        lambda *a, **k: {"color": np.zeros((4, 4, 3))})
+    write_fit_report(result, clip, tmp_path / "rep")
+    doc = json.loads((tmp_path / "rep" / "metrics.json").read_text())
+    assert doc["source"]["background_rgb"] == [0, 0, 0]
+    assert doc["source"]["skipped_missing"] == [3]

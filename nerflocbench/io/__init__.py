@@ -21,7 +21,7 @@ __all__ = [
 ]
 
 
-def read_clip(path, clip_id: str | None = None, video: bool = True) -> Clip:
+def read_clip(path, clip_id: str | None = None, video: bool = True, **nerfstudio) -> Clip:
     """Read one clip.
 
     Args:
@@ -32,6 +32,8 @@ def read_clip(path, clip_id: str | None = None, video: bool = True) -> Clip:
         clip_id: e.g. ``"chair/batch-24/33"``, for the public layout.
         video: also open the video (Objectron). ``False`` reads annotation + geometry alone;
             the clip then has no frames. Ignored for nerfstudio scenes (images are read lazily).
+        **nerfstudio: options of :func:`read_nerfstudio` (``strict``, ``background``,
+            ``new_intrinsics``) for a nerfstudio scene; an error for an Objectron clip.
 
     Raises:
         ClipFormatError: the clip is missing, malformed or inconsistent (with ``video=True`` a
@@ -39,8 +41,12 @@ def read_clip(path, clip_id: str | None = None, video: bool = True) -> Clip:
     """
     p = Path(path)
     if clip_id is None and ((p / "transforms.json").is_file() or
-                            (p.is_file() and p.name == "transforms.json")):
-        return read_nerfstudio(p)
+                            (p / "transforms_train.json").is_file() or     # Blender splits
+                            (p.is_file() and p.suffix == ".json")):
+        return read_nerfstudio(p, **nerfstudio)
+    if nerfstudio:
+        raise ClipFormatError(f"clip {p.name}: {', '.join(sorted(nerfstudio))} only apply to "
+                              f"nerfstudio scenes (transforms.json)")
     if not p.exists():
         raise ClipFormatError(f"clip {p.name}: {p} does not exist")
     if clip_id is None and not p.is_dir():

@@ -339,10 +339,15 @@ def load_field(path, device="cpu") -> RadianceField:
 
 def write_fit_report(result: FitResult, clip, out_dir) -> None:
     """Write ``metrics.json`` and ``heldout.png`` (two held-out frames: truth | render) to
-    ``out_dir``."""
+    ``out_dir``. A clip read from a nerfstudio scene adds what its reader reported
+    (``source``: camera models and undistortion, skipped frames, the RGBA background,
+    bounds source, ``aabb_scale``; see :mod:`nerflocbench.io.nerfstudio`)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     m = dict(result.metrics)
+    source = getattr(clip, "source_info", None)
+    if source:
+        m["source"] = source
     (out / "metrics.json").write_text(json.dumps(m, indent=2, default=float))
     h, w = m["train_size"]
     held = result.heldout_indices[:2] or [0]
