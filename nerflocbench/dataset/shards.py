@@ -432,16 +432,12 @@ def _load_verify_cache(bench: Path) -> dict:
 
 def _save_verify_cache(bench: Path, files: dict) -> None:
     """Best effort: a read-only benchmark is verified again next time, nothing more."""
-    path = bench / VERIFY_CACHE_NAME
-    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+    from .manifest import write_json_atomic  # manifest imports this module
     try:
-        tmp.write_text(json.dumps({"format": "nerflocbench-verify-cache", "files": files}))
-        os.replace(tmp, path)
+        write_json_atomic(bench / VERIFY_CACHE_NAME,
+                          {"format": "nerflocbench-verify-cache", "files": files})
     except OSError:
-        try:
-            tmp.unlink()
-        except OSError:
-            pass
+        pass
 
 
 def _cached_sha256(path: Path, rel: str, disk: dict) -> tuple[str, bool]:
