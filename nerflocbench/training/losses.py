@@ -105,7 +105,7 @@ class SetCriterion:
     the prediction (:mod:`.symmetry`, as the matcher does); the IoU term is averaged over
     matched boxes. Defaults follow DETR (1, 5, 2, 0.1).
 
-    With ``weight_size`` > 0 a size term is added: the mean absolute difference of the log
+    With ``weight_size`` > 0 a size term is added (and reported as ``loss_size``): the mean absolute difference of the log
     half sizes (:func:`box_frame`) of each matched prediction and its box, in the box's
     nearest corner order, so axis by axis. Unlike the corner L1 (flat in the size while the
     centre is off by more than the size error) and the IoU (which grows a box whose centre is
@@ -149,14 +149,16 @@ class SetCriterion:
             g = nearest_orders(p, g)
             loss_l1 = (p - g).abs().mean()
             loss_iou = (1.0 - aligned_iou_giou(p, g)[1]).mean()
-            loss_size = (torch.log(box_frame(p)[2].clamp_min(1e-6))
-                         - torch.log(box_frame(g)[2].clamp_min(1e-6))).abs().mean()
         else:  # keep the graph connected so DDP sees every parameter used
             loss_l1 = corners.sum() * 0.0
             loss_iou = corners.sum() * 0.0
-            loss_size = corners.sum() * 0.0
         loss = self.weight_class * loss_ce + self.weight_l1 * loss_l1 + self.weight_iou * loss_iou
-        if self.weight_size:
+        out = {"loss_ce": loss_ce.detach(), "loss_l1": loss_l1.detach(),
+               "loss_iou": loss_iou.detach(), "num_boxes": n}
+        if self.weight_size:   # computed only when it is part of the loss
+            loss_size = ((torch.log(box_frame(p)[2].clamp_min(1e-6))
+                          - torch.log(box_frame(g)[2].clamp_min(1e-6))).abs().mean()
+                         if n else corners.sum() * 0.0)
             loss = loss + self.weight_size * loss_size
-        return {"loss": loss, "loss_ce": loss_ce.detach(), "loss_l1": loss_l1.detach(),
-                "loss_iou": loss_iou.detach(), "loss_size": loss_size.detach(), "num_boxes": n}
+            out["loss_size"] = loss_size.detach()
+        return {"loss": loss, **out}
