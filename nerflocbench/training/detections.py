@@ -104,10 +104,9 @@ def suppress_duplicates(corners: torch.Tensor, labels: torch.Tensor, order: torc
         labels: (J,) int class of each box.
         order: (M,) int64 candidate indices sorted by decreasing score.
     """
-    centre = corners.mean(-2)                                    # (J, 3)
-    edges = (corners[:, 4] - corners[:, 0], corners[:, 2] - corners[:, 0],
-             corners[:, 1] - corners[:, 0])                      # Objectron order: x, y, z
-    size = torch.stack([e.norm(dim=-1) for e in edges], -1).mean(-1)   # (J,)
+    from .losses import box_frame
+    centre, _, half = box_frame(corners)                         # (J, 3), _, (J, 3)
+    size = 2.0 * half.mean(-1)                                   # (J,) mean edge length
     kept: list[int] = []
     for j in order.tolist():
         if len(kept) >= keep_at_most:
