@@ -20,6 +20,9 @@
             (training.detections.suppress_duplicates), as CenterNet / FCOS do.
     heads   class logits (B, J, C + 1), index C = no object; corners (B, J, 8, 3) normalised
             (see .heads and nerflocbench.training.detections.reference_frame).
+    refine  (``crop_refine`` > 0, with X) the likeliest boxes are measured again from an
+            opacity grid around each, gravity aligned, ``crop_steps`` times (.crop); the
+            earlier stages' boxes are returned as ``aux_corners`` and trained too.
 
 Every attention layer is ``batch_first=True`` and fed (B, L, d): attention runs over the L
 tokens of ONE view, never across the views of a batch (the released NeRF-Loc code fed (B, L, d)
@@ -36,6 +39,7 @@ from torch import nn
 
 from nerflocbench.dataset.torch_dataset import parse_modality
 
+from .crop import CropRefiner, refine_top
 from .heads import BoxHead, CornerHead
 from .tokens import PatchTokenizer, SliceTokenizer, SpatialTokenizer, mlp
 
@@ -62,6 +66,12 @@ class NeRFLocConfig:
     class_sizes: bool = False      # box head: log sizes relative to a learned per-class size
     metric_sizes: bool = False     # class sizes in metres (divided by each view's range)
     upright: bool = False          # box head: a yaw about the view's up (box y = up)
+    crop_refine: int = 0           # > 0: boxes refined from a crop^3 grid of samples (.crop)
+    crop_scale: float = 1.3        # crop half side: this x the box's largest half size ...
+    crop_min: float = 0.15         # ... and at least this, metres
+    crop_steps: int = 1            # refinement steps (each its own weights)
+    crop_top: int = 32             # per view, the predictions refined (likeliest objects)
+    crop_classify: bool = False    # the refinement also corrects the class logits
     d_model: int = 256
     num_heads: int = 8
     enc_layers: int = 4
@@ -156,8 +166,15 @@ class NeRFLoc(nn.Module):
         if cfg.upright and cfg.head != "box":
             raise ValueError("upright boxes need the box head")
         self.box_head = CornerHead(d) if cfg.head == "corners" else BoxHead(d, upright=cfg.upright)
-        if cfg.class_sizes and cfg.head == "box":   # one learned log size per class (+ none)
-            self.class_log_size = nn.Parameter(torch.zeros(cfg.num_classes + 1, 3))
+        if cfg.class_sizes and cfg.head == "box":   # one learned log size per object class
+            self.class_log_size = nn.Parameter(torch.zeros(cfg.num_classes, 3))
+        if cfg.crop_refine > 0 and "X" in self.modality:
+            # (it reads the samples X: a modality without them has no second stage, as it
+            # has patch tokens instead of spatial cells; the ablation table says so)
+            self.refiners = nn.ModuleList(
+                CropRefiner(self.streams, cfg.num_classes, cfg.crop_refine, cfg.crop_scale,
+                            cfg.crop_min, cfg.proj_hidden, cfg.crop_classify)
+                for _ in range(cfg.crop_steps))
         if self.token_kind == "spatial" and not self.dense:
             # reference points: attention-weighted cell centres
             self.ref_q, self.ref_k = nn.Linear(d, d), nn.Linear(d, d)
@@ -190,9 +207,13 @@ class NeRFLoc(nn.Module):
             h = self.decoder(tgt, memory)                          # (B, J, d)
         logits = self.class_head(h)
         if hasattr(self, "class_log_size"):
-            # the size a query's class suggests (its class probabilities, no gradient into
-            # them: a size error never changes the class), refined by the head
-            prior = logits.detach().softmax(-1) @ self.class_log_size  # (B, J, 3)
+            # the size a query's class suggests (its probabilities over the object classes,
+            # no gradient into them: a size error never changes the class), refined by the
+            # head. The no-object class is left out: it has no size (no box is ever trained
+            # with it), and mixing it in pulled the boxes of every low-confidence prediction
+            # towards a size no object has.
+            probs = logits.detach()[..., :-1].softmax(-1)              # (B, J, C)
+            prior = probs @ self.class_log_size                        # (B, J, 3)
             if self.cfg.metric_sizes:   # learned sizes in metres; the frame's unit is the range
                 from nerflocbench.training.detections import reference_frame
                 prior = prior - torch.log(reference_frame(batch["t"])[1])[:, None, None]
@@ -201,13 +222,23 @@ class NeRFLoc(nn.Module):
             corners = self.box_head(h, None, batch.get("up") if self.cfg.upright else None)
         else:
             corners = self.box_head(h)
+        out = {"logits": logits}
         if self.dense:
             anchors = self.tokenizers[self.streams[0]].positions   # (B, L, 3)
-            return {"logits": logits, "corners": corners + anchors[:, :, None, :],
-                    "anchors": anchors}
-        if self.token_kind == "spatial":
+            corners = corners + anchors[:, :, None, :]
+            out["anchors"] = anchors
+        elif self.token_kind == "spatial":
             corners = corners + self.reference_points(h, memory)[:, :, None, :]
-        return {"logits": logits, "corners": corners}
+        if hasattr(self, "refiners"):
+            aux = []
+            for refiner in self.refiners:
+                aux.append(corners)
+                corners, logits = refine_top(refiner, corners, logits, batch,
+                                             self.cfg.crop_top)
+            out["aux_corners"] = aux                               # earlier stages' boxes
+            out["logits"] = logits
+        out["corners"] = corners
+        return out
 
     def reference_points(self, h: torch.Tensor, memory: torch.Tensor) -> torch.Tensor:
         """(B, J, 3) normalised: per query, the softmax(q k^T / sqrt(d))-weighted mean of the

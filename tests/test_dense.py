@@ -186,3 +186,136 @@ def test_dense_decoder_with_patch_tokens_without_samples():
     out = model(batch)
     assert out["anchors"].shape == (2, 4 * 3, 3) and out["corners"].shape == (2, 12, 8, 3)
     assert torch.allclose(out["anchors"][..., 2], torch.zeros(2, 12), atol=1e-6)  # mid range
+
+
+def test_class_size_prior_ignores_the_no_object_class():
+    """The size a prediction's class suggests comes from its object classes only: how sure the
+    network is that there is an object at all does not change the box (it pulled the boxes of
+    unsure predictions towards the size of no object, which nothing trains)."""
+    torch.manual_seed(0)
+    model = NeRFLoc(_spatial(decoder="dense", metric_sizes=True, upright=True)).eval()
+    assert model.class_log_size.shape == (9, 3)      # one per object class, none for "no object"
+    with torch.no_grad():
+        model.class_log_size.normal_()
+    batch = fake_batch(1)
+    batch["up"] = torch.tensor([[0.0, -1.0, 0.0]])
+    with torch.no_grad():
+        a = model(batch)
+        model.class_head.bias[-1] += 5.0               # far more sure that nothing is there
+        b = model(batch)
+        model.class_head.bias[0] += 5.0                # more sure it is class 0: other size
+        c = model(batch)
+    assert not torch.allclose(a["logits"], b["logits"])
+    assert torch.allclose(a["corners"], b["corners"], atol=1e-6)
+    assert not torch.allclose(a["corners"], c["corners"], atol=1e-4)
+
+
+def _volume_batch(h=12, w=10, n=16):
+    """One view: K, t, and empty samples for both streams."""
+    k = torch.tensor([[[8.0, 0.0, w / 2], [0.0, 8.0, h / 2], [0.0, 0.0, 1.0]]])
+    t = torch.linspace(0.5, 2.0, n + 1)[:-1][None]
+    batch = {"t": t, "up": torch.tensor([[0.0, -1.0, 0.0]])}
+    for s in ("fine", "coarse"):
+        batch[f"{s}_samples"] = torch.zeros(1, h, w, n, 4)
+        batch[f"{s}_K"] = k.clone()
+    return batch
+
+
+def test_sample_volume_reads_the_sample_at_its_pixel_centre_and_depth():
+    from nerflocbench.model.crop import sample_volume
+    batch = _volume_batch()
+    i, j, k = 7, 3, 9
+    batch["fine_samples"][0, i, j, k] = torch.tensor([0.2, 0.4, 0.6, 50.0])
+    t = batch["t"][0]
+    dt = float(t[1] - t[0])
+    kmat = batch["fine_K"][0]
+    z = float(t[k])
+    x = (j + 0.5 - float(kmat[0, 2])) / float(kmat[0, 0]) * z
+    y = (i + 0.5 - float(kmat[1, 2])) / float(kmat[1, 1]) * z
+    pts = torch.tensor([[[x, y, z],            # the sample itself
+                         [x * (1 + 0.5 * dt / z), y * (1 + 0.5 * dt / z), z + 0.5 * dt],  # half way
+                         [x, y, -z],            # behind the camera
+                         [x, y, 10.0]]])        # beyond the range
+    out = sample_volume(batch, "fine", pts)[0]
+    alpha = 1.0 - math.exp(-50.0 * dt)
+    assert torch.allclose(out[0], torch.tensor([0.2, 0.4, 0.6, alpha]), atol=1e-5)
+    assert torch.allclose(out[1], 0.5 * torch.tensor([0.2, 0.4, 0.6, alpha]), atol=1e-5)
+    assert torch.equal(out[2], torch.zeros(4)) and torch.equal(out[3], torch.zeros(4))
+
+
+def test_crop_refiner_reads_a_gravity_aligned_cube_and_returns_upright_boxes():
+    from nerflocbench.model.crop import CropRefiner
+    from nerflocbench.training.detections import denormalise
+    from nerflocbench.training.losses import box_frame
+    torch.manual_seed(0)
+    batch = _volume_batch()
+    batch["up"] = torch.nn.functional.normalize(torch.tensor([[0.1, -0.9, 0.3]]), dim=-1)
+    batch["fine_samples"].uniform_(0.0, 1.0)
+    ref = CropRefiner(("fine", "coarse"), num_classes=9, res=4, scale=1.3, min_half_m=0.15)
+    rot = upright_rotation(torch.randn(1, 3, 2), batch["up"][:, None].expand(-1, 3, -1))
+    sizes = torch.tensor([[0.1, 0.2, 0.15], [0.5, 0.2, 0.1], [0.05, 0.05, 0.05]])
+    corners = (UNIT[None, None] * sizes[None, :, None]) @ rot.transpose(-1, -2) \
+        + torch.tensor([0.05, -0.1, 0.1])
+    centre, frame, crop, half_m, pts = ref.crop(corners, batch)
+    # the cube: centred on the box, sides along e1 (camera x made horizontal), up, e2
+    up = batch["up"][0]
+    assert torch.allclose(frame[0, 1], up, atol=1e-6)
+    ex = torch.tensor([1.0, 0.0, 0.0])
+    assert abs(float(frame[0, 0] @ up)) < 1e-6 and float(frame[0, 0, 0]) > 0.9
+    assert abs(float(frame[0, 0] @ torch.linalg.cross(ex, up))) < 1e-6   # in the (x, up) plane
+    assert torch.allclose(frame[0] @ frame[0].T, torch.eye(3), atol=1e-6)
+    scale = float(batch["t"][0, -1] - batch["t"][0, 0])   # metres per normalised unit
+    # half side: 1.3 x the largest half size, at least 0.15 m
+    expect = torch.clamp(1.3 * sizes.amax(-1) / 2 * scale, min=0.15)
+    assert torch.allclose(half_m[0], expect, atol=1e-6)
+    c_m = denormalise(centre, batch["t"])
+    assert torch.allclose(pts.mean(2), c_m, atol=1e-5)
+    span = (pts[0] - c_m[0][:, None]) @ frame[0].T        # in (e1, up, e2)
+    assert torch.allclose(span.abs().amax(1), (expect * 3 / 4)[:, None].expand(-1, 3), atol=1e-5)
+    out, dlogits = ref(corners, torch.full((1, 3, 9), 1.0 / 9), batch)
+    assert dlogits is None
+    c, axes, half = box_frame(out)
+    assert torch.allclose(axes @ axes.transpose(-1, -2), torch.eye(3).expand(1, 3, 3, 3),
+                          atol=1e-5)
+    assert torch.allclose(axes[0, :, 1], up.expand(3, 3), atol=1e-5)   # upright boxes
+    assert torch.allclose(c, centre, atol=0.05)            # starts near the box it was given
+
+
+def test_rotation_term_sees_a_wrong_yaw_and_not_a_symmetric_twin():
+    from nerflocbench.training.losses import box_frame
+    up = torch.tensor([[0.0, -1.0, 0.0]])
+    def upright(deg, size=(0.3, 0.2, 0.1)):
+        a = torch.tensor([[[math.cos(math.radians(deg)), math.sin(math.radians(deg))]]])
+        r = upright_rotation(a, up[:, None])[0, 0]
+        return (UNIT * torch.tensor(size)) @ r.T + torch.tensor([0.0, 0.0, 0.5])
+    gt = upright(10.0)
+    tgt = [{"labels": torch.tensor([1]), "corners": gt[None]}]
+    logits = torch.zeros(1, 1, 10)
+    crit = SetCriterion(weight_rot=1.0)
+    assert crit({"logits": logits, "corners": upright(190.0)[None, None]},
+                tgt)["loss_rot"].item() < 1e-5              # the 180-degree twin
+    wrong = crit({"logits": logits, "corners": upright(40.0)[None, None]}, tgt)
+    assert wrong["loss_rot"].item() > 0.1
+    assert "loss_rot" not in SetCriterion()({"logits": logits, "corners": gt[None, None]}, tgt)
+    assert box_frame(gt)[1].shape == (3, 3)
+
+
+def test_crop_refined_network_trains_every_stage():
+    torch.manual_seed(0)
+    model = NeRFLoc(_spatial(decoder="dense", metric_sizes=True, upright=True, crop_refine=3,
+                             crop_steps=2, up=True, crop_classify=True, crop_top=5))
+    batch = fake_batch(2)
+    batch["up"] = torch.tensor([[0.0, -1.0, 0.0], [0.0, -0.8, 0.6]])
+    out = model(batch)
+    assert len(out["aux_corners"]) == 2 and out["corners"].shape == out["aux_corners"][0].shape
+    tgt = [{"labels": torch.tensor([1]), "corners": out["anchors"][b, :1, None] + 0.05 * UNIT}
+           for b in range(2)]
+    crit = SetCriterion()
+    loss = crit(out, tgt)["loss"]
+    no_aux = crit({k: v for k, v in out.items() if k != "aux_corners"}, tgt)["loss"]
+    assert loss.item() > no_aux.item()           # the earlier stages are trained too
+    loss.backward()
+    assert not [n for n, p in model.named_parameters() if p.grad is None]
+    # the refinement reads the samples: without X there is no second stage
+    assert not hasattr(NeRFLoc(_spatial(decoder="dense", modality="C+D", crop_refine=3)),
+                       "refiners")

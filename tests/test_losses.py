@@ -248,3 +248,33 @@ def test_half_turns_are_the_rotations_that_exchange_no_axes():
     from_mats = sorted(tuple(int(np.flatnonzero((SIGNS == s).all(1))[0]) for s in SIGNS @ d)
                        for d in HALF_TURNS)
     assert from_mats == sorted(tuple(CUBE_PERMS[i]) for i in keep)
+
+
+def test_quarter_turns_let_a_box_be_described_with_its_sides_exchanged():
+    """A box turned by 90 degrees about its up axis with its x and z sizes exchanged is the
+    same point set (IoU 1): with ``box_orders="quarter_turns"`` the loss charges nothing for
+    it, and the Hungarian cost agrees; with the default it is charged as a wrong box."""
+    from nerflocbench.geometry.iou import iou_3d
+    from nerflocbench.training.matcher import cost_matrix
+    from nerflocbench.training.symmetry import admissible_orders, symmetric_l1
+    rot, c = _yaw(25), np.array([0.1, 0.0, 0.3])
+    box = _box(rot, c, np.array([0.3, 0.2, 0.1]))
+    turned = _box(rot @ _yaw(90), c, np.array([0.1, 0.2, 0.3]))   # the same eight points
+    centre = lambda b: torch.cat([b.mean(0, keepdim=True), b]).double().numpy()
+    assert float(iou_3d(centre(box), centre(turned))) == pytest.approx(1.0, abs=1e-6)
+    assert not torch.allclose(symmetric_l1(turned[None], box[None])[0], torch.zeros(1, 1))
+    assert symmetric_l1(turned[None], box[None], orders="quarter_turns")[0].item() < 1e-6
+    assert int(admissible_orders(box[None], "quarter_turns").sum()) == 4 + 2
+    logits, labels = torch.zeros(1, 10), torch.tensor([0])
+    assert cost_matrix(logits, turned[None], labels, box[None], orders="quarter_turns").item() \
+        < cost_matrix(logits, turned[None], labels, box[None]).item() - 0.1
+    tgt = [{"labels": labels, "corners": box[None]}]
+    out = {"logits": logits[None], "corners": turned[None, None]}
+    assert SetCriterion(box_orders="quarter_turns")(out, tgt)["loss_l1"].item() < 1e-6
+    assert SetCriterion()(out, tgt)["loss_l1"].item() > 0.05
+    # a turn that tilts the box (its y leaves up) is never admissible
+    tilted = torch.as_tensor(np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]]), dtype=torch.float32)
+    tipped = (box - box.mean(0)) @ tilted.T + box.mean(0)
+    assert symmetric_l1(tipped[None], box[None], orders="quarter_turns")[0].item() > 0.01
+    with pytest.raises(ValueError):
+        admissible_orders(box[None], "any")

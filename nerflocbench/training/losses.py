@@ -28,10 +28,12 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
+from ..geometry.boxes import UNIT_BOX_KEYPOINTS
 from .matcher import anchor_match, hungarian_match
+from .symmetry import nearest_orders
 
-_SIGNS = torch.tensor([[(k >> 2 & 1) * 2.0 - 1, (k >> 1 & 1) * 2.0 - 1, (k & 1) * 2.0 - 1]
-                       for k in range(8)])  # (8, 3) corner signs, Objectron order
+#: (8, 3) corner signs (+-1) in Objectron order, from the geometry's unit box
+_SIGNS = torch.as_tensor(2.0 * UNIT_BOX_KEYPOINTS[1:], dtype=torch.float32)
 
 
 def box_frame(corners: torch.Tensor, eps: float = 1e-9):
@@ -52,6 +54,12 @@ def box_frame(corners: torch.Tensor, eps: float = 1e-9):
     axes = torch.stack([ux, uy, uz], dim=-2)
     half = (e * axes).sum(-1).abs()
     return centre, axes, half
+
+
+def box_corners(centre: torch.Tensor, axes: torch.Tensor, half: torch.Tensor) -> torch.Tensor:
+    """Inverse of :func:`box_frame`: centre (..., 3), axes (..., 3, 3) (row i = local axis i)
+    and half sizes (..., 3) -> corners (..., 8, 3) in Objectron order; differentiable."""
+    return centre[..., None, :] + _SIGNS.to(centre) @ (half[..., :, None] * axes)
 
 
 def aligned_iou_giou(pred: torch.Tensor, gt: torch.Tensor, eps: float = 1e-9):
@@ -114,6 +122,19 @@ class SetCriterion:
     Dense outputs (``outputs["anchors"]`` (B, J, 3) present: one prediction per token at a
     fixed anchor) are assigned by location instead (:func:`.matcher.anchor_match`, the
     ``anchor_k`` anchors nearest each box centre are its positives); the terms are the same.
+
+    With ``weight_rot`` > 0 a rotation term is added (``loss_rot``): the mean absolute
+    difference of the unit axes (:func:`box_frame`) of each matched prediction and its box in
+    the nearest corner order. The corner L1 sees a wrong yaw only through the corners it
+    moves, little for a box whose centre is still off; this term sees it directly.
+
+    ``box_orders`` (:func:`.symmetry.admissible_orders`): ``symmetries`` compares a prediction
+    with its box in the nearest of the box's own symmetric orders; ``quarter_turns`` also
+    with the box turned by 90 degrees about its y axis and relabelled (x and z sizes
+    exchanged), the same eight points and so the same IoU.
+
+    Outputs of a refining network may carry ``aux_corners``, a list of (B, J, 8, 3) boxes of
+    its earlier stages: each gets the L1 and IoU terms with the same matches.
     """
 
     num_classes: int = 9
@@ -123,6 +144,38 @@ class SetCriterion:
     no_object_weight: float = 0.1
     anchor_k: int = 4
     weight_size: float = 0.0
+    weight_rot: float = 0.0
+    box_orders: str = "symmetries"
+
+    def box_terms(self, p: torch.Tensor, g: torch.Tensor, anything: torch.Tensor) -> dict:
+        """The box terms of matched pairs p, g (M, 8, 3): ``loss`` (weighted sum) and each
+        term detached (``loss_l1``, ``loss_iou``, and ``loss_size`` / ``loss_rot`` when their
+        weights are > 0). ``anything``: a tensor of the graph, used when M = 0 so that every
+        parameter still takes part (DDP)."""
+        if p.shape[0] == 0:
+            zero = anything.sum() * 0.0
+            out = {"loss": zero, "loss_l1": zero.detach(), "loss_iou": zero.detach()}
+            out.update({k: zero.detach() for k, w in (("loss_size", self.weight_size),
+                                                       ("loss_rot", self.weight_rot)) if w})
+            return out
+        g = nearest_orders(p, g.to(p), orders=self.box_orders)
+        loss_l1 = (p - g).abs().mean()
+        loss_iou = (1.0 - aligned_iou_giou(p, g)[1]).mean()
+        loss = self.weight_l1 * loss_l1 + self.weight_iou * loss_iou
+        out = {"loss_l1": loss_l1.detach(), "loss_iou": loss_iou.detach()}
+        if self.weight_size or self.weight_rot:
+            _, axes_p, half_p = box_frame(p)
+            _, axes_g, half_g = box_frame(g)
+        if self.weight_size:   # computed only when it is part of the loss
+            loss_size = (torch.log(half_p.clamp_min(1e-6))
+                         - torch.log(half_g.clamp_min(1e-6))).abs().mean()
+            loss = loss + self.weight_size * loss_size
+            out["loss_size"] = loss_size.detach()
+        if self.weight_rot:
+            loss_rot = (axes_p - axes_g).abs().mean()
+            loss = loss + self.weight_rot * loss_rot
+            out["loss_rot"] = loss_rot.detach()
+        return {"loss": loss, **out}
 
     def __call__(self, outputs: dict, targets: list[dict]) -> dict:
         logits, corners = outputs["logits"], outputs["corners"]
@@ -131,7 +184,7 @@ class SetCriterion:
             matches = anchor_match(outputs["anchors"], targets, self.anchor_k)
         else:
             matches = hungarian_match(logits, corners, targets, self.weight_class,
-                                      self.weight_l1, self.weight_iou)
+                                      self.weight_l1, self.weight_iou, self.box_orders)
         target_cls = torch.full((b, j), c1 - 1, dtype=torch.long, device=logits.device)
         pred_sel, gt_sel = [], []
         for i, (pi, gi) in enumerate(matches):
@@ -144,21 +197,12 @@ class SetCriterion:
         p = torch.cat(pred_sel) if pred_sel else corners.new_zeros(0, 8, 3)
         g = torch.cat(gt_sel) if gt_sel else corners.new_zeros(0, 8, 3)
         n = p.shape[0]
-        if n:
-            from .symmetry import nearest_orders
-            g = nearest_orders(p, g)
-            loss_l1 = (p - g).abs().mean()
-            loss_iou = (1.0 - aligned_iou_giou(p, g)[1]).mean()
-        else:  # keep the graph connected so DDP sees every parameter used
-            loss_l1 = corners.sum() * 0.0
-            loss_iou = corners.sum() * 0.0
-        loss = self.weight_class * loss_ce + self.weight_l1 * loss_l1 + self.weight_iou * loss_iou
-        out = {"loss_ce": loss_ce.detach(), "loss_l1": loss_l1.detach(),
-               "loss_iou": loss_iou.detach(), "num_boxes": n}
-        if self.weight_size:   # computed only when it is part of the loss
-            loss_size = ((torch.log(box_frame(p)[2].clamp_min(1e-6))
-                          - torch.log(box_frame(g)[2].clamp_min(1e-6))).abs().mean()
-                         if n else corners.sum() * 0.0)
-            loss = loss + self.weight_size * loss_size
-            out["loss_size"] = loss_size.detach()
+        terms = self.box_terms(p, g, corners)
+        loss = self.weight_class * loss_ce + terms.pop("loss")
+        for aux in outputs.get("aux_corners", ()):
+            # earlier stages of a refining network: the same matches and box terms
+            pa = torch.cat([aux[i, pi] for i, (pi, _) in enumerate(matches)]) if n else \
+                aux.new_zeros(0, 8, 3)
+            loss = loss + self.box_terms(pa, g, aux)["loss"]
+        out = {"loss_ce": loss_ce.detach(), **terms, "num_boxes": n}
         return {"loss": loss, **out}

@@ -20,14 +20,15 @@ from scipy.optimize import linear_sum_assignment
 @torch.no_grad()
 def cost_matrix(logits: torch.Tensor, corners: torch.Tensor, labels: torch.Tensor,
                 gt_corners: torch.Tensor, weight_class: float = 1.0, weight_l1: float = 5.0,
-                weight_iou: float = 2.0) -> torch.Tensor:
-    """(J, C+1) logits, (J, 8, 3) corners, (G,) labels, (G, 8, 3) gt corners -> (J, G) cost."""
+                weight_iou: float = 2.0, orders: str = "symmetries") -> torch.Tensor:
+    """(J, C+1) logits, (J, 8, 3) corners, (G,) labels, (G, 8, 3) gt corners -> (J, G) cost.
+    ``orders``: the gt corner orders the L1 may use (:func:`.symmetry.admissible_orders`)."""
     from .losses import pairwise_giou
     from .symmetry import symmetric_l1
     prob = logits.float().softmax(-1)
     cost_cls = -prob[:, labels]
     p, g = corners.float(), gt_corners.float()
-    cost_l1 = symmetric_l1(p, g)[0]
+    cost_l1 = symmetric_l1(p, g, orders=orders)[0]
     cost_iou = -pairwise_giou(p, g)
     cost = weight_class * cost_cls + weight_l1 * cost_l1 + weight_iou * cost_iou
     return torch.nan_to_num(cost, nan=1e6, posinf=1e6, neginf=-1e6)
@@ -36,7 +37,8 @@ def cost_matrix(logits: torch.Tensor, corners: torch.Tensor, labels: torch.Tenso
 @torch.no_grad()
 def hungarian_match(logits: torch.Tensor, corners: torch.Tensor, targets: list[dict],
                     weight_class: float = 1.0, weight_l1: float = 5.0,
-                    weight_iou: float = 2.0) -> list[tuple[torch.Tensor, torch.Tensor]]:
+                    weight_iou: float = 2.0, orders: str = "symmetries"
+                    ) -> list[tuple[torch.Tensor, torch.Tensor]]:
     """Per view b, (query indices, gt indices) int64 tensors of equal length, sorted by query.
 
     Args:
@@ -51,7 +53,7 @@ def hungarian_match(logits: torch.Tensor, corners: torch.Tensor, targets: list[d
             out.append((empty, empty))
             continue
         cost = cost_matrix(logits[b], corners[b], labels, tgt["corners"].to(corners.device),
-                           weight_class, weight_l1, weight_iou)
+                           weight_class, weight_l1, weight_iou, orders)
         rows, cols = linear_sum_assignment(cost.cpu().numpy())
         order = np.argsort(rows)
         out.append((torch.as_tensor(rows[order], dtype=torch.long, device=logits.device),

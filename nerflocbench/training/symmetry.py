@@ -39,15 +39,16 @@ HALF_TURNS = np.array([np.diag(d) for d in ((1.0, 1, 1), (1.0, -1, -1), (-1.0, 1
                                             (-1.0, -1, 1))])
 
 
-def _rotation_group() -> tuple[np.ndarray, np.ndarray]:
-    """(24, 8) corner permutations and (24, 3) axis maps of the cube's proper rotations.
+def _rotation_group() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(24, 8) corner permutations, (24, 3) axis maps and (24, 3, 3) matrices of the cube's
+    proper rotations.
 
     For rotation R (a signed permutation matrix, det +1), the box relabelled by R has its
     corner k at the old corner whose signs are ``R^T s_k``; its axis i runs along old axis
     ``axes[i]`` (so the relabelled box's size along i is the old size along ``axes[i]``).
     Row 0 is the identity.
     """
-    perms, axes = [], []
+    perms, axes, mats = [], [], []
     for order in itertools.permutations(range(3)):
         for flips in itertools.product((1, -1), repeat=3):
             r = np.zeros((3, 3), np.int64)
@@ -59,13 +60,22 @@ def _rotation_group() -> tuple[np.ndarray, np.ndarray]:
             idx = [int(np.flatnonzero((SIGNS == o).all(1))[0]) for o in old]
             perms.append(idx)
             axes.append(list(order))
-    perms, axes = np.array(perms), np.array(axes)
+            mats.append(r)
+    perms, axes, mats = np.array(perms), np.array(axes), np.array(mats)
     first = int(np.flatnonzero((perms == np.arange(8)).all(1))[0])
     keep = [first] + [i for i in range(len(perms)) if i != first]
-    return perms[keep], axes[keep]
+    return perms[keep], axes[keep], mats[keep]
 
 
-CUBE_PERMS, CUBE_AXES = _rotation_group()
+CUBE_PERMS, CUBE_AXES, CUBE_ROTATIONS = _rotation_group()
+
+#: (24,) bool: the four turns about the box's own +y axis (0, 90, 180, 270 degrees). A box and
+#: its quarter-turned relabelling are the same point set (its x and z sizes exchanged), so
+#: the IoU cannot tell them apart; see ``orders="quarter_turns"``.
+Y_TURNS = CUBE_ROTATIONS[:, 1, 1] == 1
+
+#: Which corner orders of a ground-truth box the losses may compare a prediction with.
+ORDERS = ("symmetries", "quarter_turns")
 
 
 def half_sizes(corners: torch.Tensor) -> torch.Tensor:
@@ -87,35 +97,59 @@ def valid_symmetries(corners: torch.Tensor, rel_tol: float = 0.02) -> torch.Tens
     return ((moved - h[:, None, :]).abs() <= tol[..., None]).all(-1)
 
 
-def symmetric_l1(pred: torch.Tensor, gt: torch.Tensor, rel_tol: float = 0.02
-                 ) -> tuple[torch.Tensor, torch.Tensor]:
+def admissible_orders(gt: torch.Tensor, orders: str = "symmetries",
+                      rel_tol: float = 0.02) -> torch.Tensor:
+    """(G, 8, 3) true boxes -> (G, 24) bool: the orders of :data:`CUBE_PERMS` a prediction may
+    be compared with.
+
+    ``symmetries``: the rotations that map each box onto itself with its sizes
+    (:func:`valid_symmetries`): the labelled box stays the same. ``quarter_turns``: those and
+    the turns about the box's +y axis by 90 degrees, which relabel the same eight points with
+    the x and z sizes exchanged. An upright box whose footprint is turned by 90 degrees with
+    its x and z sizes swapped is the same box (the same IoU with every box); with
+    ``symmetries`` the loss still tells the two apart, and a network that cannot tell which
+    horizontal side is the long one hedges with a square footprint.
+    """
+    if orders not in ORDERS:
+        raise ValueError(f"orders must be one of {', '.join(ORDERS)}, got {orders!r}")
+    ok = valid_symmetries(gt, rel_tol)
+    if orders == "quarter_turns":
+        ok = ok | torch.as_tensor(Y_TURNS, device=gt.device)[None, :]
+    return ok
+
+
+def symmetric_l1(pred: torch.Tensor, gt: torch.Tensor, rel_tol: float = 0.02,
+                 orders: str = "symmetries") -> tuple[torch.Tensor, torch.Tensor]:
     """Pairwise corner L1 with each ground-truth box in its best admissible order.
 
     Args:
         pred: (J, 8, 3) predicted corners; gt: (G, 8, 3) true boxes (same frame).
+        orders: which orders are admissible (:func:`admissible_orders`).
 
     Returns:
         cost (J, G): ``min over admissible orders pi of mean |pred_j - gt_g[pi]|``, and
         best (J, G) int64: the index into :data:`CUBE_PERMS` attaining it (ties: the lowest).
     """
-    return _order_l1(pred[:, None, None], gt, rel_tol).min(dim=-1)   # over (J, G, 24)
+    return _order_l1(pred[:, None, None], gt, rel_tol, orders).min(dim=-1)  # over (J, G, 24)
 
 
-def nearest_orders(pred: torch.Tensor, gt: torch.Tensor, rel_tol: float = 0.02) -> torch.Tensor:
+def nearest_orders(pred: torch.Tensor, gt: torch.Tensor, rel_tol: float = 0.02,
+                   orders: str = "symmetries") -> torch.Tensor:
     """Matched pairs (M, 8, 3) each -> (M, 8, 3): every ground-truth box relabelled into its
     admissible corner order nearest (L1) its prediction. No gradient flows into the choice."""
     with torch.no_grad():
-        best = _order_l1(pred[:, None], gt, rel_tol).argmin(-1)   # (M, 24) -> (M,)
+        best = _order_l1(pred[:, None], gt, rel_tol, orders).argmin(-1)   # (M, 24) -> (M,)
     return reorder(gt, best)
 
 
-def _order_l1(pred: torch.Tensor, gt: torch.Tensor, rel_tol: float) -> torch.Tensor:
+def _order_l1(pred: torch.Tensor, gt: torch.Tensor, rel_tol: float,
+              orders: str = "symmetries") -> torch.Tensor:
     """Mean corner L1 of ``pred`` (..., 8, 3), broadcast against (G, 24, 8, 3), with every
     order of :data:`CUBE_PERMS` of each gt box (G, 8, 3) -> (..., G, 24); inf where the
-    order is not one of the box's symmetries."""
+    order is not admissible (:func:`admissible_orders`)."""
     perms = torch.as_tensor(CUBE_PERMS, device=gt.device)         # (24, 8)
     l1 = (pred - gt[:, perms]).abs().mean(dim=(-1, -2))
-    return l1.masked_fill(~valid_symmetries(gt, rel_tol), float("inf"))
+    return l1.masked_fill(~admissible_orders(gt, orders, rel_tol), float("inf"))
 
 
 def reorder(gt: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
