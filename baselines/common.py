@@ -22,16 +22,15 @@ import math
 import torch
 from torch import nn
 
-#: (8, 3) unit-box corners (+-0.5) in Objectron order (as ``geometry.boxes.UNIT_BOX_KEYPOINTS``).
-UNIT_CORNERS = torch.tensor([[(k >> 2 & 1) - 0.5, (k >> 1 & 1) - 0.5, (k & 1) - 0.5]
-                             for k in range(8)], dtype=torch.float32)
+from nerflocbench.geometry.boxes import corners_from_box
 
 
 def box_corners(centre: torch.Tensor, size: torch.Tensor, rot: torch.Tensor) -> torch.Tensor:
-    """Corners (..., 8, 3) = centre + R (size * u_k); centre, size (..., 3), rot (..., 3, 3)
-    (columns = local axes in the frame of ``centre``); any consistent units."""
-    local = size[..., None, :] * UNIT_CORNERS.to(centre)
-    return local @ rot.transpose(-1, -2) + centre[..., None, :]
+    """Corners (..., 8, 3) = centre + R (size * u_k); centre, size (full edges) (..., 3), rot
+    (..., 3, 3) (columns = local axes in the frame of ``centre``); any consistent units.
+    The baselines' argument order for :func:`~nerflocbench.geometry.boxes.corners_from_box`,
+    the one home of box keypoints (its centre keypoint dropped)."""
+    return corners_from_box(rot, centre, size)[..., 1:, :]
 
 
 def pixel_rays(kmat: torch.Tensor, height: int, width: int) -> torch.Tensor:

@@ -240,6 +240,7 @@ def ensure_trained(bench: Path, run_dir: Path, method: str, seed: int, epochs: i
     training wall seconds: this invocation's plus earlier ones recorded in the run folder)."""
     from nerflocbench.dataset.manifest import manifest_hash
     from nerflocbench.errors import NerfLocBenchError
+    from nerflocbench.evaluation.validation import validation_callback
     from nerflocbench.training.trainer import TrainConfig, load_checkpoint, train
 
     last = run_dir / "last.pt"
@@ -262,7 +263,7 @@ def ensure_trained(bench: Path, run_dir: Path, method: str, seed: int, epochs: i
         t0 = time.perf_counter()
         train(TrainConfig(bench=str(bench), out=str(run_dir), method=method, preset="tiny",
                           seed=seed, epochs=epochs, device=device, resume=last.is_file(),
-                          progress=False), log=lambda *_: None)
+                          progress=False), log=lambda *_: None, score_val=validation_callback())
         seconds = earlier + time.perf_counter() - t0
         (run_dir / TIME_FILE).write_text(json.dumps({"train_seconds": round(seconds, 3)}) + "\n")
     else:

@@ -66,7 +66,7 @@ def measure(field, gt_world: np.ndarray, poses: np.ndarray, rng, n_perturb: int,
     round is appended to each list: the clip's gt boxes with their perturbed (before) or
     refined (after) copies as a simulated detector's predictions, world frame, for
     :func:`nerflocbench.evaluation.evaluate`."""
-    from nerflocbench.evaluation.refine import refine_boxes
+    from nerflocbench.evaluation.refine import RefineConfig, refine_boxes
     from nerflocbench.geometry import iou_3d
     before, after, exact, seconds, count = [], [], [], 0.0, 0
     rounds = [[None] * len(gt_world) for _ in range(n_perturb)]   # (start, refined) per box
@@ -75,7 +75,7 @@ def measure(field, gt_world: np.ndarray, poses: np.ndarray, rng, n_perturb: int,
         pose = poses[rng.integers(len(poses))]
         cam = (starts - pose[:3, 3]) @ pose[:3, :3]
         t0 = time.perf_counter()
-        ref = refine_boxes(field, cam, pose, **opts)
+        ref = refine_boxes(field, cam, pose, RefineConfig(**opts))
         seconds += time.perf_counter() - t0
         count += len(starts)
         ref_w = ref @ pose[:3, :3].T + pose[:3, 3]

@@ -95,7 +95,7 @@ def make_views(n_views: int, n_preds: int, seed: int) -> list[dict]:
 def harness_inputs(views: list[dict]):
     """(ground truth, bench index, predictions document) of ``make_views`` records, as the
     harness of :mod:`nerflocbench.evaluation.scoring` takes them (shard ``bench/<v>``)."""
-    from nerflocbench.evaluation.scoring import BenchIndex, GroundTruthView
+    from nerflocbench.evaluation.ground_truth import BenchIndex, GroundTruthView
 
     gt, doc = [], []
     for i, v in enumerate(views):
@@ -111,7 +111,8 @@ def harness_inputs(views: list[dict]):
 
 
 def time_harness(views: list[dict], protocol: str, repeat: int) -> None:
-    from nerflocbench.evaluation.scoring import build_records, check_predictions, score_records
+    from nerflocbench.evaluation.predictions import check_predictions
+    from nerflocbench.evaluation.scoring import build_records, score_records
 
     gt, index, doc = harness_inputs(views)
     times, out = [], None

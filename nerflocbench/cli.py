@@ -1,12 +1,17 @@
 """The ``nerflocbench`` command line: click commands only, each a thin layer over the Python API.
 
 Errors a user can cause print one line: usage errors exit 2 (click), runtime failures exit 1,
-Ctrl-C prints "interrupted" and exits 130. ``nerflocbench --debug COMMAND ...`` prints the
-traceback instead of the one line.
+``build --keep-going`` with clips that failed exits 3, Ctrl-C prints "interrupted" and exits
+130. ``nerflocbench --debug COMMAND ...`` prints the traceback instead of the one line.
+
+One dialect: every command that runs torch takes :func:`device_option` and
+:func:`threads_option`; every output folder gets the ``config.json`` it was made with
+(:func:`write_config`).
 """
 
 from __future__ import annotations
 
+import json
 import sys
 import traceback
 import warnings
@@ -69,6 +74,79 @@ def _threads(threads: int | None, workers: int = 1) -> int:
     return apply_threads(threads, workers=workers)
 
 
+#: The choices of every command's ``--device``.
+DEVICES = ("auto", "cpu", "cuda")
+
+
+def device_option(f):
+    """The one ``--device`` option of every command that runs torch."""
+    return click.option("--device", type=click.Choice(DEVICES), default="auto",
+                        show_default=True,
+                        help="Torch device: auto (CUDA when available, else CPU), cpu or "
+                             "cuda.")(f)
+
+
+def threads_option(f):
+    """The one ``--threads`` option of every command that runs torch."""
+    return click.option("--threads", type=click.IntRange(min=1), default=None,
+                        help="torch CPU threads per process (default: OMP_NUM_THREADS, else "
+                             "half the CPUs this process may use, divided among its worker "
+                             "processes, at most 8; nerflocbench.threads).")(f)
+
+
+def _torch_device(device: str):
+    """``--device`` as a torch device (``auto``: CUDA when available); one line when CUDA is
+    asked for and missing."""
+    from .training.trainer import pick_device
+    return pick_device(device)
+
+
+#: The file every output folder holds: the command and options it was made with.
+CONFIG_NAME = "config.json"
+
+
+def _jsonable(value):
+    if isinstance(value, Path):
+        return str(value)
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    return str(value)
+
+
+def write_config(folder: Path, ctx: click.Context, **resolved) -> Path:
+    """Record in ``folder`` the command and options that made it: ``config.json``
+    (``{"format": "nerflocbench-config", "command", "toolkit_version", "options"}``; the
+    options as given, with ``resolved`` values such as the thread count actually used).
+
+    A folder whose ``config.json`` another writer made (the trainer's in a run folder that
+    ``score --out`` reuses, another command's) keeps it, and this command's goes to
+    ``config.<command>.json`` beside it."""
+    from .dataset.manifest import write_json_atomic
+    names, c = [], ctx
+    while c.parent is not None:          # the command's names below the root (its program
+        names.append(c.info_name)        # name depends on how it was started)
+        c = c.parent
+    command = "-".join(reversed(names))
+    doc = {"format": "nerflocbench-config", "command": command, "toolkit_version": __version__,
+           "options": _jsonable({**ctx.params, **resolved})}
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / CONFIG_NAME
+    if path.exists():
+        try:
+            old = json.loads(path.read_text())
+        except (OSError, ValueError):
+            old = None
+        if not (isinstance(old, dict) and old.get("format") == doc["format"]
+                and old.get("command") == command):
+            path = folder / f"config.{command}.json"
+    return write_json_atomic(path, doc)
+
+
 def _parse_rgb(value: str) -> tuple[int, int, int]:
     """``"R,G,B"`` (0..255 integers) -> a tuple; a bad value is one line."""
     try:
@@ -118,8 +196,7 @@ def main(debug: bool) -> None:
 def synth(out: Path, num_clips: int, seed: int, frames: int, size: str,
           categories: str | None, num_objects: int | None) -> None:
     """Write synthetic clips in the exact Objectron format to OUT/<clip>/."""
-    from .io.synth import generate_clips
-    from .io.synth_scene import check_category_pool
+    from .io.synth import check_category_pool, generate_clips
     width, height = _parse_size(size)
     pool = None
     if categories is not None:
@@ -155,10 +232,8 @@ def synth(out: Path, num_clips: int, seed: int, frames: int, size: str,
 @click.option("--min-psnr", type=float, default=None,
               help="Mark clips whose NeRF held-out PSNR is below this (dB) as poor fits.")
 @click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--device", default="auto", show_default=True, help="auto, cpu or cuda.")
-@click.option("--threads", type=click.IntRange(min=1), default=None,
-              help="torch threads per worker (default: OMP_NUM_THREADS, else half the CPUs "
-                   "this process may use / workers, at most 8; nerflocbench.threads).")
+@device_option
+@threads_option
 @click.option("--executor", type=click.Choice(["local", "ray"]), default="local", show_default=True,
               help="local processes, or one task per clip on a Ray cluster (RAY_ADDRESS, else local).")
 @click.option("--views", type=click.IntRange(min=1), default=None,
@@ -202,6 +277,7 @@ def build(ctx, clips, out_dir, preset, workers, keep_going, input_format, clip_i
                        nerf_preset=nerf_preset, novel_views=novel_views,
                        time_budget=time_budget, like=like)
     click.echo(f"built {result['built']} shard(s); manifest {result['manifest']}")
+    write_config(out_dir, ctx, threads=threads)
     if result["failed"]:
         for cid, reason in result["failed"].items():
             click.echo(f"failed: {cid}: {reason}", err=True)
@@ -235,12 +311,14 @@ def validate(path: Path) -> None:
               help="Draw the annotated boxes over a few frames into this PNG.")
 def inspect(path: Path, no_video: bool, draw: Path | None) -> None:
     """Print a summary of a clip (folder, nerfstudio scene), a shard (.h5) or a benchmark folder."""
-    if path.suffix == ".h5" or (path / "manifest.json").is_file():
+    from .dataset.shards import BenchLayout
+    bench = BenchLayout(path)
+    if path.suffix == ".h5" or bench.is_bench():
         from .dataset.inspect import bench_summary, shard_summary
-        from .dataset.torch_dataset import load_manifest
         if draw is not None:
             raise click.UsageError("--draw applies to clips only")
-        click.echo(shard_summary(path) if path.suffix == ".h5" else bench_summary(load_manifest(path)))
+        click.echo(shard_summary(path) if path.suffix == ".h5" else
+                   bench_summary(bench.read_manifest()))
         return
     from .io import read_clip
     from .io.inspect import clip_summary, draw_clip
@@ -269,7 +347,8 @@ def inspect(path: Path, no_video: bool, draw: Path | None) -> None:
               help="The bucket's HTTP(S) address (default: https://storage.googleapis.com/objectron).")
 @click.option("--workers", type=click.IntRange(min=1), default=4, show_default=True,
               help="Parallel downloads (threads).")
-def download(root: Path, classes: str | None, split: str | None, limit: int | None,
+@click.pass_context
+def download(ctx, root: Path, classes: str | None, split: str | None, limit: int | None,
              ids_file: Path | None, base_url: str | None, workers: int) -> None:
     """Fetch Objectron clips (video, geometry, annotation) over HTTPS into ROOT (resumable)."""
     from .io.download import download_clips, format_summary
@@ -280,6 +359,7 @@ def download(root: Path, classes: str | None, split: str | None, limit: int | No
     summary = download_clips(root, classes=classes, split=split, limit=limit, ids=ids_file,
                              base_url=base_url, workers=workers, progress=True)
     click.echo(format_summary(summary))
+    write_config(root, ctx)
     if summary["failed"]:
         for cid, reason in summary["failed"].items():
             click.echo(f"failed: {cid}: {reason}", err=True)
@@ -309,30 +389,30 @@ def download(root: Path, classes: str | None, split: str | None, limit: int | No
                    "assigned by location; tiny: dense).")
 @click.option("--preset", type=click.Choice(["tiny", "default"]), default="default",
               show_default=True)
-@click.option("--out", "out_dir", default="runs/nerfloc", show_default=True,
-              type=click.Path(file_okay=False, path_type=Path))
+@click.option("--out", "out_dir", default=None, type=click.Path(file_okay=False, path_type=Path),
+              help="Run folder (default: runs/<method>/); it holds the trainer's config.json.")
 @click.option("--resume", is_flag=True, help="Continue from OUT/last.pt.")
 @click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--device", default="auto", show_default=True, help="auto, cpu or cuda.")
+@device_option
 @click.option("--epochs", type=click.IntRange(min=1), default=None, help="Override the preset's.")
 @click.option("--batch-size", type=click.IntRange(min=1), default=None,
               help="Override the preset's (per process).")
 @click.option("--stop-after", type=click.IntRange(min=1), default=None,
               help="Stop after this many epochs in this invocation (continue with --resume).")
-@click.option("--threads", type=click.IntRange(min=1), default=None,
-              help="torch CPU threads (default: OMP_NUM_THREADS, else half the CPUs "
-                   "this process may use, at most 8; nerflocbench.threads).")
+@threads_option
 def train_model(method, bench, modality, fusion, streams, head, tokens, decoder, preset, out_dir,
                 resume, seed, device, epochs, batch_size, stop_after, threads) -> None:
     """Train a localization network on a benchmark (under torchrun: one process per GPU)."""
     from .dataset.shards import verify_bench
     from .dataset.torch_dataset import parse_modality
+    from .evaluation.validation import validation_callback
     from .training.trainer import TrainConfig, train
     try:
         if modality is not None:
             parse_modality(modality)
     except NerfLocBenchError as exc:
         raise click.BadParameter(str(exc), param_hint="--modality")
+    out_dir = out_dir if out_dir is not None else Path("runs") / method
     verify_bench(bench, ["train", "val"])  # schema version, checksums, finite ground truth
     if resume and (out_dir / "last.pt").is_file():
         _load_model(out_dir / "last.pt")  # a broken last.pt: one line naming it
@@ -343,7 +423,7 @@ def train_model(method, bench, modality, fusion, streams, head, tokens, decoder,
                                resume=resume, stop_after=stop_after,
                                model_overrides={k: v for k, v in (("tokens", tokens),
                                                                   ("decoder", decoder)) if v}),
-                  log=click.echo)
+                  log=click.echo, score_val=validation_callback())
     click.echo(f"checkpoint {result['checkpoint']} (epoch {result['epoch']})")
 
 
@@ -355,11 +435,8 @@ def train_model(method, bench, modality, fusion, streams, head, tokens, decoder,
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), required=True,
               help="Folder for field.pt, metrics.json and heldout.png.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Random seed.")
-@click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto",
-              show_default=True, help="Torch device (auto: CUDA when available).")
-@click.option("--threads", type=click.IntRange(min=1), default=None,
-              help="Torch CPU threads (default: OMP_NUM_THREADS, else half the CPUs "
-                   "this process may use, at most 8; nerflocbench.threads).")
+@device_option
+@threads_option
 @click.option("--time-budget", type=click.FloatRange(min=0), default=None,
               help="Training seconds (default: the preset's).")
 @click.option("--strict", is_flag=True,
@@ -368,7 +445,8 @@ def train_model(method, bench, modality, fusion, streams, head, tokens, decoder,
 @click.option("--background", default=None,
               help="nerfstudio scenes: background under RGBA images, white, black or R,G,B "
                    "(default white).")
-def fit(clip_path: Path, preset: str, out_dir: Path, seed: int, device: str,
+@click.pass_context
+def fit(ctx, clip_path: Path, preset: str, out_dir: Path, seed: int, device: str,
         threads: int | None, time_budget: float | None, strict: bool,
         background: str | None) -> None:
     """Fit a radiance field to CLIP; write field.pt, metrics.json and heldout.png to --out."""
@@ -386,6 +464,7 @@ def fit(clip_path: Path, preset: str, out_dir: Path, seed: int, device: str,
                       time_budget=time_budget, progress=True)
     save_field(result, out_dir)
     write_fit_report(result, clip, out_dir)
+    write_config(out_dir, ctx, threads=threads)
     m = result.metrics
     click.echo(f"psnr_heldout {m['psnr_heldout']:.2f} dB, {m['train_seconds']:.1f} s, "
                f"{m['num_train_frames']} train / {m['num_heldout_frames']} held-out frames")
@@ -412,27 +491,28 @@ def fit(clip_path: Path, preset: str, out_dir: Path, seed: int, device: str,
 @click.option("--no-overlay", is_flag=True, help="Write track.json only.")
 @click.option("--min-score", type=float, default=0.5, show_default=True,
               help="Draw predictions scoring at least this (the best one otherwise).")
-@click.option("--device", default="cpu", show_default=True, help="cpu or cuda.")
-@click.option("--threads", type=click.IntRange(min=1), default=None,
-              help="torch CPU threads (default: OMP_NUM_THREADS, else half the CPUs "
-                   "this process may use, at most 8; nerflocbench.threads).")
-def track(checkpoint, clip_path, bench_dir, field_path, out_dir, every, as_gif, no_overlay,
+@device_option
+@threads_option
+@click.pass_context
+def track(ctx, checkpoint, clip_path, bench_dir, field_path, out_dir, every, as_gif, no_overlay,
           min_score, device, threads) -> None:
     """Run a trained model along CLIP's trajectory through its NeRF; write per-frame boxes."""
     from .evaluation.track import resolve_field, track_clip, write_overlay, write_track
     from .io import read_clip
     model, state = _load_model(checkpoint)
-    _threads(threads)
+    threads = _threads(threads)
+    dev = _torch_device(device)
     clip = read_clip(clip_path)
     field = resolve_field(clip, field_path=field_path, bench_dir=bench_dir,
                           log=lambda m: click.echo(m, err=True))
-    doc = track_clip(model, state, field, clip, every=every, device=device, progress=True)
+    doc = track_clip(model, state, field, clip, every=every, device=dev, progress=True)
     path = write_track(out_dir / "track.json", doc)
     click.echo(f"wrote {path} ({len(doc['frames'])} frames)")
     if not no_overlay:
         anim = write_overlay(out_dir / ("track.gif" if as_gif else "track.mp4"), doc, clip, field,
                              min_score=min_score)
         click.echo(f"wrote {anim}")
+    write_config(out_dir, ctx, threads=threads)
 
 
 # --------------------------------------------------------------------------------------------
@@ -444,11 +524,11 @@ _PROTOCOLS = ["ranked", "objectron", "nerfloc-paper"]
 
 @main.command()
 @click.option("--method", default=None,
-              help="Method of the checkpoint (any registered in the trainer's METHODS); "
-                   "with --predictions only a label for the leaderboard. Alone (no "
-                   "--checkpoint, no --predictions), 'prior' or 'oracle' scores that "
-                   "reference row: per-class mean training box / gt snapped to the sample "
-                   "grid (nerflocbench.evaluation.reference).")
+              help="With --checkpoint, a check only: the method is read from the checkpoint "
+                   "and another one is an error; with --predictions, the leaderboard's label. "
+                   "Alone (no --checkpoint, no --predictions), 'prior' or 'oracle' scores "
+                   "that reference row: per-class mean training box / gt snapped to the "
+                   "sample grid (nerflocbench.evaluation.reference).")
 @click.option("--checkpoint", type=click.Path(exists=True, dir_okay=False, path_type=Path),
               default=None, help="Trained checkpoint (last.pt) to run over the split.")
 @click.option("--predictions", "predictions_file",
@@ -469,16 +549,15 @@ _PROTOCOLS = ["ranked", "objectron", "nerfloc-paper"]
                    "BENCH/../reference/KIND/score-SPLIT-PROTOCOL).")
 @click.option("--batch-size", type=click.IntRange(min=1), default=8, show_default=True,
               help="Views per forward pass (speed only).")
-@click.option("--device", default="auto", show_default=True, help="auto, cpu or cuda.")
+@device_option
 @click.option("--top-k", type=click.IntRange(min=1), default=None,
               help="Boxes kept per view (default: the checkpoint's; all for --predictions).")
 @click.option("--no-figures", is_flag=True, help="Skip the PR-curve and qualitative PNGs.")
 @click.option("--qualitative", type=click.IntRange(min=0), default=4, show_default=True,
               help="Views drawn in qualitative/.")
-@click.option("--threads", type=click.IntRange(min=1), default=None,
-              help="torch CPU threads (default: OMP_NUM_THREADS, else half the CPUs "
-                   "this process may use, at most 8; nerflocbench.threads).")
-def score(method, checkpoint, predictions_file, bench, split, protocol, symmetric, refine,
+@threads_option
+@click.pass_context
+def score(ctx, method, checkpoint, predictions_file, bench, split, protocol, symmetric, refine,
           out_dir, batch_size, device, top_k, no_figures, qualitative, threads) -> None:
     """Score a checkpoint, a predictions.json or a reference row (--method prior|oracle alone)
     on a benchmark split; print the table."""
@@ -500,10 +579,20 @@ def score(method, checkpoint, predictions_file, bench, split, protocol, symmetri
     out_dir = out_dir or base / f"score-{split}-{protocol}"
     check_output_folder(out_dir, {"--predictions": predictions_file})
     if checkpoint is not None:
-        _load_model(checkpoint)  # a broken checkpoint: one line naming it
+        _, state = _load_model(checkpoint)  # a broken checkpoint: one line naming it
+        from .training.trainer import METHODS  # filled by loading the model
+        trained = state["config"]["method"]
+        if method is not None and method not in METHODS:
+            raise NerfLocBenchError(f"unknown method {method!r}; registered: "
+                                    f"{', '.join(sorted(METHODS))}")
+        if method is not None and method != trained:
+            raise NerfLocBenchError(f"--method {method}: {checkpoint} is a {trained!r} "
+                                    f"checkpoint (the method is read from it; leave out "
+                                    f"--method or name {trained!r})")
+        method = trained
     # what is read is checked first: the prior also reads the train split
     verify_bench(bench, [split] + (["train"] if method == "prior" else []))
-    _threads(threads)
+    threads = _threads(threads)
     if method in REFERENCE_KINDS:
         result = score_reference(bench, split, method, protocol, symmetric=symmetric,
                                  top_k=top_k, refine=refine,
@@ -519,6 +608,7 @@ def score(method, checkpoint, predictions_file, bench, split, protocol, symmetri
         if method:
             result.metrics["method"] = method
     save_result(result, out_dir, figures=not no_figures, num_qualitative=qualitative)
+    write_config(out_dir, ctx, threads=threads, method=method, out_dir=out_dir)
     for w in result.metrics.get("warnings", []):
         click.echo(f"warning: {w}", err=True)
     click.echo(format_table(result.metrics))
@@ -567,21 +657,21 @@ def leaderboard_export(runs_dir, fmt, out_file) -> None:
 @click.option("--batch-size", type=click.IntRange(min=1), default=None,
               help="Training batch size (default: the preset's).")
 @click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--device", default="auto", show_default=True, help="auto, cpu or cuda.")
+@device_option
 @click.option("--figures", is_flag=True, help="Also write PR curves and qualitative PNGs.")
-@click.option("--threads", type=click.IntRange(min=1), default=None,
-              help="torch CPU threads (default: OMP_NUM_THREADS, else half the CPUs "
-                   "this process may use, at most 8; nerflocbench.threads).")
-def ablate(bench, preset, out_dir, split, protocol, epochs, batch_size, seed, device,
+@threads_option
+@click.pass_context
+def ablate(ctx, bench, preset, out_dir, split, protocol, epochs, batch_size, seed, device,
            figures, threads) -> None:
     """Train and score the modality, fusion, stream and baseline ablations (resumable)."""
     from .evaluation.ablate import run_ablation
-    _threads(threads)
+    threads = _threads(threads)
     res = run_ablation(bench, preset, out_dir, split, protocol, epochs=epochs,
                        batch_size=batch_size, seed=seed, device=device, figures=figures,
                        log=click.echo)
     click.echo(res["table"], nl=False)
     click.echo(f"wrote {res['paths']['md']}, {res['paths']['csv']}")
+    write_config(out_dir, ctx, threads=threads)
     if res["failed"]:
         raise click.ClickException(f"{len(res['failed'])} run(s) failed: "
                                    f"{', '.join(res['failed'])}")
@@ -594,20 +684,21 @@ def ablate(bench, preset, out_dir, split, protocol, epochs, batch_size, seed, de
               help="Synthetic clips to generate, seeds 0..N-1 (default 16).")
 @click.option("--epochs", type=click.IntRange(min=1), default=None,
               help="Epochs of every method (default 60).")
-@click.option("--device", default="auto", show_default=True, help="auto, cpu or cuda.")
-@click.option("--threads", type=click.IntRange(min=1), default=None,
-              help="torch CPU threads (default: OMP_NUM_THREADS, else half the CPUs "
-                   "this process may use, at most 8; nerflocbench.threads).")
+@device_option
+@threads_option
 @click.option("--lanes", type=click.IntRange(min=1), default=None,
               help="Processes building clips and training methods side by side (default: the "
                    "usable CPUs / threads). Results depend on --threads, never on --lanes.")
-def demo(out_dir: Path, num_clips: int | None, epochs: int | None, device: str,
+@click.pass_context
+def demo(ctx, out_dir: Path, num_clips: int | None, epochs: int | None, device: str,
          threads: int | None, lanes: int | None) -> None:
     """Synth, build, train NeRF-Loc and the three baselines, score on test-scenes, leaderboard."""
     from .demo import DemoConfig, run_demo
     given = {k: v for k, v in (("num_clips", num_clips), ("epochs", epochs)) if v is not None}
-    run_demo(out_dir, DemoConfig(**given), device=device, threads=_threads(threads),
-             lanes=lanes, log=click.echo)
+    threads = _threads(threads)
+    run_demo(out_dir, DemoConfig(**given), device=device, threads=threads, lanes=lanes,
+             log=click.echo)
+    write_config(out_dir, ctx, threads=threads)
 
 
 if __name__ == "__main__":  # pragma: no cover

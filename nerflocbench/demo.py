@@ -71,6 +71,7 @@ def run_demo(out_dir: str | os.PathLike = "demo_out", config: DemoConfig = DemoC
     import torch
 
     from .dataset.build import build
+    from .dataset.shards import BenchLayout
     from .evaluation.leaderboard import export_leaderboard
     from .evaluation.scoring import save_result
     from .io.synth import generate_clips
@@ -81,6 +82,7 @@ def run_demo(out_dir: str | os.PathLike = "demo_out", config: DemoConfig = DemoC
     if lanes is None:
         lanes = max(1, usable_cpus() // threads)
     out = Path(out_dir)
+    bench = BenchLayout(out / "bench")
     t0 = time.perf_counter()
     stamp = lambda: f"[{time.perf_counter() - t0:6.0f} s]"  # noqa: E731
 
@@ -88,15 +90,15 @@ def run_demo(out_dir: str | os.PathLike = "demo_out", config: DemoConfig = DemoC
     log(f"{stamp()} 1/5 synthetic clips -> {out / 'clips'}")
     clips = _synth_resumable(out / "clips", config, generate_clips, progress)
 
-    log(f"{stamp()} 2/5 build (NeRF fits and shards) -> {out / 'bench'}")
-    result = build([str(c) for c in clips], out / "bench", preset="tiny", seed=config.seed,
+    log(f"{stamp()} 2/5 build (NeRF fits and shards) -> {bench.root}")
+    result = build([str(c) for c in clips], bench.root, preset="tiny", seed=config.seed,
                    device=device, threads=threads, progress=progress, views=config.views,
                    novel_views=config.novel_views, workers=max(1, lanes))
     if result["failed"]:
         raise NerfLocBenchError(f"demo build failed for {', '.join(result['failed'])}")
 
     runs = out / "runs"
-    jobs = [dict(bench=str(out / "bench"), run_dir=str(runs / m), method=m, seed=config.seed,
+    jobs = [dict(bench=str(bench.root), run_dir=str(runs / m), method=m, seed=config.seed,
                  device=device, epochs=config.epochs, threads=threads) for m in config.methods]
     if lanes <= 1 or len(jobs) <= 1:
         for i, job in enumerate(jobs):
@@ -120,16 +122,17 @@ def run_demo(out_dir: str | os.PathLike = "demo_out", config: DemoConfig = DemoC
     from .evaluation.reference import score_reference
     for kind in config.references:
         log(f"{stamp()} 4/5 score the {kind} reference on test-scenes")
-        save_result(score_reference(out / "bench", "test-scenes", kind), runs / kind)
+        save_result(score_reference(bench.root, "test-scenes", kind), runs / kind)
 
     log(f"{stamp()} 5/5 leaderboard -> {out / 'leaderboard.csv'}")
     export_leaderboard(runs, "csv", out / "leaderboard.csv")
     table, _ = export_leaderboard(runs, "md", out / "leaderboard.md")
     log(table)
-    log(f"{stamp()} done. leaderboard: {out / 'leaderboard.csv'}; shards: {out / 'bench'}/shards; "
-        f"runs: {runs}/<method>/ (last.pt, best.pt, predictions.json, metrics.json, plots)")
+    log(f"{stamp()} done. leaderboard: {out / 'leaderboard.csv'}; shards: "
+        f"{bench.shards_dir}; runs: {runs}/<method>/ (last.pt, best.pt, "
+        f"predictions.json, metrics.json, plots)")
     return {"leaderboard": str(out / "leaderboard.csv"), "table": table,
-            "bench": str(out / "bench"), "runs": str(runs),
+            "bench": str(bench.root), "runs": str(runs),
             "seconds": time.perf_counter() - t0}
 
 
@@ -141,6 +144,7 @@ def _train_and_score(bench: str, run_dir: str, method: str, seed: int, device: s
     import torch
 
     from .evaluation.scoring import save_result, score_checkpoint
+    from .evaluation.validation import validation_callback
     from .training.trainer import TrainConfig, train
     if threads:
         torch.set_num_threads(int(threads))
@@ -149,7 +153,8 @@ def _train_and_score(bench: str, run_dir: str, method: str, seed: int, device: s
     if not (ckpt.is_file() and _finished(ckpt)):
         train(TrainConfig(bench=bench, out=run_dir, method=method, preset="tiny", seed=seed,
                           device=device, epochs=epochs, resume=ckpt.is_file(),
-                          progress=progress), log=lambda s: None)
+                          progress=progress), log=lambda s: None,
+              score_val=validation_callback())
     best = run / "best.pt"
     chosen = best if best.is_file() else ckpt
     save_result(score_checkpoint(chosen, bench, "test-scenes", "ranked", device=device), run)

@@ -33,7 +33,7 @@ def test_grid():
 def methods(monkeypatch):
     """The registry as the test wants it: nerfloc and a stand-in 'cdpn' (NeRF-Loc's builder),
     whatever baselines the tree registers meanwhile."""
-    trainer._load_plugins()
+    trainer.load_plugins()
     calls = []
 
     def cdpn(options, info):
@@ -111,7 +111,7 @@ def test_run_ablation_and_resume(tmp_path, methods, monkeypatch):
 
 
 def test_a_failing_run_is_reported_not_fatal(tmp_path, monkeypatch):
-    trainer._load_plugins()
+    trainer.load_plugins()
 
     def broken(options, info):
         raise RuntimeError("cannot build")

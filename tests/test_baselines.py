@@ -15,16 +15,17 @@ from nerflocbench.baselines.common import (SetAbstraction, backproject_depth, ba
 from nerflocbench.baselines.detr3d import sample_features
 from nerflocbench.cli import main
 from nerflocbench.dataset.torch_dataset import NeRFLocDataset, collate_views
+from nerflocbench.evaluation.validation import score_views
 from nerflocbench.geometry.iou import iou_3d
 from nerflocbench.training import (METHODS, TrainConfig, load_model, predict, register_method,
                                    train)
-from nerflocbench.training.detections import score_views, to_device
+from nerflocbench.training.detections import to_device
 from nerflocbench.training.fake_bench import make_fake_bench
 from nerflocbench.training.losses import SetCriterion, box_frame, targets_from_batch
-from nerflocbench.training.trainer import _load_plugins, build_model
+from nerflocbench.training.trainer import load_plugins, build_model
 
 torch.set_num_threads(1)
-_load_plugins()
+load_plugins()
 BASELINES = ("3detr", "cdpn", "detr3d")
 
 
@@ -217,7 +218,9 @@ def test_sample_features_at_pixel_centres():
     f = sample_features([u[None, None], half[None, None]], pts, h, w)
     assert f.shape == (1, 3, 2, 1)
     torch.testing.assert_close(f[0, :, 0, 0], pts[0, :, 0])
-    torch.testing.assert_close(f[0, :2, 1, 0], torch.tensor([2.5, 5.5]), atol=0.51, rtol=0)
+    # the half-resolution map holds each 2x2 block's centre u: read at a pixel centre it
+    # gives back u exactly (an align_corners mix-up reads 2.875 instead of 2.5)
+    torch.testing.assert_close(f[0, :, 1, 0], pts[0, :, 0], atol=1e-5, rtol=0)
 
 
 # ---------------------------------------------------------------- data, smoke tests

@@ -198,7 +198,7 @@ def test_keep_going_records_a_broken_clip(bench, clips, tmp_path):
 
 
 def test_ray_executor_matches_local(bench, clips, tmp_path):
-    pytest.importorskip("ray", reason="the ray extra is part of the test install; install nerflocbench[ray]")
+    import ray  # noqa: F401  (the ray extra is part of the test install)
     out = tmp_path / "ray"
     result = build([str(clips[0])], out, preset="tiny", threads=2, executor="ray", workers=1,
                    progress=False)

@@ -1,4 +1,5 @@
-"""User errors are one clear line: usage errors exit 2, runtime failures exit 1, no traceback."""
+"""User errors are one clear line: usage errors exit 2, runtime failures exit 1, no traceback
+(every error is handled by the CLI: CliRunner's caught exception is click's SystemExit)."""
 
 import os
 import pickle
@@ -18,8 +19,19 @@ from nerflocbench.training.fake_bench import make_fake_bench
 
 
 def _run(args):
+    """Invoke the CLI; an error must have been handled by it.
+
+    CliRunner catches every exception and never prints a traceback, so "no Traceback in the
+    output" holds even for an exception that escaped the CLI (exit code 1 too): what tells
+    them apart is the exception CliRunner caught. A handled error ends in click's
+    ``SystemExit`` with the command's exit code; a success in none.
+    """
     result = CliRunner().invoke(main, args)
-    assert "Traceback" not in result.output
+    if result.exit_code == 0:
+        assert result.exception is None, repr(result.exception)
+    else:
+        assert type(result.exception) is SystemExit, repr(result.exception)
+        assert result.exception.code == result.exit_code
     return result
 
 

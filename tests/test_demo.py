@@ -58,7 +58,7 @@ def test_demo_refuses_a_folder_of_another_configuration(tmp_path):
     assert splits.count("test-scenes") >= 2
     import numpy as np
 
-    from nerflocbench.io.synth_scene import build_scene
+    from nerflocbench.io.synth.scene import build_scene
     cats = {}
     for i, sp in enumerate(splits):   # the scene draw of build_synthetic_capture, no rendering
         rng = np.random.default_rng(np.random.SeedSequence(cfg.seed + i).spawn(3)[0])

@@ -15,7 +15,8 @@ from nerflocbench.cli import main
 from nerflocbench.dataset.manifest import manifest_hash
 from nerflocbench.errors import NerfLocBenchError
 from nerflocbench.evaluation.leaderboard import COLUMNS, MARGIN_COLUMNS, export_leaderboard
-from nerflocbench.evaluation.scoring import load_ground_truth, save_result, score_predictions
+from nerflocbench.evaluation.ground_truth import load_ground_truth
+from nerflocbench.evaluation.scoring import save_result, score_predictions
 from nerflocbench.training.fake_bench import make_fake_bench
 
 torch.set_num_threads(1)

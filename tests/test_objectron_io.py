@@ -609,7 +609,7 @@ def _serialized_descriptor(py_file: Path) -> bytes:
 
 
 def test_committed_pb2_modules_match_the_proto_files(tmp_path):
-    pytest.importorskip("grpc_tools")
+    import grpc_tools  # noqa: F401 - part of the test install (grpcio-tools): never skipped
     import importlib.util
     spec = importlib.util.spec_from_file_location(
         "regenerate", REPO / "data_specs" / "objectron" / "regenerate.py")

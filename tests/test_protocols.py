@@ -383,10 +383,8 @@ def _box(centre, size=(1.0, 1.0, 1.0), yaw=0.0, centre_point=True):
 
 @pytest.fixture
 def iou_module():
-    mod = pytest.importorskip("nerflocbench.geometry.iou")
-    if not hasattr(mod, "iou_3d_matrix"):
-        pytest.skip("nerflocbench.geometry.iou.iou_3d_matrix not there yet")
-    return mod
+    from nerflocbench.geometry import iou
+    return iou
 
 
 def _real_views():
@@ -468,10 +466,9 @@ def _random_views(seed, n_views=6):
 
 
 @pytest.mark.parametrize("seed", [0, 1])
-def test_computed_ious_agree_with_full_matrices(iou_module, monkeypatch, seed):
+def test_computed_ious_agree_with_full_matrices(iou_module, seed):
     # evaluate computes only same-class pairs whose bounding spheres overlap, in one batch;
-    # giving it the full iou_3d_matrix of every view instead must change nothing, and neither
-    # must the per-view iou_3d_matrix path (used when iou_3d is missing).
+    # giving it the full iou_3d_matrix of every view instead must change nothing.
     views = _random_views(seed)
     given = [dict(v, ious=np.asarray(iou_module.iou_3d_matrix(v["pred_corners"],
                                                              v["gt_corners"])))
@@ -483,9 +480,64 @@ def test_computed_ious_agree_with_full_matrices(iou_module, monkeypatch, seed):
     assert any(v for v in ref["mAP"].values())  # some overlap: the comparison means something
     for key in ("mAP", "recall"):
         assert got[key] == pytest.approx(ref[key], abs=1e-9)
-    from nerflocbench.evaluation import protocols
 
-    monkeypatch.setattr(protocols, "_BATCHED_IOU", False)
-    fallback = evaluate(views, thresholds=thr)
-    for key in ("mAP", "recall"):
-        assert fallback[key] == pytest.approx(ref[key], abs=1e-9)
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_pair_ious_is_the_one_pairing(iou_module, seed):
+    # evaluate's IoUs are pair_ious's (restricting the classes only leaves other pairs at 0),
+    # and same-class pairs whose spheres meet are the exact IoU of iou_3d_matrix
+    from nerflocbench.evaluation.ious import pair_ious
+    from nerflocbench.evaluation.protocols import _fill_ious, _parse_view
+
+    views = _random_views(seed)
+    full = pair_ious(views)
+    only_cup = pair_ious(views, classes=["cup"])
+    checked = 0
+    for v, m, c in zip(views, full, only_cup):
+        assert m.shape == (len(v["pred_categories"]), len(v["gt_categories"]))
+        if not m.size:
+            continue
+        same = np.asarray(v["pred_categories"])[:, None] == np.asarray(v["gt_categories"])[None]
+        exact = np.asarray(iou_module.iou_3d_matrix(v["pred_corners"], v["gt_corners"]))
+        np.testing.assert_allclose(m, np.where(same, exact, 0.0), atol=1e-9)
+        cup = same & (np.asarray(v["gt_categories"]) == "cup")[None]
+        assert not c[~cup].any()
+        np.testing.assert_allclose(c, np.where(cup, m, 0.0), rtol=0, atol=1e-12)  # other batch
+        checked += int((m > 0).sum())
+    assert checked > 0                               # some overlap: the comparison means something
+    parsed = [_parse_view(v, i, get_protocol("ranked")) for i, v in enumerate(views)]
+    _fill_ious(parsed, ["cup", "shoe"])
+    for p, m in zip(parsed, full):
+        np.testing.assert_array_equal(p.ious, m)
+
+
+@pytest.mark.parametrize("protocol", ["ranked", "nerfloc-paper", "objectron"])
+def test_evaluate_is_its_three_phases(iou_module, protocol):
+    from nerflocbench.evaluation import accumulate, compute_ap, evaluate_matches, summarise
+
+    views = _random_views(3, n_views=10)
+    k = np.array([[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]])
+    for v in views:
+        v.update(K=k, height=240, width=320)
+    ev = evaluate_matches(views, protocol)
+    assert ev.protocol == protocol and ev.num_views == 10 and list(ev.matches) == ["cup", "shoe"]
+    acc = accumulate(ev)
+    out = summarise(acc)
+    assert out == evaluate(views, protocol)
+    assert any(v for v in out["mAP"].values())        # not all zero: the check means something
+    for cls, curve in acc.curves.items():
+        m = ev.matches[cls]
+        n_thr = len(ev.thresholds)
+        assert m.tp.shape == (m.step_predictions.size, n_thr)
+        assert curve.recall.shape == curve.precision.shape == (n_thr, m.tp.shape[0])
+        assert curve.num_gt == out["per_class_num_gt"][cls]
+        for j, key in enumerate(threshold_key(t) for t in ev.thresholds):
+            assert compute_ap(curve.recall[j], curve.precision[j]) == out["per_class"][cls][key]
+    # the PR curves the reports draw are these arrays, for the classes in the mean
+    curves = acc.pr_curves()
+    assert set(curves) == set(out["classes_in_mean"])
+    for cls, per_t in curves.items():
+        assert list(per_t) == list(out["mAP"])
+        j = list(ev.thresholds).index(0.5)
+        np.testing.assert_array_equal(per_t["0.5"][0], acc.curves[cls].recall[j])
+        np.testing.assert_array_equal(per_t["0.5"][1], acc.curves[cls].precision[j])

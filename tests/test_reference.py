@@ -12,10 +12,10 @@ import torch
 from click.testing import CliRunner
 
 from nerflocbench.cli import main
+from nerflocbench.evaluation.ground_truth import load_ground_truth
 from nerflocbench.evaluation.reference import (BOX_SYMMETRIES, mean_rotation, prior_boxes,
                                                reference_predictions, score_reference,
                                                snap_to_grid)
-from nerflocbench.evaluation.scoring import load_ground_truth
 from nerflocbench.geometry.boxes import box_from_corners, corners_from_box
 from nerflocbench.training.fake_bench import make_fake_bench
 

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from nerflocbench.errors import NerfLocBenchError
-from nerflocbench.evaluation.refine import refine_boxes, refine_predictions
+from nerflocbench.evaluation.refine import RefineConfig, refine_boxes, refine_predictions
 from nerflocbench.geometry import box_from_corners, corners_from_box, iou_3d
 from nerflocbench.nerf import BoxDensityField, save_field
 from nerflocbench.nerf.analytic import GreyField
@@ -57,7 +57,8 @@ def test_perturbed_boxes_snap_back_near_exactly(criterion):
         starts.append(perturbed(rng, rot, c, s, 4))
         gts.append(np.repeat(corners(rot, c, s)[None], 4, 0))
     starts, gts = np.concatenate(starts), np.concatenate(gts)
-    ref, info = refine_boxes(field, to_cam(starts), POSE, criterion=criterion, return_info=True)
+    ref, info = refine_boxes(field, to_cam(starts), POSE, RefineConfig(criterion=criterion),
+                             return_info=True)
     before = np.asarray(iou_3d(starts, gts))
     after = np.asarray(iou_3d(to_world(ref), gts))
     assert before.max() < 0.8
@@ -70,7 +71,7 @@ def test_correct_boxes_stay_correct():
     field = BoxDensityField(BOXES, floor=0.0)
     gts = np.stack([corners(*b) for b in BOXES])
     for criterion in ("transmittance", "density"):
-        ref = refine_boxes(field, to_cam(gts), POSE, criterion=criterion)
+        ref = refine_boxes(field, to_cam(gts), POSE, RefineConfig(criterion=criterion))
         assert np.asarray(iou_3d(to_world(ref), gts)).min() > 0.995
         # the corner order (object axes) is kept: corner k stays near corner k
         assert np.abs(to_world(ref) - gts).max() < 0.01
@@ -98,7 +99,7 @@ def test_neighbour_is_not_absorbed():
 def test_iters_zero_only_fits_the_boxes():
     field = BoxDensityField(BOXES)
     start = perturbed(np.random.default_rng(1), *BOXES[0], 2)
-    ref = refine_boxes(field, to_cam(start), POSE, iters=0)
+    ref = refine_boxes(field, to_cam(start), POSE, RefineConfig(iters=0))
     np.testing.assert_allclose(to_world(ref), start, atol=1e-9)
     with pytest.raises(NerfLocBenchError):
         refine_boxes(field, np.zeros((2, 5, 3)), POSE)
@@ -108,7 +109,7 @@ def test_iters_zero_only_fits_the_boxes():
 def test_refine_predictions_on_a_bench(tmp_path):
     from nerflocbench.dataset.shards import open_shard
     from nerflocbench.training.fake_bench import make_fake_bench
-    from nerflocbench.training.detections import read_predictions, write_predictions
+    from nerflocbench.evaluation.predictions import read_predictions, write_predictions
     bench = make_fake_bench(tmp_path / "b", clips=1, views=2, seed=4)
     import json
     entry = json.loads((bench / "manifest.json").read_text())["shards"][0]
@@ -131,7 +132,7 @@ def test_refine_predictions_on_a_bench(tmp_path):
     stem = entry["file"].split("/")[-1][:-3]
     save_field(BoxDensityField(boxes), bench / "fields" / stem)
     # the fake world's up is the camera's -y; its boxes are upright about y either way
-    out = refine_predictions(views, bench, ground=False)
+    out = refine_predictions(views, bench, config=RefineConfig(ground=False))
     assert len(out) == 1 and out[0]["view"] == 1 and out[0]["shard"] == entry["clip_id"]
     for b_in, b_out, g in zip(views[0]["boxes"], out[0]["boxes"], gt_cam[1]):
         assert b_out["refined"] is True and b_out["raw_corners"] == b_in["corners"]
@@ -168,12 +169,12 @@ def test_faint_blurred_box_is_found_at_its_half_maximum():
     field = SoftBoxField(rot, c, s)
     gts = np.repeat(corners(rot, c, s)[None], 4, 0)
     starts = perturbed(np.random.default_rng(5), rot, c, s, 4)
-    ref = to_world(refine_boxes(field, to_cam(starts), POSE, ground=False))
+    ref = to_world(refine_boxes(field, to_cam(starts), POSE, RefineConfig(ground=False)))
     before, after = np.asarray(iou_3d(starts, gts)), np.asarray(iou_3d(ref, gts))
     assert before.max() < 0.8 and after.min() > 0.95, (before, after)
     # an absolute threshold of 69 /m is above this field's peak: nothing is found, boxes kept
-    kept = to_world(refine_boxes(field, to_cam(starts), POSE, ground=False,
-                                 relative_threshold=None))
+    kept = to_world(refine_boxes(field, to_cam(starts), POSE,
+                                 RefineConfig(ground=False, relative_threshold=None)))
     np.testing.assert_allclose(kept, starts, atol=1e-9)
 
 
@@ -221,10 +222,12 @@ def test_fitted_like_box_faces_and_faint_floor():
     assert info["on_floor"].all()
     bottoms = to_world(ref)[:, :, 1].min(1)
     np.testing.assert_allclose(bottoms, 0.0, atol=0.004)
-    old = to_world(refine_boxes(field, to_cam(starts), POSE, faces="occupied"))
+    old = to_world(refine_boxes(field, to_cam(starts), POSE, RefineConfig(faces="occupied")))
     assert np.asarray(iou_3d(old, gts)).mean() < after.mean() - 0.04
     with pytest.raises(NerfLocBenchError, match="faces"):
-        refine_boxes(field, to_cam(starts), POSE, faces="other")
+        RefineConfig(faces="other")
+    with pytest.raises(NerfLocBenchError, match="criterion"):
+        RefineConfig(criterion="other")
 
 
 def test_small_offset_boxes_are_regrown():
@@ -245,7 +248,8 @@ def test_small_offset_boxes_are_regrown():
     assert before.max() < 0.45
     after = np.asarray(iou_3d(to_world(refine_boxes(field, to_cam(starts), POSE)), gts))
     assert after.min() > 0.97, after
-    once = np.asarray(iou_3d(to_world(refine_boxes(field, to_cam(starts), POSE, grow=0)), gts))
+    once = np.asarray(iou_3d(to_world(refine_boxes(field, to_cam(starts), POSE,
+                                                   RefineConfig(grow=0))), gts))
     assert once.min() < 0.9, once                      # without regrowing some stay short
 
 
@@ -284,3 +288,27 @@ def test_faint_base_rests_on_the_floor_an_empty_gap_does_not():
                              return_info=True)
     assert not info["on_floor"][0]
     assert abs(to_world(ref)[0, :, 1].min() - 0.08) < 0.003
+
+
+def test_refine_config_documents_every_option():
+    """Each RefineConfig field has its own docstring, and refine_boxes takes the config, not
+    the options one by one."""
+    import ast
+    import dataclasses
+    import inspect
+
+    from nerflocbench.evaluation.refine import config as config_mod
+
+    tree = ast.parse(inspect.getsource(config_mod))
+    cls = next(n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "RefineConfig")
+    documented = set()
+    for stmt, nxt in zip(cls.body, cls.body[1:]):
+        if isinstance(stmt, ast.AnnAssign) and isinstance(nxt, ast.Expr) and \
+                isinstance(nxt.value, ast.Constant) and isinstance(nxt.value.value, str):
+            documented.add(stmt.target.id)
+    fields = {f.name for f in dataclasses.fields(RefineConfig)}
+    assert len(fields) >= 20 and fields == documented, fields ^ documented
+    assert list(inspect.signature(refine_boxes).parameters) == [
+        "field", "corners_cam", "cam_to_world", "config", "return_info"]
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        RefineConfig().iters = 3

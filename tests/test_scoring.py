@@ -2,8 +2,6 @@
 metrics.json, reports, batch independence, refine and symmetric blocks, CLI."""
 
 import json
-import sys
-import types
 from pathlib import Path
 
 import h5py
@@ -17,12 +15,14 @@ from nerflocbench.dataset.manifest import manifest_hash
 from nerflocbench.dataset.torch_dataset import NeRFLocDataset, collate_views
 from nerflocbench.errors import NerfLocBenchError
 from nerflocbench.evaluation import compute_ap, evaluate
+from nerflocbench.evaluation.ground_truth import load_ground_truth
+from nerflocbench.evaluation.metadata import sha256_file
+from nerflocbench.evaluation.predictions import PredictionsError
 from nerflocbench.evaluation.reports import (box_segments_2d, clip_segment, format_table,
                                              per_class_frame, pr_curves)
-from nerflocbench.evaluation.scoring import (PredictionsError, load_ground_truth,
-                                             load_json_schema, save_result, score_checkpoint,
-                                             score_predictions, sha256_file)
+from nerflocbench.evaluation.scoring import save_result, score_checkpoint, score_predictions
 from nerflocbench.geometry.boxes import box_from_corners, corners_from_box
+from nerflocbench.schemas import load_json_schema
 from nerflocbench.training.detections import gt_ignore, gt_record
 from nerflocbench.training.fake_bench import make_fake_bench
 from nerflocbench.training.trainer import TrainConfig, train
@@ -163,12 +163,18 @@ def test_hand_made_predictions_match_evaluate(bench, tmp_path, protocol):
     for key in ("mAP", "average", "per_class", "recall", "per_class_recall", "num_views",
                 "num_gt", "num_gt_ignored", "num_predictions", "thresholds"):
         assert_close(m[key], want[key], key)
-    # PR curves of the report are the walks behind these APs
-    curves = pr_curves(res.records, protocol, m["thresholds"])
+    # PR curves of the report are the accumulated arrays behind these APs
+    curves = res.accumulation.pr_curves()
     assert set(curves) == {c for c in m["per_class"] if m["per_class_num_gt"].get(c)}
     for cls, per_t in curves.items():
         for k, (r, p) in per_t.items():
-            assert compute_ap(r, p) == pytest.approx(m["per_class"][cls][k], abs=1e-12)
+            assert compute_ap(r, p) == m["per_class"][cls][k]        # the same arrays
+    again = pr_curves(res.records, protocol, m["thresholds"])       # records scored elsewhere
+    assert set(again) == set(curves)
+    for cls in curves:
+        for k in curves[cls]:
+            for a, b in zip(again[cls][k], curves[cls][k]):
+                np.testing.assert_array_equal(a, b)
 
 
 @pytest.mark.parametrize("protocol", ["ranked", "objectron", "nerfloc-paper"])
@@ -318,10 +324,8 @@ def test_symmetric_block(bench):
     assert "sym_AP@0.5" in per_class_frame(m).columns
 
 
-def test_refine_missing_module_and_refined_block(bench, monkeypatch):
-    monkeypatch.setitem(sys.modules, "nerflocbench.evaluation.refine", None)
-    with pytest.raises(NerfLocBenchError, match="--refine needs nerflocbench.evaluation.refine"):
-        score_predictions({"views": []}, bench, "test-scenes", refine=True)
+def test_refined_block(bench, monkeypatch):
+    import nerflocbench.evaluation.refine as refine_mod
     calls = []
 
     def refine_predictions(views, bench_dir, split, **kw):  # refined = the gt boxes
@@ -335,20 +339,43 @@ def test_refine_missing_module_and_refined_block(bench, monkeypatch):
             out.append({**v, "boxes": boxes})
         return out
 
-    fake = types.ModuleType("nerflocbench.evaluation.refine")
-    fake.refine_predictions = refine_predictions
-    monkeypatch.setitem(sys.modules, "nerflocbench.evaluation.refine", fake)
+    monkeypatch.setattr(refine_mod, "refine_predictions", refine_predictions)
     doc, _ = noisy(bench, seed=2)
     for v, g in zip(doc["views"], perfect(bench)["views"]):  # one box per gt, raw = shifted
         v["boxes"] = [{"corners": (np.asarray(b["corners"]) + 0.15).tolist(),
                        "category": b["category"], "score": 0.8} for b in g["boxes"]]
+    import nerflocbench.evaluation.scoring as scoring_mod
+    reads = []
+    real_load = scoring_mod.load_ground_truth
+
+    def counted_load(*args, **kw):
+        reads.append(args)
+        return real_load(*args, **kw)
+
+    monkeypatch.setattr(scoring_mod, "load_ground_truth", counted_load)
     res = score_predictions(doc, bench, "test-scenes", refine=True)
+    assert len(reads) == 1              # the refined predictions reuse the ground truth
     m = res.metrics
     assert calls == [(15, "test-scenes")]
     assert m["refined"]["mAP"]["0.9"] == 1.0 and m["mAP"]["0.9"] < 1.0
     assert m["mAP"] == score_predictions(doc, bench, "test-scenes").metrics["mAP"]
     assert res.refined.predictions[0]["boxes"][0]["refined"] is True
+    assert res.refined.accumulation.pr_curves()           # the refined PR arrays, for reports
     assert "after test-time refinement" in format_table(m)
+
+
+def test_a_checkpoint_scoring_reads_the_ground_truth_once(bench, checkpoint, monkeypatch):
+    import nerflocbench.evaluation.scoring as scoring_mod
+    reads = []
+    real_load = scoring_mod.load_ground_truth
+
+    def counted_load(*args, **kw):
+        reads.append(args)
+        return real_load(*args, **kw)
+
+    monkeypatch.setattr(scoring_mod, "load_ground_truth", counted_load)
+    res = score_checkpoint(checkpoint, bench, "test-scenes", device="cpu")
+    assert len(reads) == 1 and res.metrics["num_views"] == 15
 
 
 def test_batch_size_does_not_change_scores(bench, checkpoint):
@@ -458,7 +485,8 @@ def test_cli_score_checkpoint(bench, checkpoint, tmp_path):
 def test_a_file_cannot_choose_its_own_iou():
     """Issue: fitted_corners = c + 1.944 (gt[[3,0,6,1,7,5,4,2]] - c) once scored 100 % AP. The
     scorer fits the raw corners itself and refuses a fitted_corners that is not that fit."""
-    from nerflocbench.evaluation.scoring import BenchIndex, PredictionsError, check_predictions
+    from nerflocbench.evaluation.ground_truth import BenchIndex
+    from nerflocbench.evaluation.predictions import check_predictions
     from nerflocbench.geometry.boxes import corners_from_box
     gt = np.asarray(corners_from_box(np.eye(3), [0.1, 0.0, 1.5], [0.3, 0.2, 0.1]))[1:]
     c = gt.mean(0)
@@ -491,7 +519,6 @@ def test_a_file_cannot_choose_its_own_iou():
 def test_numbers_are_numbers_and_strings_printable(bench, mutate, message):
     """Issue: 10**400 gave an OverflowError traceback, `true` among corners was read as 1.0,
     a NUL in a category name reached per_class.csv. Each is now a one-line PredictionsError."""
-    from nerflocbench.evaluation.scoring import PredictionsError
     doc = perfect(bench)
     i = next(i for i, v in enumerate(doc["views"]) if v["boxes"])
     mutate(doc["views"][i]["boxes"][0])

@@ -9,7 +9,7 @@ import pytest
 
 from nerflocbench.io.synth import (CATEGORIES, build_synthetic_capture, make_synthetic_capture,
                                    make_synthetic_clip)
-from nerflocbench.io.synth_scene import render_view
+from nerflocbench.io.synth.render import render_view
 
 W, H, N = 90, 120, 12
 UNIT = np.array([[(i >> 2) & 1, (i >> 1) & 1, i & 1] for i in range(8)], float) - 0.5
@@ -366,7 +366,7 @@ def test_category_pool_restricts_and_default_is_unchanged(tmp_path):
 
     from nerflocbench.cli import main
     from nerflocbench.io.synth import CATEGORIES, build_synthetic_capture
-    from nerflocbench.io.synth_scene import build_scene
+    from nerflocbench.io.synth.scene import build_scene
 
     pool = ["cup", "laptop"]
     seen = set()
@@ -413,7 +413,9 @@ def _inside(prim, p: np.ndarray, margin: float = 0.0) -> np.ndarray:
 @pytest.mark.parametrize("kind,params", [("box", (0.3, 0.1, 0.2)), ("tube", (0.3, 0.0, 0.1)),
                                          ("tube", (0.3, 0.2, 0.15)), ("ellipsoid", (0.3, 0.1, 0.2))])
 def test_intersections_are_first_surface_hits(kind, params):
-    from nerflocbench.io.synth_scene import Primitive, Texture, intersect_local
+    from nerflocbench.io.synth.primitives import Primitive
+    from nerflocbench.io.synth.raycast import intersect_local
+    from nerflocbench.io.synth.textures import Texture
 
     prim = Primitive(kind, np.eye(3), np.zeros(3), np.array(params, float),
                      Texture(np.ones((1, 3)), np.ones(3)))
@@ -439,16 +441,24 @@ def test_intersections_are_first_surface_hits(kind, params):
 
 
 def test_visibility_counts_only_corners_in_front_and_inside():
-    from nerflocbench.io.synth import _visibility
+    from nerflocbench.geometry.cameras import corner_visibility
 
+    k = np.array([[128.0, 0.0, W / 2], [0.0, 128.0, H / 2], [0.0, 0.0, 1.0]])  # exact in binary
     kc = np.zeros((9, 3))
-    kc[:, 2] = 1.0
-    uv = np.full((9, 2), 10.0)
-    assert _visibility(kc, uv, W, H) == 1.0
-    kc[1, 2] = -1.0                       # behind the camera, even if it "projects" inside
-    uv[2] = [W + 1, 10]                   # right of the image
-    uv[3] = [10, -0.5]                    # above the image
-    assert _visibility(kc, uv, W, H) == pytest.approx(5 / 8)
+    kc[:, 2] = 1.0                                    # every keypoint at the principal point
+    assert corner_visibility(kc, k, H, W) == 1.0
+    kc[1] = [0.0, 0.0, -1.0]              # behind the camera, even if it "projects" inside
+    kc[2, 0] = (W / 2 + 1) / 128          # u = W + 1: right of the image
+    kc[3, 1] = -(H / 2 + 0.5) / 128       # v = -0.5: above the image
+    kc[4, 0] = (W / 2) / 128              # u = W: on the border, inside
+    assert corner_visibility(kc, k, H, W) == pytest.approx(5 / 8)
+    assert corner_visibility(kc[1:], k, H, W) == pytest.approx(5 / 8)   # 8 corners alone
+    # the synthetic annotations use this rule
+    cap = build_synthetic_capture(5, num_frames=2, width=40, height=52, supersample=1)
+    for i, anns in enumerate(cap.clip.annotations):
+        for ann in anns.values():
+            assert ann.visibility == corner_visibility(ann.keypoints_3d, cap.clip.intrinsics[i],
+                                                       52, 40)
 
 
 def test_feature_points_lie_on_visible_surfaces(caps):

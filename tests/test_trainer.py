@@ -17,9 +17,9 @@ from nerflocbench.dataset.shards import OBJECTRON_CLASSES
 from nerflocbench.dataset.torch_dataset import NeRFLocDataset, collate_views
 from nerflocbench.errors import NerfLocBenchError
 from nerflocbench.geometry.boxes import box_from_corners, corners_from_box
-from nerflocbench.training import (METHODS, TrainConfig, load_model, predict, read_predictions,
-                                   register_method, train, write_predictions)
-from nerflocbench.training.detections import score_views
+from nerflocbench.evaluation.predictions import read_predictions, write_predictions
+from nerflocbench.evaluation.validation import score_views, validation_callback
+from nerflocbench.training import METHODS, TrainConfig, load_model, predict, register_method, train
 from nerflocbench.training.fake_bench import make_fake_bench
 from nerflocbench.training.trainer import PRESETS, build_model, lr_at
 
@@ -51,10 +51,18 @@ def test_lr_schedule():
 
 
 def test_default_preset_is_the_papers():
-    m, t = PRESETS["default"]["model"], PRESETS["default"]["train"]
-    assert (m["d_model"], m["enc_layers"], m["dec_layers"], m["num_queries"]) == (256, 4, 4, 100)
-    assert (t["lr"], t["warmup_epochs"], t["warmup_lr"], t["batch_size"], t["epochs"]) == \
-        (5e-4, 9, 1e-6, 8, 500)
+    """The network and schedule the default preset builds are the paper's: d = 256, 4 encoder
+    layers per stream, 4 decoder layers, J = 100 queries; AdamW 5e-4 after 9 warm-up epochs
+    from 1e-6, cosine to 0 at epoch 500, batch 8."""
+    from nerflocbench.training.trainer import build_model, lr_at
+    cfg = TrainConfig(bench="", preset="default").resolve()
+    model = build_model(cfg, {"num_samples": 64, "height": 48, "width": 36, "num_classes": 9})
+    assert tuple(model.queries.shape) == (100, 256) and len(model.decoder.layers) == 4
+    assert set(model.encoders) == {"fine", "coarse"}
+    assert all(len(e.layers) == 4 for e in model.encoders.values())
+    tr, spe = cfg["train"], 7
+    assert lr_at(0, spe, tr) == 1e-6 and abs(lr_at(9 * spe, spe, tr) - 5e-4) < 1e-12
+    assert lr_at(500 * spe, spe, tr) == 0.0 and tr["batch_size"] == 8
 
 
 def _cfg(bench, out, **kw):
@@ -67,7 +75,8 @@ def _cfg(bench, out, **kw):
 
 def test_checkpoint_and_exact_resume(bench, tmp_path):
     logs = []
-    train(_cfg(bench, tmp_path / "a", stop_after=2), log=logs.append)
+    val = validation_callback()
+    train(_cfg(bench, tmp_path / "a", stop_after=2), log=logs.append, score_val=val)
     state = torch.load(tmp_path / "a" / "last.pt", map_location="cpu", weights_only=True)
     assert state["epoch"] == 2 and state["manifest_hash"] == manifest_hash(bench)
     assert state["config"]["model"]["modality"] == "X"          # NeRF-Loc's default, the paper's
@@ -77,8 +86,8 @@ def test_checkpoint_and_exact_resume(bench, tmp_path):
     assert any("eta" in line for line in logs)
     with pytest.raises(NerfLocBenchError, match="--resume"):
         train(_cfg(bench, tmp_path / "a"))
-    train(_cfg(bench, tmp_path / "a", resume=True))
-    train(_cfg(bench, tmp_path / "b"))  # uninterrupted
+    train(_cfg(bench, tmp_path / "a", resume=True), score_val=val)
+    train(_cfg(bench, tmp_path / "b"), score_val=val)  # uninterrupted
     a = torch.load(tmp_path / "a" / "last.pt", weights_only=True)
     b = torch.load(tmp_path / "b" / "last.pt", weights_only=True)
     assert a["epoch"] == b["epoch"] == 4 and a["step"] == b["step"]
@@ -86,6 +95,11 @@ def test_checkpoint_and_exact_resume(bench, tmp_path):
         assert torch.equal(a["model"][k], b["model"][k]), k
     assert [h["loss"] for h in a["history"]] == [h["loss"] for h in b["history"]]
     assert (tmp_path / "b" / "predictions_val.json").is_file()
+    # best.pt: the validation (epochs 2 and 4) with the highest mAP average, ties the earlier
+    scored = [h for h in b["history"] if "val_average" in h]
+    assert [h["epoch"] for h in scored] == [2, 4]
+    best = max(scored, key=lambda h: (h["val_average"], -h["epoch"]))
+    assert torch.load(tmp_path / "b" / "best.pt", weights_only=True)["epoch"] == best["epoch"]
     # another seed gives other weights (the determinism above is not a constant)
     train(_cfg(bench, tmp_path / "c", seed=1, epochs=1, stop_after=None))
     c = torch.load(tmp_path / "c" / "last.pt", weights_only=True)
@@ -93,19 +107,18 @@ def test_checkpoint_and_exact_resume(bench, tmp_path):
     assert not torch.equal(c["model"][k0], b["model"][k0])
 
 
-def test_best_checkpoint_is_the_best_validation(bench, tmp_path, monkeypatch):
-    import nerflocbench.training.trainer as trainer_mod
-    real = trainer_mod.validate
+def test_best_checkpoint_is_the_best_validation(bench, tmp_path):
     scripted = iter([0.1, 0.3, 0.2, 0.3, 0.05, 0.25])      # best: epoch 2 (a tie keeps it)
+    calls = []
 
-    def validate(*args, **kw):
-        metrics, views = real(*args, **kw)
-        metrics["val_average"] = next(scripted)
-        return metrics, views
+    def score_val(views, *, epoch, last, out):
+        calls.append((epoch, last, len(views), sorted(views[0])))
+        return {"val_average": next(scripted)}
 
-    monkeypatch.setattr(trainer_mod, "validate", validate)
     out = tmp_path / "best"
-    res = train(_cfg(bench, out, epochs=6, train_overrides={"val_every": 1}))
+    res = train(_cfg(bench, out, epochs=6, train_overrides={"val_every": 1}), score_val=score_val)
+    keys = ["boxes", "gt_categories", "gt_corners", "gt_ignore", "shard", "view"]
+    assert calls == [(e, e == 6, 5, keys) for e in range(1, 7)]    # the 5 val views
     best = torch.load(out / "best.pt", map_location="cpu", weights_only=True)
     last = torch.load(out / "last.pt", map_location="cpu", weights_only=True)
     assert res["best_checkpoint"] == str(out / "best.pt")
@@ -114,13 +127,19 @@ def test_best_checkpoint_is_the_best_validation(bench, tmp_path, monkeypatch):
     assert any(not torch.equal(best["model"][k], last["model"][k]) for k in best["model"])
     # resuming keeps the best of the whole history: nothing later beats 0.3
     scripted = iter([0.29])
-    res = train(_cfg(bench, out, epochs=7, resume=True, train_overrides={"val_every": 1}))
+    res = train(_cfg(bench, out, epochs=7, resume=True, train_overrides={"val_every": 1}),
+                score_val=score_val)
     assert torch.load(out / "best.pt", weights_only=True)["epoch"] == 2
     # without val views there is no best.pt
-    monkeypatch.setattr(trainer_mod, "validate", real)
     nov = make_fake_bench(tmp_path / "noval", clips=2, views=3, splits=["train", "train"], seed=2)
-    res = train(_cfg(nov, tmp_path / "nv", epochs=1))
+    res = train(_cfg(nov, tmp_path / "nv", epochs=1), score_val=score_val)
     assert res["best_checkpoint"] is None and not (tmp_path / "nv" / "best.pt").exists()
+    # without a score_val hook validation reports the losses only: no mAP, no best.pt
+    res = train(_cfg(bench, tmp_path / "losses", epochs=1))
+    rec = torch.load(tmp_path / "losses" / "last.pt", weights_only=True)["history"][-1]
+    assert "val_loss" in rec and "val_mAP" not in rec and "val_average" not in rec
+    assert res["best_checkpoint"] is None
+    assert not (tmp_path / "losses" / "predictions_val.json").exists()
 
 
 def test_resume_refuses_another_bench(bench, tmp_path):

@@ -148,7 +148,7 @@ def test_score_refuses_another_manifest_schema_version(bench, tmp_path, version,
 
 
 def test_score_refuses_nonfinite_ground_truth(bench, tmp_path):
-    from nerflocbench.evaluation.scoring import load_ground_truth
+    from nerflocbench.evaluation.ground_truth import load_ground_truth
     b = _copy(bench, tmp_path)
     entry = _entry(b, "test-scenes")
     with h5py.File(b / entry["file"], "r+") as f:

@@ -1,4 +1,5 @@
-"""The benchmark manifest: ``manifest.json`` beside ``shards/``, listing every shard.
+"""The benchmark manifest: ``manifest.json`` beside ``shards/``, listing every shard (the
+folder's layout: :class:`~nerflocbench.dataset.shards.BenchLayout`, re-exported here).
 
 Keys: ``format`` ("nerflocbench-manifest"), ``schema_version``, ``toolkit_version``,
 ``config`` (the build configuration) and ``config_hash``, ``splits`` (train / val /
@@ -16,10 +17,12 @@ from pathlib import Path
 
 from .. import __version__
 from ..errors import NerfLocBenchError
-from .shards import load_schema, validate_shard
+from .shards import BenchLayout, load_schema, validate_shard
 
-MANIFEST_NAME = "manifest.json"
-FAILURES_NAME = "build_failures.json"
+
+#: The names of :class:`BenchLayout`, for callers that join them themselves.
+MANIFEST_NAME = BenchLayout.MANIFEST_NAME
+FAILURES_NAME = BenchLayout.FAILURES_NAME
 
 
 def file_sha256(path: Path) -> str:
@@ -48,7 +51,7 @@ def write_manifest(out_dir: Path, entries: list[dict], config,
         "poor_fits": [e["clip_id"] for e in entries if e.get("poor_fit")],
         "failures": failures,
     }
-    return write_json_atomic(out_dir / MANIFEST_NAME, manifest)
+    return write_json_atomic(BenchLayout(out_dir).manifest, manifest)
 
 
 def write_json_atomic(path: Path, doc) -> Path:
@@ -72,17 +75,17 @@ def merge_into_manifest(out_dir: str | os.PathLike, entries: list[dict],
     still there, and other clips' failures stay recorded. An existing manifest of another
     ``config_hash`` must have been refused before (:func:`~nerflocbench.dataset.build.build`);
     its entries are never merged."""
-    path = Path(out_dir) / MANIFEST_NAME
+    layout = BenchLayout(out_dir)
     try:
-        old = json.loads(path.read_text()) if path.is_file() else {}
-    except (OSError, json.JSONDecodeError):
+        old = layout.read_manifest() if layout.is_bench() else {}
+    except NerfLocBenchError:
         old = {}
-    if not isinstance(old, dict) or old.get("config_hash") != config_hash:
+    if old.get("config_hash") != config_hash:
         return list(entries), dict(failures)
     new_ids = {e["clip_id"] for e in entries} | set(failures)
     kept = [e for e in old.get("shards", [])
             if isinstance(e, dict) and e.get("clip_id") not in new_ids
-            and (Path(out_dir) / str(e.get("file", ""))).is_file()]
+            and layout.entry_path(e).is_file()]
     built = {e["clip_id"] for e in entries}
     old_failures = {c: r for c, r in (old.get("failures") or {}).items()
                     if c not in built and c not in failures}
@@ -91,23 +94,22 @@ def merge_into_manifest(out_dir: str | os.PathLike, entries: list[dict],
 
 def manifest_hash(bench_dir: str | os.PathLike) -> str:
     """sha256 of a dataset's manifest file (recorded by training and scoring)."""
-    path = Path(bench_dir) / MANIFEST_NAME
-    if not path.is_file():
+    layout = BenchLayout(bench_dir)
+    if not layout.is_bench():
         raise NerfLocBenchError(f"{bench_dir}: no {MANIFEST_NAME}; build the benchmark first")
-    return file_sha256(path)
+    return file_sha256(layout.manifest)
 
 
 def validate_bench(bench_dir: str | os.PathLike, check_shards: bool = True) -> list[str]:
     """Every problem of a built benchmark: the manifest's keys, each shard's presence, size,
     checksum and (``check_shards``) conformance to the shard schema. Empty when all is well."""
-    bench = Path(bench_dir)
-    path = bench / MANIFEST_NAME
-    if not path.is_file():
-        return [f"{bench}: no {MANIFEST_NAME}"]
+    layout = BenchLayout(bench_dir)
+    if not layout.is_bench():
+        return [f"{layout.root}: no {MANIFEST_NAME}"]
     try:
-        manifest = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        return [f"{path}: not valid JSON ({exc})"]
+        manifest = layout.read_manifest()
+    except NerfLocBenchError as exc:
+        return [str(exc)]
     problems = []
     for key in ("format", "schema_version", "splits", "shards", "config_hash"):
         if key not in manifest:
@@ -120,7 +122,7 @@ def validate_bench(bench_dir: str | os.PathLike, check_shards: bool = True) -> l
     seen = set()
     for entry in manifest["shards"]:
         cid = entry.get("clip_id")
-        f = bench / entry.get("file", "")
+        f = layout.entry_path(entry)
         if cid in seen:
             problems.append(f"{MANIFEST_NAME}: clip {cid} listed twice")
         seen.add(cid)

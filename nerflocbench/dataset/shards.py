@@ -2,7 +2,9 @@
 
 The schema file is the single definition: :func:`write_shard` checks what it writes against it,
 :func:`open_shard` refuses files written with an unknown or newer schema version, and
-:func:`validate_shard` (``nerflocbench validate``) reports every deviation.
+:func:`validate_shard` (``nerflocbench validate``) reports every deviation. The files of a
+built benchmark (``manifest.json``, ``shards/``, ``fields/<stem>/field.pt``) are laid out by
+:class:`BenchLayout`, and :func:`verify_bench` checks one before it is read.
 
 Storage choices (measured with ``benchmarks/shard_storage.py`` and ``benchmarks/shard_read.py``):
 
@@ -33,10 +35,9 @@ import yaml
 
 from .. import __version__
 from ..errors import NerfLocBenchError
-
-#: Classes every shard's ``classes`` attribute starts with (alphabetical).
-OBJECTRON_CLASSES = ("bike", "book", "bottle", "camera", "cereal_box", "chair", "cup", "laptop",
-                     "shoe")
+#: Classes every shard's ``classes`` attribute starts with (alphabetical); defined once in
+#: :mod:`nerflocbench.geometry.conventions`.
+from ..geometry.conventions import OBJECTRON_CLASSES
 
 #: Sigma is clamped to this before storing as float16 (float16 max is 65504).
 SIGMA_MAX = 60000.0
@@ -369,6 +370,124 @@ def nonfinite_problems(shard: Shard, names=GROUND_TRUTH_DATASETS) -> list[str]:
             if n in shard.file and not np.all(np.isfinite(shard.file[n][()]))]
 
 
+# --------------------------------------------------------------------------------------------
+# the files of a built benchmark
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class BenchLayout:
+    """The files of a built benchmark folder, the one definition of its layout::
+
+        ROOT/manifest.json                  the manifest (:mod:`.manifest`)
+        ROOT/shards/<name>.h5               one shard per clip (``clip_shard_name``)
+        ROOT/fields/<name>/field.pt         the clip's fitted NeRF (and its metrics.json)
+        ROOT/build_failures.json            clips that failed (``build --keep-going``)
+        ROOT/.verify_cache.json             shards already hashed by ``verify_bench``
+
+    A manifest entry's ``file`` is the shard's path relative to ROOT (``shards/<name>.h5``);
+    the field folder of a shard is named by the shard file's stem.
+    """
+
+    root: Path
+
+    MANIFEST_NAME = "manifest.json"
+    SHARDS_DIR = "shards"
+    FIELDS_DIR = "fields"
+    FIELD_NAME = "field.pt"
+    FAILURES_NAME = "build_failures.json"
+    VERIFY_CACHE_NAME = ".verify_cache.json"     # see verify_bench
+
+    def __init__(self, root: str | os.PathLike):
+        object.__setattr__(self, "root", Path(root))
+
+    @property
+    def manifest(self) -> Path:
+        return self.root / self.MANIFEST_NAME
+
+    @property
+    def shards_dir(self) -> Path:
+        return self.root / self.SHARDS_DIR
+
+    @property
+    def fields_dir(self) -> Path:
+        return self.root / self.FIELDS_DIR
+
+    @property
+    def failures(self) -> Path:
+        return self.root / self.FAILURES_NAME
+
+    @property
+    def verify_cache(self) -> Path:
+        return self.root / self.VERIFY_CACHE_NAME
+
+    def is_bench(self) -> bool:
+        """Whether ROOT holds a manifest (a built, or partly built, benchmark)."""
+        return self.manifest.is_file()
+
+    def shard_entry_file(self, clip_id: str) -> str:
+        """The manifest's ``file`` of ``clip_id``'s shard: ``shards/<clip_shard_name>``."""
+        return f"{self.SHARDS_DIR}/{clip_shard_name(clip_id)}"
+
+    def shard_path(self, clip_id: str) -> Path:
+        """ROOT/shards/<clip_shard_name(clip_id)>."""
+        return self.root / self.shard_entry_file(clip_id)
+
+    def entry_path(self, entry) -> Path:
+        """The shard file a manifest entry (a dict with ``file``) names."""
+        return self.root / str(entry.get("file", "") if isinstance(entry, dict) else entry)
+
+    def field_dir(self, shard) -> Path:
+        """ROOT/fields/<stem>: the field folder of a shard (its file name, manifest ``file``
+        or path; only the stem counts)."""
+        return self.fields_dir / Path(str(shard)).stem
+
+    def field_path(self, shard) -> Path:
+        """ROOT/fields/<stem>/field.pt of a shard (see :meth:`field_dir`)."""
+        return self.field_dir(shard) / self.FIELD_NAME
+
+    def clip_field_path(self, clip_id: str) -> Path:
+        """ROOT/fields/<stem of clip_shard_name(clip_id)>/field.pt."""
+        return self.field_path(clip_shard_name(clip_id))
+
+    def read_manifest(self) -> dict:
+        """The manifest as a dict. Raises :class:`NerfLocBenchError` (one line) when it is
+        missing, not valid JSON or not a JSON object."""
+        path = self.manifest
+        if not path.is_file():
+            raise NerfLocBenchError(f"{self.root}: no {self.MANIFEST_NAME}; build the benchmark "
+                                    f"first")
+        try:
+            doc = json.loads(path.read_text())
+        except (OSError, ValueError) as exc:
+            raise NerfLocBenchError(f"{path}: not valid JSON ({exc})") from None
+        if not isinstance(doc, dict):
+            raise NerfLocBenchError(f"{path}: not a benchmark manifest (not a JSON object)")
+        return doc
+
+
+_SAFE = re.compile(r"[^A-Za-z0-9._-]+")
+
+
+def shard_filename(clip_id: str) -> str:
+    """File name of a clip's shard: the clip id with path separators as ``__`` (``chair__batch-24__33.h5``)."""
+    return _SAFE.sub("_", clip_id.replace("/", "__")) + ".h5"
+
+
+def clip_shard_name(clip_id: str) -> str:
+    """File name of a clip's shard, unique per exact clip id (the one home of the name; the
+    clip's NeRF goes to ``fields/<name without .h5>``).
+
+    A readable id (ASCII letters, digits, ``._-``, ``/`` separators, no ``__``) keeps
+    :func:`shard_filename`'s name (``chair/batch-24/33`` -> ``chair__batch-24__33.h5``); any
+    other id, whose slug loses information (``cam ü 1`` and ``cam é 1`` both slug to
+    ``cam_1``), gets the slug plus the first 10 hex digits of the sha256 of its exact UTF-8
+    text (``cam_1-<hash>.h5``)."""
+    slug = shard_filename(clip_id)
+    if "__" not in clip_id and slug == clip_id.replace("/", "__") + ".h5":
+        return slug
+    digest = hashlib.sha256(clip_id.encode("utf-8", "surrogatepass")).hexdigest()[:10]
+    return f"{slug[:-3]}-{digest}.h5"
+
+
 def entry_problems(shard: Shard, entry: Mapping[str, Any]) -> list[str]:
     """Where a manifest entry disagrees with its shard (clip id, view and object counts)."""
     problems = []
@@ -385,18 +504,17 @@ def bench_entry_problems(bench_dir: str | os.PathLike) -> list[str]:
     """Disagreements of a benchmark's manifest entries with their (readable) shards, as
     ``"<file>: <problem>"`` lines; what :func:`~.manifest.validate_bench` reports
     (missing files, unreadable shards, a broken manifest) is left to it."""
-    bench = Path(bench_dir)
+    layout = BenchLayout(bench_dir)
     try:
-        manifest = json.loads((bench / "manifest.json").read_text())
-        entries = list(manifest["shards"])
-    except (OSError, ValueError, KeyError, TypeError):
+        entries = list(layout.read_manifest()["shards"])
+    except (NerfLocBenchError, KeyError, TypeError):
         return []
     problems = []
     for entry in entries:
-        if not isinstance(entry, dict) or not (bench / str(entry.get("file", ""))).is_file():
+        if not isinstance(entry, dict) or not layout.entry_path(entry).is_file():
             continue
         try:
-            shard = open_shard(bench / entry["file"])
+            shard = open_shard(layout.entry_path(entry))
         except ShardError:
             continue
         with shard:
@@ -407,9 +525,10 @@ def bench_entry_problems(bench_dir: str | os.PathLike) -> list[str]:
 # --------------------------------------------------------------------------------------------
 # what score and train-model check before reading a benchmark
 # --------------------------------------------------------------------------------------------
-#: The benchmark's record of shards already checked against the manifest (``BENCH/<this>``):
-#: relative file -> size, mtime_ns, ctime_ns, inode and sha256 when it was hashed.
-VERIFY_CACHE_NAME = ".verify_cache.json"
+#: The benchmark's record of shards already checked against the manifest
+#: (:attr:`BenchLayout.verify_cache`): relative file -> size, mtime_ns, ctime_ns, inode and
+#: sha256 when it was hashed.
+VERIFY_CACHE_NAME = BenchLayout.VERIFY_CACHE_NAME
 #: A file changed less than this many seconds before it was hashed is not remembered (a
 #: second change within the file system's time resolution would not show in its stat).
 _RACY_SECONDS = 2.0
@@ -423,7 +542,7 @@ def _stat_key(st: os.stat_result) -> list[int]:
 
 def _load_verify_cache(bench: Path) -> dict:
     try:
-        doc = json.loads((bench / VERIFY_CACHE_NAME).read_text())
+        doc = json.loads(BenchLayout(bench).verify_cache.read_text())
         files = doc["files"]
         return files if isinstance(files, dict) else {}
     except (OSError, ValueError, KeyError, TypeError):
@@ -434,7 +553,7 @@ def _save_verify_cache(bench: Path, files: dict) -> None:
     """Best effort: a read-only benchmark is verified again next time, nothing more."""
     from .manifest import write_json_atomic  # manifest imports this module
     try:
-        write_json_atomic(bench / VERIFY_CACHE_NAME,
+        write_json_atomic(BenchLayout(bench).verify_cache,
                           {"format": "nerflocbench-verify-cache", "files": files})
     except OSError:
         pass
@@ -476,15 +595,13 @@ def verify_bench(bench_dir: str | os.PathLike, splits=None) -> dict:
         ShardError: one line naming the file, for the first problem found.
     """
     from .splits import view_in_split
-    bench = Path(bench_dir)
-    path = bench / "manifest.json"
-    if not path.is_file():
-        raise ShardError(f"{bench}: no manifest.json; build the benchmark first")
+    layout = BenchLayout(bench_dir)
+    bench, path = layout.root, layout.manifest
     try:
-        manifest = json.loads(path.read_text())
-    except (OSError, ValueError) as exc:
-        raise ShardError(f"{path}: not valid JSON ({exc})") from None
-    if not isinstance(manifest, dict) or not isinstance(manifest.get("shards"), list):
+        manifest = layout.read_manifest()
+    except NerfLocBenchError as exc:
+        raise ShardError(str(exc)) from None
+    if not isinstance(manifest.get("shards"), list):
         raise ShardError(f"{path}: not a benchmark manifest (no list of shards)")
     version, supported = manifest.get("schema_version"), load_schema().version
     if version != supported:
@@ -505,7 +622,7 @@ def verify_bench(bench_dir: str | os.PathLike, splits=None) -> dict:
                     view_in_split(s, entry.get("split"), v)
                     for s in splits for v in range(int(entry.get("views", 0)))):
                 continue
-            f = bench / file
+            f = layout.entry_path(file)
             if not f.is_file():
                 raise ShardError(f"{f}: missing (listed in {path})")
             size = f.stat().st_size
@@ -527,27 +644,3 @@ def verify_bench(bench_dir: str | os.PathLike, splits=None) -> dict:
         if dirty:
             _save_verify_cache(bench, disk)
     return manifest
-
-
-_SAFE = re.compile(r"[^A-Za-z0-9._-]+")
-
-
-def shard_filename(clip_id: str) -> str:
-    """File name of a clip's shard: the clip id with path separators as ``__`` (``chair__batch-24__33.h5``)."""
-    return _SAFE.sub("_", clip_id.replace("/", "__")) + ".h5"
-
-
-def clip_shard_name(clip_id: str) -> str:
-    """File name of a clip's shard, unique per exact clip id (the one home of the name; the
-    clip's NeRF goes to ``fields/<name without .h5>``).
-
-    A readable id (ASCII letters, digits, ``._-``, ``/`` separators, no ``__``) keeps
-    :func:`shard_filename`'s name (``chair/batch-24/33`` -> ``chair__batch-24__33.h5``); any
-    other id, whose slug loses information (``cam ü 1`` and ``cam é 1`` both slug to
-    ``cam_1``), gets the slug plus the first 10 hex digits of the sha256 of its exact UTF-8
-    text (``cam_1-<hash>.h5``)."""
-    slug = shard_filename(clip_id)
-    if "__" not in clip_id and slug == clip_id.replace("/", "__") + ".h5":
-        return slug
-    digest = hashlib.sha256(clip_id.encode("utf-8", "surrogatepass")).hexdigest()[:10]
-    return f"{slug[:-3]}-{digest}.h5"

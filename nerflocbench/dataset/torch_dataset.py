@@ -18,7 +18,7 @@ from torch.utils.data import Dataset
 from ..errors import NerfLocBenchError
 from ..geometry.cameras import outside_image
 from .manifest import MANIFEST_NAME
-from .shards import open_shard
+from .shards import BenchLayout, open_shard
 from .splits import view_in_split
 
 STREAMS = ("fine", "coarse")
@@ -34,13 +34,8 @@ def parse_modality(text: str) -> tuple[str, ...]:
 
 
 def load_manifest(bench_dir: str | os.PathLike) -> dict:
-    path = Path(bench_dir) / MANIFEST_NAME
-    if not path.is_file():
-        raise NerfLocBenchError(f"{bench_dir}: no {MANIFEST_NAME}; build the benchmark first")
-    try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise NerfLocBenchError(f"{path}: not valid JSON ({exc})") from None
+    """The bench's ``manifest.json`` (:meth:`BenchLayout.read_manifest`; one-line errors)."""
+    return BenchLayout(bench_dir).read_manifest()
 
 
 def pool_hw(arr: np.ndarray, k: int) -> np.ndarray:

@@ -4,18 +4,27 @@
 - :func:`objectron_sequence_ap` - protocol ``objectron`` on per-image IoU lists.
 - :func:`ranked_class_ap` / :func:`ranked_ap_from_matches` / :func:`select_best_gt` -
   protocols ``ranked`` and ``nerfloc-paper`` on IoU matrices (no geometry needed).
-- :func:`evaluate` - score boxes over a split (computes 3D IoUs with
-  :mod:`nerflocbench.geometry.iou`).
+- :func:`evaluate` - score boxes over a split in three phases, as COCOeval does:
+  :func:`evaluate_matches` (the matches of every class and threshold) -> :func:`accumulate`
+  (one precision and one recall array per class and threshold) -> :func:`summarise` (AP,
+  recall, mAP); IoUs from :func:`~.ious.pair_ious` (:mod:`nerflocbench.geometry.iou`).
+- :mod:`.ground_truth` - :func:`load_ground_truth` (the views of a split, read once per
+  scoring).
+- :mod:`.predictions` - ``predictions.json``: :func:`read_predictions`,
+  :func:`write_predictions`, :func:`check_predictions`.
 - :mod:`.scoring` - the harness of ``nerflocbench score``: :func:`score_predictions`
   (a ``predictions.json`` against a benchmark split), :func:`score_checkpoint`,
-  :func:`load_ground_truth`, :func:`save_result` (``metrics.json``, ``predictions.json``).
+  :func:`save_result` (``metrics.json``, ``predictions.json``); :mod:`.metadata` - the run
+  metadata in ``metrics.json``.
+- :mod:`.validation` - :func:`score_views`, :func:`validation_callback` (the trainer's
+  validation hook: mAP, ``best.pt``, ``predictions_val.json``).
 - :mod:`.reports` - printed table, ``per_class.csv``, PR-curve and qualitative PNGs.
 - :mod:`.leaderboard` - :func:`export_leaderboard` (one row per scored run).
 - :mod:`.reference` - :func:`score_reference`, :func:`reference_predictions` (the ``prior``
   and ``oracle`` reference rows).
 - :mod:`.ablate` - :func:`run_ablation` (modality / fusion / streams / baselines grid).
-- :mod:`.refine` - :func:`refine_boxes`, :func:`refine_predictions` (test-time refinement
-  of boxes against the NeRF density).
+- :mod:`.refine` - :func:`refine_boxes`, :func:`refine_predictions`, :class:`RefineConfig`
+  (test-time refinement of boxes against the NeRF density).
 - :mod:`.track` - :func:`track_clip` (a model along a clip's trajectory), :func:`write_track`,
   :func:`write_overlay`.
 
@@ -36,9 +45,14 @@ from nerflocbench.evaluation.protocols import (
     PAPER_THRESHOLDS,
     PROTOCOLS,
     RANKED_THRESHOLDS,
+    Accumulation,
+    Evaluation,
     Protocol,
+    accumulate,
     evaluate,
+    evaluate_matches,
     get_protocol,
+    summarise,
     threshold_key,
 )
 
@@ -55,6 +69,11 @@ __all__ = [
     "PROTOCOLS",
     "RANKED_THRESHOLDS",
     "Protocol",
+    "Evaluation",
+    "Accumulation",
+    "evaluate_matches",
+    "accumulate",
+    "summarise",
     "evaluate",
     "get_protocol",
     "threshold_key",
@@ -69,6 +88,12 @@ __all__ = [
     "reference_predictions",
     "score_reference",
     "run_ablation",
+    "read_predictions",
+    "write_predictions",
+    "check_predictions",
+    "score_views",
+    "validation_callback",
+    "RefineConfig",
     "refine_boxes",
     "refine_predictions",
     "track_clip",
@@ -77,12 +102,15 @@ __all__ = [
 ]
 
 _LAZY = {
-    "ScoreResult": "scoring", "PredictionsError": "scoring", "load_ground_truth": "scoring",
+    "ScoreResult": "scoring", "PredictionsError": "predictions",
+    "load_ground_truth": "ground_truth", "read_predictions": "predictions",
+    "write_predictions": "predictions", "check_predictions": "predictions",
     "score_predictions": "scoring", "score_checkpoint": "scoring", "save_result": "scoring",
+    "score_views": "validation", "validation_callback": "validation",
     "format_table": "reports", "export_leaderboard": "leaderboard", "run_ablation": "ablate",
     "reference_predictions": "reference", "score_reference": "reference",
-    "refine_boxes": "refine", "refine_predictions": "refine", "track_clip": "track",
-    "write_track": "track", "write_overlay": "track",
+    "RefineConfig": "refine", "refine_boxes": "refine", "refine_predictions": "refine",
+    "track_clip": "track", "write_track": "track", "write_overlay": "track",
 }
 
 

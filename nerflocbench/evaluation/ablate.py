@@ -32,8 +32,10 @@ from pathlib import Path
 from typing import Callable, Collection, Mapping
 
 from ..errors import NerfLocBenchError
+from .metadata import config_hash
 from .reports import pct
-from .scoring import config_hash, save_result, score_checkpoint
+from .scoring import save_result, score_checkpoint
+from .validation import validation_callback
 
 __all__ = ["BASELINES", "MODALITIES", "AblationRun", "ablation_grid", "run_ablation",
            "format_ablation_table"]
@@ -138,9 +140,9 @@ def run_ablation(bench: str | os.PathLike, preset: str = "tiny",
         "paths": {"md", "csv", "json"}}``. A failing run is recorded and the others go on.
     """
     from ..dataset.manifest import manifest_hash
-    from ..training.trainer import METHODS, TrainConfig, _load_plugins, load_checkpoint, train
+    from ..training.trainer import METHODS, TrainConfig, load_plugins, load_checkpoint, train
 
-    _load_plugins()
+    load_plugins()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     bench_hash = manifest_hash(bench)
@@ -207,7 +209,7 @@ def _do_run(cfg, run_dir: Path, chash: str, bench, split, protocol, bench_hash,
     if not ckpt.is_file() or int(load_checkpoint(ckpt)["epoch"]) < epochs:
         log(f"ablate {title}: training ({run_dir.name})")
         cfg.out = str(run_dir)
-        train(cfg, log=log)
+        train(cfg, log=log, score_val=validation_callback())
         status = "trained"
     result = score_checkpoint(ckpt, bench, split, protocol, batch_size=score_batch_size,
                               device=device)

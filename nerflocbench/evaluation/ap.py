@@ -3,12 +3,20 @@
 Everything here works on IoU values that the caller has already computed, so it does not
 depend on the geometry module (:mod:`nerflocbench.evaluation.protocols` computes the IoUs).
 
-* :func:`compute_ap` - VOC 2010+ all-point interpolation of one precision/recall curve.
-* :func:`objectron_sequence_ap` - protocol ``objectron``: no confidence ranking, one PR point
-  per image in dataset order.
-* :func:`select_best_gt`, :func:`ranked_ap_from_matches`, :func:`ranked_class_ap` - protocols
-  ``ranked`` (the leaderboard's) and ``nerfloc-paper``: predictions ranked by confidence, each
-  matched to its best ground-truth box, one-to-one matching per threshold (VOC style).
+Scoring runs in three phases, as COCOeval does; per class:
+
+1. *evaluate* - the protocol's walk as counts per step (:class:`ClassMatches`):
+   :func:`ranked_matches` (protocols ``ranked`` and ``nerfloc-paper``: predictions ranked by
+   confidence, each matched to its best ground-truth box - :func:`select_best_gt` - one to one
+   per threshold, VOC style; one step per prediction) or :func:`objectron_matches` (protocol
+   ``objectron``: no ranking, one step per image in dataset order);
+2. *accumulate* - :func:`accumulate_matches`: one precision and one recall array per
+   threshold (:class:`PRCurve`, the points of the PR curve);
+3. *summarise* - :func:`summarise_curve`: AP (:func:`compute_ap`, the VOC 2010+ all-point
+   interpolation) and final recall per threshold (:class:`ClassAP`).
+
+:func:`objectron_sequence_ap`, :func:`ranked_ap_from_matches` and :func:`ranked_class_ap` run
+the three phases of one class in one call.
 
 IoUs are dimensionless fractions in [0, 1]; AP and recall are fractions in [0, 1] (never
 percentages). See ``EVALUATION.md`` for the written protocols.
@@ -25,7 +33,13 @@ from nerflocbench.errors import NerfLocBenchError
 __all__ = [
     "EvaluationError",
     "ClassAP",
+    "ClassMatches",
+    "PRCurve",
     "compute_ap",
+    "ranked_matches",
+    "objectron_matches",
+    "accumulate_matches",
+    "summarise_curve",
     "objectron_sequence_ap",
     "select_best_gt",
     "ranked_ap_from_matches",
@@ -68,10 +82,85 @@ def compute_ap(recall, precision) -> float:
 
 
 # --------------------------------------------------------------------------------------------
+# the three phases of one class
+# --------------------------------------------------------------------------------------------
+class ClassMatches(NamedTuple):
+    """Phase 1 (*evaluate*) of one class: the protocol's walk as counts per step.
+
+    ``tp`` (S, T) int64: the true positives (hits) step s adds at threshold t; ``step_predictions``
+    (S,) int64: the predictions step s adds. The ranked protocols take one step per prediction
+    in walk order (decreasing score, dropped predictions left out); ``objectron`` one step per
+    taking-part image in dataset order. ``num_gt``: counted ground-truth boxes of the class;
+    ``num_ignored`` and ``num_predictions``: the class's boxes that are not counted and all its
+    predictions (see :func:`~nerflocbench.evaluation.protocols.evaluate`; bookkeeping only, the
+    curve does not use them)."""
+
+    tp: np.ndarray
+    step_predictions: np.ndarray
+    num_gt: int
+    num_ignored: int = 0
+    num_predictions: int = 0
+
+
+class PRCurve(NamedTuple):
+    """Phase 2 (*accumulate*) of one class: ``recall`` (T, S) and ``precision`` (T, S), the PR
+    point after each step of the walk at each threshold, fractions (``compute_ap(recall[t],
+    precision[t])`` is the AP at threshold t); the counts of its :class:`ClassMatches`."""
+
+    recall: np.ndarray
+    precision: np.ndarray
+    num_gt: int
+    num_ignored: int = 0
+    num_predictions: int = 0
+
+
+class ClassAP(NamedTuple):
+    """Phase 3 (*summarise*) of one class: ``ap`` (T,) and final ``recall`` (T,), fractions;
+    NaN if the class has no (non-ignored) ground truth."""
+
+    ap: np.ndarray
+    recall: np.ndarray
+
+
+def accumulate_matches(matches: ClassMatches) -> PRCurve:
+    """The PR points of a walk: after step k, recall = TP_k / num_gt (0 when num_gt is 0) and
+    precision = TP_k / N_k (0 while N_k = 0), with TP_k and N_k the true positives and
+    predictions of steps 0..k. All the counts are integers, so every point is one correctly
+    rounded division."""
+    tp = np.asarray(matches.tp, dtype=np.int64)
+    n_steps = tp.shape[0]
+    cum_tp = np.cumsum(tp, axis=0).astype(np.float64)  # (S, T)
+    cum_pred = np.cumsum(np.asarray(matches.step_predictions, dtype=np.int64).reshape(n_steps)
+                         ).astype(np.float64)  # (S,)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        precision = np.where(cum_pred[:, None] > 0, cum_tp / cum_pred[:, None], 0.0)
+    num_gt = int(matches.num_gt)
+    recall = cum_tp / num_gt if num_gt > 0 else np.zeros_like(cum_tp)
+    return PRCurve(np.ascontiguousarray(recall.T), np.ascontiguousarray(precision.T), num_gt,
+                   int(matches.num_ignored), int(matches.num_predictions))
+
+
+def summarise_curve(curve: PRCurve) -> ClassAP:
+    """AP (:func:`compute_ap`) and final recall (the last point; 0 for an empty walk) at each
+    threshold; both NaN when the class has no counted ground truth (it is then left out of
+    mAP)."""
+    n_thr = curve.recall.shape[0]
+    if curve.num_gt <= 0:
+        nan = np.full(n_thr, np.nan)
+        return ClassAP(nan, nan.copy())
+    aps = np.empty(n_thr)
+    recalls = np.empty(n_thr)
+    for j in range(n_thr):
+        aps[j] = compute_ap(curve.recall[j], curve.precision[j])
+        recalls[j] = curve.recall[j, -1] if curve.recall.shape[1] else 0.0
+    return ClassAP(aps, recalls)
+
+
+# --------------------------------------------------------------------------------------------
 # protocol "objectron": one PR point per image, dataset order
 # --------------------------------------------------------------------------------------------
-def objectron_sequence_ap(images: Sequence[Mapping], thresholds: Iterable[float]) -> list[float]:
-    """AP per threshold of a sequence of images, the public Objectron evaluator's way.
+def objectron_matches(images: Sequence[Mapping], thresholds: Iterable[float]) -> ClassMatches:
+    """Phase 1 of protocol ``objectron``: one step per image.
 
     Args:
         images: in dataset order, each ``{"ious": (n_i,) IoU of each prediction of the image
@@ -81,14 +170,9 @@ def objectron_sequence_ap(images: Sequence[Mapping], thresholds: Iterable[float]
         thresholds: (T,) IoU thresholds; a prediction is a hit at t iff its IoU >= t.
 
     Returns:
-        list of T APs (fractions). For each threshold, image k adds the PR point
-        recall_k = H_k / G and precision_k = H_k / N_k (0 while N_k = 0), where H_k and N_k are
-        the hits and predictions of images 0..k and G is the number of ground-truth boxes of
-        the whole sequence (recall 0 if G = 0); then :func:`compute_ap`. An image with no
-        predictions repeats the previous point (or adds (0, 0) before any prediction), which
-        changes nothing. There is no confidence ranking and no one-to-one matching, so several
-        hits on one box all count (recall can then pass 1, as in the public evaluator).
-        All the counts are integers, so every PR point is one correctly rounded division.
+        :class:`ClassMatches`: ``tp`` (I, T) the hits of each image, ``step_predictions`` (I,)
+        its n_i, ``num_gt`` the boxes of the whole sequence. There is no one-to-one matching,
+        so several hits on one box all count.
     """
     thr = np.asarray(list(thresholds), dtype=np.float64).reshape(-1)
     n_img = len(images)
@@ -104,25 +188,32 @@ def objectron_sequence_ap(images: Sequence[Mapping], thresholds: Iterable[float]
         if num_gt < 0:
             raise EvaluationError(f"image {k}: num_gt {num_gt} < 0")
         total_gt += num_gt
-    cum_hits = np.cumsum(hits, axis=0).astype(np.float64)  # (I, T)
-    cum_pred = np.cumsum(n_pred).astype(np.float64)  # (I,)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        precision = np.where(cum_pred[:, None] > 0, cum_hits / cum_pred[:, None], 0.0)
-        recall = cum_hits / total_gt if total_gt > 0 else np.zeros_like(cum_hits)
-    return [compute_ap(recall[:, j], precision[:, j]) for j in range(thr.size)]
+    return ClassMatches(hits, n_pred, total_gt)
+
+
+def objectron_sequence_ap(images: Sequence[Mapping], thresholds: Iterable[float]) -> list[float]:
+    """AP per threshold of a sequence of images, the public Objectron evaluator's way.
+
+    Args:
+        images, thresholds: as for :func:`objectron_matches`.
+
+    Returns:
+        list of T APs (fractions). For each threshold, image k adds the PR point
+        recall_k = H_k / G and precision_k = H_k / N_k (0 while N_k = 0), where H_k and N_k are
+        the hits and predictions of images 0..k and G is the number of ground-truth boxes of
+        the whole sequence (recall 0 if G = 0); then :func:`compute_ap`. An image with no
+        predictions repeats the previous point (or adds (0, 0) before any prediction), which
+        changes nothing. There is no confidence ranking and no one-to-one matching, so several
+        hits on one box all count (recall can then pass 1, as in the public evaluator).
+        All the counts are integers, so every PR point is one correctly rounded division.
+    """
+    curve = accumulate_matches(objectron_matches(images, thresholds))
+    return [compute_ap(curve.recall[j], curve.precision[j]) for j in range(curve.recall.shape[0])]
 
 
 # --------------------------------------------------------------------------------------------
 # protocols "ranked" and "nerfloc-paper": confidence ranking, VOC matching
 # --------------------------------------------------------------------------------------------
-class ClassAP(NamedTuple):
-    """Result of one class: ``ap`` (T,) and final ``recall`` (T,), fractions; NaN if the class
-    has no (non-ignored) ground truth."""
-
-    ap: np.ndarray
-    recall: np.ndarray
-
-
 def select_best_gt(iou, ignored=None):
     """Best ground-truth box of each prediction of one view and one class.
 
@@ -161,9 +252,9 @@ def select_best_gt(iou, ignored=None):
     return best, np.where(none, 0.0, best_iou), best_ignored
 
 
-def ranked_ap_from_matches(scores, best_iou, best_gt, num_gt: int, thresholds, *,
-                           dropped=None, strict: bool = False) -> ClassAP:
-    """AP and recall of one class from each prediction's best box (vectorised core).
+def ranked_matches(scores, best_iou, best_gt, num_gt: int, thresholds, *, dropped=None,
+                   strict: bool = False) -> ClassMatches:
+    """Phase 1 of the ranked protocols for one class, from each prediction's best box.
 
     Args:
         scores: (P,) confidences of all the class's predictions over the split (finite).
@@ -178,8 +269,8 @@ def ranked_ap_from_matches(scores, best_iou, best_gt, num_gt: int, thresholds, *
         strict: False: TP needs IoU >= t (``ranked``); True: IoU > t (``nerfloc-paper``).
 
     Returns:
-        :class:`ClassAP` with ``ap`` (T,) and the final ``recall`` (T,) = TP / num_gt; both NaN
-        when num_gt = 0 (the class is then left out of mAP).
+        :class:`ClassMatches` with one step per kept prediction: ``tp`` (K, T) 1 for a true
+        positive.
 
     The walk is in decreasing score; ties keep the input order (a stable sort), so callers
     decide ties by the order they pass predictions in (protocols.evaluate: dataset view order,
@@ -202,33 +293,34 @@ def ranked_ap_from_matches(scores, best_iou, best_gt, num_gt: int, thresholds, *
     drop = np.zeros(n, dtype=bool) if dropped is None else np.asarray(dropped, bool).reshape(-1)
     if drop.size != n:
         raise EvaluationError(f"dropped mask ({drop.size}) does not match {n} predictions")
-    num_gt = int(num_gt)
-    if num_gt <= 0:
-        nan = np.full(thr.size, np.nan)
-        return ClassAP(nan, nan.copy())
 
     order = np.argsort(-scores, kind="stable")
     order = order[~drop[order]]
     iou_s = best_iou[order]
     gt_s = best_gt[order]
     k = iou_s.size
-    steps = np.arange(1, k + 1, dtype=np.float64)
-    aps = np.empty(thr.size)
-    recalls = np.empty(thr.size)
+    tp = np.zeros((k, thr.size), dtype=np.int64)
     for j, t in enumerate(thr):
         passing = (iou_s > t) if strict else (iou_s >= t)
         passing &= gt_s >= 0
         idx = np.flatnonzero(passing)
-        tp = np.zeros(k, dtype=np.int64)
         if idx.size:
             _, first = np.unique(gt_s[idx], return_index=True)  # first occurrence per box
-            tp[idx[first]] = 1
-        cum_tp = np.cumsum(tp).astype(np.float64)
-        recall = cum_tp / num_gt
-        precision = cum_tp / steps
-        aps[j] = compute_ap(recall, precision)
-        recalls[j] = recall[-1] if k else 0.0
-    return ClassAP(aps, recalls)
+            tp[idx[first], j] = 1
+    return ClassMatches(tp, np.ones(k, dtype=np.int64), int(num_gt))
+
+
+def ranked_ap_from_matches(scores, best_iou, best_gt, num_gt: int, thresholds, *,
+                           dropped=None, strict: bool = False) -> ClassAP:
+    """AP and recall of one class from each prediction's best box: the three phases
+    (:func:`ranked_matches`, :func:`accumulate_matches`, :func:`summarise_curve`).
+
+    Arguments as for :func:`ranked_matches`. Returns :class:`ClassAP` with ``ap`` (T,) and the
+    final ``recall`` (T,) = TP / num_gt; both NaN when num_gt = 0 (the class is then left out
+    of mAP).
+    """
+    return summarise_curve(accumulate_matches(ranked_matches(
+        scores, best_iou, best_gt, num_gt, thresholds, dropped=dropped, strict=strict)))
 
 
 def ranked_class_ap(scores, ious, ignored=None, *, thresholds,

@@ -34,10 +34,14 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 
 from nerflocbench.evaluation.ap import (
+    ClassMatches,
     EvaluationError,
-    objectron_sequence_ap,
-    ranked_ap_from_matches,
+    PRCurve,
+    accumulate_matches,
+    objectron_matches,
+    ranked_matches,
     select_best_gt,
+    summarise_curve,
 )
 
 __all__ = [
@@ -48,6 +52,11 @@ __all__ = [
     "OBJECTRON_THRESHOLDS",
     "get_protocol",
     "threshold_key",
+    "Evaluation",
+    "Accumulation",
+    "evaluate_matches",
+    "accumulate",
+    "summarise",
     "evaluate",
 ]
 
@@ -246,74 +255,21 @@ def _parse_view(rec: Mapping[str, Any], index: int, protocol: Protocol) -> _View
 # --------------------------------------------------------------------------------------------
 # IoU
 # --------------------------------------------------------------------------------------------
-#: Send every candidate pair of the split to ``iou_3d`` in one call (False: ``iou_3d_matrix``
-#: per view, as when ``iou_3d`` is missing; the two agree, the batch is much faster).
-_BATCHED_IOU = True
-
-
-def _spheres(boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Bounding spheres of boxes (N, 8|9, 3): centres (N, 3) = mean of the 8 corners, radii
-    (N,) = distance to the farthest corner, metres."""
-    c8 = boxes[:, -8:, :]
-    centre = c8.mean(axis=1)
-    return centre, np.linalg.norm(c8 - centre[:, None], axis=-1).max(axis=1)
-
-
 def _fill_ious(parsed: list[_View], class_list: list[str]) -> None:
-    """Set ``view.ious`` (P, G) for every view that has none: the IoU of each prediction with
-    each gt box of the same class (entries of different classes, or of classes not scored,
-    are left at 0 and never read).
+    """Set ``view.ious`` (P, G) for every view that has none, with
+    :func:`~nerflocbench.evaluation.ious.pair_ious` restricted to the scored classes (entries
+    of different classes, or of classes not scored, are 0 and never read)."""
+    from nerflocbench.evaluation.ious import pair_ious
 
-    Pairs whose bounding spheres do not overlap have IoU 0 (disjoint or touching boxes) and
-    are not computed. The remaining pairs of all views go to the exact IoU of
-    :mod:`nerflocbench.geometry.iou` in one batch (``iou_3d``, elementwise); if that function
-    is not available, ``iou_3d_matrix`` is called per view on the rows and columns that have a
-    candidate pair.
-    """
-    wanted = set(class_list)
-    jobs = []  # (view, rows (n,), cols (n,))
-    for v in parsed:
-        if v.ious is not None:
-            continue
-        n_pred, n_gt = len(v.pred_cat), len(v.gt_cat)
-        v.ious = np.zeros((n_pred, n_gt))
-        if n_pred == 0 or n_gt == 0:
-            continue
-        if v.pred is None or v.gt is None:
+    todo = [v for v in parsed if v.ious is None]
+    records = []
+    for v in todo:
+        if len(v.pred_cat) and len(v.gt_cat) and (v.pred is None or v.gt is None):
             raise EvaluationError("a view needs pred_corners and gt_corners (or ious)")
-        same = (np.asarray(v.pred_cat, dtype=object)[:, None]
-                == np.asarray(v.gt_cat, dtype=object)[None, :])
-        same &= np.asarray([c in wanted for c in v.gt_cat])[None, :]
-        ca, ra = _spheres(v.pred)
-        cb, rb = _spheres(v.gt)
-        dist = np.linalg.norm(ca[:, None, :] - cb[None, :, :], axis=-1)  # (P, G) metres
-        near = same & (dist < (ra[:, None] + rb[None, :]) * (1.0 + 1e-9))
-        rows, cols = np.nonzero(near)
-        if rows.size:
-            jobs.append((v, rows, cols))
-    if not jobs:
-        return
-    iou_3d = None
-    if _BATCHED_IOU:
-        try:
-            from nerflocbench.geometry.iou import iou_3d
-        except ImportError:
-            pass
-    if iou_3d is not None:
-        a = np.concatenate([v.pred[r][:, -8:] for v, r, _ in jobs])
-        b = np.concatenate([v.gt[c][:, -8:] for v, _, c in jobs])
-        values = np.clip(np.asarray(iou_3d(a, b), dtype=np.float64), 0.0, 1.0)
-        start = 0
-        for v, r, c in jobs:
-            v.ious[r, c] = values[start:start + r.size]
-            start += r.size
-        return
-    from nerflocbench.geometry.iou import iou_3d_matrix
-
-    for v, r, c in jobs:
-        ur, uc = np.unique(r), np.unique(c)
-        block = np.asarray(iou_3d_matrix(v.pred[ur], v.gt[uc]), dtype=np.float64)
-        v.ious[r, c] = np.clip(block[np.searchsorted(ur, r), np.searchsorted(uc, c)], 0.0, 1.0)
+        records.append({"pred_corners": v.pred, "pred_categories": v.pred_cat,
+                        "gt_corners": v.gt, "gt_categories": v.gt_cat})
+    for v, m in zip(todo, pair_ious(records, classes=class_list)):
+        v.ious = m
 
 
 def _class_iou(view: _View, pi: np.ndarray, gi: np.ndarray) -> np.ndarray:
@@ -324,8 +280,41 @@ def _class_iou(view: _View, pi: np.ndarray, gi: np.ndarray) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------------------------
-# evaluate
+# evaluate -> accumulate -> summarise
 # --------------------------------------------------------------------------------------------
+@dataclass
+class Evaluation:
+    """Phase 1 (:func:`evaluate_matches`): ``matches`` per scored class (in scoring order) as
+    the protocol walks them (:class:`~nerflocbench.evaluation.ap.ClassMatches`: true positives
+    per step and threshold, counted gt), the ``protocol`` name, the rounded ``thresholds`` and
+    ``num_views``."""
+
+    protocol: str
+    thresholds: tuple[float, ...]
+    num_views: int
+    matches: dict[str, ClassMatches]
+
+
+@dataclass
+class Accumulation:
+    """Phase 2 (:func:`accumulate`): one precision and one recall array per class and
+    threshold (``curves``: :class:`~nerflocbench.evaluation.ap.PRCurve` per class), with the
+    ``protocol``, ``thresholds`` and ``num_views`` of its :class:`Evaluation`."""
+
+    protocol: str
+    thresholds: tuple[float, ...]
+    num_views: int
+    curves: dict[str, PRCurve]
+
+    def pr_curves(self) -> dict[str, dict[str, tuple[np.ndarray, np.ndarray]]]:
+        """``{class: {threshold key: (recall (N,), precision (N,))}}`` of the classes with
+        counted ground truth (those in the mean); ``compute_ap(recall, precision)`` is the
+        class's AP at that threshold."""
+        keys = [threshold_key(t) for t in self.thresholds]
+        return {cls: {k: (c.recall[j], c.precision[j]) for j, k in enumerate(keys)}
+                for cls, c in self.curves.items() if c.num_gt > 0}
+
+
 def _mean(values: Iterable[float]) -> float | None:
     vals = [v for v in values if v is not None and not math.isnan(v)]
     return float(np.mean(vals)) if vals else None
@@ -333,6 +322,89 @@ def _mean(values: Iterable[float]) -> float | None:
 
 def _none_if_nan(x: float) -> float | None:
     return None if x is None or math.isnan(x) else float(x)
+
+
+def _thresholds(proto: Protocol, thresholds: Sequence[float] | None) -> tuple[float, ...]:
+    # rounded to 10 decimals, so that computed thresholds (np.arange(0.1, 1, 0.1) gives
+    # 0.30000000000000004) are the same doubles as the literals 0.3, ... an IoU is compared to
+    thr = tuple(round(float(t), 10)
+                for t in (proto.thresholds if thresholds is None else thresholds))
+    if not thr or any(not (0.0 < t <= 1.0) for t in thr):
+        raise EvaluationError(f"thresholds must be in (0, 1], got {list(thr)}")
+    keys = [threshold_key(t) for t in thr]
+    if len(set(keys)) != len(keys):
+        raise EvaluationError(f"duplicate thresholds {keys}")
+    return thr
+
+
+def evaluate_matches(views: Sequence[Mapping[str, Any]], protocol: str = "ranked",
+                     thresholds: Sequence[float] | None = None,
+                     classes: Sequence[Any] | None = None) -> Evaluation:
+    """Phase 1: the matches of every class at every threshold (arguments as for
+    :func:`evaluate`)."""
+    proto = get_protocol(protocol)
+    thr = _thresholds(proto, thresholds)
+    parsed = [_parse_view(rec, i, proto) for i, rec in enumerate(views)]
+    if classes is None:
+        seen = set()
+        for v in parsed:
+            seen.update(v.gt_cat)
+            seen.update(v.pred_cat)
+        class_list = sorted(seen)
+    else:
+        class_list = list(dict.fromkeys(str(c) for c in classes))
+
+    _fill_ious(parsed, class_list)
+    walk = _ranked_class if proto.ranked else _objectron_class
+    matches = {cls: walk(parsed, cls, thr, proto) for cls in class_list}
+    return Evaluation(proto.name, thr, len(parsed), matches)
+
+
+def accumulate(evaluation: Evaluation) -> Accumulation:
+    """Phase 2: the PR points of every class and threshold
+    (:func:`~nerflocbench.evaluation.ap.accumulate_matches`)."""
+    return Accumulation(evaluation.protocol, evaluation.thresholds, evaluation.num_views,
+                        {cls: accumulate_matches(m) for cls, m in evaluation.matches.items()})
+
+
+def summarise(accumulation: Accumulation) -> dict:
+    """Phase 3: AP and recall per class (:func:`~nerflocbench.evaluation.ap.summarise_curve`),
+    their means and the counts: the dict :func:`evaluate` returns."""
+    thr = accumulation.thresholds
+    keys = [threshold_key(t) for t in thr]
+    per_class: dict[str, dict[str, float | None]] = {}
+    per_class_recall: dict[str, dict[str, float | None]] = {}
+    per_class_num_gt: dict[str, int] = {}
+    num_ignored = 0
+    num_pred = 0
+    for cls, curve in accumulation.curves.items():
+        res = summarise_curve(curve)
+        per_class[cls] = {k: _none_if_nan(a) for k, a in zip(keys, res.ap)}
+        per_class_recall[cls] = {k: _none_if_nan(r) for k, r in zip(keys, res.recall)}
+        per_class_num_gt[cls] = curve.num_gt
+        num_ignored += curve.num_ignored
+        num_pred += curve.num_predictions
+
+    class_list = list(accumulation.curves)
+    in_mean = [c for c in class_list if per_class_num_gt[c] > 0]
+    m_ap = {k: _mean(per_class[c][k] for c in in_mean) for k in keys}
+    m_rec = {k: _mean(per_class_recall[c][k] for c in in_mean) for k in keys}
+    average = None if any(v is None for v in m_ap.values()) else float(np.mean(list(m_ap.values())))
+    return {
+        "protocol": accumulation.protocol,
+        "thresholds": list(thr),
+        "mAP": m_ap,
+        "average": average,
+        "per_class": per_class,
+        "recall": m_rec,
+        "per_class_recall": per_class_recall,
+        "num_views": accumulation.num_views,
+        "num_gt": int(sum(per_class_num_gt.values())),
+        "num_gt_ignored": int(num_ignored),
+        "num_predictions": int(num_pred),
+        "per_class_num_gt": per_class_num_gt,
+        "classes_in_mean": in_mean,
+    }
 
 
 def evaluate(views: Sequence[Mapping[str, Any]], protocol: str = "ranked",
@@ -378,76 +450,22 @@ def evaluate(views: Sequence[Mapping[str, Any]], protocol: str = "ranked",
         (``objectron`` recall can exceed 1 when several predictions hit one box: that
         protocol does not match one to one, and recall = hits / instances).
 
-    IoUs (same-class pairs only) are computed with :mod:`nerflocbench.geometry.iou`
-    (imported here, on first use): pairs whose bounding spheres are apart are 0, the rest go
-    to ``iou_3d`` in one batch (``iou_3d_matrix`` per view if ``iou_3d`` is missing).
+    The three phases: :func:`evaluate_matches`, :func:`accumulate`, :func:`summarise`.
+    IoUs (same-class pairs only) are computed with
+    :func:`~nerflocbench.evaluation.ious.pair_ious` for records without ``ious``: pairs whose
+    bounding spheres are apart are 0, the rest go to the exact ``iou_3d`` in one batch.
     Score ties (ranked protocols) are walked in view order, then in order within the view.
     """
-    proto = get_protocol(protocol)
-    # rounded to 10 decimals, so that computed thresholds (np.arange(0.1, 1, 0.1) gives
-    # 0.30000000000000004) are the same doubles as the literals 0.3, ... an IoU is compared to
-    thr = tuple(round(float(t), 10)
-                for t in (proto.thresholds if thresholds is None else thresholds))
-    if not thr or any(not (0.0 < t <= 1.0) for t in thr):
-        raise EvaluationError(f"thresholds must be in (0, 1], got {list(thr)}")
-    keys = [threshold_key(t) for t in thr]
-    if len(set(keys)) != len(keys):
-        raise EvaluationError(f"duplicate thresholds {keys}")
-
-    parsed = [_parse_view(rec, i, proto) for i, rec in enumerate(views)]
-    if classes is None:
-        seen = set()
-        for v in parsed:
-            seen.update(v.gt_cat)
-            seen.update(v.pred_cat)
-        class_list = sorted(seen)
-    else:
-        class_list = list(dict.fromkeys(str(c) for c in classes))
-
-    _fill_ious(parsed, class_list)
-    per_class: dict[str, dict[str, float | None]] = {}
-    per_class_recall: dict[str, dict[str, float | None]] = {}
-    per_class_num_gt: dict[str, int] = {}
-    num_ignored = 0
-    num_pred = 0
-    for cls in class_list:
-        if proto.ranked:
-            ap, rec, n_gt, n_ign, n_p = _ranked_class(parsed, cls, thr, proto)
-        else:
-            ap, rec, n_gt, n_ign, n_p = _objectron_class(parsed, cls, thr)
-        per_class[cls] = {k: _none_if_nan(a) for k, a in zip(keys, ap)}
-        per_class_recall[cls] = {k: _none_if_nan(r) for k, r in zip(keys, rec)}
-        per_class_num_gt[cls] = n_gt
-        num_ignored += n_ign
-        num_pred += n_p
-
-    in_mean = [c for c in class_list if per_class_num_gt[c] > 0]
-    m_ap = {k: _mean(per_class[c][k] for c in in_mean) for k in keys}
-    m_rec = {k: _mean(per_class_recall[c][k] for c in in_mean) for k in keys}
-    average = None if any(v is None for v in m_ap.values()) else float(np.mean(list(m_ap.values())))
-    return {
-        "protocol": proto.name,
-        "thresholds": list(thr),
-        "mAP": m_ap,
-        "average": average,
-        "per_class": per_class,
-        "recall": m_rec,
-        "per_class_recall": per_class_recall,
-        "num_views": len(parsed),
-        "num_gt": int(sum(per_class_num_gt.values())),
-        "num_gt_ignored": int(num_ignored),
-        "num_predictions": int(num_pred),
-        "per_class_num_gt": per_class_num_gt,
-        "classes_in_mean": in_mean,
-    }
+    return summarise(accumulate(evaluate_matches(views, protocol, thresholds, classes)))
 
 
 def _indices(labels: list[str], cls: str) -> np.ndarray:
     return np.asarray([i for i, c in enumerate(labels) if c == cls], dtype=np.int64)
 
 
-def _ranked_class(parsed: list[_View], cls: str, thr, proto: Protocol):
-    """(ap (T,), recall (T,), num counted gt, num ignored gt, num predictions) of one class."""
+def _ranked_class(parsed: list[_View], cls: str, thr, proto: Protocol) -> ClassMatches:
+    """The ranked walk of one class over the split (:func:`~.ap.ranked_matches`), with its
+    counts: counted gt, ignored gt, predictions (also the dropped ones)."""
     scores, best_iou, best_gt, dropped = [], [], [], []
     offset = n_gt = n_ign = 0
     for v in parsed:
@@ -464,9 +482,9 @@ def _ranked_class(parsed: list[_View], cls: str, thr, proto: Protocol):
         offset += gi.size
     cat = (lambda xs, dt: np.concatenate(xs).astype(dt) if xs else np.zeros(0, dt))
     s = cat(scores, np.float64)
-    res = ranked_ap_from_matches(s, cat(best_iou, np.float64), cat(best_gt, np.int64), n_gt,
-                                 thr, dropped=cat(dropped, bool), strict=proto.strict)
-    return res.ap, res.recall, n_gt, n_ign, s.size
+    m = ranked_matches(s, cat(best_iou, np.float64), cat(best_gt, np.int64), n_gt, thr,
+                       dropped=cat(dropped, bool), strict=proto.strict)
+    return m._replace(num_ignored=n_ign, num_predictions=int(s.size))
 
 
 def _frobenius_nearest(p2: np.ndarray, g2: np.ndarray) -> np.ndarray:
@@ -504,21 +522,9 @@ def _objectron_images(parsed: list[_View], cls: str) -> tuple[list[dict], int, i
     return images, n_out, n_pred
 
 
-def objectron_images(views: Sequence[Mapping[str, Any]], cls: str) -> list[dict]:
-    """Per taking-part view of class ``cls`` (dataset order), ``{"ious": (p,), "num_gt": int}``
-    exactly as protocol ``objectron`` scores them (``views`` as for :func:`evaluate`); what
-    :func:`~nerflocbench.evaluation.ap.objectron_sequence_ap` and the PR curves of
-    :mod:`.reports` accumulate."""
-    proto = get_protocol("objectron")
-    parsed = [_parse_view(rec, i, proto) for i, rec in enumerate(views)]
-    _fill_ious(parsed, [str(cls)])
-    return _objectron_images(parsed, str(cls))[0]
-
-
-def _objectron_class(parsed: list[_View], cls: str, thr):
-    """Same tuple as :func:`_ranked_class`, for the ``objectron`` protocol: (ap (T,),
-    recall (T,), instances (int), gt boxes of the class in views that do not take part
-    (int), predictions of the class (int)); ap and recall NaN when there are no instances.
+def _objectron_class(parsed: list[_View], cls: str, thr, proto: Protocol) -> ClassMatches:
+    """The ``objectron`` walk of one class (:func:`~.ap.objectron_matches`), with its counts:
+    instances, gt boxes of the class in views that do not take part, predictions of the class.
 
     Per view, in dataset order (EVALUATION.md, protocol ``objectron``, rules 1-5): the view
     takes part iff one of its gt boxes of ``cls`` has visibility > 0.1 and its centre in front
@@ -528,11 +534,5 @@ def _objectron_class(parsed: list[_View], cls: str, thr):
     is < 0.1); the view adds those IoUs and all its ``cls`` boxes as instances.
     """
     images, n_out, n_pred = _objectron_images(parsed, cls)
-    n_gt = sum(im["num_gt"] for im in images)
-    if n_gt == 0:
-        nan = np.full(len(thr), np.nan)
-        return nan, nan, 0, n_out, n_pred
-    ap = np.asarray(objectron_sequence_ap(images, thr))
-    all_ious = np.concatenate([im["ious"] for im in images])  # (counted predictions,)
-    hits = (all_ious[:, None] >= np.asarray(thr)[None, :]).sum(axis=0).astype(np.float64)
-    return ap, hits / n_gt, n_gt, n_out, n_pred
+    return objectron_matches(images, thr)._replace(num_ignored=n_out,
+                                                   num_predictions=int(n_pred))

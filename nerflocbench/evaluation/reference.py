@@ -102,7 +102,7 @@ def prior_boxes(bench_dir: str | os.PathLike, split: str = "train") -> dict[str,
         NerfLocBenchError: ``split`` has no counted box.
     """
     from ..geometry.boxes import box_from_corners, corners_from_box
-    from .scoring import load_ground_truth
+    from .ground_truth import load_ground_truth
 
     gt, _ = load_ground_truth(bench_dir, split)
     data = view_data(bench_dir, split)
@@ -185,13 +185,14 @@ def snap_to_grid(corners: np.ndarray, K: np.ndarray, height: int, width: int,
     return kp + shift[:, None, :]
 
 
-def oracle_predictions(bench_dir: str | os.PathLike, split: str, _gt=None) -> list[dict]:
+def oracle_predictions(bench_dir: str | os.PathLike, split: str,
+                       ground_truth=None) -> list[dict]:
     """Views of ``split`` in the shared predictions format: every gt box of the view (also
     ignored ones) through :func:`snap_to_grid` with the view's ``t``, fine ``K`` and H x W,
     its own class, score 1.0; ``corners`` = ``fitted_corners`` = the 8 moved corners."""
-    from .scoring import load_ground_truth
+    from .ground_truth import load_ground_truth
 
-    gt, _ = _gt if _gt is not None else load_ground_truth(bench_dir, split)
+    gt, _ = ground_truth if ground_truth is not None else load_ground_truth(bench_dir, split)
     data = view_data(bench_dir, split)
     views = []
     for g in gt:
@@ -210,15 +211,15 @@ def _check_kind(kind: str) -> None:
 
 
 def reference_predictions(bench_dir: str | os.PathLike, split: str, kind: str,
-                          _gt=None) -> list[dict]:
+                          ground_truth=None) -> list[dict]:
     """Predictions (``[{"shard", "view", "boxes": [{"corners", "fitted_corners",
     "category", "score"}]}]``, the format of
-    :func:`~nerflocbench.training.detections.write_predictions`) of reference ``kind``
+    :func:`~nerflocbench.evaluation.predictions.write_predictions`) of reference ``kind``
     (``prior`` or ``oracle``) for every view of ``split``."""
     _check_kind(kind)
     if kind == "prior":
         return prior_predictions(bench_dir, split)
-    return oracle_predictions(bench_dir, split, _gt)
+    return oracle_predictions(bench_dir, split, ground_truth)
 
 
 def score_reference(bench_dir: str | os.PathLike, split: str = "test-scenes", kind: str = "prior",
@@ -229,16 +230,18 @@ def score_reference(bench_dir: str | os.PathLike, split: str = "test-scenes", ki
     options); ``metrics["method"]`` = ``kind``; for ``prior`` ``train_manifest_hash`` = the
     benchmark's (the prior is fitted on its ``train`` split). Returns a ``ScoreResult``."""
     from .protocols import get_protocol
-    from .scoring import load_ground_truth, run_metadata, score_predictions
+    from .ground_truth import load_ground_truth
+    from .metadata import run_metadata
+    from .scoring import score_predictions
 
     _check_kind(kind)
     get_protocol(protocol)
     gt = load_ground_truth(bench_dir, split)
-    views = reference_predictions(bench_dir, split, kind, _gt=gt)
+    views = reference_predictions(bench_dir, split, kind, ground_truth=gt)
     meta = run_metadata()
     meta["method"] = kind
     if kind == "prior":
         meta["train_manifest_hash"] = gt[1]["manifest_hash"]
     return score_predictions(views, bench_dir, split, protocol, symmetric=symmetric,
                              top_k=top_k, thresholds=thresholds, refine=refine, device=device,
-                             metadata=meta, source=f"{kind} reference", _gt=gt)
+                             metadata=meta, source=f"{kind} reference", ground_truth=gt)

@@ -5,9 +5,10 @@
 * :func:`per_class_frame` / ``per_class.csv`` - one row per class (and ``mAP``): gt count,
   AP at every threshold, Average, recall@0.5, as fractions; symmetric and refined columns
   when those blocks exist.
-* :func:`pr_curves` - the precision/recall walk of each class exactly as the protocol traces
-  it (``compute_ap`` of a curve is the class's AP); :func:`plot_pr_curves` draws them at a
-  few thresholds, one PNG per class.
+* :func:`plot_pr_curves` - the accumulated precision/recall arrays of each class
+  (:class:`~nerflocbench.evaluation.protocols.Accumulation`, phase 2 of the scoring; ``compute_ap``
+  of a curve is the class's AP) at a few thresholds, one PNG per class; :func:`pr_curves`
+  accumulates them for records scored elsewhere.
 * :func:`draw_qualitative` - ground truth (red) and predictions (blue) projected on the
   rendered fine view ``views/fine/rgb``: the 12 box edges from the 8 corners (Objectron
   order), cut at the near plane (parts behind the camera are not drawn; boxes entirely
@@ -27,8 +28,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from ..geometry.boxes import BOX_EDGES
-from .ap import select_best_gt
-from .protocols import get_protocol, threshold_key
+from .protocols import accumulate, evaluate_matches
 
 __all__ = ["HEADLINE", "format_table", "per_class_frame", "pr_curves", "plot_pr_curves",
            "clip_segment", "box_segments_2d", "draw_qualitative", "write_qualitative",
@@ -141,21 +141,6 @@ def per_class_frame(metrics: Mapping):
 # --------------------------------------------------------------------------------------------
 # PR curves
 # --------------------------------------------------------------------------------------------
-def _ranked_walk(scores, best_iou, best_gt, dropped, num_gt, t, strict):
-    order = np.argsort(-scores, kind="stable")
-    order = order[~dropped[order]]
-    iou_s, gt_s = best_iou[order], best_gt[order]
-    passing = ((iou_s > t) if strict else (iou_s >= t)) & (gt_s >= 0)
-    idx = np.flatnonzero(passing)
-    tp = np.zeros(iou_s.size, dtype=np.int64)
-    if idx.size:
-        _, first = np.unique(gt_s[idx], return_index=True)
-        tp[idx[first]] = 1
-    cum = np.cumsum(tp).astype(np.float64)
-    steps = np.arange(1, iou_s.size + 1, dtype=np.float64)
-    return cum / num_gt, cum / np.maximum(steps, 1)
-
-
 def _project(points, k):
     from ..geometry.cameras import project
     return project(np.asarray(points, np.float64), np.asarray(k, np.float64))
@@ -166,59 +151,20 @@ def pr_curves(records: Sequence[Mapping], protocol: str = "ranked",
     """Precision/recall curves of each class, traced as the protocol does.
 
     Args:
-        records: per-view records of :func:`~nerflocbench.evaluation.scoring.score_records`
-            (with ``ious`` (P, G), ``pred_scores``, ``gt_ignore``, ``K`` and corners).
+        records: per-view records as :func:`~nerflocbench.evaluation.protocols.evaluate`
+            takes them, here with IoUs under ``ious_key`` (P, G) (those of
+            :func:`~nerflocbench.evaluation.scoring.score_records`).
         protocol: ``ranked`` / ``nerfloc-paper`` (confidence-ranked walk, one point per
             prediction) or ``objectron`` (one point per view, dataset order).
         thresholds: IoU thresholds (default: the protocol's).
 
     Returns:
         ``{class: {threshold key: (recall (N,), precision (N,))}}`` for the classes with
-        counted gt; ``compute_ap(recall, precision)`` is the class's AP.
+        counted gt (:meth:`~nerflocbench.evaluation.protocols.Accumulation.pr_curves`);
+        ``compute_ap(recall, precision)`` is the class's AP.
     """
-    proto = get_protocol(protocol)
-    thr = [float(t) for t in (thresholds if thresholds is not None else proto.thresholds)]
-    classes = sorted({c for r in records for c in r["gt_categories"]})
-    out = {}
-    for cls in classes:
-        if proto.ranked:
-            s, bi, bg, dr = [], [], [], []
-            offset = n_gt = 0
-            for r in records:
-                pi = np.asarray([i for i, c in enumerate(r["pred_categories"]) if c == cls], int)
-                gi = np.asarray([i for i, c in enumerate(r["gt_categories"]) if c == cls], int)
-                ign = (np.asarray(r["gt_ignore"], bool)[gi] if proto.uses_ignore
-                       else np.zeros(gi.size, bool))
-                n_gt += int(gi.size - ign.sum())
-                if pi.size:
-                    m = (np.asarray(r[ious_key])[np.ix_(pi, gi)] if gi.size
-                         else np.zeros((pi.size, 0)))
-                    best, b_iou, b_ign = select_best_gt(m, ign)
-                    s.append(np.asarray(r["pred_scores"], np.float64)[pi])
-                    bi.append(b_iou)
-                    bg.append(np.where(best >= 0, best + offset, -1))
-                    dr.append(b_ign)
-                offset += gi.size
-            if n_gt == 0:
-                continue
-            cat = (lambda xs, dt: np.concatenate(xs).astype(dt) if xs else np.zeros(0, dt))
-            args = (cat(s, float), cat(bi, float), cat(bg, np.int64), cat(dr, bool), n_gt)
-            out[cls] = {threshold_key(t): _ranked_walk(*args, t, proto.strict) for t in thr}
-        else:
-            from .protocols import objectron_images
-            views = [{**r, "ious": r[ious_key]} for r in records]
-            images = objectron_images(views, cls)
-            n_gt = sum(im["num_gt"] for im in images)
-            hits = [(im["ious"][:, None] >= np.asarray(thr)[None]).sum(axis=0) for im in images]
-            npred = [im["ious"].size for im in images]
-            if n_gt == 0:
-                continue
-            ch = np.cumsum(np.asarray(hits, np.float64).reshape(-1, len(thr)), axis=0)
-            cp = np.cumsum(np.asarray(npred, np.float64))
-            prec = np.where(cp[:, None] > 0, ch / np.maximum(cp[:, None], 1), 0.0)
-            out[cls] = {threshold_key(t): (ch[:, j] / n_gt, prec[:, j])
-                        for j, t in enumerate(thr)}
-    return out
+    views = records if ious_key == "ious" else [{**r, "ious": r[ious_key]} for r in records]
+    return accumulate(evaluate_matches(views, protocol, thresholds)).pr_curves()
 
 
 def _safe(name: str) -> str:
@@ -383,7 +329,9 @@ def write_reports(result, out_dir: str | os.PathLike, figures: bool = True,
                   num_qualitative: int = 4) -> dict[str, Path]:
     """``per_class.csv`` and, with ``figures``, ``pr_curves/pr_<class>.png`` (and
     ``pr_curves_symmetric/`` for the symmetric classes, ``pr_curves_refined/``) and
-    ``qualitative/*.png`` of a :class:`~nerflocbench.evaluation.scoring.ScoreResult`."""
+    ``qualitative/*.png`` of a :class:`~nerflocbench.evaluation.scoring.ScoreResult`; the PR
+    curves are the result's accumulated arrays (``accumulation``,
+    ``symmetric_accumulation``), not a new walk over its records."""
     out = Path(out_dir)
     paths: dict[str, Path] = {}
     csv = out / "per_class.csv"
@@ -392,18 +340,17 @@ def write_reports(result, out_dir: str | os.PathLike, figures: bool = True,
     if not figures:
         return paths
     m = result.metrics
-    thr = m["thresholds"]
     tag = f"({m['protocol']}, {m['split']})"
-    plot_pr_curves(pr_curves(result.records, m["protocol"], thr), out / "pr_curves", title=tag)
+    plot_pr_curves(result.accumulation.pr_curves(), out / "pr_curves", title=tag)
     paths["pr_curves"] = out / "pr_curves"
     if m.get("symmetric"):
-        sym = pr_curves(result.records, m["protocol"], thr, ious_key="ious_symmetric")
-        sym = {c: v for c, v in sym.items() if c in m["symmetric"]["symmetric_classes"]}
+        sym = {c: v for c, v in result.symmetric_accumulation.pr_curves().items()
+               if c in m["symmetric"]["symmetric_classes"]}
         plot_pr_curves(sym, out / "pr_curves_symmetric", title=f"symmetric IoU {tag}")
         paths["pr_curves_symmetric"] = out / "pr_curves_symmetric"
     if result.refined is not None:
-        plot_pr_curves(pr_curves(result.refined.records, m["protocol"], thr),
-                       out / "pr_curves_refined", title=f"refined {tag}")
+        plot_pr_curves(result.refined.accumulation.pr_curves(), out / "pr_curves_refined",
+                       title=f"refined {tag}")
         paths["pr_curves_refined"] = out / "pr_curves_refined"
     if num_qualitative > 0:
         write_qualitative(result.records, result.bench_dir, out / "qualitative", num_qualitative)

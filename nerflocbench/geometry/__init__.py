@@ -1,18 +1,22 @@
 """Geometry: camera conventions, oriented boxes (Objectron keypoints) and exact 3D IoU.
 
-Everything accepts numpy arrays or torch tensors, batched over leading dimensions.
+Everything accepts numpy arrays or torch tensors, batched over leading dimensions (the
+rotation constructors and ``look_at``: numpy). Where each convention lives:
+:mod:`nerflocbench.geometry.conventions`.
 """
 
 from .boxes import (BOX_EDGES, BOX_FACES, UNIT_BOX_KEYPOINTS, box_from_corners, box_volume,
                     corners_from_box, fit_box_corners)
 from .cameras import (ARKIT_TO_OPENCV, OPENGL_TO_OPENCV, arkit_to_opencv_points,
-                      arkit_to_opencv_pose, camera_rays, camera_to_world, invert_pose,
-                      landscape_intrinsics, opencv_to_arkit_points, opencv_to_arkit_pose,
-                      opencv_to_opengl_pose, opengl_to_opencv_pose, pixel_centers,
-                      portrait_intrinsics, project, scale_intrinsics, transform_points,
-                      world_to_camera)
+                      arkit_to_opencv_pose, camera_rays, camera_to_world, corner_visibility,
+                      in_image, invert_pose, is_torch, landscape_intrinsics, look_at,
+                      opencv_to_arkit_points, opencv_to_arkit_pose, opencv_to_opengl_pose,
+                      opengl_to_opencv_pose, outside_image, pixel_centers, portrait_intrinsics,
+                      project, scale_intrinsics, transform_points, world_to_camera)
+from .conventions import OBJECTRON_CLASSES
 from .iou import (intersection_volume_3d, iou_3d, iou_3d_matrix, reference_iou_3d,
                   symmetric_iou_3d)
+from .rotations import nearest_rotation, rot_x, rot_y, rot_z
 
 __all__ = [
     "UNIT_BOX_KEYPOINTS", "BOX_EDGES", "BOX_FACES", "corners_from_box", "box_from_corners",
@@ -22,5 +26,6 @@ __all__ = [
     "arkit_to_opencv_points", "opencv_to_arkit_points", "opengl_to_opencv_pose",
     "opencv_to_opengl_pose", "portrait_intrinsics", "landscape_intrinsics", "scale_intrinsics",
     "invert_pose", "transform_points", "world_to_camera", "camera_to_world", "project",
-    "pixel_centers", "camera_rays",
+    "pixel_centers", "camera_rays", "look_at", "in_image", "outside_image", "corner_visibility",
+    "is_torch", "rot_x", "rot_y", "rot_z", "nearest_rotation", "OBJECTRON_CLASSES",
 ]

@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from .cameras import _is_torch
+from .cameras import is_torch
 
 #: (9, 3) keypoints of the unit box: the centre then the 8 corners (+-0.5), Objectron order.
 UNIT_BOX_KEYPOINTS = np.array(
@@ -46,9 +46,9 @@ BOX_FACES = np.array([[1, 2, 4, 3],   # -x
                       [2, 6, 8, 4]])  # +z
 BOX_FACES.setflags(write=False)
 
-def _as_tensor(x, dtype=None):
+def as_float_tensor(x, dtype=None):
     """``x`` as a torch tensor (numpy: zero-copy where possible); floats kept, others -> float64."""
-    if _is_torch(x):
+    if is_torch(x):
         t = x
     else:
         a = np.asarray(x)
@@ -61,30 +61,30 @@ def _as_tensor(x, dtype=None):
     return t if t.is_floating_point() else t.to(torch.float64)
 
 
-def _restore(result, like, dtype=None):
+def restore_array_type(result, like, dtype=None):
     """Return torch ``result`` as the array type of ``like`` (numpy in -> numpy out).
 
     ``dtype``: the torch dtype to return (default: ``result``'s own dtype).
     """
     if dtype is not None:
         result = result.to(dtype)
-    if _is_torch(like):
+    if is_torch(like):
         return result
     return result.detach().cpu().numpy()
 
 
-def _float_dtype(*xs):
+def promoted_float_dtype(*xs):
     """The torch float dtype the inputs promote to (float64 for non-float inputs)."""
     dt = None
     for x in xs:
-        t = x.dtype if _is_torch(x) else _as_tensor(x).dtype
+        t = x.dtype if is_torch(x) else as_float_tensor(x).dtype
         if not t.is_floating_point:
             t = torch.float64
         dt = t if dt is None else torch.promote_types(dt, t)
     return dt
 
 
-def _corners8(corners):
+def corners8(corners):
     """(..., 8|9, 3) -> (..., 8, 3): drop the centre keypoint if present."""
     n = corners.shape[-2]
     if n == 9:
@@ -107,16 +107,16 @@ def corners_from_box(rotation, translation, scale):
         (..., 9, 3) keypoints (centre first, then the 8 corners in Objectron order), metres;
         torch if any input is torch, else numpy.
     """
-    like = next((x for x in (rotation, translation, scale) if _is_torch(x)), rotation)
-    dtype = _float_dtype(rotation, translation, scale)
-    device = like.device if _is_torch(like) else torch.device("cpu")
-    r = _as_tensor(rotation, dtype).to(device)
-    t = _as_tensor(translation, dtype).to(device)
-    s = _as_tensor(scale, dtype).to(device)
+    like = next((x for x in (rotation, translation, scale) if is_torch(x)), rotation)
+    dtype = promoted_float_dtype(rotation, translation, scale)
+    device = like.device if is_torch(like) else torch.device("cpu")
+    r = as_float_tensor(rotation, dtype).to(device)
+    t = as_float_tensor(translation, dtype).to(device)
+    s = as_float_tensor(scale, dtype).to(device)
     unit = torch.tensor(UNIT_BOX_KEYPOINTS, dtype=dtype, device=r.device)
     local = s[..., None, :] * unit                               # (..., 9, 3)
     world = local @ r.transpose(-1, -2) + t[..., None, :]        # (..., 9, 3)
-    return _restore(world, like)
+    return restore_array_type(world, like)
 
 
 def box_from_corners(corners):
@@ -135,8 +135,8 @@ def box_from_corners(corners):
         ``(rotation (..., 3, 3), translation (..., 3), scale (..., 3))``, the array type and
         float dtype of the input (computed in float64).
     """
-    in_dtype = _float_dtype(corners)
-    p = _corners8(_as_tensor(corners, torch.float64))
+    in_dtype = promoted_float_dtype(corners)
+    p = corners8(as_float_tensor(corners, torch.float64))
     centre = p.mean(dim=-2)
     q = p - centre[..., None, :]
     unit = torch.tensor(UNIT_BOX_KEYPOINTS[1:], dtype=p.dtype, device=p.device)
@@ -152,8 +152,9 @@ def box_from_corners(corners):
     edges = torch.tensor(BOX_EDGES - 1, device=p.device)      # indices into the 8 corners
     lengths = torch.linalg.vector_norm(p[..., edges[:, 1], :] - p[..., edges[:, 0], :], dim=-1)
     scale = lengths.reshape(*lengths.shape[:-1], 3, 4).mean(dim=-1)
-    return (_restore(rot, corners, in_dtype), _restore(centre, corners, in_dtype),
-            _restore(scale, corners, in_dtype))
+    return (restore_array_type(rot, corners, in_dtype),
+            restore_array_type(centre, corners, in_dtype),
+            restore_array_type(scale, corners, in_dtype))
 
 
 def fit_box_corners(corners):
@@ -179,12 +180,12 @@ def box_axes(corners):
         half sizes (..., 3) >= 0 (half the full edge lengths), metres.
     """
     nd = corners.dim()
-    centre, axes, half = _box_axes_batch_last(corners.permute(nd - 2, nd - 1, *range(nd - 2)))
+    centre, axes, half = box_axes_batch_last(corners.permute(nd - 2, nd - 1, *range(nd - 2)))
     return (centre.permute(*range(1, nd - 1), 0), axes.permute(*range(2, nd), 0, 1),
             half.permute(*range(1, nd - 1), 0))
 
 
-def _box_axes_batch_last(c):
+def box_axes_batch_last(c):
     """:func:`box_axes` with the batch dimensions last: corners (8, 3, ...) -> centre (3, ...),
     axes (3, 3, ...) (``axes[i]`` = local axis i) and half sizes (3, ...)."""
     centre = c.mean(dim=0)
@@ -208,7 +209,7 @@ def box_volume(corners):
 
     Returns the input's array type and float dtype (computed in float64).
     """
-    in_dtype = _float_dtype(corners)
-    p = _corners8(_as_tensor(corners, torch.float64))
+    in_dtype = promoted_float_dtype(corners)
+    p = corners8(as_float_tensor(corners, torch.float64))
     _, _, half = box_axes(p)
-    return _restore(8.0 * half.prod(dim=-1), corners, in_dtype)
+    return restore_array_type(8.0 * half.prod(dim=-1), corners, in_dtype)

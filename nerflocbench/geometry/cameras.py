@@ -36,9 +36,14 @@ ARKIT_TO_OPENCV = np.array([[0.0, 1.0, 0.0, 0.0],
 OPENGL_TO_OPENCV = np.diag([1.0, -1.0, -1.0, 1.0])
 
 
+def is_torch(x) -> bool:
+    """Whether ``x`` is a torch tensor (the array-type test of every geometry function)."""
+    return torch is not None and isinstance(x, torch.Tensor)
+
+
 def _like(matrix: np.ndarray, ref):
     """``matrix`` as the same array type (and float dtype, device) as ``ref``."""
-    if _is_torch(ref):
+    if is_torch(ref):
         return torch.as_tensor(matrix, dtype=ref.dtype, device=ref.device)
     dtype = np.asarray(ref).dtype
     return matrix.astype(dtype if np.issubdtype(dtype, np.floating) else np.float64)
@@ -120,16 +125,39 @@ def scale_intrinsics(k, sx: float, sy: float | None = None):
 
 
 def invert_pose(pose):
-    """Inverse of rigid transforms (..., 4, 4) (rotation transposed, not a general inverse)."""
+    """Inverse of rigid transforms (..., 4, 4) (rotation transposed, not a general inverse):
+    the one rigid inverse of the toolkit (numpy or torch)."""
     r = pose[..., :3, :3]
     t = pose[..., :3, 3:]
-    rt = r.transpose(-1, -2) if (torch is not None and isinstance(pose, torch.Tensor)) \
-        else np.swapaxes(r, -1, -2)
+    rt = r.transpose(-1, -2) if is_torch(pose) else np.swapaxes(r, -1, -2)
     out = pose * 0
     out[..., :3, :3] = rt
     out[..., :3, 3:] = -(rt @ t)
     out[..., 3, 3] = 1
     return out
+
+
+def look_at(eye, target, up=(0.0, 1.0, 0.0), roll: float = 0.0) -> np.ndarray:
+    """(4, 4) OpenCV camera-to-world pose of a camera at ``eye`` (3,) looking at ``target`` (3,).
+
+    The camera's z axis points at the target, its x axis is ``z x up`` (level with the
+    ``up`` direction, default world +y), its y axis ``z x x`` (down in the image); then the
+    camera turns by ``roll`` radians about its own z axis. Numpy, float64.
+    """
+    from .rotations import rot_z
+    eye = np.asarray(eye, dtype=np.float64)
+    z = np.asarray(target, dtype=np.float64) - eye
+    z = z / np.linalg.norm(z)
+    x = np.cross(z, np.asarray(up, dtype=np.float64))
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    r = np.stack([x, y, z], axis=1)
+    if roll:
+        r = r @ rot_z(roll)
+    pose = np.eye(4)
+    pose[:3, :3] = r
+    pose[:3, 3] = eye
+    return pose
 
 
 def transform_points(matrix, points):
@@ -152,34 +180,77 @@ def camera_to_world(points_cam, cam_to_world):
 
 
 def project(points_cam, k):
-    """Pinhole projection of OpenCV camera points (..., 3) with K (3, 3) -> pixels (..., 2).
+    """Pinhole projection of OpenCV camera points (..., 3) with K -> pixels (..., 2).
 
-    No check of the sign of z: callers test ``points_cam[..., 2] > 0`` themselves.
+    ``k``: (3, 3), or (..., 3, 3) broadcast over the points' leading dimensions. No check of
+    the sign of z: callers test ``points_cam[..., 2] > 0`` themselves (or use
+    :func:`in_image`).
     """
     z = points_cam[..., 2:3]
-    uv1 = points_cam @ (k.T if not _is_torch(k) else k.transpose(-1, -2))
+    if is_torch(k) and is_torch(points_cam) and k.dtype != points_cam.dtype:
+        dt = torch.promote_types(k.dtype, points_cam.dtype)
+        k, points_cam = k.to(dt), points_cam.to(dt)
+    if k.ndim == 2:
+        uv1 = points_cam @ (k.T if not is_torch(k) else k.transpose(-1, -2))
+    else:
+        uv1 = (k @ points_cam[..., None])[..., 0]
     return uv1[..., :2] / z
 
 
-def outside_image(points_cam, k, height: float, width: float):
-    """(...,) bool: OpenCV camera points (..., 3) behind the camera (z <= 0) or projecting
-    outside the ``width`` x ``height`` image, borders included in it (the evaluation's ignore
-    rule for box centres). ``k``: (..., 3, 3) pixels, broadcast over the points' leading
-    dimensions (e.g. (B, 1, 3, 3) for points (B, O, 3))."""
-    x, y, z = points_cam[..., 0], points_cam[..., 1], points_cam[..., 2]
-    if _is_torch(points_cam):
-        zs = torch.where(z > 0, z, torch.ones_like(z))
+def in_image(points_cam, k, height: float, width: float):
+    """(...,) bool: the one visibility rule of the toolkit for a point.
+
+    A point (OpenCV camera frame, (..., 3)) is in the image when it is in front of the camera
+    (z > 0: Objectron's depth ``-z_arkit`` is positive) and its pinhole projection with ``k``
+    ((3, 3), or (..., 3, 3) broadcast over the points' leading dimensions, e.g. (B, 1, 3, 3)
+    for points (B, O, 3)) lies in the ``width`` x ``height`` image, borders included:
+    0 <= u <= width and 0 <= v <= height (continuous pixels, centres at +0.5). Numpy or torch.
+    """
+    front = points_cam[..., 2] > 0
+    if is_torch(points_cam):
+        ahead = torch.tensor([0.0, 0.0, 1.0], dtype=points_cam.dtype, device=points_cam.device)
+        safe = torch.where(front[..., None], points_cam, ahead)
     else:
-        zs = np.where(z > 0, z, 1.0)
-    u = k[..., 0, 0] * x / zs + k[..., 0, 2]
-    v = k[..., 1, 1] * y / zs + k[..., 1, 2]
-    inside = (u >= 0) & (u <= width) & (v >= 0) & (v <= height)
-    return (z <= 0) | ~inside
+        safe = np.where(front[..., None], points_cam, np.array([0.0, 0.0, 1.0]))
+    uv = project(safe, k)
+    u, v = uv[..., 0], uv[..., 1]
+    return front & (u >= 0) & (u <= width) & (v >= 0) & (v <= height)
+
+
+def outside_image(points_cam, k, height: float, width: float):
+    """(...,) bool: not :func:`in_image` (behind the camera, z <= 0, or projecting outside
+    the image); the evaluation's ignore rule for box centres."""
+    return ~in_image(points_cam, k, height, width)
+
+
+def corner_visibility(keypoints_cam, k, height: float, width: float):
+    """Fraction of a box's 8 corners that are :func:`in_image`: the visibility of a box.
+
+    Args:
+        keypoints_cam: (..., 9, 3) keypoints (centre first, ignored) or (..., 8, 3) corners,
+            OpenCV camera frame, metres.
+        k: (3, 3) intrinsics, or (..., 3, 3) per box (leading dimensions of the keypoints').
+        height, width: the image size, pixels.
+
+    Returns:
+        (...) float64 (numpy; torch: the points' dtype) in [0, 1], k/8 for k corners in view.
+    """
+    n = keypoints_cam.shape[-2]
+    if n not in (8, 9):
+        raise ValueError(f"box keypoints must have shape (..., 9, 3) or (..., 8, 3), got "
+                         f"{tuple(keypoints_cam.shape)}")
+    corners = keypoints_cam[..., n - 8:, :]
+    if k.ndim > 2:
+        k = k[..., None, :, :]
+    inside = in_image(corners, k, height, width)
+    if is_torch(inside):
+        return inside.to(keypoints_cam.dtype).mean(dim=-1)
+    return inside.mean(axis=-1)
 
 
 def pixel_centers(height: int, width: int, like=None):
     """(H, W, 2) continuous (u, v) coordinates of the pixel centres: (j + 0.5, i + 0.5)."""
-    if like is not None and _is_torch(like):
+    if like is not None and is_torch(like):
         v, u = torch.meshgrid(torch.arange(height, dtype=like.dtype, device=like.device),
                               torch.arange(width, dtype=like.dtype, device=like.device),
                               indexing="ij")
@@ -205,7 +276,7 @@ def camera_rays(k, height: int, width: int, cam_to_world=None):
     fx, fy, cx, cy = k[0, 0], k[1, 1], k[0, 2], k[1, 2]
     x = (uv[..., 0] - cx) / fx
     y = (uv[..., 1] - cy) / fy
-    if _is_torch(k):
+    if is_torch(k):
         dirs = torch.stack([x, y, torch.ones_like(x)], dim=-1)
         origins = torch.zeros_like(dirs)
     else:
@@ -214,10 +285,7 @@ def camera_rays(k, height: int, width: int, cam_to_world=None):
     if cam_to_world is None:
         return origins, dirs
     rot = cam_to_world[:3, :3]
-    dirs = dirs @ (rot.T if not _is_torch(rot) else rot.transpose(0, 1))
+    dirs = dirs @ (rot.T if not is_torch(rot) else rot.transpose(0, 1))
     origins = origins + cam_to_world[:3, 3]
     return origins, dirs
 
-
-def _is_torch(x) -> bool:
-    return torch is not None and isinstance(x, torch.Tensor)

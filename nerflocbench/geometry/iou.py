@@ -35,8 +35,9 @@ import math
 import numpy as np
 import torch
 
-from .boxes import (BOX_FACES, _as_tensor, _box_axes_batch_last, _corners8, _float_dtype,
-                    _is_torch, _restore, box_axes, box_volume)
+from .boxes import (BOX_FACES, as_float_tensor, box_axes, box_axes_batch_last, box_volume,
+                    corners8, promoted_float_dtype, restore_array_type)
+from .cameras import is_torch
 
 __all__ = ["intersection_volume_3d", "iou_3d", "iou_3d_matrix", "symmetric_iou_3d",
            "box_volume", "reference_iou_3d"]
@@ -247,8 +248,8 @@ def _intersection_active(x, tol):
 def _pair_volumes(a8, b8):
     """Intersection volumes and box volumes of pairs (P, 8, 3) float64 -> three (P,) arrays."""
     ta, tb = a8.permute(1, 2, 0).contiguous(), b8.permute(1, 2, 0).contiguous()
-    ca, axa, ha = _box_axes_batch_last(ta)
-    cb, axb, hb = _box_axes_batch_last(tb)
+    ca, axa, ha = box_axes_batch_last(ta)
+    cb, axb, hb = box_axes_batch_last(tb)
     vol_a, vol_b = 8.0 * ha.prod(0), 8.0 * hb.prod(0)
     inter = torch.zeros_like(vol_a)
     degenerate = ((ha.amin(0) <= _DEGENERATE * ha.amax(0)) |
@@ -283,11 +284,11 @@ def _pair_volumes(a8, b8):
 def _convert_pair(a, b):
     """Two corner sets as float64 torch tensors (..., 8, 3) on one device, the input array
     type to return and the float dtype to return."""
-    like = b if _is_torch(b) and not _is_torch(a) else a
-    out_dtype = _float_dtype(a, b)
-    device = next((x.device for x in (a, b) if _is_torch(x)), torch.device("cpu"))
-    ta = _corners8(_as_tensor(a, torch.float64).to(device))
-    tb = _corners8(_as_tensor(b, torch.float64).to(device))
+    like = b if is_torch(b) and not is_torch(a) else a
+    out_dtype = promoted_float_dtype(a, b)
+    device = next((x.device for x in (a, b) if is_torch(x)), torch.device("cpu"))
+    ta = corners8(as_float_tensor(a, torch.float64).to(device))
+    tb = corners8(as_float_tensor(b, torch.float64).to(device))
     if ta.shape[-1] != 3 or tb.shape[-1] != 3:
         raise ValueError(f"box corners must end in (8|9, 3), got {tuple(ta.shape)} and "
                          f"{tuple(tb.shape)}")
@@ -352,7 +353,7 @@ def intersection_volume_3d(a, b, chunk: int = CHUNK_PAIRS):
     """
     ta, tb, batch, like, out_dtype = _broadcast_pairs(a, b)
     inter, _, _ = _chunked(ta, tb, chunk)
-    return _restore(inter.reshape(batch), like, out_dtype)
+    return restore_array_type(inter.reshape(batch), like, out_dtype)
 
 
 def iou_3d(a, b, chunk: int = CHUNK_PAIRS):
@@ -370,7 +371,7 @@ def iou_3d(a, b, chunk: int = CHUNK_PAIRS):
     """
     ta, tb, batch, like, out_dtype = _broadcast_pairs(a, b)
     iou = _iou_from_volumes(*_chunked(ta, tb, chunk))
-    return _restore(iou.reshape(batch), like, out_dtype)
+    return restore_array_type(iou.reshape(batch), like, out_dtype)
 
 
 def iou_3d_matrix(a, b, chunk: int = CHUNK_PAIRS):
@@ -395,7 +396,7 @@ def iou_3d_matrix(a, b, chunk: int = CHUNK_PAIRS):
     bad_a = ~torch.isfinite(ta).all(dim=(1, 2))
     bad_b = ~torch.isfinite(tb).all(dim=(1, 2))
     out[bad_a[:, None] | bad_b[None, :]] = float("nan")
-    return _restore(out, like, out_dtype)
+    return restore_array_type(out, like, out_dtype)
 
 
 def symmetric_iou_3d(pred, gt, num_angles: int = 100, chunk: int = CHUNK_PAIRS):
@@ -437,7 +438,7 @@ def symmetric_iou_3d(pred, gt, num_angles: int = 100, chunk: int = CHUNK_PAIRS):
         iou = _iou_from_volumes(*_chunked(turned, gb[:, None].expand_as(turned), chunk))
         best.append(iou.reshape(pb.shape[0], num_angles).amax(dim=1))
     best = torch.cat(best) if best else tp.new_zeros(0)
-    return _restore(best.reshape(batch), like, out_dtype)
+    return restore_array_type(best.reshape(batch), like, out_dtype)
 
 
 def reference_iou_3d(a, b) -> float:

@@ -42,9 +42,12 @@ class ClipObject:
     scale: np.ndarray
 
     def keypoints_world(self) -> np.ndarray:
-        """(9, 3) metres, world frame: centre then the 8 corners in Objectron order."""
+        """(9, 3) float64 metres, world frame: centre then the 8 corners in Objectron order
+        (:func:`nerflocbench.geometry.boxes.corners_from_box` of the box's pose)."""
         from ..geometry.boxes import corners_from_box
-        return np.asarray(corners_from_box(self.rotation, self.translation, self.scale))
+        return np.asarray(corners_from_box(np.array(self.rotation, dtype=np.float64),
+                                           np.array(self.translation, dtype=np.float64),
+                                           np.array(self.scale, dtype=np.float64)))
 
 
 @dataclass

@@ -8,13 +8,12 @@ import numpy as np
 
 from .clip import Clip
 from ..errors import NerfLocBenchError
+from ..geometry.boxes import BOX_EDGES as _EDGES
 
-#: Box edges as keypoint index pairs (Objectron order), grouped by the object axis they follow.
-BOX_EDGES = {
-    "x": ((1, 5), (2, 6), (3, 7), (4, 8)),
-    "y": ((1, 3), (5, 7), (2, 4), (6, 8)),
-    "z": ((1, 2), (3, 4), (5, 6), (7, 8)),
-}
+#: Box edges as keypoint index pairs (Objectron order), grouped by the object axis they follow
+#: (:data:`nerflocbench.geometry.boxes.BOX_EDGES`: 4 along x, 4 along y, 4 along z).
+BOX_EDGES = {axis: tuple((int(a), int(b)) for a, b in _EDGES[4 * i:4 * i + 4])
+             for i, axis in enumerate("xyz")}
 #: RGB colour of the edges along each object axis (annotated boxes); projected ones are paler.
 _AXIS_COLOURS = {"x": (230, 40, 40), "y": (40, 200, 40), "z": (40, 90, 240)}
 
@@ -62,10 +61,8 @@ def _box_pixels(clip: Clip, i: int, object_id: int) -> tuple[np.ndarray | None, 
     if ann is not None:
         return np.asarray(ann.keypoints_2d, dtype=np.float64), True
     from ..geometry.cameras import world_to_camera
-    from .objectron import _world_keypoints, project_safe
-    ob = clip.object(object_id)
-    kc = world_to_camera(_world_keypoints(ob.rotation, ob.translation, ob.scale),
-                         clip.cam_to_world[i])
+    from .objectron import project_safe
+    kc = world_to_camera(clip.object(object_id).keypoints_world(), clip.cam_to_world[i])
     if np.any(kc[:, 2] <= 1e-6):
         return None, False
     return project_safe(kc, clip.intrinsics[i]), False

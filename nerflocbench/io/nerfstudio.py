@@ -71,9 +71,10 @@ import numpy as np
 
 from .clip import Clip, ClipFormatError, ClipObject, FrameAnnotation
 from ..errors import NerfLocBenchError
-from ..geometry.cameras import opengl_to_opencv_pose, world_to_camera
-from .objectron import (OBJECTRON_CLASSES, _world_keypoints, box_visibility, nearest_rotation,
-                        project_safe)
+from ..geometry.cameras import corner_visibility, opengl_to_opencv_pose, world_to_camera
+from ..geometry.conventions import OBJECTRON_CLASSES
+from ..geometry.rotations import nearest_rotation
+from .objectron import project_safe
 
 TRANSFORMS_NAME = "transforms.json"
 OBJECTS_NAME = "objects.json"
@@ -438,8 +439,7 @@ def _read_nerfstudio(folder: Path, name: str, json_path: Path | None, strict: bo
         objects = read_objects_json(folder / OBJECTS_NAME, name)
 
     annotations = []
-    world = {ob.object_id: _world_keypoints(ob.rotation, ob.translation, ob.scale)
-             for ob in objects}
+    world = {ob.object_id: ob.keypoints_world() for ob in objects}
     for j in range(n):
         per = {}
         for ob in objects:
@@ -447,7 +447,7 @@ def _read_nerfstudio(folder: Path, name: str, json_path: Path | None, strict: bo
             kp2 = project_safe(kc, intrinsics[j])
             per[ob.object_id] = FrameAnnotation(
                 keypoints_2d=kp2, keypoints_3d=kc,
-                visibility=box_visibility(kc[1:], intrinsics[j], width, height))
+                visibility=float(corner_visibility(kc, intrinsics[j], height, width)))
         annotations.append(per)
 
     points = np.zeros((0, 3))

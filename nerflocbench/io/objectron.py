@@ -26,12 +26,10 @@ import numpy as np
 
 from .clip import Clip, ClipFormatError, ClipObject, FrameAnnotation
 from ..errors import NerfLocBenchError
-from ..geometry.cameras import (ARKIT_TO_OPENCV, arkit_to_opencv_points, landscape_intrinsics,
-                                portrait_intrinsics, project)
-
-#: The nine Objectron classes, alphabetical.
-OBJECTRON_CLASSES = ("bike", "book", "bottle", "camera", "cereal_box", "chair", "cup", "laptop",
-                     "shoe")
+from ..geometry.cameras import (ARKIT_TO_OPENCV, arkit_to_opencv_points, corner_visibility,
+                                landscape_intrinsics, portrait_intrinsics)
+from ..geometry.conventions import OBJECTRON_CLASSES
+from ..geometry.rotations import nearest_rotation
 
 VIDEO_NAME = "video.MOV"
 GEOMETRY_NAME = "geometry.pbdata"
@@ -47,22 +45,6 @@ def _pb():
     from ._proto import annotation_data_pb2 as ann
     from ._proto import object_pb2 as obj
     return ar, ann, obj
-
-
-def _world_keypoints(rotation: np.ndarray, translation: np.ndarray, scale: np.ndarray) -> np.ndarray:
-    """(9, 3) float64 world box keypoints ``rotation @ (scale * unit_keypoint) + translation``,
-    metres, Objectron order (via :func:`nerflocbench.geometry.boxes.corners_from_box`)."""
-    from ..geometry.boxes import corners_from_box
-    return np.asarray(corners_from_box(np.array(rotation, dtype=np.float64),
-                                       np.array(translation, dtype=np.float64),
-                                       np.array(scale, dtype=np.float64)), dtype=np.float64)
-
-
-def nearest_rotation(m: np.ndarray) -> np.ndarray:
-    """The rotation (3, 3), det +1, nearest (Frobenius) to ``m`` (3, 3), via SVD."""
-    u, _, vt = np.linalg.svd(m)
-    d = np.sign(np.linalg.det(u @ vt)) or 1.0
-    return u @ np.diag([1.0, 1.0, d]) @ vt
 
 
 # ---------------------------------------------------------------------------- low-level parsing
@@ -433,16 +415,6 @@ def project_safe(points_cam: np.ndarray, k: np.ndarray) -> np.ndarray:
     return (points_cam[..., :2] / zs) @ k[:2, :2].T + k[:2, 2]
 
 
-def box_visibility(corners_cam: np.ndarray, k: np.ndarray, width: int, height: int) -> float:
-    """Fraction of the 8 box corners (8, 3) (OpenCV camera, metres) that are in front of the
-    camera (z > 0) and project inside the ``width`` x ``height`` image with K (3, 3)."""
-    z = corners_cam[:, 2]
-    front = z > 1e-9
-    uv = project(np.where(front[:, None], corners_cam, np.array([0.0, 0.0, 1.0])), k)
-    inside = front & (uv[:, 0] >= 0) & (uv[:, 0] <= width) & (uv[:, 1] >= 0) & (uv[:, 1] <= height)
-    return float(inside.mean())
-
-
 def write_objectron_clip(folder, clip: Clip, *, frames: Iterable[np.ndarray] | None = None,
                          fps: float = 30.0, points_per_frame=None,
                          point_ids_per_frame=None) -> Path:
@@ -548,7 +520,7 @@ def write_objectron_clip(folder, clip: Clip, *, frames: Iterable[np.ndarray] | N
         o.rotation.extend(np.asarray(ob.rotation, dtype=np.float64).ravel().tolist())
         o.translation.extend(np.asarray(ob.translation, dtype=np.float64).ravel().tolist())
         o.scale.extend(np.asarray(ob.scale, dtype=np.float64).ravel().tolist())
-        kw = _world_keypoints(ob.rotation, ob.translation, ob.scale)
+        kw = ob.keypoints_world()
         world_kps[ob.object_id] = kw
         for p in kw:
             o.keypoints.add(x=float(p[0]), y=float(p[1]), z=float(p[2]))
@@ -562,7 +534,7 @@ def write_objectron_clip(folder, clip: Clip, *, frames: Iterable[np.ndarray] | N
             uv = project_safe(p_cv, k_p[i])
             stored = clip.annotations[i].get(ob.object_id) if i < len(clip.annotations) else None
             vis = (float(stored.visibility) if stored is not None
-                   else box_visibility(p_cv[1:], k_p[i], w_p, h_p))
+                   else float(corner_visibility(p_cv, k_p[i], h_p, w_p)))
             oa = fa.annotations.add(object_id=int(ob.object_id), visibility=vis)
             for kid in range(9):
                 akp = oa.keypoints.add(id=kid)

@@ -9,19 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..geometry.cameras import camera_rays
+from ..geometry.cameras import camera_rays, look_at
 from ..io.clip import Clip, frames_from_arrays
-
-
-def _look_at(eye, target, up=(0.0, 1.0, 0.0)) -> np.ndarray:
-    z = np.asarray(target, float) - eye
-    z /= np.linalg.norm(z)
-    x = np.cross(z, up)
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    m = np.eye(4)
-    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = x, y, z, eye
-    return m
 
 
 def _ground_tex(p):
@@ -91,7 +80,7 @@ def make_toy_clip(seed: int = 0, num_frames: int = 24, width: int = 90, height: 
         ang = a0 + np.deg2rad(120) * i / max(1, num_frames - 1)
         eye = np.array([1.1 * np.cos(ang), 0.7 + 0.1 * np.sin(3 * ang), 1.1 * np.sin(ang)])
         tgt = np.array([0.0, 0.1, 0.0]) + rng.normal(0, 0.03, 3)
-        c2w = _look_at(eye, tgt)
+        c2w = look_at(eye, tgt)
         img, dep = render_toy(k, height, width, c2w)
         poses.append(c2w)
         frames.append((img * 255 + 0.5).astype(np.uint8))

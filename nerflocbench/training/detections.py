@@ -10,7 +10,8 @@ Normalised frame (:func:`reference_frame`): ``x_norm = (x - o) / s`` with the or
 and the scale ``s = t_{N-1} - t_0`` (metres), from the view's own sample depths ``t``. Objects
 inside the sampled volume therefore have coordinates of order 1 whatever the scene's size.
 
-``predictions.json`` (:func:`write_predictions`)::
+Each view of :func:`predict` is an entry of ``predictions.json`` (read and written by the
+scorer, ``nerflocbench.evaluation.predictions``)::
 
     {"views": [{"shard": clip id, "view": index along the shard's V axis,
                 "boxes": [{"corners": 8 x 3 raw (metres, camera frame, Objectron order),
@@ -23,9 +24,6 @@ score are kept (K = ``top_k``, default 10).
 
 from __future__ import annotations
 
-import json
-import os
-from pathlib import Path
 from typing import Sequence
 
 import numpy as np
@@ -176,9 +174,9 @@ def predict(model: torch.nn.Module, loader, device: str | torch.device = "cpu",
 
     Returns one dict per view: ``shard``, ``view``, ``boxes`` (see the module docstring); with
     ``include_gt`` also ``gt_corners`` (G, 9, 3) metres, ``gt_categories`` (G,) names and
-    ``gt_ignore`` (G,) bool (padding removed), for :func:`score_views`. A view's boxes do not
-    depend on the other views of its batch (eval mode, per-view attention, no batch norm).
-    The model's previous train/eval mode is restored.
+    ``gt_ignore`` (G,) bool (padding removed), for the scorer's ``score_views``. A view's
+    boxes do not depend on the other views of its batch (eval mode, per-view attention, no
+    batch norm). The model's previous train/eval mode is restored.
     """
     if isinstance(loader, torch.utils.data.Dataset):
         from ..dataset.torch_dataset import collate_views
@@ -213,45 +211,3 @@ def to_device(batch: dict, device) -> dict:
                 v = v.float()
         out[k] = v
     return out
-
-
-def score_views(views: list[dict], protocol: str = "ranked",
-                thresholds: Sequence[float] | None = None) -> dict | None:
-    """mAP of :func:`predict` output (with ``include_gt``) via ``nerflocbench.evaluation``,
-    scoring the fitted corners; None if the evaluation module is unavailable."""
-    try:
-        from ..evaluation import evaluate
-    except ImportError:  # pragma: no cover - the evaluation module is optional
-        return None
-    records = []
-    for v in views:
-        boxes = v["boxes"]
-        records.append({
-            "gt_corners": v["gt_corners"], "gt_categories": v["gt_categories"],
-            "gt_ignore": v["gt_ignore"],
-            "pred_corners": np.asarray([b["fitted_corners"] for b in boxes]).reshape(-1, 8, 3),
-            "pred_categories": [b["category"] for b in boxes],
-            "pred_scores": np.asarray([b["score"] for b in boxes], dtype=np.float64),
-        })
-    return evaluate(records, protocol=protocol, thresholds=thresholds)
-
-
-def write_predictions(path: str | os.PathLike, views: list[dict]) -> Path:
-    """Write ``predictions.json`` atomically (tmp + rename); only shard, view and boxes kept."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    doc = {"views": [{"shard": v["shard"], "view": int(v["view"]),
-                      "boxes": [{"corners": [list(map(float, c)) for c in b["corners"]],
-                                 "fitted_corners": [list(map(float, c))
-                                                    for c in b["fitted_corners"]],
-                                 "category": str(b["category"]), "score": float(b["score"])}
-                                for b in v["boxes"]]} for v in views]}
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(doc))
-    os.replace(tmp, path)
-    return path
-
-
-def read_predictions(path: str | os.PathLike) -> list[dict]:
-    """The ``views`` list of a ``predictions.json``."""
-    return json.loads(Path(path).read_text())["views"]

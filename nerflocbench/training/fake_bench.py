@@ -18,16 +18,12 @@ from typing import Sequence
 import numpy as np
 
 from ..dataset.shards import OBJECTRON_CLASSES, write_shard
+from ..geometry.rotations import rot_y
 
 #: (category id into OBJECTRON_CLASSES, rgb colour) of the fabricated classes.
 FAKE_CLASSES = ((6, (0.9, 0.15, 0.1)),   # cup: red
                 (5, (0.1, 0.8, 0.2)),    # chair: green
                 (1, (0.15, 0.2, 0.9)))   # book: blue
-
-
-def _yaw(a: float) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
 
 
 def _render_view(boxes, kmat, h, w, t, density, colours, rng):
@@ -90,13 +86,13 @@ def make_fake_bench(out_dir: str | os.PathLike, clips: int = 4, views: int = 5,
             z = rng.uniform(1.4, 2.4)
             centre = np.array([rng.uniform(-0.2, 0.2) * z + (i - 0.5) * 0.5 * (num_obj - 1),
                                rng.uniform(-0.25, 0.25) * z, z])
-            world.append((_yaw(rng.uniform(-0.6, 0.6)), centre, rng.uniform(0.35, 0.7, 3)))
+            world.append((rot_y(rng.uniform(-0.6, 0.6)), centre, rng.uniform(0.35, 0.7, 3)))
         arrays: dict[str, list] = {k: [] for k in ("gt", "vis", "c2w")}
         streams = {s: {"samples": [], "rgb": [], "depth": [], "opacity": []}
                    for s in ("fine", "coarse")}
         colours = [FAKE_CLASSES[k][1] for k in cls]
         for v in range(views):
-            r_cw = _yaw(rng.uniform(-0.2, 0.2))                  # camera -> world rotation
+            r_cw = rot_y(rng.uniform(-0.2, 0.2))                  # camera -> world rotation
             t_cw = rng.normal(0, 0.05, 3)
             cam_boxes = [(r_cw.T @ rot, r_cw.T @ (centre - t_cw), size)
                          for rot, centre, size in world]

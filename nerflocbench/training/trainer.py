@@ -37,11 +37,15 @@ CUDA, gloo on CPU), the model is wrapped in DistributedDataParallel, each proces
 process.
 
 Validation every ``val_every`` epochs (and after the last) on the ``val`` split when it has
-views: mean loss and, through :mod:`nerflocbench.evaluation`, mAP (``ranked`` protocol) of
-the fitted corners. Outputs in OUT: ``last.pt``, ``best.pt`` (the checkpoint of the
-validation with the highest val Average, the mean mAP over the IoU thresholds; ties keep the
-earlier; none without val views), ``config.json``, ``metrics.jsonl`` (one line per epoch),
-``predictions_val.json`` (shared detection format, after the last epoch).
+views: mean loss and the predicted views with their ground truth, handed to the caller's
+``score_val`` hook (the trainer does not import :mod:`nerflocbench.evaluation`; the callers
+that wire the two pass :func:`nerflocbench.evaluation.validation.validation_callback`: mAP
+(``ranked`` protocol) of the fitted corners as ``val_mAP`` / ``val_average``, and
+``predictions_val.json`` in the shared detection format after the last epoch). Outputs in OUT:
+``last.pt``, ``best.pt`` (the checkpoint of the validation with the highest ``val_average``,
+the mean mAP over the IoU thresholds; ties keep the earlier; none without val views or
+without a ``score_val`` that reports it), ``config.json``, ``metrics.jsonl`` (one line per
+epoch) and what ``score_val`` writes.
 """
 
 from __future__ import annotations
@@ -52,7 +56,7 @@ import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable, Mapping
 
 import torch
 from torch import nn
@@ -62,11 +66,10 @@ from torch.utils.data.distributed import DistributedSampler
 from ..dataset.manifest import manifest_hash
 from ..dataset.shards import OBJECTRON_CLASSES
 from ..dataset.torch_dataset import NeRFLocDataset, collate_views, parse_modality
-from ..errors import NerfLocBenchError
+from ..errors import NerfLocBenchError, one_line
 from ..locking import holds_folder_lock
 from ..progress import Progress
-from .detections import (decode, gt_ignore, gt_record, score_views, to_device,
-                         write_predictions)
+from .detections import decode, gt_ignore, gt_record, to_device
 from .losses import SetCriterion, targets_from_batch
 
 CHECKPOINT_FORMAT = "nerflocbench-checkpoint"
@@ -98,12 +101,14 @@ def _build_nerfloc(options: dict, info: dict) -> nn.Module:
 register_method("nerfloc", _build_nerfloc)
 
 
-def _load_plugins() -> None:
-    """Import ``nerflocbench.baselines`` so that its methods register themselves (if any)."""
+def load_plugins() -> None:
+    """Import ``nerflocbench.baselines`` so that its methods register themselves; a broken
+    install (an ImportError inside it) is reported, not swallowed."""
     try:
         import nerflocbench.baselines  # noqa: F401
-    except ImportError:
-        pass
+    except ImportError as exc:
+        raise NerfLocBenchError(f"cannot load the baselines (nerflocbench.baselines): "
+                                f"{one_line(exc)}") from exc
 
 #: Presets: ``model`` options (architecture) and ``train`` options (optimisation).
 PRESETS: dict[str, dict] = {
@@ -118,18 +123,22 @@ PRESETS: dict[str, dict] = {
                   "val_every": 10, "downsample": 1, "num_workers": 2, "augment": True},
     },
     # Small enough to train on the tiny demo shards on 2 CPU cores within minutes. NeRF-Loc's
-    # tokens, decoder, head and sizes chosen by measurement on the demo's bench (README,
-    # "Choices"): spatial cells of 4 x 4 rays x 8 samples, the dense decoder (one box per
-    # cell), upright boxes with per-class sizes in metres.
+    # tokens, decoder, head, sizes and refinement chosen by measurement on the demo's bench
+    # (README, "Choices"): spatial cells of 4 x 4 rays x 8 samples, the dense decoder (one box
+    # per cell), upright boxes with per-class sizes in metres, then two crop refinement steps
+    # (8^3 opacity grid around each of the 32 likeliest boxes; classes corrected too); the
+    # criterion's rotation term (weight 1) for every method trained with the set criterion.
     "tiny": {
         "model": {"d_model": 64, "num_heads": 4, "enc_layers": 2, "dec_layers": 2,
                   "ff_dim": 128, "dropout": 0.0, "proj_hidden": 128, "num_queries": 12,
                   "patch": 4, "slice_pool": 3, "tokens": "spatial", "depth_group": 8,
                   "up": True, "head": "box", "class_sizes": True, "decoder": "dense",
-                  "metric_sizes": True, "upright": True},
+                  "metric_sizes": True, "upright": True, "crop_refine": 8, "crop_steps": 2,
+                  "crop_classify": True},
         "train": {"epochs": 200, "batch_size": 4, "lr": 1e-3, "warmup_epochs": 2,
                   "warmup_lr": 1e-6, "min_lr": 1e-5, "weight_decay": 1e-4, "clip_norm": 1.0,
-                  "val_every": 20, "downsample": 1, "num_workers": 0, "augment": True},
+                  "val_every": 20, "downsample": 1, "num_workers": 0, "augment": True,
+                  "weight_rot": 1.0},
     },
 }
 
@@ -160,7 +169,7 @@ class TrainConfig:
 
     def resolve(self) -> dict:
         """The JSON-able configuration stored in checkpoints."""
-        _load_plugins()
+        load_plugins()
         if self.method not in METHODS:
             raise NerfLocBenchError(f"unknown method {self.method!r}; registered: "
                                     f"{', '.join(sorted(METHODS))}")
@@ -248,7 +257,7 @@ def check_bench_config(state: dict, bench_dir: str | os.PathLike, where: str) ->
 def build_model(config: dict, info: dict) -> nn.Module:
     """The network of a resolved config (``TrainConfig.resolve()``) for a benchmark's ``info``."""
     if config["method"] not in METHODS:
-        _load_plugins()
+        load_plugins()
     return METHODS[config["method"]](dict(config["model"]), dict(info))
 
 
@@ -279,10 +288,19 @@ def load_model(path: str | os.PathLike) -> tuple[nn.Module, dict]:
     return model.eval(), state
 
 
+#: The validation hook of :func:`train`: ``score_val(views, *, epoch, last, out) -> entries``
+#: gets the views of one validation (:func:`validate`: ``shard``, ``view``, ``boxes`` in the
+#: shared detection format, ``gt_corners``, ``gt_categories``, ``gt_ignore``), the epoch
+#: (1-based), whether it is the run's last and the output folder; the entries it returns are
+#: added to the epoch's record (``best.pt`` follows ``val_average``).
+ScoreVal = Callable[..., Mapping[str, Any]]
+
+
 @torch.no_grad()
 def validate(model: nn.Module, loader, criterion: SetCriterion, device, top_k: int = 10,
              min_visibility: float = 0.0) -> tuple[dict, list[dict]]:
-    """Mean loss terms and mAP (``ranked``) over a loader; also the predicted views."""
+    """Mean loss terms over a loader (``val_loss``, ``val_loss_ce``, ...) and the predicted
+    views with their ground truth (see :data:`ScoreVal`)."""
     was = model.training
     model.eval()
     sums: dict[str, float] = {}
@@ -302,10 +320,6 @@ def validate(model: nn.Module, loader, criterion: SetCriterion, device, top_k: i
                           "boxes": boxes, **gt_record(batch, b, ign)})
     model.train(was)
     metrics = {f"val_{k}": v / max(1, count) for k, v in sums.items()}
-    scored = score_views(views) if views else None
-    if scored is not None:
-        metrics["val_mAP"] = scored["mAP"]
-        metrics["val_average"] = scored["average"]
     return metrics, views
 
 
@@ -320,9 +334,14 @@ def _fmt_time(s: float) -> str:
 
 
 @holds_folder_lock(lambda a: a["cfg"].out if _dist_info()[1] == 0 else None, "train-model")
-def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> dict:
+def train(cfg: TrainConfig, log: Callable[[str], None] = print,
+          score_val: ScoreVal | None = None) -> dict:
     """Train (or resume) one run; returns ``{"out", "checkpoint", "epoch", "history",
     "best_checkpoint"}`` (``best_checkpoint``: ``OUT/best.pt`` or None).
+
+    ``score_val`` (:data:`ScoreVal`) scores each validation, e.g.
+    :func:`nerflocbench.evaluation.validation.validation_callback` (mAP, ``best.pt`` and
+    ``predictions_val.json``); None: validation reports the losses only.
 
     The main process holds the lock of ``OUT`` (:mod:`nerflocbench.locking`) for the whole
     run: a second run into the same folder is refused, a dead run's lock taken over."""
@@ -412,12 +431,15 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> dict:
     if distributed:
         net = nn.parallel.DistributedDataParallel(
             model, device_ids=[device.index] if device.type == "cuda" else None)
-    weights = {k: float(tr[k]) for k in ("weight_l1", "weight_iou", "weight_size") if k in tr}
+    weights = {k: float(tr[k]) for k in ("weight_l1", "weight_iou", "weight_size", "weight_rot") if k in tr}
     criterion = SetCriterion(num_classes=info["num_classes"], anchor_k=int(tr.get("anchor_k", 4)),
-                             **weights)
+                             box_orders=str(tr.get("box_orders", "symmetries")), **weights)
     method_loss = getattr(model, "loss", None)  # a method's own training loss, if it has one
     if not callable(method_loss):
         method_loss = None
+    if isinstance(getattr(model, "criterion", None), SetCriterion):
+        model.criterion = criterion   # a method's own loss built on the set criterion: the
+        #                               train options' weights and orders apply to it too
     sampler = DistributedSampler(train_ds, num_replicas=world, rank=rank, shuffle=True,
                                  seed=config["seed"], drop_last=False)
     loader = _loader(train_ds, tr["batch_size"], sampler, tr["num_workers"])
@@ -476,8 +498,8 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> dict:
                     metrics, views = validate(model, val_loader, criterion, device,
                                               config["top_k"], config["min_visibility"])
                     rec.update(metrics)
-                    if last:
-                        write_predictions(out / "predictions_val.json", views)
+                    if score_val is not None:
+                        rec.update(score_val(views, epoch=epoch + 1, last=last, out=out))
                 if distributed:
                     torch.distributed.barrier()
             best_before = _best_val(history)

@@ -1,33 +1,7 @@
-"""Procedural synthetic captures shaped like Objectron clips.
+"""Synthetic captures: an AR-like camera path through a scene, rendered frames, feature points
+and annotations, as an in-memory :class:`~nerflocbench.io.clip.Clip` or Objectron files.
 
-What a scene contains (all deterministic per seed; geometry in
-:mod:`nerflocbench.io.synth_scene`):
-
-- A room: an axis-aligned box whose walls stand 3-5 m from the objects and whose ceiling is
-  2.6-3.2 m high. Its floor is the ground plane, textured as tiles, wooden planks or carpet
-  (cells with per-cell colour, grout lines, fine speckle, sinusoids); the walls as bricks or
-  panels; the ceiling as pale tiles. Most of each frame is floor and walls, as in a real capture.
-- 1 to 3 objects of distinct Objectron categories, resting on the floor, not overlapping, each
-  with a random yaw and typical metric sizes: cereal_box (a printed box), book (covers, spine and
-  a page block), laptop (base, keyboard, a lid opened 95-125 degrees, screen), cup (hollow
-  cylinder with a handle, filled), bottle (body, label, shoulder, neck, cap), camera (body,
-  lens, viewfinder, button), shoe (sole, two ellipsoids, collar), chair (seat, 4 legs, a tilted
-  back), bike (two wheels with spokes and hubs, six frame bars, stem, handlebar, seat post,
-  saddle). Random procedural textures and colours per part.
-- Ground-truth boxes tight around each object's solids (exact support functions), rotation =
-  the object's yaw about world +y, Objectron object frame (y up).
-- An AR-like camera: a smooth partial orbit of 90-220 degrees around the objects at a
-  horizontal radius of 0.8-2 m (nearer for small objects, further for large ones), 12-45
-  degrees above the objects, 0.5-1.5 m above the floor, looking at (near) the objects' centre,
-  with hand-shake jitter (mm) and a little roll; 30 fps; portrait intrinsics fx ~ fy =
-  1.0-1.1 x width (phone-like) and a principal point a few pixels off centre. Objects can
-  occlude each other in some frames, as in real captures.
-- World frame like ARKit: +y up, origin at the first camera, -z the first camera's heading.
-- Raw feature points like ARKit's: per frame a few hundred points on textured pixels, tracked
-  with stable ids across frames while visible, each with a fixed ~5 mm error; one plane anchor
-  on the ground.
-- Frames ray-cast with 2 x 2 supersampling, Lambertian shading with a fixed light, soft
-  contact shadows under the objects (view independent).
+See :mod:`nerflocbench.io.synth` for what a capture holds.
 """
 
 from __future__ import annotations
@@ -40,17 +14,16 @@ from typing import Sequence
 import cv2
 import numpy as np
 
-from ..geometry.cameras import invert_pose, project
-from ..progress import Progress
-from .clip import Clip, ClipObject, FrameAnnotation, frames_from_arrays
-from .synth_scene import CATEGORIES, RenderResult, Scene, build_scene, render_view, rot_y
-
-__all__ = ["make_synthetic_clip", "make_synthetic_capture", "build_synthetic_capture",
-           "generate_clips", "SyntheticCapture", "CATEGORIES", "GENERATOR_VERSION"]
+from ...geometry.boxes import corners_from_box
+from ...geometry.cameras import corner_visibility, invert_pose, look_at, project
+from ...geometry.rotations import rot_y
+from ...progress import Progress
+from ..clip import Clip, ClipObject, FrameAnnotation, frames_from_arrays
+from .render import RenderResult, render_view
+from .scene import Scene, build_scene
 
 GENERATOR_VERSION = "1"
 FPS = 30.0
-_UNIT_CORNERS = np.array([[(i >> 2) & 1, (i >> 1) & 1, i & 1] for i in range(8)], float) - 0.5
 
 
 @dataclass
@@ -62,7 +35,7 @@ class SyntheticCapture:
         frames: the (H, W, 3) uint8 RGB frames.
         points_per_frame: per frame, (P_i, 3) float64 world feature points, metres.
         point_ids_per_frame: per frame, (P_i,) int64 ids (the same id = the same point).
-        scene: the :class:`~nerflocbench.io.synth_scene.Scene` (scene frame + scene_to_world).
+        scene: the :class:`~nerflocbench.io.synth.scene.Scene` (scene frame + scene_to_world).
         seed: the seed.
     """
 
@@ -77,24 +50,6 @@ class SyntheticCapture:
 def _f32(x) -> np.ndarray:
     """float64 array holding float32-representable values."""
     return np.asarray(x, dtype=np.float32).astype(np.float64)
-
-
-def box_keypoints(rotation: np.ndarray, translation: np.ndarray, scale: np.ndarray) -> np.ndarray:
-    """(9, 3) box keypoints (centre then Objectron-order corners) from a box pose, metres."""
-    pts = np.vstack([np.zeros(3), _UNIT_CORNERS]) * scale
-    return pts @ np.asarray(rotation).T + translation
-
-
-def _look_at(eye: np.ndarray, target: np.ndarray, roll: float = 0.0) -> np.ndarray:
-    """(3, 3) OpenCV camera -> world rotation looking from ``eye`` at ``target`` (+y up)."""
-    z = target - eye
-    z = z / np.linalg.norm(z)
-    x = np.cross(z, np.array([0.0, 1.0, 0.0]))
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    r = np.stack([x, y, z], axis=1)
-    c, s = np.cos(roll), np.sin(roll)
-    return r @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
 
 
 def _smooth_noise(rng: np.random.Generator, n: int, terms: int = 3,
@@ -140,11 +95,7 @@ def _camera_path(rng: np.random.Generator, scene: Scene, n: int) -> np.ndarray:
     look = target + 0.03 * np.stack([_smooth_noise(rng, n, 3, 3) for _ in range(3)], 1)
     look += rng.normal(0, 0.002, size=look.shape)
     roll = np.deg2rad(2.0) * _smooth_noise(rng, n, 3, 2) + rng.normal(0, np.deg2rad(0.1), n)
-    poses = np.tile(np.eye(4), (n, 1, 1))
-    for i in range(n):
-        poses[i, :3, :3] = _look_at(eye[i], look[i], roll[i])
-        poses[i, :3, 3] = eye[i]
-    return poses
+    return np.stack([look_at(eye[i], look[i], roll=roll[i]) for i in range(n)])
 
 
 def _arkit_world(first_pose: np.ndarray) -> np.ndarray:
@@ -166,13 +117,6 @@ def _intrinsics(rng: np.random.Generator, width: int, height: int) -> np.ndarray
     cx = q(width / 2 + rng.uniform(-0.012, 0.012) * width)
     cy = q(height / 2 + rng.uniform(-0.012, 0.012) * height)
     return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
-
-
-def _visibility(kp_cam: np.ndarray, kp_2d: np.ndarray, width: int, height: int) -> float:
-    """Fraction of the 8 corners in front of the camera and inside the image."""
-    c, uv = kp_cam[1:], kp_2d[1:]
-    ok = (c[:, 2] > 0) & (uv[:, 0] >= 0) & (uv[:, 0] <= width) & (uv[:, 1] >= 0) & (uv[:, 1] <= height)
-    return float(ok.mean())
 
 
 class _PointTracker:
@@ -264,7 +208,7 @@ def build_synthetic_capture(seed: int, num_frames: int = 90, width: int = 360, h
         trans = t[:3, :3] @ obj.to_scene(obj.box_center) + t[:3, 3]
         objects.append(ClipObject(object_id=i + 1, category=obj.category, rotation=_f32(rot),
                                   translation=_f32(trans), scale=_f32(obj.box_scale)))
-    kp_world = [box_keypoints(o.rotation, o.translation, o.scale) for o in objects]
+    kp_world = [corners_from_box(o.rotation, o.translation, o.scale) for o in objects]
 
     tracker = _PointTracker(r_pts)
     frames, annotations, ppf, pids = [], [], [], []
@@ -279,8 +223,8 @@ def build_synthetic_capture(seed: int, num_frames: int = 90, width: int = 360, h
         for o, kw in zip(objects, kp_world):
             kc = _f32(kw @ w2c[:3, :3].T + w2c[:3, 3])
             k2 = project(kc, k)
-            anns[o.object_id] = FrameAnnotation(keypoints_2d=k2, keypoints_3d=kc,
-                                                visibility=_visibility(kc, k2, width, height))
+            vis = float(corner_visibility(kc, k, height, width))
+            anns[o.object_id] = FrameAnnotation(keypoints_2d=k2, keypoints_3d=kc, visibility=vis)
         annotations.append(anns)
         if progress is not None:
             progress.advance()
@@ -335,7 +279,7 @@ def generate_clips(out_dir, num_clips: int = 1, seed: int = 0, num_frames: int =
     annotation.pbdata, plus ``synth_info.json``); the clip id is the folder name.
     Returns the folders.
     """
-    from .objectron import write_objectron_clip
+    from ..objectron import write_objectron_clip
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,83 @@
+"""Refinement of predicted views (the shared detection format) against each clip's fitted
+field: :func:`refine_predictions`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ...errors import NerfLocBenchError
+from .boxes import refine_boxes
+from .config import RefineConfig
+
+__all__ = ["field_path", "refine_predictions"]
+
+
+def field_path(bench_dir: Path, clip_id: str, shard_file: str | None = None) -> Path:
+    """``BENCH/fields/<shard stem>/field.pt`` (the stem of the manifest's file, else of
+    ``clip_shard_name(clip_id)``)."""
+    from ...dataset.shards import BenchLayout
+    layout = BenchLayout(bench_dir)
+    return layout.field_path(shard_file) if shard_file else layout.clip_field_path(clip_id)
+
+
+def refine_predictions(views: list[dict], bench_dir, split: str | None = None, *,
+                       source: str = "fitted_corners", min_score: float = 0.0,
+                       config: RefineConfig | None = None) -> list[dict]:
+    """Refine every box of predicted views (the shared detection format) against each clip's
+    fitted field ``BENCH/fields/<shard stem>/field.pt``.
+
+    Args:
+        views: ``[{"shard": clip id, "view": v, "boxes": [{"corners", "fitted_corners",
+            "category", "score"}, ...]}, ...]`` (e.g. from
+            :func:`~nerflocbench.evaluation.predictions.read_predictions`).
+        bench_dir: the benchmark folder (``manifest.json``, ``shards/``, ``fields/``).
+        split: unused except for messages (views are refined whatever their split).
+        source: which corners to start from (``fitted_corners`` or ``corners``).
+        min_score: boxes scoring below this are copied unchanged with ``"refined": False``
+            (refinement costs about 0.3-0.5 s per box on one CPU core).
+        config: the options of :func:`~.boxes.refine_boxes` (default: :class:`RefineConfig`).
+
+    Returns:
+        New view dicts (other keys copied): each refined box's ``corners`` and
+        ``fitted_corners`` are the refined true box (camera frame, metres: what is scored),
+        ``raw_corners`` the network's raw prediction, plus ``"refined": True``. A
+        clip whose field is missing raises :class:`NerfLocBenchError` naming the file.
+    """
+    from ...dataset.shards import clip_shard_name, open_shard
+    from ...dataset.torch_dataset import load_manifest
+    from ...nerf import load_field
+    bench = Path(bench_dir)
+    files = {e["clip_id"]: e["file"] for e in load_manifest(bench)["shards"]}
+    by_clip: dict[str, list[int]] = {}
+    for i, v in enumerate(views):
+        by_clip.setdefault(v["shard"], []).append(i)
+    out: list[dict | None] = [None] * len(views)
+    for clip_id, idx in by_clip.items():
+        rel = files.get(clip_id, f"shards/{clip_shard_name(clip_id)}")
+        shard_path = bench / rel
+        fpath = field_path(bench, clip_id, rel)
+        if not fpath.is_file():
+            raise NerfLocBenchError(f"clip {clip_id}: no fitted field at {fpath} (needed for "
+                                    f"--refine{'' if split is None else f' on {split}'})")
+        field = load_field(fpath)
+        with open_shard(shard_path) as shard:
+            poses = shard["views/cam_to_world"][()]
+        for i in idx:
+            v = views[i]
+            boxes = v["boxes"]
+            new = dict(v)
+            todo = [j for j, b in enumerate(boxes) if float(b.get("score", 1.0)) >= min_score]
+            new["boxes"] = [{**b, "refined": False} for b in boxes]
+            if todo:
+                start = np.asarray([boxes[j][source] for j in todo],
+                                   dtype=np.float64).reshape(-1, 8, 3)
+                ref = refine_boxes(field, start, poses[int(v["view"])], config)
+                for j, r in zip(todo, ref):
+                    new["boxes"][j] = {**boxes[j], "corners": r.tolist(),
+                                       "fitted_corners": r.tolist(), "refined": True,
+                                       "raw_corners": boxes[j].get("raw_corners",
+                                                                   boxes[j]["corners"])}
+            out[i] = new
+    return out  # type: ignore[return-value]
