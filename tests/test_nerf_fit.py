@@ -34,7 +34,7 @@ def test_tiny_fit_reaches_psnr(tiny_fit):
     m = result.metrics
     # a constant-colour image scores ~12 dB here, a blurred background-only fit ~17 dB
     assert m["psnr_heldout"] >= 22.0, m
-    assert seconds < 60.0, seconds
+    # (how long it took is benchmarks/nerf_fit.py's business, never a test's)
     assert m["num_heldout_frames"] == 3 and m["num_train_frames"] == 21
     assert m["preset"] == "tiny" and m["train_seconds"] > 0
     # the toy clip has ground-truth depth (0.6-4 m): mean error below 1 m (the far background
@@ -76,7 +76,6 @@ def test_save_load_roundtrip(tiny_fit, toy_clip, tmp_path):
 
 
 def test_cli_fit_writes_outputs(tmp_path):
-    pytest.importorskip("nerflocbench.io.objectron")
     from click.testing import CliRunner
 
     from nerflocbench.cli import main
@@ -101,3 +100,37 @@ def test_cli_fit_writes_outputs(tmp_path):
     # a missing clip is a usage error
     res = CliRunner().invoke(main, ["fit", str(tmp_path / "missing"), "--out", str(out)])
     assert res.exit_code == 2  # click: path does not exist
+
+
+def test_heldout_pixels_fixed_and_distinct():
+    from nerflocbench.nerf.fit import heldout_pixels
+    a, b = heldout_pixels(8, 120, 90, 2048), heldout_pixels(8, 120, 90, 2048)
+    assert np.array_equal(a, b) and len(np.unique(a)) == 2048 and (np.diff(a) > 0).all()
+    assert a.min() >= 0 and a.max() < 120 * 90
+    assert not np.array_equal(a, heldout_pixels(16, 120, 90, 2048))
+    assert heldout_pixels(8, 120, 90, None) is None and heldout_pixels(8, 10, 9, 90) is None
+
+
+def test_heldout_psnr_of_the_subset_and_the_fast_renderer(tiny_fit, toy_clip):
+    """The fit's PSNR (fast renderer, a fixed pixel subset) against every pixel rendered by
+    the field's own render_rays (the evaluation before issue 15): within 0.1 dB."""
+    from nerflocbench.nerf.fit import evaluate, load_views, psnr, view_rays
+    result, _ = tiny_fit
+    field, h, w = result.field, 120, 90
+    images, ks = load_views(toy_clip, w, h)
+    held = result.heldout_indices
+    full, derr = evaluate(field, toy_clip, images, ks, held, h, w)
+    ref = []
+    with torch.no_grad():
+        for i in held:
+            o, d, _ = view_rays(ks[i], toy_clip.cam_to_world[i], h, w)
+            col = field.render_rays(torch.from_numpy(o), torch.from_numpy(d))["color"]
+            ref.append(psnr(col.clamp(0, 1).numpy().reshape(h, w, 3), images[i]))
+    assert abs(full - float(np.mean(ref))) < 1e-3
+    assert result.metrics["heldout_pixels"] == 8192
+    assert abs(result.metrics["psnr_heldout"] - full) <= 0.1
+    for pixels in (1024, 2048):  # a tenth and a fifth of the frame
+        sub, sub_derr = evaluate(field, toy_clip, images, ks, held, h, w, pixels=pixels)
+        assert abs(sub - full) <= 0.1, (pixels, sub, full)
+        assert abs(sub_derr - derr) < 0.1 * derr
+    assert result.metrics["eval_seconds"] >= 0.0   # recorded (its cost: benchmarks/build.py)

@@ -10,7 +10,8 @@ from nerflocbench.errors import NerfLocBenchError
 from nerflocbench.geometry.cameras import camera_rays
 from nerflocbench.nerf import (GridField, check_poses, near_far_for_view, render_view,
                                scene_bounds, volume_render)
-from nerflocbench.nerf.toyscene import _look_at, make_toy_clip
+from nerflocbench.geometry.cameras import look_at as _look_at
+from nerflocbench.nerf.toyscene import make_toy_clip
 
 
 def test_volume_render_hand_computed_ray():

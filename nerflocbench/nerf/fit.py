@@ -23,8 +23,16 @@ from ..progress import Progress
 from .bounds import check_poses, scene_bounds
 from .field import FIELD_TYPES, GridField, RadianceField
 from .presets import FitPreset, get_preset
+from .render import FAST_RAYS_PER_CHUNK, grid_tables, render_rays
 
 HOLDOUT_EVERY = 8
+#: Pixels of each held-out frame that :func:`fit_clip`'s reported PSNR is measured on (a fixed,
+#: seeded subset, :func:`heldout_pixels`; every pixel of smaller frames): a fifth of the
+#: rendering of a default-preset frame (240 x 180 = 43200 pixels). On a default-preset fit of
+#: a synthetic 90-frame clip (12 held-out frames), 50 subset seeds moved its PSNR by 0.026 dB
+#: rms and 0.071 dB at most against every pixel; HELDOUT_SEED's subset by +0.003 dB.
+HELDOUT_PIXELS = 8192
+HELDOUT_SEED = 15
 
 
 @dataclass
@@ -35,7 +43,10 @@ class FitResult:
         field: the fitted :class:`RadianceField` (an ``nn.Module``; ``state_dict()`` works).
         metrics: ``psnr_heldout`` (dB), ``train_seconds``, ``preset``, ``num_train_frames``,
             ``num_heldout_frames``, ``depth_error`` (metres or None), ``iterations``,
-            ``trace`` (list of (seconds, iteration, held-out PSNR) when requested), ...
+            ``trace`` (list of (seconds, iteration, held-out PSNR) when requested),
+            ``heldout_pixels`` (pixels of each held-out frame evaluated), ``eval_seconds``
+            (the final held-out evaluation), ``load_seconds`` (decoding and resizing the
+            frames), ...
         bounds: (lo (3,), hi (3,)) the inner scene box, world metres.
     """
 
@@ -94,24 +105,42 @@ def view_rays(k, c2w, height, width):
 
 
 @torch.no_grad()
-def render_image(field: RadianceField, k, c2w, height: int, width: int, chunk: int = 16384,
-                 device=None) -> dict:
-    """Render a view with ``field.render_rays``: ``color`` (H, W, 3), ``depth`` (H, W) camera
-    depth in metres of the expected visible surface (depth / opacity), ``opacity`` (H, W);
-    float32 numpy."""
+def render_image(field: RadianceField, k, c2w, height: int, width: int, chunk: int | None = None,
+                 device=None, pixels=None) -> dict:
+    """Render a view with ``field.render_rays`` (the default grid field: its fast equivalent,
+    :func:`~nerflocbench.nerf.render.render_rays`, equal up to float32 rounding):
+    ``color`` (H, W, 3), ``depth`` (H, W) camera depth in metres of the expected visible
+    surface (depth / opacity), ``opacity`` (H, W); float32 numpy.
+
+    ``pixels``: flat pixel indices (P,) into the H x W image; only those rays are rendered and
+    the arrays are (P, 3), (P,), (P,). ``chunk``: rays a chunk (default: the fast path's)."""
     device = device or next(field.parameters()).device
     o, d, norm = view_rays(k, c2w, height, width)
+    if pixels is not None:
+        pixels = np.asarray(pixels, dtype=np.int64)
+        o, d, norm = o[pixels], d[pixels], norm[pixels]
     o, d = torch.from_numpy(o).to(device), torch.from_numpy(d).to(device)
-    cols, deps, ops = [], [], []
-    for s in range(0, o.shape[0], chunk):
-        out = field.render_rays(o[s:s + chunk], d[s:s + chunk])
-        cols.append(out["color"].float().cpu())
-        deps.append(out["depth"].float().cpu())
-        ops.append(out["opacity"].float().cpu())
-    col = torch.cat(cols).clamp(0, 1).numpy().reshape(height, width, 3)
-    op = torch.cat(ops).numpy().reshape(height, width)
-    dep = torch.cat(deps).numpy().reshape(height, width) / np.maximum(op, 1e-6)
-    return {"color": col, "depth": dep / norm.reshape(height, width), "opacity": op}
+    if chunk is None:  # other fields: the chunk they were always rendered in
+        chunk = FAST_RAYS_PER_CHUNK if grid_tables(field) is not None else 16384
+    out = render_rays(field, o, d, rays_per_chunk=chunk)
+    col = out["color"].float().cpu().clamp(0, 1).numpy()
+    op = out["opacity"].float().cpu().numpy()
+    dep = out["depth"].float().cpu().numpy() / np.maximum(op, 1e-6) / norm
+    if pixels is None:
+        col, op, dep = (col.reshape(height, width, 3), op.reshape(height, width),
+                        dep.reshape(height, width))
+    return {"color": col, "depth": dep, "opacity": op}
+
+
+def heldout_pixels(frame: int, height: int, width: int, count: int | None) -> np.ndarray | None:
+    """The fixed pixel subset of a held-out frame: ``count`` distinct flat indices into the
+    H x W image, sorted, drawn with a generator seeded by the frame index alone (the same
+    pixels on every run, machine and thread count); None (all pixels) when ``count`` is None
+    or covers the image."""
+    if count is None or count >= height * width:
+        return None
+    rng = np.random.default_rng([HELDOUT_SEED, int(frame)])
+    return np.sort(rng.choice(height * width, int(count), replace=False))
 
 
 def psnr(a: np.ndarray, b: np.ndarray) -> float:
@@ -137,24 +166,34 @@ def _gt_depth(clip, i, width, height):
     return dm
 
 
-def evaluate(field, clip, images, ks, indices, height, width, stride: int = 1, device=None):
+def evaluate(field, clip, images, ks, indices, height, width, stride: int = 1, device=None,
+             pixels: int | None = None):
     """Mean held-out PSNR (dB) and mean absolute depth error (metres or None) over ``indices``.
 
-    ``stride`` > 1 evaluates every stride-th pixel row and column only (a cheap trace)."""
+    ``stride`` > 1 evaluates every stride-th pixel row and column only (a cheap trace).
+    ``pixels``: evaluate that many pixels of each frame (the fixed subset of
+    :func:`heldout_pixels`; None: all). Each frame's PSNR is that of its (subset) MSE; the
+    depth error is averaged over the same pixels."""
     psnrs, derrs = [], []
     for i in indices:
         k = np.array(ks[i])
+        sub = None
         if stride > 1:
             k = scale_intrinsics(k, 1.0 / stride)
             h, w = height // stride, width // stride
             gt = images[i][stride // 2::stride, stride // 2::stride][:h, :w]
         else:
             h, w, gt = height, width, images[i]
-        out = render_image(field, k, clip.cam_to_world[i], h, w, device=device)
+            sub = heldout_pixels(i, h, w, pixels)
+            if sub is not None:
+                gt = gt.reshape(-1, 3)[sub]
+        out = render_image(field, k, clip.cam_to_world[i], h, w, device=device, pixels=sub)
         psnrs.append(psnr(out["color"], gt))
         if stride == 1:
             gd = _gt_depth(clip, i, width, height)
             if gd is not None:
+                if sub is not None:
+                    gd = gd.reshape(-1)[sub]
                 ok = np.isfinite(gd) & (gd > 0) & (gd < 50)
                 if ok.any():
                     derrs.append(float(np.abs(out["depth"][ok] - gd[ok]).mean()))
@@ -182,7 +221,8 @@ def fit_clip(clip, preset="default", *, seed: int = 0, device: str = "auto",
     Frames 0, 8, 16, ... (every 8th, starting at 0) are held out; the field is trained on the
     others, resized to the preset's size (``default``: 240 x 180 portrait, ``tiny``: 120 x 90)
     with ``cv2.INTER_AREA`` and K scaled exactly. Held-out PSNR is the mean over held-out frames
-    of the per-frame PSNR of the render (at the training size, images in [0, 1]).
+    of the per-frame PSNR of the render (at the training size, images in [0, 1]), on the fixed
+    subset of :data:`HELDOUT_PIXELS` pixels of each frame (:func:`heldout_pixels`).
 
     Args:
         clip: a :class:`~nerflocbench.io.clip.Clip` with frames.
@@ -220,7 +260,9 @@ def _fit(clip, p: FitPreset, seed, dev, budget, progress, trace_times, trace_str
     torch.manual_seed(seed)
     gen = torch.Generator(device="cpu").manual_seed(seed)
     lo, hi = scene_bounds(clip)
+    t_load = time.perf_counter()
     images, ks = load_views(clip, p.width, p.height)
+    load_seconds = time.perf_counter() - t_load
     train_idx, held_idx = heldout_split(clip.num_frames)
     if not train_idx:
         raise NerfLocBenchError(f"clip {clip.clip_id}: too few frames to fit ({clip.num_frames})")
@@ -285,11 +327,16 @@ def _fit(clip, p: FitPreset, seed, dev, budget, progress, trace_times, trace_str
                                  stride=trace_stride, device=dev)
                 trace.append((round(train_seconds, 2), it, round(ps, 3)))
         bar.advance(it - bar.done)
+    t_eval = time.perf_counter()
     if held_idx:
-        ps, derr = evaluate(field, clip, images, ks, held_idx, p.height, p.width, device=dev)
+        ps, derr = evaluate(field, clip, images, ks, held_idx, p.height, p.width, device=dev,
+                            pixels=HELDOUT_PIXELS)
     else:
         ps, derr = float("nan"), None
+    eval_seconds = time.perf_counter() - t_eval
     metrics = {"psnr_heldout": ps, "train_seconds": round(train_seconds, 3), "preset": p.name,
+               "eval_seconds": round(eval_seconds, 3), "load_seconds": round(load_seconds, 3),
+               "heldout_pixels": min(HELDOUT_PIXELS, p.height * p.width),
                "num_train_frames": len(train_idx), "num_heldout_frames": len(held_idx),
                "depth_error": derr, "iterations": it, "grid_res": field.res,
                "occupied_fraction": float(field.occupancy.float().mean()),
