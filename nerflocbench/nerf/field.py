@@ -151,6 +151,35 @@ def gather(grid: torch.Tensor, idx: torch.Tensor, w: torch.Tensor) -> torch.Tens
 
 
 # ----------------------------------------------------------------------------- grid field
+
+def composite_selected(sigma: torch.Tensor, rgb: torch.Tensor, sel: torch.Tensor,
+                       delta: torch.Tensor, t: torch.Tensor, background: torch.Tensor) -> dict:
+    """The grid field's compositing of the samples it evaluated.
+
+    Args:
+        sigma: (S,) density (1/m) and rgb (S, 3) of the selected samples; sel (S,) their flat
+            indices into the (R, N) samples of the rays; delta (R, N) segment lengths and t
+            (R, N) depths (metres); background (R, 3) the colour behind each ray.
+
+    Returns:
+        ``{"color": (R, 3), "depth": (R,), "opacity": (R,), "weights": (R, N)}``; unselected
+        samples are empty.
+    """
+    r, n = delta.shape
+    sd_sel = sigma * delta.reshape(-1)[sel]
+    sd = torch.zeros(r * n, dtype=sd_sel.dtype, device=sd_sel.device).index_put(
+        (sel,), sd_sel).reshape(r, n)
+    acc = torch.cumsum(sd, dim=1)
+    trans = torch.exp(-(acc - sd))
+    weights = trans * (1 - torch.exp(-sd))
+    w_sel = weights.reshape(-1)[sel]
+    color = torch.zeros(r, 3, dtype=rgb.dtype, device=rgb.device).index_add(
+        0, sel // n, w_sel[:, None] * rgb)
+    opacity = weights.sum(dim=1)
+    depth = (weights * t).sum(dim=1)
+    color = color + torch.exp(-acc[:, -1])[:, None] * background
+    return {"color": color, "depth": depth, "opacity": opacity, "weights": weights}
+
 class GridField(RadianceField):
     """Dense density + direct RGB grids over a warped, contracted space, with a background map.
 
@@ -373,19 +402,8 @@ class GridField(RadianceField):
             sel = mask.nonzero()[:, 0]
             idx, w = trilinear_corners(g[sel], self.res)
         rgb, sigma = self._both_from(idx, w)
-        sd_sel = sigma * delta.reshape(-1)[sel]
-        sd = torch.zeros(r * n, dtype=sd_sel.dtype, device=sd_sel.device).index_put(
-            (sel,), sd_sel).reshape(r, n)
-        acc = torch.cumsum(sd, dim=1)
-        trans = torch.exp(-(acc - sd))
-        weights = trans * (1 - torch.exp(-sd))
-        w_sel = weights.reshape(-1)[sel]
-        color = torch.zeros(r, 3, dtype=rgb.dtype, device=rgb.device).index_add(
-            0, sel // n, w_sel[:, None] * rgb)
-        opacity = weights.sum(dim=1)
-        depth = (weights * t).sum(dim=1)
-        color = color + torch.exp(-acc[:, -1])[:, None] * self.background(dirs)
-        out = {"color": color, "depth": depth, "opacity": opacity}
+        out = composite_selected(sigma, rgb, sel, delta, t, self.background(dirs))
+        weights = out.pop("weights")
         if return_extras:
             out.update(weights=weights, t=t, num_samples=int(sel.numel()))
         return out

@@ -383,20 +383,10 @@ def _grid_render_rays(field, tables: GridTables, origins: torch.Tensor, dirs: to
     v = tables.trilinear(w.reshape(3, -1).t()[sel])
     rgb = torch.sigmoid(v[1:]).t()
     sigma = F.softplus(v[0]) / field.density_unit
-    # the field's compositing
-    sd_sel = sigma * dflat[sel]
-    sd = torch.zeros(r * n, dtype=sd_sel.dtype, device=sd_sel.device).index_put(
-        (sel,), sd_sel).reshape(r, n)
-    acc = torch.cumsum(sd, dim=1)
-    trans = torch.exp(-(acc - sd))
-    weights = trans * (1 - torch.exp(-sd))
-    w_sel = weights.reshape(-1)[sel]
-    color = torch.zeros(r, 3, dtype=rgb.dtype, device=rgb.device).index_add(
-        0, sel // n, w_sel[:, None] * rgb)
-    opacity = weights.sum(dim=1)
-    depth = (weights * t).sum(dim=1)
-    color = color + torch.exp(-acc[:, -1])[:, None] * field.background(dirs)
-    return {"color": color, "depth": depth, "opacity": opacity}
+    from .field import composite_selected   # (field imports this module)
+    out = composite_selected(sigma, rgb, sel, delta, t, field.background(dirs))
+    del out["weights"]
+    return out
 
 
 @torch.no_grad()
