@@ -39,6 +39,7 @@ from torch import nn
 from nerflocbench.training.detections import denormalise, reference_frame
 from nerflocbench.training.losses import box_frame, box_corners
 
+from .heads import upright_rotation
 from .tokens import mlp, view_up
 
 
@@ -101,7 +102,6 @@ class CropRefiner(nn.Module):
         """Where the step reads: centre (B, J, 3) normalised, frame (B, 3, 3) rows e1, up, e2
         (camera frame), half side ``crop`` (B, J) normalised and ``half_m`` (B, J) metres, and
         the grid points (B, J, P, 3) metres, camera frame."""
-        from .heads import upright_rotation
         b, j = corners.shape[:2]
         t = batch["t"]
         _, scale = reference_frame(t)                              # (B,) metres per unit
@@ -119,7 +119,6 @@ class CropRefiner(nn.Module):
     def forward(self, corners: torch.Tensor, probs: torch.Tensor, batch: dict):
         """-> refined corners (B, J, 8, 3), and with ``classify`` a correction (B, J, C + 1)
         of the class logits (else None)."""
-        from .heads import upright_rotation
         b, j = corners.shape[:2]
         centre, frame, crop, half_m, pts_m = self.crop(corners, batch)
         feats = [sample_volume(batch, s, pts_m.reshape(b, -1, 3), alpha_only=True).reshape(b, j, -1)

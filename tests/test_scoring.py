@@ -324,6 +324,20 @@ def test_symmetric_block(bench):
     assert "sym_AP@0.5" in per_class_frame(m).columns
 
 
+def _count_ground_truth_reads(monkeypatch) -> list:
+    """Patch scoring's ground-truth loader to record each call; returns the list of calls."""
+    import nerflocbench.evaluation.scoring as scoring_mod
+    reads = []
+    real_load = scoring_mod.load_ground_truth
+
+    def counted_load(*args, **kw):
+        reads.append(args)
+        return real_load(*args, **kw)
+
+    monkeypatch.setattr(scoring_mod, "load_ground_truth", counted_load)
+    return reads
+
+
 def test_refined_block(bench, monkeypatch):
     import nerflocbench.evaluation.refine as refine_mod
     calls = []
@@ -344,15 +358,7 @@ def test_refined_block(bench, monkeypatch):
     for v, g in zip(doc["views"], perfect(bench)["views"]):  # one box per gt, raw = shifted
         v["boxes"] = [{"corners": (np.asarray(b["corners"]) + 0.15).tolist(),
                        "category": b["category"], "score": 0.8} for b in g["boxes"]]
-    import nerflocbench.evaluation.scoring as scoring_mod
-    reads = []
-    real_load = scoring_mod.load_ground_truth
-
-    def counted_load(*args, **kw):
-        reads.append(args)
-        return real_load(*args, **kw)
-
-    monkeypatch.setattr(scoring_mod, "load_ground_truth", counted_load)
+    reads = _count_ground_truth_reads(monkeypatch)
     res = score_predictions(doc, bench, "test-scenes", refine=True)
     assert len(reads) == 1              # the refined predictions reuse the ground truth
     m = res.metrics
@@ -365,15 +371,7 @@ def test_refined_block(bench, monkeypatch):
 
 
 def test_a_checkpoint_scoring_reads_the_ground_truth_once(bench, checkpoint, monkeypatch):
-    import nerflocbench.evaluation.scoring as scoring_mod
-    reads = []
-    real_load = scoring_mod.load_ground_truth
-
-    def counted_load(*args, **kw):
-        reads.append(args)
-        return real_load(*args, **kw)
-
-    monkeypatch.setattr(scoring_mod, "load_ground_truth", counted_load)
+    reads = _count_ground_truth_reads(monkeypatch)
     res = score_checkpoint(checkpoint, bench, "test-scenes", device="cpu")
     assert len(reads) == 1 and res.metrics["num_views"] == 15
 

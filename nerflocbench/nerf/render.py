@@ -434,23 +434,9 @@ def _depth_opacity(sigma: torch.Tensor, t: torch.Tensor, far: float, norm: torch
 def render_view(field, k, cam_to_world, height: int, width: int, t, far, *, chunk: int = 1 << 16,
                 skip_sigma: float = DEFAULT_SKIP_SIGMA, render_color: bool = True,
                 device=None) -> dict:
-    """Query a field on the samples of one view, and render it, in chunks.
-
-    Rays: :func:`~nerflocbench.geometry.cameras.camera_rays` (pixel centres, unit camera-z
-    directions ``d``), so sample k of pixel (i, j) is the world point ``o + t_k d`` at camera
-    depth ``t_k`` metres.
-
-    What is computed:
-
-    - ``samples[..., 3]``: the field's density sigma (per metre) at every sample.
-    - ``samples[..., :3]``: the field's colour at the sample (view direction ``d / |d|``), only
-      where ``sigma > skip_sigma`` (default 0.01 /m, i.e. opacity < 5e-4 over 5 cm); 0 elsewhere.
-    - ``depth``, ``opacity``: :func:`volume_render` of exactly these N samples with
-      ``delta_k = (t_{k+1} - t_k) |d|`` and the last segment ending at ``far``; ``depth`` is
-      camera depth in metres, not divided by ``opacity``. No background.
-    - ``color``: the field's *own* full render of each ray (``field.render_rays`` from the
-      field's near, with its own sampling, e.g. occupancy-guided in the default grid field, and
-      composited with its background), not a render of the N samples above.
+    """Query a field on the samples of one view, and render it, in chunks: what
+    :func:`render_view_reference` specifies (samples, depth, opacity, the field's own colour
+    render), computed faster where the field allows it.
 
     A plain :class:`~nerflocbench.nerf.field.GridField` takes the fast path: one trilinear
     query (``F.grid_sample`` of density and colour together) per sample, the colour render by
