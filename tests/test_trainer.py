@@ -258,3 +258,14 @@ def test_default_modality_is_x_for_nerfloc_only():
     assert TrainConfig(bench="b", method="cdpn").resolve()["model"]["modality"] == "X+C+D"
     assert TrainConfig(bench="b", method="nerfloc",
                        modality="d+x").resolve()["model"]["modality"] == "X+D"
+
+
+def test_weights_of_another_network_version_are_a_one_line_error(bench, tmp_path):
+    train(_cfg(bench, tmp_path / "run", epochs=1), log=lambda *_: None)
+    state = torch.load(tmp_path / "run" / "last.pt", map_location="cpu", weights_only=True)
+    name = next(iter(state["model"]))
+    state["model"][name] = torch.zeros(tuple(state["model"][name].shape) + (2,))
+    torch.save(state, tmp_path / "other.pt")
+    with pytest.raises(NerfLocBenchError, match="do not fit this toolkit's nerfloc network"):
+        load_model(tmp_path / "other.pt")
+    load_model(tmp_path / "run" / "last.pt")         # the run's own weights still load

@@ -284,7 +284,13 @@ def load_model(path: str | os.PathLike) -> tuple[nn.Module, dict]:
     """(network in eval mode with the checkpoint's weights, checkpoint dict)."""
     state = load_checkpoint(path)
     model = build_model(state["config"], state["info"])
-    model.load_state_dict(state["model"])
+    try:
+        model.load_state_dict(state["model"])
+    except RuntimeError as exc:   # the weights of another version's network
+        first = str(exc).splitlines()[1].strip() if len(str(exc).splitlines()) > 1 else str(exc)
+        raise NerfLocBenchError(f"{path}: its weights do not fit this toolkit's "
+                                f"{state.get('config', {}).get('method', '?')} network "
+                                f"(written by another version?): {first[:160]}") from exc
     return model.eval(), state
 
 
