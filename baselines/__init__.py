@@ -9,20 +9,24 @@ All three share the trainer's presets for the common options (``d_model``, ``num
 ``enc_layers``, ``dec_layers``, ``ff_dim``, ``dropout``, ``num_queries``); their own options
 (point counts, radii, CNN widths, ...) default to small values when ``d_model < 128`` (the
 ``tiny`` preset) and to larger ones otherwise (:func:`.common.size_defaults`), and can be
-overridden through the model options. Outputs are the shared ``{"logits", "corners"}`` in the
-normalised frame of :mod:`nerflocbench.training.detections`, so matching, detection files and
-scoring are NeRF-Loc's. Modules: :mod:`.common` (rays, rendering weights, FPS, ball query, set
+overridden through the model options. Each module's ``OPTIONS`` names every option its
+method reads and is registered with it: the trainer refuses an override outside them (a
+NeRF-Loc-only option such as ``tokens`` included) and hands the network only them. Outputs
+are the shared ``{"logits", "corners"}`` in the normalised frame of
+:mod:`nerflocbench.training.detections`, so matching, detection files and scoring are
+NeRF-Loc's. Modules: :mod:`.common` (rays, rendering weights, FPS, ball query, set
 abstraction, projection), :mod:`.threedetr`, :mod:`.cdpn`, :mod:`.detr3d`.
 """
 
 from nerflocbench.training.trainer import register_method
 
+from . import cdpn, detr3d, threedetr
 from .cdpn import build_cdpn
 from .detr3d import build_detr3d
 from .threedetr import build_3detr
 
-register_method("3detr", build_3detr)
-register_method("cdpn", build_cdpn)
-register_method("detr3d", build_detr3d)
+register_method("3detr", build_3detr, options=threedetr.OPTIONS)
+register_method("cdpn", build_cdpn, options=cdpn.OPTIONS)
+register_method("detr3d", build_detr3d, options=detr3d.OPTIONS)
 
 __all__ = ["build_3detr", "build_cdpn", "build_detr3d"]

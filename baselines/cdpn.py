@@ -55,14 +55,22 @@ from torch import nn
 
 from nerflocbench.dataset.torch_dataset import parse_modality
 from nerflocbench.training.detections import normalise, reference_frame
-from nerflocbench.training.losses import box_frame
+from nerflocbench.geometry.boxes import box_axes
 
-from .common import (backproject_depth, box_corners, cam_to_ref, pixel_rays, size_defaults,
-                     streams_of, transform_points)
+from .common import (VIEW_OPTIONS, backproject_depth, box_corners, cam_to_ref, pixel_rays,
+                     size_defaults, streams_of, transform_points)
 from .detr3d import image_input
 
+#: CDPN's own options, tiny sizes (``d_model`` < 128) and full ones: ``channels`` the U-Net's
+#: widths per level, ``vote_radius`` how near a pixel's voted centre must be to a peak to
+#: join its instance (a fraction of the view's larger side, at least 2 pixels), ``fit_iters``
+#: iterations of the scaled-rotation fit.
 TINY = {"channels": [16, 32, 64], "vote_radius": 0.1, "fit_iters": 10}
 FULL = {"channels": [32, 64, 128], "vote_radius": 0.1, "fit_iters": 10}
+#: Every model option cdpn reads (registered with the trainer, which refuses an override
+#: outside them): the run's, ``d_model`` (only to pick TINY or FULL), ``num_queries`` (the
+#: heatmap peaks kept per view) and its own.
+OPTIONS = VIEW_OPTIONS | {"d_model", "num_queries"} | set(TINY)
 _HEADS = {"heat": None, "offset": 2, "depth": 1, "coords": 3, "mask": 1, "vote": 2}
 
 
@@ -222,7 +230,7 @@ def dense_targets(batch: dict, stream: str, num_classes: int, cam_from_ref: torc
     b, h, w = depth.shape
     pts, valid = backproject_depth(depth, opa, kmat)                      # (B, H, W, 3)
     corners = transform_points(cam_from_ref, batch["gt_corners"][..., 1:, :].float())
-    centre, axes, half = box_frame(corners)                               # (B, O, 3 | 3x3 | 3)
+    centre, axes, half = box_axes(corners)                                # (B, O, 3 | 3x3 | 3)
     cls = batch["gt_category_id"]
     real = batch["gt_mask"] & (cls >= 0) & (cls < num_classes)
     local = torch.einsum("bhwk,boak->bohwa", pts, axes) - \

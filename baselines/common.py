@@ -22,6 +22,7 @@ import math
 import torch
 from torch import nn
 
+from nerflocbench.dataset.torch_dataset import STREAM_CHOICES
 from nerflocbench.geometry.boxes import corners_from_box
 
 
@@ -255,10 +256,23 @@ def backproject_depth(depth: torch.Tensor, opacity: torch.Tensor, kmat: torch.Te
     return pixel_rays(kmat.float(), h, w) * z[..., None], valid
 
 
+#: The run's options every baseline reads: ``modality`` (which inputs) and ``streams``
+#: (:func:`streams_of`), set by the trainer's ``--modality`` and ``--streams``.
+VIEW_OPTIONS = frozenset({"modality", "streams"})
+#: The transformer options of the trainer's presets (``d_model`` also picks the tiny or full
+#: sizes, :func:`size_defaults`); each baseline declares the ones it reads.
+TRANSFORMER_OPTIONS = frozenset({"d_model", "num_heads", "enc_layers", "dec_layers", "ff_dim",
+                                 "dropout", "num_queries"})
+#: The options of the shared crop refinement stage, as
+#: :func:`nerflocbench.model.crop.crop_cascade` reads them (with ``modality``).
+CROP_OPTIONS = frozenset({"crop_refine", "crop_steps", "crop_top", "crop_scale", "crop_min",
+                          "crop_classify"})
+
+
 def streams_of(options: dict) -> tuple[str, ...]:
-    """single view = ``fine``; multi-view = ``both`` (fine + coarse); ``coarse`` alone too."""
-    return {"both": ("fine", "coarse"), "fine": ("fine",),
-            "coarse": ("coarse",)}[options.get("streams", "both")]
+    """single view = ``fine``; multi-view = ``both`` (fine + coarse); ``coarse`` alone too
+    (:data:`~nerflocbench.dataset.torch_dataset.STREAM_CHOICES`)."""
+    return STREAM_CHOICES[options.get("streams", "both")]
 
 
 def size_defaults(options: dict, tiny: dict, full: dict) -> dict:

@@ -26,6 +26,10 @@ transform; any number of cameras works.
               DETACHED (as DETR3D).
     heads     class logits (C + 1); centre offset + log size + 6D rotation (BoxHead-style)
               -> 8 corners of a true box, normalised frame.
+    crop      (``crop_refine`` > 0 and X in the modality, as NeRF-Loc's and 3DETR's) the shared
+              second stage :class:`nerflocbench.model.crop.CropCascade` after the last layer:
+              the likeliest boxes measured again from the opacity of the samples X around
+              each; its earlier stages come back as ``aux_corners``.
     loss      the shared Hungarian set criterion on every layer's output (DETR3D's auxiliary
               losses: each layer matched separately, the terms summed; ``loss`` below, used by
               the trainer through its method-loss hook). Inference uses the last layer.
@@ -40,15 +44,23 @@ import torch.nn.functional as F
 from torch import nn
 
 from nerflocbench.dataset.torch_dataset import parse_modality
+from nerflocbench.model.crop import crop_cascade
 from nerflocbench.model.heads import BoxHead
 from nerflocbench.model.tokens import mlp
 from nerflocbench.training.detections import denormalise
 from nerflocbench.training.losses import SetCriterion
 
-from .common import box_corners, cam_to_ref, project, size_defaults, streams_of
+from .common import (CROP_OPTIONS, TRANSFORMER_OPTIONS, VIEW_OPTIONS, box_corners, cam_to_ref,
+                     project, size_defaults, streams_of)
 
+#: DETR3D's own option, tiny (``d_model`` < 128) and full: ``channels`` the image CNN's widths
+#: per pyramid level.
 TINY = {"channels": [16, 32, 64]}
 FULL = {"channels": [32, 64, 128]}
+#: Every model option detr3d reads (registered with the trainer, which refuses an override
+#: outside them): the run's, the transformer's but ``enc_layers`` (it has no encoder), its own.
+OPTIONS = (VIEW_OPTIONS | (TRANSFORMER_OPTIONS - {"enc_layers"}) | CROP_OPTIONS | {"proj_hidden"}
+           | set(TINY))
 REF_LO = (-1.0, -1.0, -0.5)
 REF_HI = (1.0, 1.0, 0.5)
 
@@ -155,7 +167,9 @@ def _inv_sigmoid(x: torch.Tensor, eps: float = 1e-5) -> torch.Tensor:
 
 class DETR3D(nn.Module):
     """forward(batch) -> {"logits": (B, J, C+1), "corners": (B, J, 8, 3) normalised,
-    "references": (B, layers + 1, J, 3) normalised reference points (initial + refined)}."""
+    "references": (B, layers + 1, J, 3) normalised reference points (initial + refined),
+    "aux": the earlier layers' {"logits", "corners"}}, and with the crop stage "aux_corners"
+    (the last layer's boxes and every step's but the final one)."""
 
     def __init__(self, options: dict, info: dict):
         super().__init__()
@@ -178,6 +192,8 @@ class DETR3D(nn.Module):
                                          for _ in self.layers)
         self.box_heads = nn.ModuleList(BoxHead(d) for _ in self.layers)
         self.criterion = SetCriterion(num_classes=int(info.get("num_classes", 9)))
+        self.refiners = crop_cascade(options, self.streams, int(info.get("num_classes", 9)),
+                                     int(options.get("proj_hidden", 2 * d)))
         self.register_buffer("lo", torch.tensor(REF_LO), persistent=False)
         self.register_buffer("hi", torch.tensor(REF_HI), persistent=False)
 
@@ -215,8 +231,11 @@ class DETR3D(nn.Module):
             logits, corners = ch(q), box_corners(centre, size, rot)
             ref = new_ref.detach()
             refs.append(centre.detach())
-        return {"logits": logits, "corners": corners, "references": torch.stack(refs, 1),
-                "aux": aux}
+        out = {"references": torch.stack(refs, 1), "aux": aux}
+        if self.refiners is not None:
+            corners, logits, out["aux_corners"] = self.refiners(corners, logits, batch)
+        out["logits"], out["corners"] = logits, corners
+        return out
 
     def loss(self, batch: dict, outputs: dict, targets: list[dict]) -> dict:
         """Set criterion of the last layer plus that of every earlier layer (``aux``)."""

@@ -19,8 +19,12 @@ Method ``3detr``. Input: modality X (``{s}_samples``), ``{s}_K``, ``t``.
               Fourier encoding of each encoded point's position.
     heads     class logits (C + 1) and, BoxHead-style, a centre offset relative to the query
               point, a log size and a 6D rotation -> 8 corners of a true box (normalised).
+    refine    (``crop_refine`` > 0, as NeRF-Loc's) the shared second stage
+              :class:`nerflocbench.model.crop.CropCascade`: the likeliest boxes measured again
+              from a gravity-aligned opacity grid around each; the earlier stages' boxes are
+              returned as ``aux_corners``.
     loss      the shared Hungarian set criterion (final decoder layer only; 3DETR's auxiliary
-              per-layer losses are not used).
+              per-layer losses are not used; every refinement stage is trained).
 
 Single view = ``--streams fine`` (fine samples only); multi-view = ``--streams both`` (fine and
 coarse point clouds merged in the fine camera frame).
@@ -32,23 +36,34 @@ import torch
 from torch import nn
 
 from nerflocbench.dataset.torch_dataset import parse_modality
+from nerflocbench.model.crop import crop_cascade
 from nerflocbench.model.heads import BoxHead
 from nerflocbench.model.tokens import mlp
 from nerflocbench.training.detections import normalise
 
-from .common import (FourierPositions, SetAbstraction, box_corners, cam_to_ref,
-                     farthest_point_sample, gather_points, nerf_point_cloud, size_defaults,
-                     streams_of)
+from .common import (CROP_OPTIONS, TRANSFORMER_OPTIONS, VIEW_OPTIONS, FourierPositions,
+                     SetAbstraction, box_corners, cam_to_ref, farthest_point_sample,
+                     gather_points, nerf_point_cloud, size_defaults, streams_of)
 
+#: 3detr's own options, tiny sizes (``d_model`` < 128) and full ones: ``num_points`` points of
+#: the cloud (after FPS), ``top_k_factor`` candidates per point (the samples of largest weight
+#: FPS starts from), ``sa_points`` set abstraction centres, ``sa_radius`` its ball query
+#: radius (normalised units), ``sa_samples`` neighbours per centre, ``fourier_sigma`` the
+#: standard deviation of the random Fourier features of positions.
 TINY = {"num_points": 256, "top_k_factor": 4, "sa_points": 64, "sa_radius": 0.15,
         "sa_samples": 16, "fourier_sigma": 1.0}
 FULL = {"num_points": 2048, "top_k_factor": 4, "sa_points": 512, "sa_radius": 0.1,
         "sa_samples": 32, "fourier_sigma": 1.0}
+#: Every model option 3detr reads (registered with the trainer, which refuses an override
+#: outside them): the run's, the transformer's, ``proj_hidden`` (the crop refiners' width),
+#: the crop stage's and its own.
+OPTIONS = VIEW_OPTIONS | TRANSFORMER_OPTIONS | CROP_OPTIONS | {"proj_hidden"} | set(TINY)
 
 
 class ThreeDETR(nn.Module):
     """forward(batch) -> {"logits": (B, J, C+1), "corners": (B, J, 8, 3) normalised,
-    "query_xyz": (B, J, 3) normalised, "points": (B, P, 3) normalised}."""
+    "query_xyz": (B, J, 3) normalised, "points": (B, P, 3) normalised}, and with the crop
+    stage "aux_corners" (the heads' boxes and every step's but the final one)."""
 
     def __init__(self, options: dict, info: dict):
         super().__init__()
@@ -73,6 +88,8 @@ class ThreeDETR(nn.Module):
                                              norm=nn.LayerNorm(d))
         self.class_head = nn.Linear(d, int(info.get("num_classes", 9)) + 1)
         self.box_head = BoxHead(d)
+        self.refiners = crop_cascade(options, self.streams, int(info.get("num_classes", 9)),
+                                     int(options.get("proj_hidden", 2 * d)))
 
     def point_cloud(self, batch: dict):
         """Merged cloud: xyz (B, P, 3) normalised, features (B, P, 4) (rgb, weight)."""
@@ -99,8 +116,12 @@ class ThreeDETR(nn.Module):
         out = self.decoder(tgt, mem + self.pos(cen))
         centre, size, rot = self.box_head.parts(out)
         corners = box_corners(q_xyz + centre, size, rot)
-        return {"logits": self.class_head(out), "corners": corners, "query_xyz": q_xyz,
-                "points": xyz}
+        res = {"logits": self.class_head(out), "query_xyz": q_xyz, "points": xyz}
+        if self.refiners is not None:
+            corners, res["logits"], res["aux_corners"] = self.refiners(corners, res["logits"],
+                                                                       batch)
+        res["corners"] = corners
+        return res
 
 
 def build_3detr(options: dict, info: dict) -> ThreeDETR:

@@ -99,8 +99,8 @@ def array_differences(new: dict, old: dict) -> dict:
 
 
 def bench_clip(clip_dir: Path, out: Path, preset, args) -> dict:
-    from nerflocbench.dataset.build import (BuildConfig, _manifest_entry, build_clip_arrays,
-                                            clip_shard_path)
+    from nerflocbench.dataset.build import (BuildConfig, build_clip_arrays, clip_shard_path,
+                                            manifest_entry)
     from nerflocbench.dataset.shards import write_shard
     from nerflocbench.io import read_clip
     from nerflocbench.nerf import fit_clip, load_field, save_field, scene_bounds
@@ -178,7 +178,7 @@ def bench_clip(clip_dir: Path, out: Path, preset, args) -> dict:
         **attrs, "clip_id": clip.clip_id, "nerf_psnr_heldout": float(psnr.get("new", "nan")),
         "fit_iterations": int(iterations or 0), "config_hash": cfg.hash(),
         "coarse_focal_divisor": preset.coarse_focal_divisor})
-    entry = _manifest_entry(shard_path, cfg)
+    entry = manifest_entry(shard_path, cfg)
     stages["write"] = clock.lap()
     import resource
     max_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024

@@ -296,7 +296,9 @@ def make_subbench(bench: Path, k: int, dest: Path) -> tuple[Path, list[str]]:
     fits skipped since the dataset drops them) and every val / test-scenes clip; shards (and
     ``fields/<stem>`` where present) symlinked. The manifest is the source's, filtered, and
     rewritten only when it changes (so its hash, which the runs record, is stable)."""
-    from nerflocbench.dataset.manifest import MANIFEST_NAME, file_sha256
+    from nerflocbench.atomic import write_text_atomic
+    from nerflocbench.dataset.manifest import file_sha256
+    from nerflocbench.dataset.shards import BenchLayout
 
     man = load_manifest(bench)
     by_id = {e["clip_id"]: e for e in man["shards"]}
@@ -314,20 +316,19 @@ def make_subbench(bench: Path, k: int, dest: Path) -> tuple[Path, list[str]]:
     if "poor_fits" in man:
         sub["poor_fits"] = [c for c in man["poor_fits"] if c in kept_ids]
     dest.mkdir(parents=True, exist_ok=True)
+    src, out = BenchLayout(bench), BenchLayout(dest)
     for e in shards:
-        _link(bench / e["file"], dest / e["file"])
-        field = bench / "fields" / Path(e["file"]).stem
+        _link(src.entry_path(e), out.entry_path(e))
+        field = src.field_dir(e["file"])
         if field.is_dir():
-            _link(field, dest / "fields" / field.name)
+            _link(field, out.field_dir(e["file"]))
     text = json.dumps(sub, indent=2)
-    path = dest / MANIFEST_NAME
+    path = out.manifest
     if not path.is_file() or path.read_text() != text:
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(text)
-        os.replace(tmp, path)
+        write_text_atomic(path, text)
     (dest / "subset.json").write_text(json.dumps(
         {"source": str(bench.resolve()), "source_manifest_sha256":
-         file_sha256(bench / MANIFEST_NAME), "train_clips": keep_train}, indent=2) + "\n")
+         file_sha256(src.manifest), "train_clips": keep_train}, indent=2) + "\n")
     return dest, keep_train
 
 

@@ -50,9 +50,9 @@ def synthetic_bench(root: Path, views: int) -> Path:
         "clip_id": "synthetic", "nerf_psnr_heldout": 30.0, "config_hash": "x", "near": 0.3,
         "far": 5.0, "classes": list(OBJECTRON_CLASSES), "coarse_focal_divisor": 1.5,
         "sample_spacing": 4.7 / n, "fit_iterations": 0})
-    from nerflocbench.dataset.build import _manifest_entry
+    from nerflocbench.dataset.build import manifest_entry
     cfg = BuildConfig(PRESETS["default"], fractions=(1.0, 0.0, 0.0))
-    write_manifest(root, [_manifest_entry(path, cfg)], cfg, {})
+    write_manifest(root, [manifest_entry(path, cfg)], cfg, {})
     return root
 
 

@@ -1,10 +1,13 @@
 """Forward + backward time of one training batch of NeRF-Loc, per modality and model size (CPU).
 
     python benchmarks/train_step.py [--sizes tiny,default] [--modalities X,C,...] [--reps 3]
-                                    [--threads 1] [--tokens slice,patch] [--heads corners]
+                                    [--threads 1] [--tokens preset,slice,patch]
+                                    [--heads preset,corners]
 
-For each (size, tokens, modality) it builds the network of that preset on random inputs of the
-benchmark preset's shape (tiny: 48 x 36 rays x 16 samples, batch 4; default: 240 x 180 rays x
+For each (size, tokens, head, modality) it builds the network of that preset (``preset``: the
+preset's own tokens / head, with everything else the preset sets, e.g. the tiny preset's crop
+refinement) on random inputs of the build preset's shape (the shapes of
+:data:`nerflocbench.dataset.build.PRESETS`: tiny 48 x 36 rays x 32 samples, batch 4; default 240 x 180 rays x
 64 samples, batch ``--default-batch``, 2 by default to keep a CPU run short; the paper trains
 with 8 per GPU), runs one warm-up step, then ``--reps`` timed steps of forward, set loss (with
 Hungarian matching on two fake objects per view) and backward, and prints the median seconds
@@ -19,18 +22,21 @@ import time
 
 import torch
 
+from nerflocbench.dataset.build import PRESETS as BUILD_PRESETS
 from nerflocbench.dataset.torch_dataset import parse_modality
 from nerflocbench.training.detections import normalise
 from nerflocbench.training.losses import SetCriterion
 from nerflocbench.training.trainer import PRESETS
 
-SHAPES = {"tiny": (48, 36, 16), "default": (240, 180, 64)}  # H, W, N (dataset.build PRESETS)
+SHAPES = {k: (BUILD_PRESETS[k].height, BUILD_PRESETS[k].width, BUILD_PRESETS[k].num_samples)
+          for k in ("tiny", "default")}                   # H, W, N of the build presets
 ALL_MODALITIES = ["X", "C", "D", "X+C", "X+D", "C+D", "X+C+D"]
 
 
 def fake_batch(b: int, h: int, w: int, n: int, modality: tuple[str, ...]) -> dict:
     g = torch.Generator().manual_seed(0)
-    batch = {"t": torch.linspace(0.5, 4.0, n).repeat(b, 1)}
+    batch = {"t": torch.linspace(0.5, 4.0, n).repeat(b, 1),
+             "up": torch.tensor([[0.0, -0.9, 0.44]]).repeat(b, 1)}   # a camera pitched down
     for s in ("fine", "coarse"):
         k = torch.tensor([[0.9 * w, 0, w / 2], [0, 0.9 * w, h / 2], [0, 0, 1.0]])
         batch[f"{s}_K"] = k.repeat(b, 1, 1)
@@ -52,8 +58,15 @@ def fake_batch(b: int, h: int, w: int, n: int, modality: tuple[str, ...]) -> dic
 def time_step(size: str, tokens: str, modality: str, head: str, batch_size: int, reps: int):
     from nerflocbench.model import NeRFLoc, NeRFLocConfig
     h, w, n = SHAPES[size]
-    opts = {**PRESETS[size]["model"], "tokens": tokens, "modality": modality, "head": head,
-            "num_samples": n, "height": h, "width": w}
+    opts = {**PRESETS[size]["model"], "modality": modality, "num_samples": n, "height": h,
+            "width": w}
+    if tokens != "preset":
+        opts["tokens"] = tokens
+    if head != "preset":
+        opts["head"] = head
+        opts["upright"] = opts.get("upright", False) and head == "box"   # upright needs a box
+    if opts.get("decoder") == "dense" and opts.get("tokens") == "slice":
+        opts["decoder"] = "queries"                      # slices have no cell anchors
     torch.manual_seed(0)
     model = NeRFLoc(NeRFLocConfig.from_dict(opts)).train()
     crit = SetCriterion()
@@ -75,8 +88,8 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="tiny,default")
     ap.add_argument("--modalities", default=",".join(ALL_MODALITIES))
-    ap.add_argument("--tokens", default="slice,patch")
-    ap.add_argument("--heads", default="corners")
+    ap.add_argument("--tokens", default="preset,slice,patch")
+    ap.add_argument("--heads", default="preset")
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--tiny-batch", type=int, default=4)

@@ -1,12 +1,10 @@
 """A second stage that re-measures each predicted box from the samples around it (``crop_refine``).
 
 The first stage predicts a box per token from the token's features; its centre is only as good
-as the cell the token pools (4 x 4 rays x 8 samples, about 14 x 14 x 25 cm on the tiny demo
-bench), and it hardly sees a box's yaw: on the demo bench its yaw errors were spread evenly
-over 0-90 degrees, training views included, so its boxes hedged with square footprints. A
-small MLP that reads the opacity on a gravity-aligned grid around the true centre, by
-contrast, predicts the yaw to 2-3 degrees (median) on unseen scenes. This stage does that
-around each first-stage box:
+as the cell the token pools, and it hardly sees a box's yaw (its boxes hedged with square
+footprints), while the opacity on a gravity-aligned grid around an object shows both (the
+measurements are in the README, "Choices, measured"). This stage reads that grid around each
+first-stage box:
 
 1. a ``res^3`` grid over a cube centred on the box's centre (no gradient into the first
    stage), with sides along e1 (the camera's x made horizontal), the capture's up and
@@ -37,7 +35,7 @@ import torch
 from torch import nn
 
 from nerflocbench.training.detections import denormalise, reference_frame
-from nerflocbench.training.losses import box_frame, box_corners
+from nerflocbench.geometry.boxes import box_axes, corners_from_axes
 
 from .heads import upright_rotation
 from .tokens import mlp, view_up
@@ -105,7 +103,7 @@ class CropRefiner(nn.Module):
         b, j = corners.shape[:2]
         t = batch["t"]
         _, scale = reference_frame(t)                              # (B,) metres per unit
-        centre, _, half = box_frame(corners.detach())              # normalised
+        centre, _, half = box_axes(corners.detach())              # normalised
         half_m = (half.amax(-1) * scale[:, None] * self.scale).clamp_min(self.min_half_m)
         crop = half_m / scale[:, None]
         up = nn.functional.normalize(view_up(batch), dim=-1)       # (B, 3)
@@ -130,7 +128,7 @@ class CropRefiner(nn.Module):
         new_half = crop[..., None] * torch.exp(out[..., 3:6].clamp(-5.0, 2.0)) * 0.5
         up = frame[:, 1]
         rot = upright_rotation(out[..., 6:8], up[:, None].expand(-1, j, -1))  # (B, J, 3, 3)
-        boxes = box_corners(new_centre, rot.transpose(-1, -2), new_half)
+        boxes = corners_from_axes(new_centre, rot.transpose(-1, -2), new_half)
         return boxes, (out[..., 8:] if self.classify else None)
 
 
@@ -153,3 +151,46 @@ def refine_top(refiner: CropRefiner, corners: torch.Tensor, logits: torch.Tensor
         ix = idx[..., None].expand(-1, -1, logits.shape[-1])
         logits = logits.scatter(1, ix, torch.gather(logits, 1, ix) + dlogits)
     return corners, logits
+
+
+class CropCascade(nn.ModuleList):
+    """``steps`` refinement steps (each its own :class:`CropRefiner`, module ``i`` of the list)
+    applied in turn to the ``top`` likeliest predictions of a view: the second stage any method
+    that reads the samples X may put after its own heads (NeRF-Loc's ``crop_refine``, the
+    3DETR-style baseline's).
+
+    forward(corners (B, J, 8, 3) normalised, logits (B, J, C + 1), batch) -> (corners, logits,
+    aux) with ``aux`` the list of the earlier stages' corners (first stage first), which the
+    shared criterion trains as ``aux_corners`` with the final stage's matches."""
+
+    def __init__(self, streams: tuple[str, ...], num_classes: int, res: int = 8, steps: int = 1,
+                 top: int = 32, scale: float = 1.3, min_half_m: float = 0.15,
+                 hidden: int = 128, classify: bool = False):
+        if res < 1 or steps < 1 or top < 1:
+            raise ValueError(f"crop refinement needs res, steps and top >= 1, got {res}, "
+                             f"{steps}, {top}")
+        super().__init__(CropRefiner(streams, num_classes, res, scale, min_half_m, hidden,
+                                     classify) for _ in range(int(steps)))
+        self.top = int(top)
+
+    def forward(self, corners: torch.Tensor, logits: torch.Tensor, batch: dict):
+        aux = []
+        for step in self:
+            aux.append(corners)
+            corners, logits = refine_top(step, corners, logits, batch, self.top)
+        return corners, logits, aux
+
+
+def crop_cascade(options: dict, streams: tuple[str, ...], num_classes: int,
+                 hidden: int) -> CropCascade | None:
+    """The cascade a method's options ask for (``crop_refine`` = grid side, 0: none;
+    ``crop_steps``, ``crop_top``, ``crop_scale``, ``crop_min`` metres, ``crop_classify``), or
+    None. Without the samples X in ``options["modality"]`` there is nothing to read: None."""
+    from nerflocbench.dataset.torch_dataset import parse_modality
+    res = int(options.get("crop_refine", 0))
+    if res <= 0 or "X" not in parse_modality(options.get("modality", "X")):
+        return None
+    return CropCascade(streams, num_classes, res, int(options.get("crop_steps", 1)),
+                       int(options.get("crop_top", 32)), float(options.get("crop_scale", 1.3)),
+                       float(options.get("crop_min", 0.15)), hidden,
+                       bool(options.get("crop_classify", False)))

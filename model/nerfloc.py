@@ -33,65 +33,136 @@ in eval mode a view's output does not depend on the rest of its batch.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields
+from typing import Any, Mapping
 
 import torch
 from torch import nn
 
-from nerflocbench.dataset.torch_dataset import parse_modality
+from nerflocbench.dataset.torch_dataset import STREAM_CHOICES, parse_modality
+from nerflocbench.errors import NerfLocBenchError
 
-from .crop import CropRefiner, refine_top
-from .heads import BoxHead, CornerHead
-from .tokens import PatchTokenizer, SliceTokenizer, SpatialTokenizer, mlp
-
-STREAM_CHOICES = {"both": ("fine", "coarse"), "fine": ("fine",), "coarse": ("coarse",)}
+#: The fields of :class:`NeRFLocConfig` that the benchmark sets (the trainer's ``info``: the
+#: views' N samples per ray, H x W rays, and the class count), not a method option.
+INFO_FIELDS = ("num_samples", "height", "width", "num_classes")
 
 
-@dataclass
+@dataclass(frozen=True)
 class NeRFLocConfig:
-    """Architecture options (JSON-able; stored in checkpoints).
+    """Architecture options of NeRF-Loc (JSON-able; stored in checkpoints).
 
-    ``num_samples`` (N), ``height`` and ``width`` (H, W rays) come from the benchmark.
+    The defaults are the paper's network and ARE the trainer's ``default`` preset (which
+    is derived from them; the ``tiny`` preset overrides some). ``num_samples``, ``height`` and
+    ``width`` (N, H, W) and ``num_classes`` come from the benchmark (:data:`INFO_FIELDS`);
+    ``modality``, ``streams``, ``fusion`` and ``head`` from the run (``TrainConfig``).
+    :meth:`from_dict` refuses a key that is not a field.
     """
 
+    #: Inputs read from each view, ``+``-joined: ``X`` the NeRF samples (rgb, sigma) along
+    #: each ray, ``C`` the rendered colour, ``D`` the rendered depth and opacity.
     modality: str = "X"
-    streams: str = "both"          # both | fine | coarse
-    fusion: str = "attention"      # attention | mlp
-    head: str = "corners"          # corners | box
-    tokens: str = "auto"           # auto (slice with X) | slice | patch | spatial; without X: patch
-    decoder: str = "queries"       # queries (J learned queries, the paper's) | dense (per token)
-    patch: int = 10                # rays per patch side (patch and spatial tokens)
-    depth_group: int = 8           # samples per spatial token along the ray
-    slice_pool: int = 4            # H, W pooling of depth-slice tokens
-    up: bool = False               # tokens' positional encoding holds the view's up direction
-    class_sizes: bool = False      # box head: log sizes relative to a learned per-class size
-    metric_sizes: bool = False     # class sizes in metres (divided by each view's range)
-    upright: bool = False          # box head: a yaw about the view's up (box y = up)
-    crop_refine: int = 0           # > 0: boxes refined from a crop^3 grid of samples (.crop)
-    crop_scale: float = 1.3        # crop half side: this x the box's largest half size ...
-    crop_min: float = 0.15         # ... and at least this, metres
-    crop_steps: int = 1            # refinement steps (each its own weights)
-    crop_top: int = 32             # per view, the predictions refined (likeliest objects)
-    crop_classify: bool = False    # the refinement also corrects the class logits
+    #: Views used: ``both`` (fine and coarse, fused), ``fine`` or ``coarse`` alone.
+    streams: str = "both"
+    #: How the coarse stream's tokens enter the fine stream's (two streams only):
+    #: ``attention`` (cross-attention, the paper's) or ``mlp`` (token-by-token 2-layer MLP).
+    fusion: str = "attention"
+    #: Box output: ``corners`` (8 free corners) or ``box`` (centre, log half sizes, 6D
+    #: rotation: always a true box).
+    head: str = "corners"
+    #: Input tokens: ``auto`` (``slice`` with X, else ``patch``), ``slice`` (one per sample
+    #: depth), ``patch`` (ray bundles of ``patch`` x ``patch`` rays) or ``spatial`` (cells of
+    #: ``patch`` x ``patch`` rays x ``depth_group`` samples, with 3D positions); without X
+    #: every choice is ``patch``.
+    tokens: str = "auto"
+    #: Decoder: ``queries`` (``num_queries`` learned queries, Hungarian-matched, the paper's)
+    #: or ``dense`` (every spatial / patch token predicts one box relative to its cell centre).
+    decoder: str = "queries"
+    #: Side of a patch or spatial cell, in rays.
+    patch: int = 10
+    #: Samples along the ray per spatial token (``spatial`` tokens).
+    depth_group: int = 8
+    #: Average-pool factor over the H x W rays of a depth-slice token (``slice`` tokens).
+    slice_pool: int = 6
+    #: The tokens' positional encoding also holds the view's up direction (the batch's ``up``;
+    #: needs shard schema 2 or later).
+    up: bool = True
+    #: Box head: log sizes relative to a learned per-class size (weighted by the predicted
+    #: class probabilities).
+    class_sizes: bool = False
+    #: With ``class_sizes``: the learned class sizes are in metres (divided by each view's
+    #: depth range), not normalised units.
+    metric_sizes: bool = False
+    #: Box head: the rotation is a yaw about the view's up direction (box y = up).
+    upright: bool = False
+    #: Crop refinement: side of the grid of samples (``crop_refine``^3) read around each box
+    #: (:mod:`.crop`, needs X); 0: no refinement.
+    crop_refine: int = 0
+    #: Crop half side: this factor times the box's largest half size ...
+    crop_scale: float = 1.3
+    #: ... and at least this many metres.
+    crop_min: float = 0.15
+    #: Refinement steps in turn, each with its own weights.
+    crop_steps: int = 1
+    #: Predictions refined per view (the likeliest ones).
+    crop_top: int = 32
+    #: The refinement also corrects the class logits.
+    crop_classify: bool = False
+    #: Token width d of the encoders, fusion and decoder.
     d_model: int = 256
+    #: Attention heads of every attention layer (divides ``d_model``).
     num_heads: int = 8
+    #: Transformer encoder layers per stream.
     enc_layers: int = 4
+    #: Transformer decoder layers (``queries`` decoder).
     dec_layers: int = 4
+    #: Hidden width of the transformer layers' feed-forward blocks.
     ff_dim: int = 1024
+    #: Dropout probability of the transformer and fusion attention layers.
     dropout: float = 0.1
+    #: Hidden width of the token projections (and of the crop refiners).
     proj_hidden: int = 256
+    #: Learned queries J, the predictions per view (``queries`` decoder).
     num_queries: int = 100
+    #: Object classes C (the logits have C + 1, the last is "no object"); from the benchmark.
     num_classes: int = 9
+    #: Samples per ray N of the views; from the benchmark.
     num_samples: int = 64
+    #: Rows of rays H of the views; from the benchmark.
     height: int = 240
+    #: Columns of rays W of the views; from the benchmark.
     width: int = 180
 
     @classmethod
-    def from_dict(cls, d: dict) -> "NeRFLocConfig":
-        names = {f.name for f in fields(cls)}
-        return cls(**{k: v for k, v in d.items() if k in names})
+    def option_names(cls) -> tuple[str, ...]:
+        """The fields a method's options set: all but :data:`INFO_FIELDS`."""
+        return tuple(f.name for f in fields(cls) if f.name not in INFO_FIELDS)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], where: str = "NeRF-Loc options") -> NeRFLocConfig:
+        """The config of a JSON dict (a checkpoint's options with the benchmark's ``info``);
+        missing fields keep their defaults, a key that is no field is a one-line
+        :class:`~nerflocbench.errors.NerfLocBenchError` starting with ``where``."""
+        known = [f.name for f in fields(cls)]
+        unknown = [k for k in d if k not in known]
+        if unknown:
+            raise NerfLocBenchError(f"{where}: unknown NeRF-Loc option(s) "
+                                    f"{', '.join(map(repr, unknown))}; known: {', '.join(known)}")
+        return cls(**d)
 
     def to_dict(self) -> dict:
+        """Every field (options and benchmark info) as a JSON dict."""
         return asdict(self)
+
+    def options(self) -> dict:
+        """The method options of this config (:meth:`option_names`), as a JSON dict."""
+        return {k: getattr(self, k) for k in self.option_names()}
+
+
+# The network's pieces come after the config: .crop imports nerflocbench.training, whose
+# trainer derives its presets from NeRFLocConfig, so the class must exist by then whichever
+# package is imported first.
+from .crop import crop_cascade  # noqa: E402
+from .heads import BoxHead, CornerHead  # noqa: E402
+from .tokens import PatchTokenizer, SliceTokenizer, SpatialTokenizer, mlp  # noqa: E402
 
 
 def _encoder(cfg: NeRFLocConfig) -> nn.TransformerEncoder:
@@ -168,13 +239,11 @@ class NeRFLoc(nn.Module):
         self.box_head = CornerHead(d) if cfg.head == "corners" else BoxHead(d, upright=cfg.upright)
         if cfg.class_sizes and cfg.head == "box":   # one learned log size per object class
             self.class_log_size = nn.Parameter(torch.zeros(cfg.num_classes, 3))
-        if cfg.crop_refine > 0 and "X" in self.modality:
-            # (it reads the samples X: a modality without them has no second stage, as it
-            # has patch tokens instead of spatial cells; the ablation table says so)
-            self.refiners = nn.ModuleList(
-                CropRefiner(self.streams, cfg.num_classes, cfg.crop_refine, cfg.crop_scale,
-                            cfg.crop_min, cfg.proj_hidden, cfg.crop_classify)
-                for _ in range(cfg.crop_steps))
+        # (the cascade reads the samples X: a modality without them has no second stage, as
+        # it has patch tokens instead of spatial cells; the ablation table says so)
+        refiners = crop_cascade(cfg.to_dict(), self.streams, cfg.num_classes, cfg.proj_hidden)
+        if refiners is not None:
+            self.refiners = refiners
         if self.token_kind == "spatial" and not self.dense:
             # reference points: attention-weighted cell centres
             self.ref_q, self.ref_k = nn.Linear(d, d), nn.Linear(d, d)
@@ -230,13 +299,7 @@ class NeRFLoc(nn.Module):
         elif self.token_kind == "spatial":
             corners = corners + self.reference_points(h, memory)[:, :, None, :]
         if hasattr(self, "refiners"):
-            aux = []
-            for refiner in self.refiners:
-                aux.append(corners)
-                corners, logits = refine_top(refiner, corners, logits, batch,
-                                             self.cfg.crop_top)
-            out["aux_corners"] = aux                               # earlier stages' boxes
-            out["logits"] = logits
+            corners, out["logits"], out["aux_corners"] = self.refiners(corners, logits, batch)
         out["corners"] = corners
         return out
 
@@ -250,7 +313,8 @@ class NeRFLoc(nn.Module):
         return att.softmax(-1) @ pos
 
 
-def build_nerfloc(options: dict, info: dict) -> NeRFLoc:
-    """The trainer's build function: ``options`` (preset + command line), ``info`` (from the
-    benchmark: ``num_samples``, ``height``, ``width``, ``num_classes``)."""
-    return NeRFLoc(NeRFLocConfig.from_dict({**options, **info}))
+def build_nerfloc(options: Mapping[str, Any], info: Mapping[str, Any]) -> NeRFLoc:
+    """The trainer's build function: ``options`` (NeRFLocConfig option fields: the preset's
+    with the run's), ``info`` (from the benchmark: :data:`INFO_FIELDS`, which win over the
+    same keys in ``options``). A key that is no NeRFLocConfig field is a one-line error."""
+    return NeRFLoc(NeRFLocConfig.from_dict({**options, **info}, "nerfloc model options"))

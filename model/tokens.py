@@ -1,7 +1,7 @@
 """Input adapters: how one stream of one view becomes a set of tokens.
 
-Two tokenisers, chosen by the ``tokens`` option (``auto``, the presets' default, takes depth
-slices when the modality has X and patches otherwise):
+Three tokenisers, chosen by the ``tokens`` option (``auto``, the default preset's, takes depth
+slices when the modality has X and patches otherwise; the tiny preset takes spatial cells):
 
 **Depth slices** (``SliceTokenizer``): one token per sample depth t_k. The k-th sample of every
 ray (rgb and alpha, see below), average-pooled by ``slice_pool`` on H and W, is flattened
@@ -24,16 +24,12 @@ maps it to d, and a positional encoding of the patch centre's ray direction ``K^
 ceil(H/p) * ceil(W/p) tokens; both streams have the same grid, so token i of either is the
 same (row, column) cell. Used for modalities without X (slices need the samples).
 
-Why slices when X is there (measured on 1 CPU thread of a shared machine): on the tiny demo
-benchmark built by ``nerflocbench build`` (4 synthetic clips, 48 x 36 rays, 16 samples; 200
-tiny epochs, corner head; mAP@0.1 of the ranked protocol, training views / held-out
-test-views with 9 gt boxes) slices (pool 3) gave 0.67 / 0.53 (seed 0) and 0.52 / 0.25
-(seed 1), 4 x 4 patches 0.42 / 0.37 and 0.44 / 0.36: slices fit the training views better in
-both seeds, the held-out difference is within the noise of 9 boxes. On a fabricated
-benchmark (:mod:`nerflocbench.training.fake_bench`, 60 epochs) 0.58 vs 0.51 on the training
-views. Slices are also cheaper: one training step (forward + loss + backward) takes 0.03 s vs
-0.07 s for 4 views at the tiny size and about 0.7 s vs 3.3 s for 2 views at the default size
-(240 x 180 x 64; 65 tokens vs 432), see ``benchmarks/train_step.py``.
+**Spatial cells** (``SpatialTokenizer``, see its docstring): one token per 3D cell of the
+view's sample grid (p x p rays x ``depth_group`` samples) with a 3D positional encoding of the
+cell centre, so a token means the same wherever in the view it is.
+
+Which tokens each preset uses was chosen by measurement (README, "Choices, measured"; the cost
+of a training step per tokeniser: ``benchmarks/train_step.py``).
 
 Per-ray features (:func:`pixel_features`):
 

@@ -20,6 +20,7 @@ from pathlib import Path
 import click
 
 from . import __version__
+from .devices import DEVICE_CHOICES as DEVICES  # the choices of every command's --device
 from .errors import NerfLocBenchError, one_line
 
 
@@ -74,10 +75,6 @@ def _threads(threads: int | None, workers: int = 1) -> int:
     return apply_threads(threads, workers=workers)
 
 
-#: The choices of every command's ``--device``.
-DEVICES = ("auto", "cpu", "cuda")
-
-
 def device_option(f):
     """The one ``--device`` option of every command that runs torch."""
     return click.option("--device", type=click.Choice(DEVICES), default="auto",
@@ -92,13 +89,6 @@ def threads_option(f):
                         help="torch CPU threads per process (default: OMP_NUM_THREADS, else "
                              "half the CPUs this process may use, divided among its worker "
                              "processes, at most 8; nerflocbench.threads).")(f)
-
-
-def _torch_device(device: str):
-    """``--device`` as a torch device (``auto``: CUDA when available); one line when CUDA is
-    asked for and missing."""
-    from .training.trainer import pick_device
-    return pick_device(device)
 
 
 #: The file every output folder holds: the command and options it was made with.
@@ -281,7 +271,8 @@ def build(ctx, clips, out_dir, preset, workers, keep_going, input_format, clip_i
     if result["failed"]:
         for cid, reason in result["failed"].items():
             click.echo(f"failed: {cid}: {reason}", err=True)
-        click.echo(f"{len(result['failed'])} clip(s) failed; see {out_dir / 'build_failures.json'}",
+        from .dataset.shards import BenchLayout
+        click.echo(f"{len(result['failed'])} clip(s) failed; see {BenchLayout(out_dir).failures}",
                    err=True)
         sys.exit(3)
 
@@ -387,6 +378,10 @@ def download(ctx, root: Path, classes: str | None, split: str | None, limit: int
               help="NeRF-Loc decoder (default: the preset's; queries = the paper's J learned "
                    "queries with Hungarian matching, dense = one box per spatial token, "
                    "assigned by location; tiny: dense).")
+@click.option("--crop-refine", type=click.IntRange(min=0), default=None,
+              help="The shared second stage of nerfloc and 3detr (model/crop.py): side of the "
+                   "opacity grid read around each likely box, 0 for none (default: the "
+                   "preset's; tiny: 8, two steps; default: none).")
 @click.option("--preset", type=click.Choice(["tiny", "default"]), default="default",
               show_default=True)
 @click.option("--out", "out_dir", default=None, type=click.Path(file_okay=False, path_type=Path),
@@ -400,8 +395,9 @@ def download(ctx, root: Path, classes: str | None, split: str | None, limit: int
 @click.option("--stop-after", type=click.IntRange(min=1), default=None,
               help="Stop after this many epochs in this invocation (continue with --resume).")
 @threads_option
-def train_model(method, bench, modality, fusion, streams, head, tokens, decoder, preset, out_dir,
-                resume, seed, device, epochs, batch_size, stop_after, threads) -> None:
+def train_model(method, bench, modality, fusion, streams, head, tokens, decoder, crop_refine,
+                preset, out_dir, resume, seed, device, epochs, batch_size, stop_after,
+                threads) -> None:
     """Train a localization network on a benchmark (under torchrun: one process per GPU)."""
     from .dataset.shards import verify_bench
     from .dataset.torch_dataset import parse_modality
@@ -422,7 +418,9 @@ def train_model(method, bench, modality, fusion, streams, head, tokens, decoder,
                                seed=seed, device=device, epochs=epochs, batch_size=batch_size,
                                resume=resume, stop_after=stop_after,
                                model_overrides={k: v for k, v in (("tokens", tokens),
-                                                                  ("decoder", decoder)) if v}),
+                                                                  ("decoder", decoder),
+                                                                  ("crop_refine", crop_refine))
+                                                if v is not None}),
                   log=click.echo, score_val=validation_callback())
     click.echo(f"checkpoint {result['checkpoint']} (epoch {result['epoch']})")
 
@@ -497,11 +495,12 @@ def fit(ctx, clip_path: Path, preset: str, out_dir: Path, seed: int, device: str
 def track(ctx, checkpoint, clip_path, bench_dir, field_path, out_dir, every, as_gif, no_overlay,
           min_score, device, threads) -> None:
     """Run a trained model along CLIP's trajectory through its NeRF; write per-frame boxes."""
+    from .devices import resolve_device
     from .evaluation.track import resolve_field, track_clip, write_overlay, write_track
     from .io import read_clip
     model, state = _load_model(checkpoint)
     threads = _threads(threads)
-    dev = _torch_device(device)
+    dev = resolve_device(device)
     clip = read_clip(clip_path)
     field = resolve_field(clip, field_path=field_path, bench_dir=bench_dir,
                           log=lambda m: click.echo(m, err=True))
@@ -595,16 +594,14 @@ def score(ctx, method, checkpoint, predictions_file, bench, split, protocol, sym
     threads = _threads(threads)
     if method in REFERENCE_KINDS:
         result = score_reference(bench, split, method, protocol, symmetric=symmetric,
-                                 top_k=top_k, refine=refine,
-                                 device=None if device == "auto" else device)
+                                 top_k=top_k, refine=refine)
     elif checkpoint is not None:
         result = score_checkpoint(checkpoint, bench, split, protocol, method=method,
                                   batch_size=batch_size, device=device, top_k=top_k,
                                   symmetric=symmetric, refine=refine)
     else:
         result = score_predictions(predictions_file, bench, split, protocol,
-                                   symmetric=symmetric, top_k=top_k, refine=refine,
-                                   device=None if device == "auto" else device)
+                                   symmetric=symmetric, top_k=top_k, refine=refine)
         if method:
             result.metrics["method"] = method
     save_result(result, out_dir, figures=not no_figures, num_qualitative=qualitative)

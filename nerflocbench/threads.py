@@ -9,14 +9,12 @@ The order of precedence, first that applies wins:
    (``os.sched_getaffinity(0)`` where the platform has it, else ``os.cpu_count()``).
 
 Why the default is not "one thread per CPU" (torch's own default): the toolkit runs on shared
-machines, and there a second torch thread costs far more than it gains. ``benchmarks/threads.py``
-times a small kernel (exact 3D IoU of 4000 box pairs) and a NeRF-Loc-sized transformer step with
-1 and 2 threads, as the machine is and with one busy process per CPU. On a 2-CPU machine already
-running other jobs, 2 threads ran the IoU kernel at 0.17x (as it was) and 0.25x (busy) of the
-1-thread speed, and the transformer step at 0.05x and 0.32x: OpenMP threads spin and wait for
-each other at every operation while another process holds their CPU. So the default leaves room
-for others: ``DEFAULT_FRACTION`` of the usable CPUs, at least 1 and at most ``DEFAULT_CAP``
-(1 thread on that 2-CPU machine). On a machine you have to yourself, ``--threads`` (or
+machines, and there a second torch thread costs far more than it gains: OpenMP threads spin
+and wait for each other at every operation while another process holds their CPU
+(``benchmarks/threads.py`` times 1 against 2 threads, as the machine is and with one busy
+process per CPU; its figures are in the README, "Measurements behind the defaults"). So the
+default leaves room for others: ``DEFAULT_FRACTION`` of the usable CPUs, at least 1 and at most
+``DEFAULT_CAP`` (1 thread on a 2-CPU machine). On a machine you have to yourself, ``--threads`` (or
 ``OMP_NUM_THREADS``) asks for more.
 
 Invalid counts (not an integer, below 1, above :data:`MAX_THREADS`) raise

@@ -9,7 +9,7 @@ from click.testing import CliRunner
 import nerflocbench.training.trainer as trainer
 from nerflocbench.cli import main
 from nerflocbench.evaluation.ablate import BASELINES, MODALITIES, ablation_grid, run_ablation
-from nerflocbench.training.fake_bench import make_fake_bench
+from fixtures.fake_bench import make_fake_bench
 
 torch.set_num_threads(1)
 

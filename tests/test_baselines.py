@@ -20,8 +20,10 @@ from nerflocbench.geometry.iou import iou_3d
 from nerflocbench.training import (METHODS, TrainConfig, load_model, predict, register_method,
                                    train)
 from nerflocbench.training.detections import to_device
-from nerflocbench.training.fake_bench import make_fake_bench
-from nerflocbench.training.losses import SetCriterion, box_frame, targets_from_batch
+from fixtures.fake_bench import make_fake_bench
+from nerflocbench.geometry.boxes import box_axes
+from nerflocbench.training.losses import SetCriterion, targets_from_batch
+from nerflocbench.training import trainer
 from nerflocbench.training.trainer import load_plugins, build_model
 
 torch.set_num_threads(1)
@@ -283,6 +285,32 @@ def test_smoke_shapes_gradients_step(bench, method, streams):
     assert after < loss, (float(after), float(loss))
 
 
+def test_3detr_and_detr3d_share_the_crop_refinement_stage(bench):
+    """The tiny preset puts NeRF-Loc's second stage (its crop refinement steps) after 3DETR's
+    heads: the earlier stages come back as aux_corners, the refined boxes are upright about the
+    view's up, and the shared criterion trains every stage."""
+    batch = _batch(bench, "both")
+    model = _model("3detr", "both").eval()
+    out = model(batch)
+    steps = trainer.PRESETS["tiny"]["model"]["crop_steps"]
+    assert len(out["aux_corners"]) == steps >= 2
+    assert not torch.allclose(out["aux_corners"][0], out["corners"])
+    _, axes, _ = box_axes(out["corners"])                 # (B, J, 3, 3), rows = box axes
+    up = torch.nn.functional.normalize(batch["up"].float(), dim=-1)
+    cos = (axes[..., 1, :] * up[:, None]).sum(-1).abs()     # box y along the view's up
+    assert torch.allclose(cos, torch.ones_like(cos), atol=1e-4)
+    tg = targets_from_batch(batch)
+    crit = SetCriterion()
+    assert crit(out, tg)["loss"] > crit({k: v for k, v in out.items() if k != "aux_corners"},
+                                        tg)["loss"]
+    plain = _model("3detr", "both", crop_refine=0).eval()(batch)
+    assert "aux_corners" not in plain
+    # DETR3D-style too, after its last layer, when its modality has the samples X
+    out = _model("detr3d", "both").eval()(batch)
+    assert len(out["aux_corners"]) == steps and out["corners"].shape == out["aux_corners"][0].shape
+    assert "aux_corners" not in _model("detr3d", "both", modality="C+D").eval()(batch)
+
+
 @pytest.mark.parametrize("method", BASELINES)
 def test_streams_change_the_input(bench, method):
     """Multi-view mode reads the coarse view: changing it changes the output; single view
@@ -308,7 +336,7 @@ def test_modality_checks():
 
 def test_detr3d_refinement_detached_and_moves(bench):
     batch = _batch(bench, "fine")
-    model = _model("detr3d", "fine")
+    model = _model("detr3d", "fine", crop_refine=0)     # its own layers only (no crop stage)
     out = model(batch)
     refs = out["references"]
     assert refs.shape == (3, 3, 12, 3) and not refs.requires_grad
@@ -332,7 +360,7 @@ def test_cdpn_dense_targets_and_fit_recover_gt(bench):
     assert tg["coords"][tg["mask"]].abs().max() <= 0.5
     pts, _ = backproject_depth(batch["fine_depth"], batch["fine_opacity"], batch["fine_K"])
     gt = batch["gt_corners"][..., 1:, :]
-    centre, axes, half = box_frame(gt)
+    centre, axes, half = box_axes(gt)
     # instance of every mask pixel: the box its voted centre points to
     h, w = 24, 18
     checked = 0

@@ -8,6 +8,7 @@ import torch
 
 from nerflocbench.geometry import (BOX_EDGES, BOX_FACES, UNIT_BOX_KEYPOINTS, box_from_corners,
                                    box_volume, corners_from_box, fit_box_corners)
+from nerflocbench.geometry.boxes import box_axes, corners_from_axes
 
 
 def random_rotations(rng, n):
@@ -197,3 +198,22 @@ def test_corners_of_every_sign_combination_are_present():
     kp = corners_from_box(np.eye(3), np.zeros(3), np.ones(3))
     got = {tuple(np.sign(p).astype(int)) for p in kp[1:]}
     assert got == set(itertools.product([-1, 1], repeat=3))
+
+
+def test_box_axes_recover_a_box_and_corners_from_axes_inverts_them():
+    """The one box frame (the losses', the crop refiner's and the IoU's): centre, rows = local
+    axes, half sizes; differentiable, and corners_from_axes rebuilds the corners exactly."""
+    rng = np.random.default_rng(3)
+    rot, centre, scale = random_boxes(rng, 5)
+    corners = torch.as_tensor(np.asarray(corners_from_box(rot, centre, scale))[:, 1:])
+    corners.requires_grad_(True)
+    c, axes, half = box_axes(corners)
+    np.testing.assert_allclose(c.detach().numpy(), centre, atol=1e-12)
+    np.testing.assert_allclose(axes.detach().numpy(), np.transpose(rot, (0, 2, 1)), atol=1e-12)
+    np.testing.assert_allclose(half.detach().numpy(), scale / 2, atol=1e-12)
+    back = corners_from_axes(c, axes, half)
+    np.testing.assert_allclose(back.detach().numpy(), corners.detach().numpy(), atol=1e-12)
+    (half.sum() + axes[..., 0, 0].sum()).backward()
+    assert corners.grad is not None and torch.isfinite(corners.grad).all()
+    assert corners.grad.abs().sum() > 0
+

@@ -10,7 +10,7 @@ import pytest
 from click.testing import CliRunner
 
 from nerflocbench.cli import DEVICES, main
-from nerflocbench.training.fake_bench import make_fake_bench
+from fixtures.fake_bench import make_fake_bench
 
 #: The commands that run torch: each takes --device and --threads.
 TORCH_COMMANDS = {"build", "fit", "train-model", "track", "score", "ablate", "demo"}
@@ -89,6 +89,28 @@ def test_train_model_runs_into_runs_of_the_method_by_default(bench, tmp_path, mo
     assert seen == {"out": f"runs/{method}", "method": method}
     _run(["train-model", "--method", method, "--bench", bench, "--out", tmp_path / "mine"])
     assert seen["out"] == str(tmp_path / "mine")
+
+
+def test_train_model_crop_refine_sets_the_second_stage_of_the_methods_that_have_it(
+        bench, tmp_path, monkeypatch):
+    from nerflocbench.training import trainer
+    seen = {}
+
+    def fake_train(cfg, log=print, **kw):
+        seen["model"] = cfg.resolve()["model"]
+        return {"checkpoint": f"{cfg.out}/last.pt", "epoch": 0}
+
+    monkeypatch.setattr(trainer, "train", fake_train)
+    for method in ("nerfloc", "3detr"):
+        _run(["train-model", "--method", method, "--bench", bench, "--preset", "tiny",
+              "--crop-refine", "0", "--out", tmp_path / method])
+        assert seen["model"]["crop_refine"] == 0, method
+    _run(["train-model", "--bench", bench, "--preset", "tiny", "--out", tmp_path / "p"])
+    assert seen["model"]["crop_refine"] == trainer.PRESETS["tiny"]["model"]["crop_refine"] > 0
+    # a method without the stage refuses it in one line instead of ignoring it
+    r = _run(["train-model", "--method", "cdpn", "--bench", bench, "--preset", "tiny",
+              "--crop-refine", "8", "--out", tmp_path / "c"], ok=False)
+    assert "crop_refine" in _one_error_line(r) and r.exit_code == 1
 
 
 @pytest.fixture

@@ -15,7 +15,7 @@ import torch
 from click.testing import CliRunner
 
 from nerflocbench.cli import main
-from nerflocbench.training.fake_bench import make_fake_bench
+from fixtures.fake_bench import make_fake_bench
 
 
 def _run(args):

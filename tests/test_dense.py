@@ -246,7 +246,7 @@ def test_sample_volume_reads_the_sample_at_its_pixel_centre_and_depth():
 def test_crop_refiner_reads_a_gravity_aligned_cube_and_returns_upright_boxes():
     from nerflocbench.model.crop import CropRefiner
     from nerflocbench.training.detections import denormalise
-    from nerflocbench.training.losses import box_frame
+    from nerflocbench.geometry.boxes import box_axes
     torch.manual_seed(0)
     batch = _volume_batch()
     batch["up"] = torch.nn.functional.normalize(torch.tensor([[0.1, -0.9, 0.3]]), dim=-1)
@@ -274,7 +274,7 @@ def test_crop_refiner_reads_a_gravity_aligned_cube_and_returns_upright_boxes():
     assert torch.allclose(span.abs().amax(1), (expect * 3 / 4)[:, None].expand(-1, 3), atol=1e-5)
     out, dlogits = ref(corners, torch.full((1, 3, 9), 1.0 / 9), batch)
     assert dlogits is None
-    c, axes, half = box_frame(out)
+    c, axes, half = box_axes(out)
     assert torch.allclose(axes @ axes.transpose(-1, -2), torch.eye(3).expand(1, 3, 3, 3),
                           atol=1e-5)
     assert torch.allclose(axes[0, :, 1], up.expand(3, 3), atol=1e-5)   # upright boxes
@@ -282,7 +282,7 @@ def test_crop_refiner_reads_a_gravity_aligned_cube_and_returns_upright_boxes():
 
 
 def test_rotation_term_sees_a_wrong_yaw_and_not_a_symmetric_twin():
-    from nerflocbench.training.losses import box_frame
+    from nerflocbench.geometry.boxes import box_axes
     up = torch.tensor([[0.0, -1.0, 0.0]])
     def upright(deg, size=(0.3, 0.2, 0.1)):
         a = torch.tensor([[[math.cos(math.radians(deg)), math.sin(math.radians(deg))]]])
@@ -297,7 +297,7 @@ def test_rotation_term_sees_a_wrong_yaw_and_not_a_symmetric_twin():
     wrong = crit({"logits": logits, "corners": upright(40.0)[None, None]}, tgt)
     assert wrong["loss_rot"].item() > 0.1
     assert "loss_rot" not in SetCriterion()({"logits": logits, "corners": gt[None, None]}, tgt)
-    assert box_frame(gt)[1].shape == (3, 3)
+    assert box_axes(gt)[1].shape == (3, 3)
 
 
 def test_crop_refined_network_trains_every_stage():

@@ -72,4 +72,4 @@ def test_importing_every_training_module_loads_no_evaluation():
                          timeout=300, env={**os.environ, "OMP_NUM_THREADS": "1"})
     assert res.returncode == 0, res.stdout + res.stderr
     count = int(res.stdout.split()[0])
-    assert count >= 6, res.stdout          # detections, fake_bench, losses, matcher, ...
+    assert count >= 5, res.stdout          # detections, losses, matcher, symmetry, trainer

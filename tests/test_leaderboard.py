@@ -17,7 +17,7 @@ from nerflocbench.errors import NerfLocBenchError
 from nerflocbench.evaluation.leaderboard import COLUMNS, MARGIN_COLUMNS, export_leaderboard
 from nerflocbench.evaluation.ground_truth import load_ground_truth
 from nerflocbench.evaluation.scoring import save_result, score_predictions
-from nerflocbench.training.fake_bench import make_fake_bench
+from fixtures.fake_bench import make_fake_bench
 
 torch.set_num_threads(1)
 

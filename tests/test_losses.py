@@ -10,8 +10,7 @@ import torch
 from nerflocbench.geometry.boxes import box_from_corners, corners_from_box
 from nerflocbench.geometry.iou import iou_3d
 from nerflocbench.model.heads import BoxHead, rotation_6d
-from nerflocbench.training.losses import (SetCriterion, aligned_iou_giou, box_frame,
-                                          pairwise_giou)
+from nerflocbench.training.losses import SetCriterion, aligned_iou_giou, pairwise_giou
 from nerflocbench.training.matcher import cost_matrix, hungarian_match
 
 torch.set_num_threads(1)
@@ -28,15 +27,6 @@ def rot(axis, angle):
 def box(r, centre, size):
     return torch.as_tensor(corners_from_box(r, torch.tensor(centre, dtype=torch.float64),
                                             torch.tensor(size, dtype=torch.float64)))[1:]
-
-
-def test_box_frame_recovers_box():
-    r = rot(1, 0.4) @ rot(0, -0.3)
-    c = box(r, [0.1, -0.2, 2.0], [0.5, 0.3, 0.8])
-    centre, axes, half = box_frame(c)
-    assert torch.allclose(centre, torch.tensor([0.1, -0.2, 2.0], dtype=torch.float64))
-    assert torch.allclose(half, torch.tensor([0.25, 0.15, 0.4], dtype=torch.float64))
-    assert torch.allclose(axes, r.T, atol=1e-12)  # rows are the local axes
 
 
 @pytest.mark.parametrize("angle", [0.0, 0.3, 1.1])

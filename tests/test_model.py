@@ -13,9 +13,11 @@ H, W, N = 10, 7, 6  # W not divisible by the patch: padding path
 
 
 def small_cfg(**kw):
+    """A small network for the fake batches below, which carry no ``up`` (NeRFLocConfig's
+    default, the paper preset's, encodes it: ``up=True`` asks for it)."""
     base = dict(d_model=32, num_heads=4, enc_layers=2, dec_layers=2, ff_dim=64, dropout=0.0,
                 proj_hidden=32, num_queries=5, patch=3, slice_pool=2, num_samples=N, height=H,
-                width=W)
+                width=W, up=False)
     base.update(kw)
     return NeRFLocConfig(**base)
 

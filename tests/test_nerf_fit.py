@@ -9,7 +9,7 @@ import torch
 
 from nerflocbench.nerf import fit_clip, load_field, save_field
 from nerflocbench.nerf.fit import heldout_split, render_image
-from nerflocbench.nerf.toyscene import make_toy_clip
+from fixtures.toyscene import make_toy_clip
 
 
 @pytest.fixture(scope="module")

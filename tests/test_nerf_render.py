@@ -11,7 +11,7 @@ from nerflocbench.geometry.cameras import camera_rays
 from nerflocbench.nerf import (GridField, check_poses, near_far_for_view, render_view,
                                scene_bounds, volume_render)
 from nerflocbench.geometry.cameras import look_at as _look_at
-from nerflocbench.nerf.toyscene import make_toy_clip
+from fixtures.toyscene import make_toy_clip
 
 
 def test_volume_render_hand_computed_ray():

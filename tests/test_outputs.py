@@ -236,7 +236,7 @@ def test_one_lock_per_folder_in_one_process(tmp_path):
 
 
 def test_a_second_train_into_a_run_folder_in_use_is_refused(tmp_path):
-    from nerflocbench.training.fake_bench import make_fake_bench
+    from fixtures.fake_bench import make_fake_bench
     fake = make_fake_bench(tmp_path / "fake", clips=2, views=3, splits=["train", "val"], seed=1)
     run = tmp_path / "run"
     args = ["train-model", "--bench", str(fake), "--out", str(run), "--preset", "tiny",
@@ -268,6 +268,8 @@ def test_temporary_files_are_unique_per_process(tmp_path, monkeypatch):
     write_manifest(tmp_path, [], BuildConfig(PRESETS["tiny"]), {})
     save_checkpoint(tmp_path / "last.pt", {"epoch": 1})
     pid = os.getpid()
-    assert (f"manifest.json.{pid}.tmp", "manifest.json") in replaced
-    assert (f"last.pt.{pid}.tmp", "last.pt") in replaced
+    assert any(src.startswith(f"manifest.json.{pid}.") and src.endswith(".tmp")
+               and dst == "manifest.json" for src, dst in replaced), replaced
+    assert any(src.startswith(f"last.pt.{pid}.") and src.endswith(".tmp") and dst == "last.pt"
+               for src, dst in replaced), replaced
     assert sorted(p.name for p in tmp_path.iterdir()) == ["last.pt", "manifest.json"]

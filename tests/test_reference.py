@@ -17,7 +17,7 @@ from nerflocbench.evaluation.reference import (BOX_SYMMETRIES, mean_rotation, pr
                                                reference_predictions, score_reference,
                                                snap_to_grid)
 from nerflocbench.geometry.boxes import box_from_corners, corners_from_box
-from nerflocbench.training.fake_bench import make_fake_bench
+from fixtures.fake_bench import make_fake_bench
 
 torch.set_num_threads(1)
 

@@ -24,7 +24,7 @@ from nerflocbench.evaluation.scoring import save_result, score_checkpoint, score
 from nerflocbench.geometry.boxes import box_from_corners, corners_from_box
 from nerflocbench.schemas import load_json_schema
 from nerflocbench.training.detections import gt_ignore, gt_record
-from nerflocbench.training.fake_bench import make_fake_bench
+from fixtures.fake_bench import make_fake_bench
 from nerflocbench.training.trainer import TrainConfig, train
 
 torch.set_num_threads(1)

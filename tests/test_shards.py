@@ -43,7 +43,7 @@ ATTRS = {"clip_id": "cup/batch-1/2", "nerf_psnr_heldout": 27.5, "config_hash": "
 def test_round_trip(tmp_path):
     arrays = fake_arrays()
     path = sh.write_shard(tmp_path / "a.h5", arrays, ATTRS)
-    assert not (tmp_path / "a.h5.tmp").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.h5"]   # no temporary left
     with sh.open_shard(path) as shard:
         assert shard.num_views == 3 and shard.num_objects == 2
         assert shard.categories() == ["cup", "chair"]
@@ -184,7 +184,7 @@ def test_horizontal_flip_is_the_mirrored_view(tmp_path):
 def test_augmentations_are_deterministic_per_seed_and_epoch(tmp_path):
     import torch
     from nerflocbench.dataset.torch_dataset import NeRFLocDataset
-    from nerflocbench.training.fake_bench import make_fake_bench
+    from fixtures.fake_bench import make_fake_bench
     bench = make_fake_bench(tmp_path / "b", clips=1, views=4, splits=["train"])
     def draw(epoch, seed=0):
         ds = NeRFLocDataset(bench, "train", modality="X+C", augment=True, seed=seed)

@@ -14,7 +14,7 @@ from nerflocbench.evaluation.track import (draw_boxes, frame_inputs, track_clip,
                                            write_track)
 from nerflocbench.nerf import fit_clip, save_field
 from nerflocbench.training import TrainConfig, load_model, train
-from nerflocbench.training.fake_bench import make_fake_bench
+from fixtures.fake_bench import make_fake_bench
 
 torch.set_num_threads(1)
 

@@ -1,5 +1,6 @@
 """Trainer: schedule, checkpoints, exact resume, determinism, CLI, DDP, predictions, learning."""
 
+import dataclasses
 import json
 import os
 import shutil
@@ -20,8 +21,8 @@ from nerflocbench.geometry.boxes import box_from_corners, corners_from_box
 from nerflocbench.evaluation.predictions import read_predictions, write_predictions
 from nerflocbench.evaluation.validation import score_views, validation_callback
 from nerflocbench.training import METHODS, TrainConfig, load_model, predict, register_method, train
-from nerflocbench.training.fake_bench import make_fake_bench
-from nerflocbench.training.trainer import PRESETS, build_model, lr_at
+from fixtures.fake_bench import make_fake_bench
+from nerflocbench.training.trainer import PRESETS, TrainOptions, build_model, lr_at
 
 torch.set_num_threads(1)
 
@@ -38,7 +39,7 @@ def loader(bench, split="train", batch_size=4, **kw):
 
 
 def test_lr_schedule():
-    tr = dict(PRESETS["default"]["train"])
+    tr = PRESETS["default"]["train"]
     spe = 10
     assert lr_at(0, spe, tr) == pytest.approx(1e-6)
     assert lr_at(9 * spe, spe, tr) == pytest.approx(5e-4)
@@ -60,9 +61,9 @@ def test_default_preset_is_the_papers():
     assert tuple(model.queries.shape) == (100, 256) and len(model.decoder.layers) == 4
     assert set(model.encoders) == {"fine", "coarse"}
     assert all(len(e.layers) == 4 for e in model.encoders.values())
-    tr, spe = cfg["train"], 7
+    tr, spe = TrainOptions.from_dict(cfg["train"]), 7
     assert lr_at(0, spe, tr) == 1e-6 and abs(lr_at(9 * spe, spe, tr) - 5e-4) < 1e-12
-    assert lr_at(500 * spe, spe, tr) == 0.0 and tr["batch_size"] == 8
+    assert lr_at(500 * spe, spe, tr) == 0.0 and tr.batch_size == 8
 
 
 def _cfg(bench, out, **kw):
@@ -81,7 +82,7 @@ def test_checkpoint_and_exact_resume(bench, tmp_path):
     assert state["epoch"] == 2 and state["manifest_hash"] == manifest_hash(bench)
     assert state["config"]["model"]["modality"] == "X"          # NeRF-Loc's default, the paper's
     assert state["config"]["train"]["epochs"] == 4
-    assert not (tmp_path / "a" / "last.pt.tmp").exists()
+    assert not list((tmp_path / "a").glob("*.tmp"))             # no temporary left behind
     assert "val_loss" in state["history"][1] and "val_mAP" in state["history"][1]
     assert any("eta" in line for line in logs)
     with pytest.raises(NerfLocBenchError, match="--resume"):
@@ -269,3 +270,95 @@ def test_weights_of_another_network_version_are_a_one_line_error(bench, tmp_path
     with pytest.raises(NerfLocBenchError, match="do not fit this toolkit's nerfloc network"):
         load_model(tmp_path / "other.pt")
     load_model(tmp_path / "run" / "last.pt")         # the run's own weights still load
+
+
+def test_train_options_round_trip_every_preset():
+    """Each preset's train options survive the JSON dict stored in checkpoints, and a resolved
+    configuration holds exactly the preset's options."""
+    for name, preset in PRESETS.items():
+        opts = preset["train"]
+        assert isinstance(opts, TrainOptions), name
+        stored = json.loads(json.dumps(opts.to_dict()))
+        assert TrainOptions.from_dict(stored) == opts, name
+        assert TrainConfig(bench="", preset=name).resolve()["train"] == opts.to_dict(), name
+    overridden = TrainConfig(bench="", preset="tiny", epochs=3,
+                             train_overrides={"val_every": 2}).resolve()["train"]
+    assert overridden == {**PRESETS["tiny"]["train"].to_dict(), "epochs": 3, "val_every": 2}
+
+
+def test_unknown_train_option_is_a_one_line_error():
+    with pytest.raises(NerfLocBenchError, match="unknown train option.*'lrr'.*known: epochs") as e:
+        TrainConfig(bench="", preset="tiny", train_overrides={"lrr": 1e-3}).resolve()
+    assert "\n" not in str(e.value) and "weight_rot" in str(e.value)
+    with pytest.raises(NerfLocBenchError, match="lr missing"):
+        TrainOptions.from_dict({k: v for k, v in PRESETS["tiny"]["train"].to_dict().items()
+                                if k != "lr"})
+
+
+def test_checkpoint_train_options_are_checked(bench, tmp_path):
+    """A checkpoint's train options go through TrainOptions: one from before the loss options
+    were stored (the defaults fill in) loads and resumes; an unknown key names itself."""
+    train(_cfg(bench, tmp_path / "run", epochs=2, stop_after=1), log=lambda *_: None)
+    path = tmp_path / "run" / "last.pt"
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    assert state["config"]["train"] == TrainOptions.from_dict(state["config"]["train"]).to_dict()
+    old = {k: v for k, v in state["config"]["train"].items()
+           if k not in ("weight_l1", "weight_iou", "weight_size", "anchor_k", "box_orders")}
+    torch.save({**state, "config": {**state["config"], "train": old}}, path)
+    defaults = {f.name: f.default for f in dataclasses.fields(TrainOptions)}
+    filled = {k: old.get(k, defaults[k]) for k in state["config"]["train"]}
+    assert load_model(path)[1]["config"]["train"] == filled     # what such a run trained with
+    if filled != state["config"]["train"]:   # the preset's loss weights changed since: said
+        with pytest.raises(NerfLocBenchError, match="another configuration"):
+            train(_cfg(bench, tmp_path / "run", epochs=2, resume=True), log=lambda *_: None)
+    same = {k: filled[k] for k in ("weight_size", "weight_l1", "weight_iou")}
+    assert train(_cfg(bench, tmp_path / "run", epochs=2, resume=True,
+                      train_overrides={"val_every": 2, **same}),
+                 log=lambda *_: None)["epoch"] == 2
+    bad = tmp_path / "bad.pt"
+    torch.save({**state, "config": {**state["config"],
+                                    "train": {**state["config"]["train"], "warmup": 3}}}, bad)
+    with pytest.raises(NerfLocBenchError, match="bad.pt: unknown train option.*'warmup'"):
+        load_model(bad)
+
+
+@pytest.mark.parametrize("method,foreign", [("nerfloc", {"num_points": 64}),
+                                            ("3detr", {"tokens": "slice"})])
+def test_checkpoint_model_options_are_checked(bench, tmp_path, method, foreign):
+    """A checkpoint stores the whole preset's model options for every method (each reads its
+    own). One written before overrides were checked may hold another method's option (as
+    ``train-model --method 3detr --tokens slice`` stored it): it loads, with its weights, and
+    resumes; an option that no method reads is a one-line error naming the file."""
+    out = tmp_path / method
+    train(_cfg(bench, out, method=method, epochs=2, stop_after=1, model_overrides={}),
+          log=lambda *_: None)
+    path = out / "last.pt"
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    assert set(state["config"]["model"]) >= set(PRESETS["tiny"]["model"])
+    older = {**state, "config": {**state["config"],
+                                 "model": {**state["config"]["model"], **foreign}}}
+    torch.save(older, path)
+    model, loaded = load_model(path)
+    assert loaded["config"]["model"] == older["config"]["model"]     # kept as stored
+    for k, v in model.state_dict().items():
+        assert torch.equal(v, state["model"][k]), k
+    assert train(_cfg(bench, out, method=method, epochs=2, resume=True, model_overrides={}),
+                 log=lambda *_: None)["epoch"] == 2
+    bad = tmp_path / "bad.pt"
+    torch.save({**state, "config": {**state["config"],
+                                    "model": {**state["config"]["model"], "bogus": 1}}}, bad)
+    with pytest.raises(NerfLocBenchError, match=f"bad.pt: model option\\(s\\) 'bogus' read by "
+                                                f"no method; {method}'s options: ") as e:
+        load_model(bad)
+    assert "\n" not in str(e.value)
+
+
+def test_cli_model_option_of_another_method_is_a_one_line_error(bench, tmp_path):
+    res = CliRunner().invoke(main, ["train-model", "--method", "3detr", "--bench", str(bench),
+                                    "--preset", "tiny", "--tokens", "slice", "--epochs", "1",
+                                    "--out", str(tmp_path / "r"), "--device", "cpu"])
+    assert res.exit_code == 1, res.output
+    lines = [line for line in res.output.splitlines() if line.strip()]
+    assert len(lines) == 1 and "model_overrides: 3detr does not read model option(s) " \
+        "'tokens' (read by nerfloc); its options: crop_classify" in lines[0], res.output
+    assert not (tmp_path / "r" / "last.pt").exists()

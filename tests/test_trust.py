@@ -15,7 +15,7 @@ from click.testing import CliRunner
 from nerflocbench.cli import main
 from nerflocbench.dataset.manifest import file_sha256
 from nerflocbench.errors import NerfLocBenchError
-from nerflocbench.training.fake_bench import make_fake_bench
+from fixtures.fake_bench import make_fake_bench
 
 torch.set_num_threads(1)
 

@@ -19,8 +19,9 @@ Per view (see ``data_specs/shard_schema.yaml``):
   poses and capture points only, never the annotations;
 - ``views/up``: the capture's up direction (gravity, ``Clip.world_up``) in the view's camera;
 - ground truth: the 9 keypoints of every object of the clip in the view's camera frame;
-  visibility = fraction of the 8 corners in front of the camera and inside the fine image.
-  Objects out of view stay, with visibility 0.
+  visibility = fraction of the 8 corners in front of the camera and inside the fine image
+  (:func:`~nerflocbench.geometry.cameras.corner_visibility`). Objects out of view stay, with
+  visibility 0.
 """
 
 from __future__ import annotations
@@ -38,12 +39,14 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
+from ..atomic import remove_temporaries
 from ..errors import NerfLocBenchError
 from ..locking import holds_folder_lock
-from .shards import (OBJECTRON_CLASSES, clip_shard_name, load_schema, open_shard,
-                     shard_filename, store_samples, write_shard)
-from .manifest import (FAILURES_NAME, MANIFEST_NAME, file_sha256, merge_into_manifest,
-                       write_json_atomic, write_manifest)
+from ..geometry.cameras import corner_visibility
+from .shards import (OBJECTRON_CLASSES, BenchLayout, load_schema, open_shard, shard_filename,
+                     store_samples, write_shard)
+from .manifest import (MANIFEST_NAME, file_sha256, merge_into_manifest, write_json_atomic,
+                       write_manifest)
 from .splits import split_of_clip
 
 @dataclass(frozen=True)
@@ -102,8 +105,7 @@ def config_like(bench_dir: str | os.PathLike) -> "BuildConfig":
     """The build configuration of an existing benchmark (its ``manifest.json``): preset
     (sizes, views, sampling rule, NeRF preset), seed, split fractions, PSNR threshold and
     time budget, so that new clips are built exactly as its shards were."""
-    from .manifest import MANIFEST_NAME
-    path = Path(bench_dir) / MANIFEST_NAME
+    path = BenchLayout(bench_dir).manifest
     if not path.is_file():
         raise NerfLocBenchError(f"--like {bench_dir}: no {MANIFEST_NAME}; not a built benchmark")
     try:
@@ -141,17 +143,6 @@ def view_intrinsics(k_frame: np.ndarray, frame_w: int, frame_h: int, width: int,
     coarse[0, 0] /= divisor
     coarse[1, 1] /= divisor
     return fine, coarse
-
-
-def corner_visibility(kp_cam: np.ndarray, k: np.ndarray, width: int, height: int) -> np.ndarray:
-    """Fraction of the 8 corners (of (..., 9, 3) camera-frame keypoints) in front and inside the image."""
-    corners = kp_cam[..., 1:, :]
-    z = corners[..., 2]
-    safe_z = np.where(z > 1e-9, z, 1.0)
-    u = (k[0, 0] * corners[..., 0] + k[0, 1] * corners[..., 1]) / safe_z + k[0, 2]
-    v = k[1, 1] * corners[..., 1] / safe_z + k[1, 2]
-    inside = (z > 1e-9) & (u >= 0) & (u <= width) & (v >= 0) & (v <= height)
-    return inside.mean(axis=-1)
 
 
 def _jitter_pose(pose: np.ndarray, rng: np.random.Generator, metres: float, degrees: float):
@@ -351,7 +342,7 @@ def view_ground_truth(clip, pose: np.ndarray, k_fine: np.ndarray,
     if not clip.objects:
         return np.zeros((0, 9, 3)), np.zeros(0)
     cam = world_to_camera(np.stack([obj.keypoints_world() for obj in clip.objects]), pose)
-    return cam, corner_visibility(cam, k_fine, preset.width, preset.height)
+    return cam, corner_visibility(cam, k_fine, preset.height, preset.width)
 
 
 def clip_classes(clip) -> tuple[list[str], list[int]]:
@@ -392,9 +383,9 @@ def clip_shard_path(out_dir: str | os.PathLike, clip_id: str) -> Path:
     """The shard of ``clip_id`` under ``out_dir/shards``: :func:`clip_shard_name`, or the
     name of toolkits before it (:func:`~nerflocbench.dataset.shards.shard_filename`) when
     that file exists and holds exactly this clip (benches built before stay reusable)."""
-    shards = Path(out_dir) / "shards"
-    path = shards / clip_shard_name(clip_id)
-    legacy = shards / shard_filename(clip_id)
+    layout = BenchLayout(out_dir)
+    path = layout.shard_path(clip_id)
+    legacy = layout.shards_dir / shard_filename(clip_id)
     if legacy != path and not path.exists() and legacy.is_file():
         try:
             with open_shard(legacy) as shard:
@@ -426,7 +417,7 @@ def build_one(job: ClipJob) -> dict:
     shard_path = clip_shard_path(out, cid)
     if shard_path.exists():
         check_shard_config(shard_path, job.config)
-        return _manifest_entry(shard_path, job.config)
+        return manifest_entry(shard_path, job.config)
     cfg = job.config
     if cfg.threads:
         import torch
@@ -436,7 +427,7 @@ def build_one(job: ClipJob) -> dict:
     from ..nerf import fit_clip, save_field
     result = fit_clip(clip, cfg.preset.nerf_preset, seed=cfg.seed, device=cfg.device,
                       threads=cfg.threads, progress=False, time_budget=cfg.time_budget)
-    field_dir = out / "fields" / shard_path.stem
+    field_dir = BenchLayout(out).field_dir(shard_path)
     save_field(result, field_dir)
     (field_dir / "metrics.json").write_text(json.dumps(_jsonable(result.metrics), indent=2))
     t_fit = time.perf_counter() - t0
@@ -447,7 +438,7 @@ def build_one(job: ClipJob) -> dict:
         "fit_iterations": int(result.metrics["iterations"]),
         "config_hash": cfg.hash(), "coarse_focal_divisor": cfg.preset.coarse_focal_divisor,
     })
-    entry = _manifest_entry(shard_path, cfg)
+    entry = manifest_entry(shard_path, cfg)
     entry["seconds"] = {"fit": round(t_fit, 2), "total": round(time.perf_counter() - t0, 2)}
     return entry
 
@@ -464,13 +455,16 @@ def _jsonable(d):
     return d
 
 
-def _manifest_entry(shard_path: Path, cfg: BuildConfig) -> dict:
+def manifest_entry(shard_path: Path, cfg: BuildConfig) -> dict:
+    """The manifest entry of a finished shard in a bench's ``shards/`` (read from the shard
+    itself: clip, split by ``cfg.fractions``, sizes, categories, fit quality, checksum;
+    ``poor_fit`` by ``cfg.min_psnr``)."""
     with open_shard(shard_path) as shard:
         clip_id = shard.attrs["clip_id"]
         psnr = float(shard.attrs["nerf_psnr_heldout"])
         entry = {
             "clip_id": clip_id,
-            "file": f"shards/{shard_path.name}",
+            "file": BenchLayout.shard_file(shard_path),
             "split": split_of_clip(clip_id, cfg.fractions),
             "views": shard.num_views,
             "objects": shard.num_objects,
@@ -582,7 +576,13 @@ def build(inputs: Sequence[str], out_dir: str | os.PathLike, *, preset: str = "d
             raise NerfLocBenchError(f"--like takes the whole configuration of {like}; leave "
                                     f"out {', '.join(given)}")
         like_cfg = config_like(like)
-    (out / "shards").mkdir(parents=True, exist_ok=True)
+    layout = BenchLayout(out)
+    layout.shards_dir.mkdir(parents=True, exist_ok=True)
+    # what writers killed mid-write left (their temporaries are unique, never reused); no one
+    # else writes here while this build holds the folder's lock
+    remove_temporaries(layout.shards_dir, "*.h5")
+    for name in (layout.MANIFEST_NAME, layout.FAILURES_NAME):
+        remove_temporaries(layout.root, name)
     if views is not None and views < 1:
         raise NerfLocBenchError(f"views must be >= 1, got {views}")
     chosen = PRESETS[preset] if views is None else replace(PRESETS[preset], num_views=int(views))
@@ -646,12 +646,12 @@ def build(inputs: Sequence[str], out_dir: str | os.PathLike, *, preset: str = "d
                     record(futures[fut], fut.result)
                     bar.advance(info=job_clip_id(futures[fut]))
     write_manifest(out, *_merged(out, entries, config, failures))
-    failures_path = out / FAILURES_NAME
+    failures_path = layout.failures
     if failures:
         write_json_atomic(failures_path, failures)
     elif failures_path.exists():
         failures_path.unlink()
-    return {"manifest": str(out / MANIFEST_NAME), "built": len(entries), "failed": failures}
+    return {"manifest": str(layout.manifest), "built": len(entries), "failed": failures}
 
 
 def _merged(out: Path, entries: list[dict], config: BuildConfig, failures: dict):
@@ -663,7 +663,7 @@ def _merged(out: Path, entries: list[dict], config: BuildConfig, failures: dict)
 def _check_bench_config(out: Path, config: BuildConfig) -> None:
     """Refuse (one line) to build into a bench whose manifest lists shards of another
     configuration hash, naming the settings that differ."""
-    path = out / MANIFEST_NAME
+    path = BenchLayout(out).manifest
     try:
         doc = json.loads(path.read_text()) if path.is_file() else {}
     except (OSError, json.JSONDecodeError):

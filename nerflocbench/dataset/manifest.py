@@ -11,11 +11,11 @@ split, views, objects, categories, nerf_psnr_heldout, config_hash, bytes, sha256
 from __future__ import annotations
 
 import hashlib
-import json
 import os
 from pathlib import Path
 
 from .. import __version__
+from ..atomic import write_json_atomic as _write_json_atomic
 from ..errors import NerfLocBenchError
 from .shards import BenchLayout, load_schema, validate_shard
 
@@ -55,15 +55,9 @@ def write_manifest(out_dir: Path, entries: list[dict], config,
 
 
 def write_json_atomic(path: Path, doc) -> Path:
-    """``doc`` as JSON to ``path.<pid>.tmp`` (unique per process), then renamed onto ``path``."""
-    path = Path(path)
-    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-    try:
-        tmp.write_text(json.dumps(doc, indent=2))
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return path
+    """``doc`` as indented JSON onto ``path``, atomically (:func:`nerflocbench.atomic.atomic_path`:
+    a temporary unique per process and call, renamed into place; nothing left on failure)."""
+    return _write_json_atomic(path, doc, indent=2)
 
 
 def merge_into_manifest(out_dir: str | os.PathLike, entries: list[dict],

@@ -34,6 +34,7 @@ import numpy as np
 import yaml
 
 from .. import __version__
+from ..atomic import atomic_path
 from ..errors import NerfLocBenchError
 #: Classes every shard's ``classes`` attribute starts with (alphabetical); defined once in
 #: :mod:`nerflocbench.geometry.conventions`.
@@ -154,7 +155,9 @@ def store_samples(samples) -> np.ndarray:
 
 def write_shard(path: str | os.PathLike, arrays: Mapping[str, np.ndarray],
                 attrs: Mapping[str, Any]) -> Path:
-    """Write one shard atomically: to ``path + '.tmp'``, flushed, then renamed into place.
+    """Write one shard atomically: to a temporary beside ``path`` (unique per process and call,
+    :func:`nerflocbench.atomic.atomic_path`), flushed to disk, then renamed into place; a failed
+    write leaves no temporary and no partial shard.
 
     Args:
         arrays: every dataset of the schema, by path (``views/fine/samples`` ...). ``samples``
@@ -184,10 +187,9 @@ def write_shard(path: str | os.PathLike, arrays: Mapping[str, np.ndarray],
     if problems:
         raise ShardError(f"{path.name}: " + "; ".join(problems))
 
-    tmp = path.with_name(path.name + ".tmp")
     path.parent.mkdir(parents=True, exist_ok=True)
     str_dtype = h5py.string_dtype(encoding="utf-8")
-    with h5py.File(tmp, "w") as f:
+    with atomic_path(path, fsync=True) as tmp, h5py.File(tmp, "w") as f:
         for key, value in full_attrs.items():
             if isinstance(value, (list, tuple)):
                 f.attrs.create(key, [str(v) for v in value], dtype=str_dtype)
@@ -203,9 +205,6 @@ def write_shard(path: str | os.PathLike, arrays: Mapping[str, np.ndarray],
                 kwargs = {"chunks": (1,) + arr.shape[1:]}
             f.create_dataset(name, data=arr, **kwargs)
         f.flush()
-    with open(tmp, "rb+") as fh:
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
     return path
 
 
@@ -423,9 +422,15 @@ class BenchLayout:
         """Whether ROOT holds a manifest (a built, or partly built, benchmark)."""
         return self.manifest.is_file()
 
+    @classmethod
+    def shard_file(cls, shard) -> str:
+        """The manifest's ``file`` of a shard in ROOT/shards, given its file name or path
+        (only the name counts): ``shards/<name>``."""
+        return f"{cls.SHARDS_DIR}/{Path(str(shard)).name}"
+
     def shard_entry_file(self, clip_id: str) -> str:
         """The manifest's ``file`` of ``clip_id``'s shard: ``shards/<clip_shard_name>``."""
-        return f"{self.SHARDS_DIR}/{clip_shard_name(clip_id)}"
+        return self.shard_file(clip_shard_name(clip_id))
 
     def shard_path(self, clip_id: str) -> Path:
         """ROOT/shards/<clip_shard_name(clip_id)>."""

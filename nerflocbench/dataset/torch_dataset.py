@@ -22,6 +22,9 @@ from .shards import BenchLayout, open_shard
 from .splits import view_in_split
 
 STREAMS = ("fine", "coarse")
+#: A method's ``streams`` option (``both``, ``fine`` or ``coarse``) -> the streams of
+#: :data:`STREAMS` its dataset reads and its network encodes.
+STREAM_CHOICES = {"both": STREAMS, "fine": ("fine",), "coarse": ("coarse",)}
 
 
 def parse_modality(text: str) -> tuple[str, ...]:

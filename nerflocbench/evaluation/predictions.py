@@ -32,6 +32,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from ..atomic import write_json_atomic
 from ..schemas import validate_against_schema
 from .ap import EvaluationError
 from .ground_truth import BenchIndex
@@ -45,7 +46,8 @@ class PredictionsError(EvaluationError):
 
 
 def write_predictions(path: str | os.PathLike, views: list[dict]) -> Path:
-    """Write ``predictions.json`` atomically (tmp + rename); only shard, view and boxes kept."""
+    """Write ``predictions.json`` atomically (:func:`nerflocbench.atomic.write_json_atomic`);
+    only shard, view and boxes kept."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     doc = {"views": [{"shard": v["shard"], "view": int(v["view"]),
@@ -54,10 +56,7 @@ def write_predictions(path: str | os.PathLike, views: list[dict]) -> Path:
                                                     for c in b["fitted_corners"]],
                                  "category": str(b["category"]), "score": float(b["score"])}
                                 for b in v["boxes"]]} for v in views]}
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(doc))
-    os.replace(tmp, path)
-    return path
+    return write_json_atomic(path, doc)
 
 
 def read_predictions_file(path: str | os.PathLike) -> dict:

@@ -225,7 +225,7 @@ def reference_predictions(bench_dir: str | os.PathLike, split: str, kind: str,
 def score_reference(bench_dir: str | os.PathLike, split: str = "test-scenes", kind: str = "prior",
                     protocol: str = "ranked", *, symmetric: bool = False,
                     top_k: int | None = None, thresholds: Sequence[float] | None = None,
-                    refine: bool = False, device: str | None = None):
+                    refine: bool = False):
     """:func:`reference_predictions` scored by :func:`~.scoring.score_predictions` (same
     options); ``metrics["method"]`` = ``kind``; for ``prior`` ``train_manifest_hash`` = the
     benchmark's (the prior is fitted on its ``train`` split). Returns a ``ScoreResult``."""
@@ -243,5 +243,5 @@ def score_reference(bench_dir: str | os.PathLike, split: str = "test-scenes", ki
     if kind == "prior":
         meta["train_manifest_hash"] = gt[1]["manifest_hash"]
     return score_predictions(views, bench_dir, split, protocol, symmetric=symmetric,
-                             top_k=top_k, thresholds=thresholds, refine=refine, device=device,
+                             top_k=top_k, thresholds=thresholds, refine=refine,
                              metadata=meta, source=f"{kind} reference", ground_truth=gt)

@@ -29,7 +29,6 @@ and ``refined`` blocks.
 from __future__ import annotations
 
 import datetime as _dt
-import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,6 +37,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from .. import __version__
+from ..atomic import write_json_atomic
 from ..errors import NerfLocBenchError
 from ..schemas import validate_against_schema as _validate
 from .ap import EvaluationError
@@ -153,8 +153,8 @@ def _now() -> str:
 def score_predictions(predictions, bench_dir: str | os.PathLike, split: str = "test-scenes",
                       protocol: str = "ranked", *, symmetric: bool = False,
                       top_k: int | None = None, thresholds: Sequence[float] | None = None,
-                      refine: bool = False, device: str | None = None,
-                      metadata: Mapping | None = None, source: str = "predictions.json",
+                      refine: bool = False, metadata: Mapping | None = None,
+                      source: str = "predictions.json",
                       ground_truth: tuple[list[GroundTruthView], dict] | None = None
                       ) -> ScoreResult:
     """Score predictions of any method against the ground truth of a split.
@@ -170,9 +170,8 @@ def score_predictions(predictions, bench_dir: str | os.PathLike, split: str = "t
         thresholds: override the protocol's IoU thresholds.
         refine: also score the predictions after
             :func:`nerflocbench.evaluation.refine.refine_predictions` (default
-            :class:`~nerflocbench.evaluation.refine.RefineConfig`; ``metrics["refined"]``).
-        device: not used (kept for callers): refinement runs on the device its fitted field
-            is loaded on.
+            :class:`~nerflocbench.evaluation.refine.RefineConfig`; ``metrics["refined"]``),
+            on the device each fitted field is loaded on (the CPU).
         metadata: from :func:`~.metadata.run_metadata` (default: from the file's ``meta``).
         source: name used in error messages.
         ground_truth: ``load_ground_truth(bench_dir, split)`` when the caller has read it
@@ -246,10 +245,10 @@ def predict_split(checkpoint: str | os.PathLike, bench_dir: str | os.PathLike,
     """
     import torch
 
-    from ..dataset.torch_dataset import NeRFLocDataset, collate_views
+    from ..dataset.torch_dataset import STREAM_CHOICES, NeRFLocDataset, collate_views
+    from ..devices import resolve_device
     from ..training.detections import predict
-    from ..training.trainer import (METHODS, STREAM_CHOICES, load_plugins, check_bench_config,
-                                    load_model, pick_device)
+    from ..training.trainer import METHODS, load_plugins, check_bench_config, load_model
 
     check_split(split)
     load_plugins()
@@ -264,7 +263,7 @@ def predict_split(checkpoint: str | os.PathLike, bench_dir: str | os.PathLike,
     if method is not None and cfg["method"] != method:
         raise NerfLocBenchError(f"{checkpoint} is a {cfg['method']!r} checkpoint, not "
                                 f"{method!r}")
-    dev = pick_device(device)
+    dev = resolve_device(device)
     model.to(dev)
     mo = cfg["model"]
     ds = NeRFLocDataset(bench_dir, split, streams=STREAM_CHOICES[mo["streams"]],
@@ -306,9 +305,8 @@ def _json_default(x):
 
 
 def _write_json(path: Path, doc) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(doc, indent=1, default=_json_default, allow_nan=False))
-    os.replace(tmp, path)
+    """``doc`` (numpy values allowed, no NaN) as JSON onto ``path``, atomically."""
+    write_json_atomic(path, doc, indent=1, default=_json_default, allow_nan=False)
 
 
 #: The files :func:`save_result` writes that an input could be (JSON documents).

@@ -27,14 +27,13 @@ the real frame (or on the fine render when the clip has no frames).
 
 from __future__ import annotations
 
-import json
-import os
 import warnings
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from ..atomic import write_json_atomic
 from ..errors import NerfLocBenchError
 
 __all__ = ["track_clip", "write_track", "write_overlay", "frame_inputs", "resolve_field",
@@ -155,10 +154,9 @@ def track_clip(model, checkpoint: dict, field, clip, *, every: int = 1, frames=N
     Returns:
         the track document (JSON-able dict) with ``frames`` in order.
     """
-    from ..dataset.torch_dataset import STREAMS, collate_views
+    from ..dataset.torch_dataset import STREAM_CHOICES, STREAMS, collate_views
     from ..progress import Progress
     from ..training.detections import decode, to_device
-    from ..training.trainer import STREAM_CHOICES
     config, info = checkpoint["config"], checkpoint["info"]
     mo, tr = config["model"], config["train"]
     streams = STREAM_CHOICES.get(mo.get("streams", "both"), STREAMS)
@@ -206,13 +204,10 @@ def track_clip(model, checkpoint: dict, field, clip, *, every: int = 1, frames=N
 
 
 def write_track(path, doc: dict) -> Path:
-    """Write the track document as JSON (tmp + rename)."""
+    """Write the track document as JSON, atomically (:func:`nerflocbench.atomic.write_json_atomic`)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(doc))
-    os.replace(tmp, path)
-    return path
+    return write_json_atomic(path, doc)
 
 
 def draw_boxes(image: np.ndarray, corners_cam: np.ndarray, k: np.ndarray, color,

@@ -185,6 +185,13 @@ def box_axes(corners):
             half.permute(*range(1, nd - 1), 0))
 
 
+def corners_from_axes(centre, axes, half):
+    """Inverse of :func:`box_axes`: centre (..., 3), axes (..., 3, 3) (``axes[..., i, :]`` the
+    unit local axis i) and half sizes (..., 3) -> corners (..., 8, 3), Objectron order, in the
+    units of ``centre`` and ``half``; differentiable (torch in, torch out)."""
+    return corners_from_box(axes.transpose(-1, -2), centre, 2.0 * half)[..., 1:, :]
+
+
 def box_axes_batch_last(c):
     """:func:`box_axes` with the batch dimensions last: corners (8, 3, ...) -> centre (3, ...),
     axes (3, 3, ...) (``axes[i]`` = local axis i) and half sizes (3, ...)."""

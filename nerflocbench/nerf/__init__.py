@@ -1,6 +1,9 @@
 """Radiance fields: the field interface, volume rendering, fitting a clip, saving/loading.
 
 World frame of the clip, metres; camera conventions of :mod:`nerflocbench.geometry.cameras`.
+
+The original NeRF (:mod:`.vanilla`) is the reference of ``benchmarks/nerf_fit.py`` only: no
+NeRF preset builds it, and it is imported from its module, not from here.
 """
 
 from .analytic import BoxDensityField
@@ -9,9 +12,7 @@ from .field import GridField, RadianceField, register_field
 from .fit import FitResult, fit_clip, load_field, save_field
 from .presets import PRESETS, FitPreset, get_preset
 from .render import near_far_for_view, render_view, volume_render
-from .vanilla import VanillaNeRF, fit_vanilla
 
 __all__ = ["RadianceField", "GridField", "register_field", "volume_render", "render_view",
            "near_far_for_view", "scene_bounds", "capture_focus", "check_poses", "fit_clip", "FitResult",
-           "save_field", "load_field", "FitPreset", "PRESETS", "get_preset", "VanillaNeRF",
-           "fit_vanilla", "BoxDensityField"]
+           "save_field", "load_field", "FitPreset", "PRESETS", "get_preset", "BoxDensityField"]

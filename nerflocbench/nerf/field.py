@@ -198,9 +198,9 @@ class GridField(RadianceField):
         inner_fraction: share of each axis given to the inner box.
         bg_res: rows of the background map.
         init_sigma: initial opacity of one cell (the density starts at the value giving this
-            opacity over each cell's metric size). 1e-2 measured far better than 1e-4 (27.4 vs
-            19-21 dB on the toy scene): with a too transparent start the background map
-            explains the images first and geometry forms late.
+            opacity over each cell's metric size). A too transparent start (1e-4) lets the
+            background map explain the images first, and geometry forms late (README,
+            "Measurements behind the defaults").
         occ_threshold: a cell is skipped when the opacity of its densest corner over the cell
             is below ``min(occ_threshold, mean opacity)``. Hidden cells behind surfaces stay
             occupied but cost nothing after early termination.

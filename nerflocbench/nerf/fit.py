@@ -17,6 +17,7 @@ import cv2
 import numpy as np
 import torch
 
+from ..devices import resolve_device
 from ..errors import NerfLocBenchError
 from ..geometry.cameras import camera_rays, scale_intrinsics
 from ..progress import Progress
@@ -54,15 +55,6 @@ class FitResult:
     metrics: dict
     bounds: tuple
     heldout_indices: list = dc_field(default_factory=list)
-
-
-def resolve_device(device: str = "auto") -> torch.device:
-    """``"auto"`` -> CUDA when available, else CPU; otherwise ``torch.device(device)``."""
-    if device == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if device == "cuda" and not torch.cuda.is_available():
-        raise NerfLocBenchError("device 'cuda' requested but CUDA is not available")
-    return torch.device(device)
 
 
 def heldout_split(num_frames: int) -> tuple[list[int], list[int]]:

@@ -214,8 +214,8 @@ def run_chunks(fn, starts) -> list:
 
     The thread policy of the fast path: its chunks are independent and their operations
     small (a few MB each), and OpenMP's intra-op threads wait for each other at the end of
-    every operation; on a 2-CPU machine busy with other work, 2 intra-op threads rendered rays
-    ~10x slower than 1 (burning ~10x the CPU). Python threads over whole chunks never wait for
+    every operation, which on a machine busy with other work costs far more than it gains
+    (``benchmarks/threads.py``). Python threads over whole chunks never wait for
     each other (torch releases the GIL inside operations): on a busy machine they cost what
     one thread does, on idle CPUs they add up. Every chunk is computed exactly as on one
     thread, so results do not depend on the thread count. Intra-op threads are set to 1 for
@@ -316,7 +316,8 @@ def warp_planes(field, origins: torch.Tensor, dirs: torch.Tensor, t: torch.Tenso
 
     ``t``: (R, N), or (N,) shared by the R rays. One plane per coordinate keeps every
     operation contiguous (the field's (P, 3) layout reduces over a size-3 axis and strides
-    through columns): 1.6x faster on a chunk of rays.
+    through columns; ``benchmarks/build.py --compare`` times the fast path against the
+    reference).
     """
     f = field.inner_fraction
     u = [(origins[:, k:k + 1] + t * dirs[:, k:k + 1] - field.center[k]) / field.half_extent[k]

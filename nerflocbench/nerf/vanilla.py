@@ -1,5 +1,11 @@
-"""The original NeRF (Mildenhall et al. 2020) as a baseline: 8 x 256 MLP with positional
-encoding, coarse + fine networks and hierarchical sampling. World frame, metres.
+"""The original NeRF (Mildenhall et al. 2020), the reference that ``benchmarks/nerf_fit.py``
+measures the toolkit's grid fit against: 8 x 256 MLP with positional encoding, coarse + fine
+networks and hierarchical sampling. World frame, metres.
+
+It is the benchmark's, not a supported way to build a benchmark: no NeRF preset of ``build``
+or ``fit`` selects it (``--nerf-preset vanilla`` is refused) and :mod:`nerflocbench.nerf` does
+not export it; import it from this module. It is registered as a field type only so that a
+saved one loads (:func:`~nerflocbench.nerf.fit.load_field`). Tested in ``tests/test_vanilla.py``.
 
 Inputs are normalised as ``(x - center) / scale`` before the encoding (10 frequencies for
 positions, 4 for directions). Rays are sampled in [near, far] metres (from the scene: the
@@ -153,8 +159,9 @@ def fit_vanilla(clip, *, duration: float = 600.0, seed: int = 0, threads: int | 
     Returns dict ``field``, ``psnr_heldout`` (dB, strided), ``train_seconds``, ``iterations``,
     ``trace`` [(seconds, iteration, PSNR)] (when ``trace_every``), ``near``, ``far``.
     """
+    from ..devices import resolve_device
     from .bounds import convergence_point, scene_bounds
-    from .fit import evaluate, heldout_split, load_views, resolve_device, view_rays
+    from .fit import evaluate, heldout_split, load_views, view_rays
 
     dev = resolve_device(device)
     old = torch.get_num_threads()

@@ -102,8 +102,8 @@ def suppress_duplicates(corners: torch.Tensor, labels: torch.Tensor, order: torc
         labels: (J,) int class of each box.
         order: (M,) int64 candidate indices sorted by decreasing score.
     """
-    from .losses import box_frame
-    centre, _, half = box_frame(corners)                         # (J, 3), _, (J, 3)
+    from ..geometry.boxes import box_axes
+    centre, _, half = box_axes(corners)                         # (J, 3), _, (J, 3)
     size = 2.0 * half.mean(-1)                                   # (J,) mean edge length
     kept: list[int] = []
     for j in order.tolist():

@@ -28,39 +28,9 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
-from ..geometry.boxes import UNIT_BOX_KEYPOINTS
+from ..geometry.boxes import box_axes
 from .matcher import anchor_match, hungarian_match
 from .symmetry import nearest_orders
-
-#: (8, 3) corner signs (+-1) in Objectron order, from the geometry's unit box
-_SIGNS = torch.as_tensor(2.0 * UNIT_BOX_KEYPOINTS[1:], dtype=torch.float32)
-
-
-def box_frame(corners: torch.Tensor, eps: float = 1e-9):
-    """Centre (..., 3), axes (..., 3, 3) (row i = unit local axis i) and half sizes (..., 3)
-    of true boxes given by 8 corners (..., 8, 3) in Objectron order; differentiable.
-
-    The half-edge vector of axis i is ``e_i = sum_k sign_ki p_k / 8``; axes are Gram-Schmidt
-    orthonormalised (x, y, then z = x cross y); half sizes are the projections of e_i.
-    """
-    signs = _SIGNS.to(corners)
-    centre = corners.mean(-2)
-    e = signs.transpose(0, 1) @ corners / 8.0                  # (..., 3, 3)
-    ex, ey, ez = e[..., 0, :], e[..., 1, :], e[..., 2, :]
-    ux = ex / (ex.norm(dim=-1, keepdim=True) + eps)
-    ey = ey - (ey * ux).sum(-1, keepdim=True) * ux
-    uy = ey / (ey.norm(dim=-1, keepdim=True) + eps)
-    uz = torch.linalg.cross(ux, uy, dim=-1)
-    axes = torch.stack([ux, uy, uz], dim=-2)
-    half = (e * axes).sum(-1).abs()
-    return centre, axes, half
-
-
-def box_corners(centre: torch.Tensor, axes: torch.Tensor, half: torch.Tensor) -> torch.Tensor:
-    """Inverse of :func:`box_frame`: centre (..., 3), axes (..., 3, 3) (row i = local axis i)
-    and half sizes (..., 3) -> corners (..., 8, 3) in Objectron order; differentiable."""
-    return centre[..., None, :] + _SIGNS.to(centre) @ (half[..., :, None] * axes)
-
 
 def aligned_iou_giou(pred: torch.Tensor, gt: torch.Tensor, eps: float = 1e-9):
     """IoU and GIoU of the G-aligned hull of ``pred`` with ``gt`` (see the module docstring).
@@ -72,7 +42,7 @@ def aligned_iou_giou(pred: torch.Tensor, gt: torch.Tensor, eps: float = 1e-9):
     Returns:
         (iou, giou), each (...) broadcast shape; iou in [0, 1], giou in (-1, 1].
     """
-    centre, axes, half = box_frame(gt, eps)
+    centre, axes, half = box_axes(gt)
     q = (pred - centre[..., None, :]) @ axes.transpose(-1, -2)  # (..., 8, 3) in G's frame
     qmin, qmax = q.min(-2).values, q.max(-2).values
     inter = (torch.minimum(qmax, half) - torch.maximum(qmin, -half)).clamp(min=0).prod(-1)
@@ -114,7 +84,7 @@ class SetCriterion:
     matched boxes. Defaults follow DETR (1, 5, 2, 0.1).
 
     With ``weight_size`` > 0 a size term is added (and reported as ``loss_size``): the mean absolute difference of the log
-    half sizes (:func:`box_frame`) of each matched prediction and its box, in the box's
+    half sizes (:func:`~nerflocbench.geometry.boxes.box_axes`) of each matched prediction and its box, in the box's
     nearest corner order, so axis by axis. Unlike the corner L1 (flat in the size while the
     centre is off by more than the size error) and the IoU (which grows a box whose centre is
     uncertain), it pulls every box to its object's size whatever its centre error.
@@ -124,7 +94,7 @@ class SetCriterion:
     ``anchor_k`` anchors nearest each box centre are its positives); the terms are the same.
 
     With ``weight_rot`` > 0 a rotation term is added (``loss_rot``): the mean absolute
-    difference of the unit axes (:func:`box_frame`) of each matched prediction and its box in
+    difference of the unit axes (:func:`~nerflocbench.geometry.boxes.box_axes`) of each matched prediction and its box in
     the nearest corner order. The corner L1 sees a wrong yaw only through the corners it
     moves, little for a box whose centre is still off; this term sees it directly.
 
@@ -164,8 +134,8 @@ class SetCriterion:
         loss = self.weight_l1 * loss_l1 + self.weight_iou * loss_iou
         out = {"loss_l1": loss_l1.detach(), "loss_iou": loss_iou.detach()}
         if self.weight_size or self.weight_rot:
-            _, axes_p, half_p = box_frame(p)
-            _, axes_g, half_g = box_frame(g)
+            _, axes_p, half_p = box_axes(p)
+            _, axes_g, half_g = box_axes(g)
         if self.weight_size:   # computed only when it is part of the loss
             loss_size = (torch.log(half_p.clamp_min(1e-6))
                          - torch.log(half_g.clamp_min(1e-6))).abs().mean()

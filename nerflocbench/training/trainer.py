@@ -1,14 +1,15 @@
 """The shared trainer: any registered method, one or many processes, resumable.
 
-Methods. ``register_method(name, build_fn)`` adds a method to ``METHODS``; ``build_fn(options,
-info) -> nn.Module`` gets ``options`` (the preset's ``model`` dict plus ``modality``,
-``streams``, ``fusion``, ``head``) and ``info`` (``num_samples`` N, ``height`` H, ``width`` W,
-``num_classes`` from the benchmark). The network's ``forward(batch)`` takes a batch of
-:func:`~nerflocbench.dataset.torch_dataset.collate_views` on the device (float16 samples cast to
-float32) and returns ``{"logits": (B, J, C+1), "corners": (B, J, 8, 3)}`` in the normalised
-frame of :mod:`.detections`; the input adapter (how samples become tokens or features) is the
-network's own business. ``nerfloc`` is registered here. A network may define
-``loss(batch, outputs, targets) -> dict`` (``targets`` from
+Methods. ``register_method(name, build_fn, options)`` adds a method to ``METHODS``;
+``options`` names the model options it reads (:data:`METHOD_OPTIONS`). ``build_fn(options,
+info) -> nn.Module`` gets ``options`` (those of the run's ``model`` dict: the preset's, the
+overrides, and ``modality``, ``streams``, ``fusion``, ``head``) and ``info`` (``num_samples``
+N, ``height`` H, ``width`` W, ``num_classes`` from the benchmark). The network's
+``forward(batch)`` takes a batch of :func:`~nerflocbench.dataset.torch_dataset.collate_views`
+on the device (float16 samples cast to float32) and returns ``{"logits": (B, J, C+1),
+"corners": (B, J, 8, 3)}`` in the normalised frame of :mod:`.detections`; the input adapter
+(how samples become tokens or features) is the network's own business. ``nerfloc`` is
+registered here. A network may define ``loss(batch, outputs, targets) -> dict`` (``targets`` from
 :func:`~.losses.targets_from_batch`; the dict holds the scalar ``loss`` to minimise and
 optionally ``loss_ce``, ``loss_l1``, ``loss_iou``, logged as 0 when absent): training then uses it
 instead of the shared set criterion (validation always reports the set criterion on the eval-mode
@@ -17,6 +18,21 @@ outputs ``{"logits", "corners"}``).
 Schedule. AdamW; the learning rate is a pure function of the global step: linear warm-up from
 ``warmup_lr`` to ``lr`` over ``warmup_epochs`` epochs, then a cosine to ``min_lr`` at the last
 epoch; gradients clipped to ``clip_norm`` (global L2 norm).
+
+Options. A preset is a ``model`` dict (network options shared by every method: each reads
+the ones it declared and leaves the others to the other methods) and a ``train``
+:class:`TrainOptions` (optimisation, data and loss options, one documented field each);
+``TrainConfig.train_overrides`` and a checkpoint's ``config["train"]`` are read through it, so
+an unknown key is a one-line error. The ``default`` preset's model options are
+:class:`~nerflocbench.model.nerfloc.NeRFLocConfig`'s defaults (documented there, one field
+each), the ``tiny`` preset overrides some. ``TrainConfig.model_overrides`` may only set options
+the chosen method reads, and a checkpoint's ``config["model"]`` only options some method
+reads (the other methods' preset options, which checkpoints store too, are left out when the
+network is built): anything else is a one-line error naming the method and its options.
+
+Steps, as DETR's engine has them: :func:`setup_run` (data, network, optimiser, resume), then
+per epoch :func:`train_one_epoch`, :func:`validate_epoch` and :func:`save_epoch`; :func:`train`
+is the loop over them.
 
 Augmentation (``train.augment``, on in both presets): each training view is mirrored with
 probability 1/2 and colour-jittered, drawn from (seed, epoch, item) (see
@@ -54,9 +70,9 @@ import json
 import math
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import MISSING, asdict, dataclass, field, fields
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Iterable, Mapping
 
 import torch
 from torch import nn
@@ -65,16 +81,18 @@ from torch.utils.data.distributed import DistributedSampler
 
 from ..dataset.manifest import manifest_hash
 from ..dataset.shards import OBJECTRON_CLASSES
-from ..dataset.torch_dataset import NeRFLocDataset, collate_views, parse_modality
+from ..dataset.torch_dataset import STREAM_CHOICES, NeRFLocDataset, collate_views, parse_modality
+from ..devices import resolve_device
+from ..atomic import atomic_path
 from ..errors import NerfLocBenchError, one_line
 from ..locking import holds_folder_lock
+from ..model.nerfloc import NeRFLocConfig
 from ..progress import Progress
 from .detections import decode, gt_ignore, gt_record, to_device
 from .losses import SetCriterion, targets_from_batch
 
 CHECKPOINT_FORMAT = "nerflocbench-checkpoint"
 CHECKPOINT_VERSION = 1
-STREAM_CHOICES = {"both": ("fine", "coarse"), "fine": ("fine",), "coarse": ("coarse",)}
 #: A method's modality when none is asked: NeRF-Loc's headline row uses the samples X alone
 #: (the paper's Table 1 equals the X row of its modality table); the baselines all three.
 DEFAULT_MODALITY = {"nerfloc": "X"}
@@ -85,20 +103,34 @@ def default_modality(method: str) -> str:
     """The modality ``method`` trains on when none is given (see :data:`DEFAULT_MODALITY`)."""
     return DEFAULT_MODALITY.get(method, FALLBACK_MODALITY)
 
+
 METHODS: dict[str, Callable[[dict, dict], nn.Module]] = {}
+#: The model options each registered method reads (``register_method``'s ``options``); None: a
+#: method that declared none, which gets the whole ``model`` dict and any override unchecked.
+METHOD_OPTIONS: dict[str, frozenset[str] | None] = {}
+#: Model options every run stores whatever its method (leaderboards and reports read them):
+#: set by ``TrainConfig``'s own fields (``--modality``, ``--streams``, ``--fusion``,
+#: ``--head``), never by ``model_overrides``. A method reads those it declares.
+RUN_OPTIONS = ("modality", "streams", "fusion", "head")
 
 
-def register_method(name: str, build_fn: Callable[[dict, dict], nn.Module]) -> None:
-    """Make ``name`` trainable: ``build_fn(options, info) -> nn.Module`` (see the module doc)."""
+def register_method(name: str, build_fn: Callable[[dict, dict], nn.Module],
+                    options: Iterable[str] | None = None) -> None:
+    """Make ``name`` trainable: ``build_fn(options, info) -> nn.Module`` (see the module doc).
+
+    ``options``: the names of the model options ``build_fn`` reads (preset keys, overrides and
+    those of :data:`RUN_OPTIONS` it uses); ``TrainConfig.resolve`` refuses an override outside
+    them and ``build_fn`` gets only them. None: undeclared (everything passes, unchecked)."""
     METHODS[name] = build_fn
+    METHOD_OPTIONS[name] = None if options is None else frozenset(options)
 
 
 def _build_nerfloc(options: dict, info: dict) -> nn.Module:
-    from nerflocbench.model import build_nerfloc
+    from nerflocbench.model import build_nerfloc   # (defined after nerflocbench.model imports us)
     return build_nerfloc(options, info)
 
 
-register_method("nerfloc", _build_nerfloc)
+register_method("nerfloc", _build_nerfloc, options=NeRFLocConfig.option_names())
 
 
 def load_plugins() -> None:
@@ -110,37 +142,181 @@ def load_plugins() -> None:
         raise NerfLocBenchError(f"cannot load the baselines (nerflocbench.baselines): "
                                 f"{one_line(exc)}") from exc
 
-#: Presets: ``model`` options (architecture) and ``train`` options (optimisation).
+
+@dataclass(frozen=True, kw_only=True)
+class TrainOptions:
+    """The optimisation options of a run: a preset's ``train`` part with the run's overrides.
+
+    Stored in checkpoints and ``config.json`` as the JSON dict :meth:`to_dict` (these field
+    names are its keys); :meth:`from_dict` reads one back and refuses keys it does not know.
+    The fields without a default are set by every preset; the loss options default to
+    :class:`~.losses.SetCriterion`'s own.
+    """
+
+    #: Epochs of the run (passes over the train split); the cosine reaches ``min_lr`` at the
+    #: end of the last.
+    epochs: int
+    #: Views per optimiser step, per process (the global batch is ``batch_size`` x processes).
+    batch_size: int
+    #: Peak learning rate of AdamW, reached at the end of the warm-up.
+    lr: float
+    #: Length of the linear warm-up, in epochs (the schedule is a function of the global step,
+    #: so fractions of an epoch work).
+    warmup_epochs: float
+    #: Learning rate at step 0, where the warm-up starts.
+    warmup_lr: float
+    #: Learning rate the cosine ends at, at the end of the last epoch.
+    min_lr: float
+    #: AdamW's decoupled weight decay coefficient (per step, scaled by the learning rate).
+    weight_decay: float
+    #: Largest global L2 norm of the gradients (larger ones are scaled down to it); 0: no
+    #: clipping.
+    clip_norm: float
+    #: Validate every this many epochs (and after the last one).
+    val_every: int
+    #: Average-pool factor of the views' H x W rays (intrinsics scaled by 1/k; 1: as built);
+    #: scoring and tracking read the views with the checkpoint's factor too.
+    downsample: int
+    #: DataLoader worker processes per training process (0: load in the process itself).
+    num_workers: int
+    #: Mirror (probability 1/2) and colour-jitter each training view, drawn from
+    #: (seed, epoch, item) (:class:`~nerflocbench.dataset.torch_dataset.NeRFLocDataset`).
+    augment: bool = False
+    #: Weight of the rotation term (mean absolute difference of the unit box axes) of the set
+    #: criterion; 0: no such term.
+    weight_rot: float = SetCriterion.weight_rot
+    #: Weight of the corner L1 term (normalised units) of the set criterion.
+    weight_l1: float = SetCriterion.weight_l1
+    #: Weight of the (1 - GIoU) term of the set criterion.
+    weight_iou: float = SetCriterion.weight_iou
+    #: Weight of the size term (absolute difference of the log half sizes); 0: no such term.
+    weight_size: float = SetCriterion.weight_size
+    #: Positives per box of a dense decoder: the anchors nearest its centre.
+    anchor_k: int = SetCriterion.anchor_k
+    #: Corner orders a prediction is compared in: ``symmetries`` or ``quarter_turns``
+    #: (:func:`~.symmetry.admissible_orders`).
+    box_orders: str = SetCriterion.box_orders
+
+    @classmethod
+    def from_dict(cls, options: Mapping[str, Any], where: str = "train options") -> TrainOptions:
+        """The options of a JSON dict (a checkpoint's ``config["train"]``, a preset merged
+        with overrides); a key it does not know or a required one missing is a one-line
+        :class:`NerfLocBenchError` starting with ``where``."""
+        known = [f.name for f in fields(cls)]
+        unknown = [k for k in options if k not in known]
+        if unknown:
+            raise NerfLocBenchError(f"{where}: unknown train option(s) "
+                                    f"{', '.join(map(repr, unknown))}; known: {', '.join(known)}")
+        missing = [f.name for f in fields(cls)
+                   if f.default is MISSING and f.name not in options]
+        if missing:
+            raise NerfLocBenchError(f"{where}: train option(s) {', '.join(missing)} missing")
+        return cls(**options)
+
+    def to_dict(self) -> dict:
+        """The JSON dict stored in checkpoints (``config["train"]``)."""
+        return asdict(self)
+
+
+#: The model options the presets set: the transformer's, which the baselines read too, and
+#: NeRF-Loc's token options and head (the options left out keep NeRFLocConfig's defaults, or
+#: a baseline's own). Stored in every checkpoint's ``config["model"]``.
+PRESET_MODEL_OPTIONS = ("d_model", "num_heads", "enc_layers", "dec_layers", "ff_dim", "dropout",
+                        "proj_hidden", "num_queries", "patch", "slice_pool", "tokens", "up",
+                        "head")
+#: The ``default`` preset's model options: NeRFLocConfig's defaults, the paper's network (its
+#: values live in the dataclass, so the two cannot disagree).
+DEFAULT_MODEL = {k: v for k, v in NeRFLocConfig().options().items() if k in PRESET_MODEL_OPTIONS}
+
+#: Presets: ``model`` options (architecture, a dict) and ``train`` options (optimisation).
 PRESETS: dict[str, dict] = {
-    # The paper's: d = 256, 4 encoder layers per stream, 4 decoder layers, J = 100,
+    # The paper's: d = 256, 4 encoder layers per stream, 4 decoder layers, J = 100, depth
+    # slices pooled 6 x 6 with the up direction, corner head (NeRFLocConfig's defaults);
     # AdamW lr 5e-4, 9 warm-up epochs from 1e-6, batch 8, 500 epochs.
     "default": {
-        "model": {"d_model": 256, "num_heads": 8, "enc_layers": 4, "dec_layers": 4,
-                  "ff_dim": 1024, "dropout": 0.1, "proj_hidden": 256, "num_queries": 100,
-                  "patch": 10, "slice_pool": 6, "tokens": "auto", "up": True, "head": "corners"},
-        "train": {"epochs": 500, "batch_size": 8, "lr": 5e-4, "warmup_epochs": 9,
-                  "warmup_lr": 1e-6, "min_lr": 0.0, "weight_decay": 1e-4, "clip_norm": 0.1,
-                  "val_every": 10, "downsample": 1, "num_workers": 2, "augment": True},
+        "model": dict(DEFAULT_MODEL),
+        "train": TrainOptions(epochs=500, batch_size=8, lr=5e-4, warmup_epochs=9,
+                              warmup_lr=1e-6, min_lr=0.0, weight_decay=1e-4, clip_norm=0.1,
+                              val_every=10, downsample=1, num_workers=2, augment=True),
     },
     # Small enough to train on the tiny demo shards on 2 CPU cores within minutes. NeRF-Loc's
     # tokens, decoder, head, sizes and refinement chosen by measurement on the demo's bench
     # (README, "Choices"): spatial cells of 4 x 4 rays x 8 samples, the dense decoder (one box
-    # per cell), upright boxes with per-class sizes in metres, then two crop refinement steps
-    # (8^3 opacity grid around each of the 32 likeliest boxes; classes corrected too); the
-    # criterion's rotation term (weight 1) for every method trained with the set criterion.
+    # per cell), upright boxes with per-class sizes in metres, then three crop refinement steps
+    # (8^3 opacity grid around each of the 32 likeliest boxes; classes corrected too), which
+    # 3DETR and DETR3D share; the criterion's rotation and size terms (weight 1 each) for every
+    # method trained with the set criterion.
     "tiny": {
-        "model": {"d_model": 64, "num_heads": 4, "enc_layers": 2, "dec_layers": 2,
+        "model": {**DEFAULT_MODEL,
+                  "d_model": 64, "num_heads": 4, "enc_layers": 2, "dec_layers": 2,
                   "ff_dim": 128, "dropout": 0.0, "proj_hidden": 128, "num_queries": 12,
                   "patch": 4, "slice_pool": 3, "tokens": "spatial", "depth_group": 8,
                   "up": True, "head": "box", "class_sizes": True, "decoder": "dense",
-                  "metric_sizes": True, "upright": True, "crop_refine": 8, "crop_steps": 2,
+                  "metric_sizes": True, "upright": True, "crop_refine": 8, "crop_steps": 3,
                   "crop_classify": True},
-        "train": {"epochs": 200, "batch_size": 4, "lr": 1e-3, "warmup_epochs": 2,
-                  "warmup_lr": 1e-6, "min_lr": 1e-5, "weight_decay": 1e-4, "clip_norm": 1.0,
-                  "val_every": 20, "downsample": 1, "num_workers": 0, "augment": True,
-                  "weight_rot": 1.0},
+        "train": TrainOptions(epochs=200, batch_size=4, lr=1e-3, warmup_epochs=2,
+                              warmup_lr=1e-6, min_lr=1e-5, weight_decay=1e-4, clip_norm=1.0,
+                              val_every=20, downsample=1, num_workers=0, augment=True,
+                              weight_rot=1.0, weight_size=1.0),
     },
 }
+
+
+def _names(keys: Iterable[str]) -> str:
+    return ", ".join(map(repr, keys))
+
+
+def _listed(method: str) -> str:
+    """``method``'s options, for an error message (those of :data:`RUN_OPTIONS` left out)."""
+    return ", ".join(sorted(set(METHOD_OPTIONS.get(method) or ()) - set(RUN_OPTIONS)))
+
+
+def _readers(key: str) -> list[str]:
+    return sorted(m for m, opts in METHOD_OPTIONS.items() if opts is not None and key in opts)
+
+
+def check_model_overrides(method: str, overrides: Mapping[str, Any],
+                          where: str = "model_overrides") -> None:
+    """Refuse (one-line :class:`NerfLocBenchError` starting with ``where``) an override that
+    ``method`` does not read, or one of :data:`RUN_OPTIONS` (``TrainConfig``'s own fields)."""
+    run = [k for k in overrides if k in RUN_OPTIONS]
+    if run:
+        raise NerfLocBenchError(f"{where}: {_names(run)} {'is' if len(run) == 1 else 'are'} "
+                                f"set by TrainConfig's own field(s) (--{', --'.join(run)}), "
+                                f"not by a model override")
+    declared = METHOD_OPTIONS.get(method)
+    if declared is None:
+        return
+    unknown = [k for k in overrides if k not in declared]
+    if unknown:
+        shown = ", ".join(repr(k) + (f" (read by {', '.join(_readers(k))})" if _readers(k)
+                                     else "") for k in unknown)
+        raise NerfLocBenchError(f"{where}: {method} does not read model option(s) {shown}; "
+                                f"its options: {_listed(method)}")
+
+
+def method_options(method: str, model: Mapping[str, Any], where: str = "config") -> dict:
+    """The options of a run's ``model`` dict that ``method`` reads (what its build function
+    gets). The other keys must belong to another method (or a preset), as the preset options
+    a checkpoint stores for every method do; any other key is a one-line
+    :class:`NerfLocBenchError` starting with ``where``."""
+    declared = METHOD_OPTIONS.get(method)
+    if declared is None:
+        return dict(model)
+
+    def foreign():
+        known = set(RUN_OPTIONS).union(*(opts for opts in METHOD_OPTIONS.values() if opts),
+                                       *(p["model"] for p in PRESETS.values()))
+        return [k for k in model if k not in declared and k not in known]
+
+    unknown = foreign()
+    if unknown:
+        load_plugins()   # a baseline's option, with the baselines not yet registered?
+        unknown = foreign()
+    if unknown:
+        raise NerfLocBenchError(f"{where}: model option(s) {_names(unknown)} read by no "
+                                f"method; {method}'s options: {_listed(method)}")
+    return {k: v for k, v in model.items() if k in declared}
 
 
 @dataclass
@@ -161,8 +337,8 @@ class TrainConfig:
     batch_size: int | None = None
     resume: bool = False
     stop_after: int | None = None      # stop after this many epochs in this invocation
-    model_overrides: dict = field(default_factory=dict)
-    train_overrides: dict = field(default_factory=dict)
+    model_overrides: dict = field(default_factory=dict)   # options ``method`` reads: values
+    train_overrides: dict = field(default_factory=dict)   # TrainOptions fields: values
     top_k: int = 10
     min_visibility: float = 0.0
     progress: bool = True
@@ -179,14 +355,16 @@ class TrainConfig:
         if self.streams not in STREAM_CHOICES:
             raise NerfLocBenchError(f"streams must be both, fine or coarse, got {self.streams!r}")
         modality = "+".join(parse_modality(self.modality or default_modality(self.method)))
+        check_model_overrides(self.method, self.model_overrides)
         model = {**PRESETS[self.preset]["model"], **self.model_overrides,
                  "modality": modality, "fusion": self.fusion, "streams": self.streams,
                  "head": self.head or PRESETS[self.preset]["model"].get("head", "corners")}
-        train = {**PRESETS[self.preset]["train"], **self.train_overrides}
+        train = {**PRESETS[self.preset]["train"].to_dict(), **self.train_overrides}
         if self.epochs is not None:
             train["epochs"] = int(self.epochs)
         if self.batch_size is not None:
             train["batch_size"] = int(self.batch_size)
+        train = TrainOptions.from_dict(train, "train_overrides").to_dict()
         if train["epochs"] < 1 or train["batch_size"] < 1:
             raise NerfLocBenchError("epochs and batch size must be at least 1")
         return {"method": self.method, "preset": self.preset, "seed": int(self.seed),
@@ -194,31 +372,30 @@ class TrainConfig:
                 "min_visibility": float(self.min_visibility)}
 
 
-def lr_at(step: int, steps_per_epoch: int, train: dict) -> float:
+def lr_at(step: int, steps_per_epoch: int, train: TrainOptions) -> float:
     """Learning rate at global step ``step`` (warm-up, then cosine; see the module doc)."""
     e = step / max(1, steps_per_epoch)
-    warm, total = float(train["warmup_epochs"]), float(train["epochs"])
-    base, low = float(train["lr"]), float(train["min_lr"])
+    warm, total = float(train.warmup_epochs), float(train.epochs)
+    base, low = float(train.lr), float(train.min_lr)
     if e < warm:
-        return float(train["warmup_lr"]) + (base - float(train["warmup_lr"])) * e / warm
+        return float(train.warmup_lr) + (base - float(train.warmup_lr)) * e / warm
     frac = min(1.0, (e - warm) / max(1e-12, total - warm))
     return low + 0.5 * (base - low) * (1.0 + math.cos(math.pi * frac))
+
+
+def build_criterion(options: TrainOptions, num_classes: int) -> SetCriterion:
+    """The shared set criterion with a run's loss options (weights, ``anchor_k``,
+    ``box_orders``)."""
+    return SetCriterion(num_classes=num_classes, weight_l1=float(options.weight_l1),
+                        weight_iou=float(options.weight_iou),
+                        weight_size=float(options.weight_size),
+                        weight_rot=float(options.weight_rot), anchor_k=int(options.anchor_k),
+                        box_orders=str(options.box_orders))
 
 
 def _dist_info() -> tuple[int, int, int]:
     world = int(os.environ.get("WORLD_SIZE", "1"))
     return world, int(os.environ.get("RANK", "0")), int(os.environ.get("LOCAL_RANK", "0"))
-
-
-def pick_device(name: str, local_rank: int = 0) -> torch.device:
-    """``auto`` -> CUDA (this process's local rank) when available, else CPU."""
-    if name == "auto":
-        name = "cuda" if torch.cuda.is_available() else "cpu"
-    if name == "cuda":
-        if not torch.cuda.is_available():
-            raise NerfLocBenchError("--device cuda but no CUDA device is available")
-        return torch.device("cuda", local_rank)
-    return torch.device(name)
 
 
 def dataset_info(ds: NeRFLocDataset) -> dict:
@@ -254,36 +431,50 @@ def check_bench_config(state: dict, bench_dir: str | os.PathLike, where: str) ->
                                 f"clips with `nerflocbench build --like <training bench>`")
 
 
-def build_model(config: dict, info: dict) -> nn.Module:
-    """The network of a resolved config (``TrainConfig.resolve()``) for a benchmark's ``info``."""
-    if config["method"] not in METHODS:
+def build_model(config: dict, info: dict, where: str = "config") -> nn.Module:
+    """The network of a resolved config (``TrainConfig.resolve()``, a checkpoint's) for a
+    benchmark's ``info``; its build function gets the options it reads
+    (:func:`method_options`; an option no method reads is an error starting with ``where``)."""
+    method = config["method"]
+    if method not in METHODS:
         load_plugins()
-    return METHODS[config["method"]](dict(config["model"]), dict(info))
+    if method not in METHODS:
+        raise NerfLocBenchError(f"{where}: unknown method {method!r}; registered: "
+                                f"{', '.join(sorted(METHODS))}")
+    return METHODS[method](method_options(method, config["model"], where), dict(info))
 
 
 def save_checkpoint(path: Path, state: dict) -> None:
-    """``torch.save`` to ``path.<pid>.tmp`` (unique per process), fsync, then ``os.replace``
-    onto ``path``."""
-    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "wb") as fh:
-        torch.save(state, fh)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    """``torch.save`` to a temporary beside ``path`` (unique per process and call,
+    :func:`nerflocbench.atomic.atomic_path`), fsync, then ``os.replace`` onto ``path``."""
+    with atomic_path(path, fsync=True) as tmp:
+        torch.save(state, tmp)
 
 
 def load_checkpoint(path: str | os.PathLike) -> dict:
-    """A checkpoint, read with ``weights_only=True`` (no pickled objects)."""
+    """A checkpoint, read with ``weights_only=True`` (no pickled objects); its
+    ``config["train"]`` is read through :class:`TrainOptions` (an unknown key is a one-line
+    error; the options a checkpoint predates get their defaults) and its ``config["model"]``
+    checked by :func:`method_options` (kept as stored: a resume compares it with the asked
+    configuration)."""
     state = torch.load(path, map_location="cpu", weights_only=True)
     if state.get("format") != CHECKPOINT_FORMAT:
         raise NerfLocBenchError(f"{path}: not a nerflocbench checkpoint")
+    config = state.get("config")
+    if isinstance(config, dict) and isinstance(config.get("train"), dict):
+        config["train"] = TrainOptions.from_dict(config["train"], str(path)).to_dict()
+    if isinstance(config, dict) and isinstance(config.get("model"), dict):
+        if config.get("method") not in METHODS:
+            load_plugins()
+        if config.get("method") in METHODS:   # else building it says the method is unknown
+            method_options(config["method"], config["model"], str(path))
     return state
 
 
 def load_model(path: str | os.PathLike) -> tuple[nn.Module, dict]:
     """(network in eval mode with the checkpoint's weights, checkpoint dict)."""
     state = load_checkpoint(path)
-    model = build_model(state["config"], state["info"])
+    model = build_model(state["config"], state["info"], str(path))
     try:
         model.load_state_dict(state["model"])
     except RuntimeError as exc:   # the weights of another version's network
@@ -339,92 +530,135 @@ def _fmt_time(s: float) -> str:
     return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
 
 
-@holds_folder_lock(lambda a: a["cfg"].out if _dist_info()[1] == 0 else None, "train-model")
-def train(cfg: TrainConfig, log: Callable[[str], None] = print,
-          score_val: ScoreVal | None = None) -> dict:
-    """Train (or resume) one run; returns ``{"out", "checkpoint", "epoch", "history",
-    "best_checkpoint"}`` (``best_checkpoint``: ``OUT/best.pt`` or None).
+@dataclass
+class TrainRun:
+    """What the steps of one :func:`train` invocation share (made by :func:`setup_run`)."""
 
-    ``score_val`` (:data:`ScoreVal`) scores each validation, e.g.
-    :func:`nerflocbench.evaluation.validation.validation_callback` (mAP, ``best.pt`` and
-    ``predictions_val.json``); None: validation reports the losses only.
+    config: dict                  # the resolved configuration (stored in checkpoints)
+    options: TrainOptions         # config["train"], typed
+    info: dict                    # num_samples N, height H, width W, num_classes
+    device: torch.device
+    world: int                    # processes of the run
+    is_main: bool                 # rank 0: validates, writes and logs
+    say: Callable[[str], None]    # the log (silent on the other processes)
+    out: Path                     # the output folder
+    bench_hash: str               # the benchmark's manifest hash
+    bench_config: str | None      # the benchmark's build configuration hash
+    model: nn.Module              # the network
+    net: nn.Module                # ``model``, in DistributedDataParallel with several processes
+    opt: torch.optim.Optimizer
+    criterion: SetCriterion
+    method_loss: Callable | None  # the network's own training loss, if it has one
+    train_ds: NeRFLocDataset
+    val_ds: NeRFLocDataset
+    sampler: DistributedSampler
+    loader: DataLoader
+    val_loader: DataLoader | None  # None: the val split has no views
+    steps_per_epoch: int
+    start_epoch: int              # epochs done before this invocation
+    end_epoch: int                # epochs done when it ends (``stop_after``)
+    step: int                     # global optimiser steps done so far
+    history: list[dict]           # one record per epoch done
 
-    The main process holds the lock of ``OUT`` (:mod:`nerflocbench.locking`) for the whole
-    run: a second run into the same folder is refused, a dead run's lock taken over."""
+    @property
+    def distributed(self) -> bool:
+        return self.world > 1
+
+    @property
+    def ckpt_path(self) -> Path:
+        return self.out / "last.pt"
+
+
+def _flat(d: dict, prefix: str = "") -> dict:
+    """``{"model": {"fusion": ...}}`` -> ``{"model.fusion": ...}``."""
+    items = {}
+    for key, value in d.items():
+        if isinstance(value, dict):
+            items.update(_flat(value, f"{prefix}{key}."))
+        else:
+            items[f"{prefix}{key}"] = value
+    return items
+
+
+def _canonical(d: dict) -> dict:
+    return _flat(json.loads(json.dumps(d, sort_keys=True, default=str)))
+
+
+def _as_read(config: dict) -> dict:
+    """``config`` with the model options its method reads (and :data:`RUN_OPTIONS`) only: the
+    ones a resume must keep (another method's preset options do not change the network)."""
+    model = config["model"]
+    read = method_options(config["method"], model)
+    return {**config, "model": {k: v for k, v in model.items() if k in read or k in RUN_OPTIONS}}
+
+
+def _resumed_or_new(cfg: TrainConfig, ckpt_path: Path, bench_hash: str,
+                    say: Callable[[str], None]) -> tuple[dict | None, dict]:
+    """(checkpoint to resume or None, the run's configuration). A resume must ask for the
+    run's configuration (more epochs excepted; of the model options, those the method reads):
+    checked before anything in OUT is written, so a refused resume changes nothing."""
+    if not ckpt_path.is_file():
+        if cfg.resume:
+            say(f"no checkpoint in {ckpt_path.parent}: starting a new run")
+        return None, cfg.resolve()
+    if not cfg.resume:
+        raise NerfLocBenchError(f"{ckpt_path} exists: pass --resume to continue it, or "
+                                f"choose another --out")
+    state = load_checkpoint(ckpt_path)
+    if state["manifest_hash"] != bench_hash:
+        raise NerfLocBenchError(f"{ckpt_path} was trained on a benchmark with another "
+                                f"manifest (hash {state['manifest_hash'][:12]}...)")
+    config = state["config"]
+    ran, asked = _canonical(_as_read(config)), _canonical(_as_read(cfg.resolve()))
+    absent = object()
+    differ = sorted((k for k in set(ran) | set(asked)
+                     if k != "train.epochs" and ran.get(k, absent) != asked.get(k, absent)),
+                    key=lambda k: (k.count("."), k))  # method, preset, seed first
+
+    def shown_value(d, k):
+        return repr(d[k]) if k in d else "unset"
+
+    if differ:
+        shown = ", ".join(f"{k} ({shown_value(ran, k)} in the run, {shown_value(asked, k)} "
+                          f"asked)" for k in differ[:4])
+        more = f" and {', '.join(differ[4:])}" if len(differ) > 4 else ""
+        raise NerfLocBenchError(f"{ckpt_path}: --resume asks for another configuration "
+                                f"than the run's: {shown}{more}; resume with the run's "
+                                f"options (see {ckpt_path.parent / 'config.json'}) or choose "
+                                f"another --out")
+    if cfg.epochs is not None:
+        config["train"]["epochs"] = int(cfg.epochs)
+    say(f"resuming {ckpt_path} after epoch {state['epoch']}")
+    return state, config
+
+
+def setup_run(cfg: TrainConfig, log: Callable[[str], None] = print) -> TrainRun:
+    """The setup step of :func:`train`: device (and process group), configuration (new or
+    resumed), datasets, network (seeded), optimiser, criterion and loaders; restores a
+    resumed run's weights, optimiser, step, history and RNG states; writes ``config.json``."""
     world, rank, local_rank = _dist_info()
-    distributed = world > 1
-    device = pick_device(cfg.device, local_rank)
-    if distributed and not torch.distributed.is_initialized():
+    device = resolve_device(cfg.device, local_rank)
+    if world > 1 and not torch.distributed.is_initialized():
         torch.distributed.init_process_group("nccl" if device.type == "cuda" else "gloo")
     is_main = rank == 0
     say = log if is_main else (lambda *_: None)
     out = Path(cfg.out)
-    ckpt_path = out / "last.pt"
     bench_hash = manifest_hash(cfg.bench)
     bench_config = bench_config_hash(cfg.bench)
-
-    state = None
-    if ckpt_path.is_file():
-        if not cfg.resume:
-            raise NerfLocBenchError(f"{ckpt_path} exists: pass --resume to continue it, or "
-                                    f"choose another --out")
-        state = load_checkpoint(ckpt_path)
-        if state["manifest_hash"] != bench_hash:
-            raise NerfLocBenchError(f"{ckpt_path} was trained on a benchmark with another "
-                                    f"manifest (hash {state['manifest_hash'][:12]}...)")
-        config = state["config"]
-
-        def flat(d, prefix=""):  # {"model": {"fusion": ...}} -> {"model.fusion": ...}
-            items = {}
-            for key, value in d.items():
-                if isinstance(value, dict):
-                    items.update(flat(value, f"{prefix}{key}."))
-                else:
-                    items[f"{prefix}{key}"] = value
-            return items
-
-        def canonical(d):
-            return flat(json.loads(json.dumps(d, sort_keys=True, default=str)))
-
-        # Everything but the epoch count (more epochs continue the run) must be the run's:
-        # checked before anything in OUT is written, so a refused resume changes nothing.
-        ran, asked = canonical(config), canonical(cfg.resolve())
-        absent = object()
-        differ = sorted((k for k in set(ran) | set(asked)
-                         if k != "train.epochs" and ran.get(k, absent) != asked.get(k, absent)),
-                        key=lambda k: (k.count("."), k))  # method, preset, seed first
-
-        def shown_value(d, k):
-            return repr(d[k]) if k in d else "unset"
-
-        if differ:
-            shown = ", ".join(f"{k} ({shown_value(ran, k)} in the run, {shown_value(asked, k)} "
-                              f"asked)" for k in differ[:4])
-            more = f" and {', '.join(differ[4:])}" if len(differ) > 4 else ""
-            raise NerfLocBenchError(f"{ckpt_path}: --resume asks for another configuration "
-                                    f"than the run's: {shown}{more}; resume with the run's "
-                                    f"options (see {out / 'config.json'}) or choose another "
-                                    f"--out")
-        if cfg.epochs is not None:
-            config["train"]["epochs"] = int(cfg.epochs)
-        say(f"resuming {ckpt_path} after epoch {state['epoch']}")
-    else:
-        if cfg.resume:
-            say(f"no checkpoint in {out}: starting a new run")
-        config = cfg.resolve()
-    tr, mo = config["train"], config["model"]
+    state, config = _resumed_or_new(cfg, out / "last.pt", bench_hash, say)
+    tr, mo = TrainOptions.from_dict(config["train"]), config["model"]
 
     streams = STREAM_CHOICES[mo["streams"]]
     train_ds = NeRFLocDataset(cfg.bench, "train", streams=streams, modality=mo["modality"],
-                              downsample=tr["downsample"], augment=bool(tr.get("augment")),
+                              downsample=tr.downsample, augment=bool(tr.augment),
                               seed=config["seed"])
     info = dataset_info(train_ds) if state is None else state["info"]
     val_ds = NeRFLocDataset(cfg.bench, "val", streams=streams, modality=mo["modality"],
-                            downsample=tr["downsample"])
+                            downsample=tr.downsample)
 
     torch.manual_seed(config["seed"])
     model = build_model(config, info).to(device)
-    opt = torch.optim.AdamW(model.parameters(), lr=tr["lr"], weight_decay=tr["weight_decay"])
+    opt = torch.optim.AdamW(model.parameters(), lr=tr.lr, weight_decay=tr.weight_decay)
     start_epoch, step, history = 0, 0, []
     if state is not None:
         model.load_state_dict(state["model"])
@@ -434,12 +668,10 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print,
         if device.type == "cuda" and state.get("rng_cuda"):
             torch.cuda.set_rng_state_all(state["rng_cuda"])
     net = model
-    if distributed:
+    if world > 1:
         net = nn.parallel.DistributedDataParallel(
             model, device_ids=[device.index] if device.type == "cuda" else None)
-    weights = {k: float(tr[k]) for k in ("weight_l1", "weight_iou", "weight_size", "weight_rot") if k in tr}
-    criterion = SetCriterion(num_classes=info["num_classes"], anchor_k=int(tr.get("anchor_k", 4)),
-                             box_orders=str(tr.get("box_orders", "symmetries")), **weights)
+    criterion = build_criterion(tr, info["num_classes"])
     method_loss = getattr(model, "loss", None)  # a method's own training loss, if it has one
     if not callable(method_loss):
         method_loss = None
@@ -448,10 +680,9 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print,
         #                               train options' weights and orders apply to it too
     sampler = DistributedSampler(train_ds, num_replicas=world, rank=rank, shuffle=True,
                                  seed=config["seed"], drop_last=False)
-    loader = _loader(train_ds, tr["batch_size"], sampler, tr["num_workers"])
-    val_loader = _loader(val_ds, tr["batch_size"], None, tr["num_workers"]) if len(val_ds) else None
-    steps_per_epoch = len(loader)
-    epochs = int(tr["epochs"])
+    loader = _loader(train_ds, tr.batch_size, sampler, tr.num_workers)
+    val_loader = _loader(val_ds, tr.batch_size, None, tr.num_workers) if len(val_ds) else None
+    epochs = int(tr.epochs)
     end_epoch = epochs if cfg.stop_after is None else min(epochs, start_epoch + cfg.stop_after)
 
     if is_main:
@@ -463,86 +694,146 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print,
         say(f"{config['method']} ({config['preset']}, {mo['modality']}, streams {mo['streams']}, "
             f"fusion {mo['fusion']}, head {mo['head']}): {nparam / 1e6:.2f} M parameters, "
             f"{len(train_ds)} train / {len(val_ds)} val views, {world} process(es) on {device}")
+    return TrainRun(config=config, options=tr, info=info, device=device, world=world,
+                    is_main=is_main, say=say, out=out, bench_hash=bench_hash,
+                    bench_config=bench_config, model=model, net=net, opt=opt,
+                    criterion=criterion, method_loss=method_loss, train_ds=train_ds,
+                    val_ds=val_ds, sampler=sampler, loader=loader, val_loader=val_loader,
+                    steps_per_epoch=len(loader), start_epoch=start_epoch, end_epoch=end_epoch,
+                    step=step, history=history)
 
-    t_start = time.perf_counter()
-    done_steps = 0
-    total_steps = (end_epoch - start_epoch) * steps_per_epoch
-    with Progress(f"train {config['method']}", total=total_steps,
-                  enabled=is_main and cfg.progress) as bar:
-        for epoch in range(start_epoch, end_epoch):
-            sampler.set_epoch(epoch)
-            train_ds.set_epoch(epoch)
-            net.train()
-            sums = {"loss": 0.0, "loss_ce": 0.0, "loss_l1": 0.0, "loss_iou": 0.0}
-            nb = 0
-            for batch in loader:
-                lr = lr_at(step, steps_per_epoch, tr)
-                for g in opt.param_groups:
-                    g["lr"] = lr
-                dev = to_device(batch, device)
-                outputs = net(dev)
-                targets = targets_from_batch(dev, config["min_visibility"], info["num_classes"])
-                losses = (method_loss(dev, outputs, targets) if method_loss is not None
-                          else criterion(outputs, targets))
-                opt.zero_grad(set_to_none=True)
-                losses["loss"].backward()
-                if tr["clip_norm"]:
-                    nn.utils.clip_grad_norm_(model.parameters(), tr["clip_norm"])
-                opt.step()
-                step += 1
-                nb += 1
-                done_steps += 1
-                for k in sums:
-                    v = losses.get(k, 0.0)
-                    sums[k] += float(v.detach() if torch.is_tensor(v) else v)
-                bar.advance(info=f"epoch {epoch + 1}/{epochs} loss {float(losses['loss'].detach()):.3f}")
-            rec = {"epoch": epoch + 1, "step": step, "lr": lr_at(step, steps_per_epoch, tr),
-                   **{k: v / max(1, nb) for k, v in sums.items()}}
+
+def train_one_epoch(run: TrainRun, epoch: int, bar: Progress) -> dict:
+    """The epoch step of :func:`train`: one pass over this process's share of the train split
+    in the order of epoch ``epoch`` (0-based), one optimiser step per batch at the scheduled
+    learning rate; advances ``run.step``. Returns the epoch's record: ``epoch`` (1-based),
+    ``step``, ``lr`` (the schedule's after the epoch) and the mean ``loss``, ``loss_ce``,
+    ``loss_l1``, ``loss_iou`` over its batches."""
+    tr = run.options
+    run.sampler.set_epoch(epoch)
+    run.train_ds.set_epoch(epoch)
+    run.net.train()
+    sums = {"loss": 0.0, "loss_ce": 0.0, "loss_l1": 0.0, "loss_iou": 0.0}
+    nb = 0
+    for batch in run.loader:
+        lr = lr_at(run.step, run.steps_per_epoch, tr)
+        for g in run.opt.param_groups:
+            g["lr"] = lr
+        dev = to_device(batch, run.device)
+        outputs = run.net(dev)
+        targets = targets_from_batch(dev, run.config["min_visibility"], run.info["num_classes"])
+        losses = (run.method_loss(dev, outputs, targets) if run.method_loss is not None
+                  else run.criterion(outputs, targets))
+        run.opt.zero_grad(set_to_none=True)
+        losses["loss"].backward()
+        if tr.clip_norm:
+            nn.utils.clip_grad_norm_(run.model.parameters(), tr.clip_norm)
+        run.opt.step()
+        run.step += 1
+        nb += 1
+        for k in sums:
+            v = losses.get(k, 0.0)
+            sums[k] += float(v.detach() if torch.is_tensor(v) else v)
+        bar.advance(info=f"epoch {epoch + 1}/{int(tr.epochs)} "
+                         f"loss {float(losses['loss'].detach()):.3f}")
+    return {"epoch": epoch + 1, "step": run.step,
+            "lr": lr_at(run.step, run.steps_per_epoch, tr),
+            **{k: v / max(1, nb) for k, v in sums.items()}}
+
+
+def validate_epoch(run: TrainRun, epoch: int, last: bool,
+                   score_val: ScoreVal | None) -> dict:
+    """The validation step of :func:`train` after epoch ``epoch`` (0-based): on the main
+    process the val losses (:func:`validate`) and what ``score_val`` adds; the other processes
+    wait for it. Returns the entries for the epoch's record (none on the other processes)."""
+    entries: dict = {}
+    if run.is_main:
+        metrics, views = validate(run.model, run.val_loader, run.criterion, run.device,
+                                  run.config["top_k"], run.config["min_visibility"])
+        entries.update(metrics)
+        if score_val is not None:
+            entries.update(score_val(views, epoch=epoch + 1, last=last, out=run.out))
+    if run.distributed:
+        torch.distributed.barrier()
+    return entries
+
+
+def save_epoch(run: TrainRun, rec: dict, best_before: float | None) -> None:
+    """The save step of :func:`train` (main process) after the epoch of record ``rec``:
+    ``last.pt``; ``best.pt`` too when ``rec``'s ``val_average`` beats ``best_before`` (the
+    best of the epochs before) or there is none yet; ``rec`` appended to ``metrics.jsonl``."""
+    ckpt = {
+        "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION,
+        "config": run.config, "info": run.info, "manifest_hash": run.bench_hash,
+        "bench_config_hash": run.bench_config, "epoch": rec["epoch"], "step": run.step,
+        "history": run.history, "model": run.model.state_dict(),
+        "optimizer": run.opt.state_dict(), "rng_cpu": torch.get_rng_state(),
+        "rng_cuda": torch.cuda.get_rng_state_all() if run.device.type == "cuda" else [],
+    }
+    save_checkpoint(run.ckpt_path, ckpt)
+    score = rec.get("val_average")
+    if score is not None and (best_before is None or score > best_before
+                              or not (run.out / "best.pt").is_file()):
+        save_checkpoint(run.out / "best.pt", ckpt)
+    with open(run.out / "metrics.jsonl", "a") as fh:
+        fh.write(json.dumps(rec) + "\n")
+
+
+def _epoch_line(rec: dict, epochs: int, elapsed: float, eta: float) -> str:
+    """The log line of an epoch's record (seconds ``elapsed`` and ``eta``)."""
+    val = ""
+    if "val_mAP" in rec and rec["val_mAP"]:
+        val = f" val mAP@0.1 {rec['val_mAP'].get('0.1') or 0:.3f}"
+    elif "val_loss" in rec:
+        val = f" val loss {rec['val_loss']:.3f}"
+    return (f"epoch {rec['epoch']}/{epochs} loss {rec['loss']:.4f} (ce {rec['loss_ce']:.3f}"
+            f" l1 {rec['loss_l1']:.3f} iou {rec['loss_iou']:.3f}) lr {rec['lr']:.2e}"
+            f"{val} elapsed {_fmt_time(elapsed)} eta {_fmt_time(eta)}")
+
+
+@holds_folder_lock(lambda a: a["cfg"].out if _dist_info()[1] == 0 else None, "train-model")
+def train(cfg: TrainConfig, log: Callable[[str], None] = print,
+          score_val: ScoreVal | None = None) -> dict:
+    """Train (or resume) one run; returns ``{"out", "checkpoint", "epoch", "history",
+    "best_checkpoint"}`` (``best_checkpoint``: ``OUT/best.pt`` or None).
+
+    The steps, as DETR's engine has them: :func:`setup_run`, then per epoch
+    :func:`train_one_epoch`, :func:`validate_epoch` (every ``val_every`` epochs and after the
+    last, when the val split has views) and :func:`save_epoch`.
+
+    ``score_val`` (:data:`ScoreVal`) scores each validation, e.g.
+    :func:`nerflocbench.evaluation.validation.validation_callback` (mAP, ``best.pt`` and
+    ``predictions_val.json``); None: validation reports the losses only.
+
+    The main process holds the lock of ``OUT`` (:mod:`nerflocbench.locking`) for the whole
+    run: a second run into the same folder is refused, a dead run's lock taken over."""
+    run = setup_run(cfg, log)
+    epochs = int(run.options.epochs)
+    first_step, t_start = run.step, time.perf_counter()
+    total_steps = (run.end_epoch - run.start_epoch) * run.steps_per_epoch
+    with Progress(f"train {run.config['method']}", total=total_steps,
+                  enabled=run.is_main and cfg.progress) as bar:
+        for epoch in range(run.start_epoch, run.end_epoch):
+            rec = train_one_epoch(run, epoch, bar)
             last = epoch + 1 == epochs
-            if val_loader is not None and ((epoch + 1) % int(tr["val_every"]) == 0 or last):
-                if is_main:
-                    metrics, views = validate(model, val_loader, criterion, device,
-                                              config["top_k"], config["min_visibility"])
-                    rec.update(metrics)
-                    if score_val is not None:
-                        rec.update(score_val(views, epoch=epoch + 1, last=last, out=out))
-                if distributed:
-                    torch.distributed.barrier()
-            best_before = _best_val(history)
-            history.append(rec)
-            if is_main:
-                ckpt = {
-                    "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION,
-                    "config": config, "info": info, "manifest_hash": bench_hash,
-                    "bench_config_hash": bench_config, "epoch": epoch + 1, "step": step, "history": history,
-                    "model": model.state_dict(), "optimizer": opt.state_dict(),
-                    "rng_cpu": torch.get_rng_state(),
-                    "rng_cuda": torch.cuda.get_rng_state_all() if device.type == "cuda" else [],
-                }
-                save_checkpoint(ckpt_path, ckpt)
-                score = rec.get("val_average")
-                if score is not None and (best_before is None or score > best_before
-                                          or not (out / "best.pt").is_file()):
-                    save_checkpoint(out / "best.pt", ckpt)
-                with open(out / "metrics.jsonl", "a") as fh:
-                    fh.write(json.dumps(rec) + "\n")
+            if run.val_loader is not None and ((epoch + 1) % int(run.options.val_every) == 0
+                                               or last):
+                rec.update(validate_epoch(run, epoch, last, score_val))
+            best_before = _best_val(run.history)
+            run.history.append(rec)
+            if run.is_main:
+                save_epoch(run, rec, best_before)
+                done = run.step - first_step
                 elapsed = time.perf_counter() - t_start
-                eta = elapsed / max(1, done_steps) * (total_steps - done_steps)
-                val = ""
-                if "val_mAP" in rec and rec["val_mAP"]:
-                    val = f" val mAP@0.1 {rec['val_mAP'].get('0.1') or 0:.3f}"
-                elif "val_loss" in rec:
-                    val = f" val loss {rec['val_loss']:.3f}"
-                say(f"epoch {epoch + 1}/{epochs} loss {rec['loss']:.4f} (ce {rec['loss_ce']:.3f}"
-                    f" l1 {rec['loss_l1']:.3f} iou {rec['loss_iou']:.3f}) lr {rec['lr']:.2e}"
-                    f"{val} elapsed {_fmt_time(elapsed)} eta {_fmt_time(eta)}")
-            if distributed:
+                run.say(_epoch_line(rec, epochs, elapsed,
+                                    elapsed / max(1, done) * (total_steps - done)))
+            if run.distributed:
                 torch.distributed.barrier()
-    train_ds.close()
-    val_ds.close()
-    best = out / "best.pt"
-    return {"out": str(out), "checkpoint": str(ckpt_path), "epoch": end_epoch,
-            "history": history, "best_checkpoint": str(best) if best.is_file() else None}
+    run.train_ds.close()
+    run.val_ds.close()
+    best = run.out / "best.pt"
+    return {"out": str(run.out), "checkpoint": str(run.ckpt_path), "epoch": run.end_epoch,
+            "history": run.history, "best_checkpoint": str(best) if best.is_file() else None}
 
 
 def _best_val(history: list[dict]) -> float | None:

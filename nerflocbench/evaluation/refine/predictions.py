@@ -45,7 +45,7 @@ def refine_predictions(views: list[dict], bench_dir, split: str | None = None, *
         ``raw_corners`` the network's raw prediction, plus ``"refined": True``. A
         clip whose field is missing raises :class:`NerfLocBenchError` naming the file.
     """
-    from ...dataset.shards import clip_shard_name, open_shard
+    from ...dataset.shards import BenchLayout, open_shard
     from ...dataset.torch_dataset import load_manifest
     from ...nerf import load_field
     bench = Path(bench_dir)
@@ -55,7 +55,7 @@ def refine_predictions(views: list[dict], bench_dir, split: str | None = None, *
         by_clip.setdefault(v["shard"], []).append(i)
     out: list[dict | None] = [None] * len(views)
     for clip_id, idx in by_clip.items():
-        rel = files.get(clip_id, f"shards/{clip_shard_name(clip_id)}")
+        rel = files.get(clip_id, BenchLayout(bench).shard_entry_file(clip_id))
         shard_path = bench / rel
         fpath = field_path(bench, clip_id, rel)
         if not fpath.is_file():

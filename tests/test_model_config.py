@@ -1,0 +1,177 @@
+"""Typed model options: NeRFLocConfig (documented fields, strict keys, the default preset's
+values) and the options each registered method declares (strict overrides)."""
+
+import inspect
+from dataclasses import fields
+
+import pytest
+import torch
+
+from nerflocbench.errors import NerfLocBenchError
+from nerflocbench.model import NeRFLocConfig, build_nerfloc
+from nerflocbench.model.crop import crop_cascade
+from nerflocbench.model.nerfloc import INFO_FIELDS
+from nerflocbench.training.trainer import (METHOD_OPTIONS, METHODS, PRESETS, RUN_OPTIONS,
+                                           TrainConfig, build_model, load_plugins,
+                                           method_options)
+
+torch.set_num_threads(1)
+load_plugins()
+
+INFO = {"num_samples": 16, "height": 24, "width": 18, "num_classes": 9}
+ALL = ["nerfloc", "3detr", "cdpn", "detr3d"]
+
+
+def test_every_field_is_documented():
+    """One ``#:`` comment (meaning, units or choices) right above every field."""
+    lines = inspect.getsource(NeRFLocConfig).splitlines()
+    for f in fields(NeRFLocConfig):
+        at = next(i for i, line in enumerate(lines) if line.strip().startswith(f"{f.name}:"))
+        assert lines[at - 1].strip().startswith("#:"), f.name
+
+
+def test_unknown_key_is_a_one_line_error_naming_it():
+    with pytest.raises(NerfLocBenchError, match=r"unknown NeRF-Loc option\(s\) 'd_modle'") as e:
+        NeRFLocConfig.from_dict({"d_modle": 64, "tokens": "patch"})
+    assert "\n" not in str(e.value) and "known: modality" in str(e.value)
+    assert "d_model" in str(e.value) and "'tokens'" not in str(e.value)
+    with pytest.raises(NerfLocBenchError, match="nerfloc model options: .*'slices'"):
+        build_nerfloc({"slices": 3}, INFO)
+    assert NeRFLocConfig.from_dict({"tokens": "patch"}).tokens == "patch"  # others: defaults
+
+
+def test_defaults_are_the_default_preset():
+    """The dataclass defaults ARE the default preset's model options, and a default nerfloc
+    run (its modality, streams, fusion and head included) builds exactly NeRFLocConfig()."""
+    preset = PRESETS["default"]["model"]
+    assert NeRFLocConfig.from_dict(preset) == NeRFLocConfig()
+    assert all(getattr(NeRFLocConfig(), k) == v for k, v in preset.items())
+    resolved = TrainConfig(bench="").resolve()["model"]
+    assert NeRFLocConfig.from_dict(resolved) == NeRFLocConfig()
+    assert NeRFLocConfig().slice_pool == 6 and NeRFLocConfig().up is True
+    assert set(NeRFLocConfig().options()) == set(NeRFLocConfig.option_names())
+    assert not set(INFO_FIELDS) & set(NeRFLocConfig.option_names())
+
+
+def test_presets_hold_options_some_method_reads():
+    readers = set().union(*(opts for opts in METHOD_OPTIONS.values() if opts))
+    for name, preset in PRESETS.items():
+        assert set(preset["model"]) <= readers, name
+        assert set(preset["model"]) >= set(PRESETS["default"]["model"]), name  # overrides
+        NeRFLocConfig.from_dict(preset["model"])   # all NeRF-Loc options
+
+
+@pytest.mark.parametrize("method,key,reader", [("3detr", "tokens", "nerfloc"),
+                                               ("nerfloc", "num_points", "3detr"),
+                                               ("cdpn", "dec_layers", "3detr, detr3d, nerfloc"),
+                                               ("detr3d", "nope", None)])
+def test_unknown_override_is_a_one_line_error(method, key, reader):
+    with pytest.raises(NerfLocBenchError, match=f"model_overrides: {method} does not read "
+                                                f"model option\\(s\\) '{key}'") as e:
+        TrainConfig(bench="", method=method, preset="tiny", model_overrides={key: 1}).resolve()
+    msg = str(e.value)
+    assert "\n" not in msg and "its options: " in msg
+    listed = msg.split("its options: ")[1].split(", ")
+    assert set(listed) == METHOD_OPTIONS[method] - set(RUN_OPTIONS)
+    assert (f"(read by {reader})" in msg) if reader else "read by" not in msg
+
+
+def test_run_options_are_not_overrides():
+    with pytest.raises(NerfLocBenchError, match="'modality' is set by TrainConfig's own "
+                                                "field.*--modality") as e:
+        TrainConfig(bench="", method="3detr", model_overrides={"modality": "X"}).resolve()
+    assert "\n" not in str(e.value)
+
+
+@pytest.mark.parametrize("method,over,attr,value", [("3detr", {"num_points": 64}, "num_points",
+                                                     64),
+                                                    ("3detr", {"crop_refine": 0}, "refiners",
+                                                     None),
+                                                    ("nerfloc", {"tokens": "patch"},
+                                                     "token_kind", "patch")])
+def test_valid_override_is_used(method, over, attr, value):
+    cfg = TrainConfig(bench="", method=method, preset="tiny", model_overrides=over).resolve()
+    assert all(cfg["model"][k] == v for k, v in over.items())
+    assert getattr(build_model(cfg, INFO), attr) == value
+
+
+@pytest.mark.parametrize("method", ["cdpn", "detr3d"])
+def test_size_option_override_is_used(method):
+    def size(over):
+        cfg = TrainConfig(bench="", method=method, preset="tiny",
+                          model_overrides=over).resolve()
+        return sum(p.numel() for p in build_model(cfg, INFO).parameters())
+    assert size({"channels": [8, 16, 32]}) < size({})
+
+
+@pytest.mark.parametrize("preset", list(PRESETS))
+@pytest.mark.parametrize("method", ALL)
+def test_every_method_builds_from_every_preset(method, preset):
+    cfg = TrainConfig(bench="", method=method, preset=preset).resolve()
+    got = {}
+    METHODS["_record"] = lambda o, i: got.update(o) or METHODS[method](o, i)
+    METHOD_OPTIONS["_record"] = METHOD_OPTIONS[method]
+    try:
+        torch.manual_seed(0)
+        model = build_model({**cfg, "method": "_record"}, INFO)
+    finally:
+        METHODS.pop("_record"), METHOD_OPTIONS.pop("_record")
+    assert isinstance(model, torch.nn.Module)
+    assert set(got) <= METHOD_OPTIONS[method]          # the network gets only its options
+    assert set(got) == set(cfg["model"]) & METHOD_OPTIONS[method]
+
+
+class Recording(dict):
+    """A dict that records the keys read from it."""
+
+    def __init__(self, *a, **kw):
+        super().__init__(*a, **kw)
+        self.read = set()
+
+    def get(self, key, default=None):
+        self.read.add(key)
+        return super().get(key, default)
+
+    def __getitem__(self, key):
+        self.read.add(key)
+        return super().__getitem__(key)
+
+    def __contains__(self, key):
+        self.read.add(key)
+        return super().__contains__(key)
+
+
+@pytest.mark.parametrize("method", ["3detr", "cdpn", "detr3d"])
+def test_baselines_declare_exactly_what_they_read(method):
+    """A baseline's registered OPTIONS are the keys its build function reads (with the crop
+    stage on, so that 3detr reads every crop option)."""
+    cfg = TrainConfig(bench="", method=method, preset="tiny").resolve()
+    opts = Recording(method_options(method, cfg["model"]))
+    METHODS[method](opts, INFO)
+    assert opts.read == METHOD_OPTIONS[method]
+
+
+def test_crop_options_are_what_crop_cascade_reads():
+    from nerflocbench.baselines.common import CROP_OPTIONS
+    opts = Recording({"crop_refine": 2, "modality": "X"})
+    assert crop_cascade(opts, ("fine",), 9, 16) is not None
+    assert opts.read == CROP_OPTIONS | {"modality"}
+    assert CROP_OPTIONS <= set(NeRFLocConfig.option_names())
+
+
+def test_size_defaults_share_their_keys():
+    from nerflocbench.baselines import cdpn, detr3d, threedetr
+    for mod in (cdpn, detr3d, threedetr):
+        assert set(mod.TINY) == set(mod.FULL) and set(mod.TINY) <= mod.OPTIONS, mod.__name__
+
+
+def test_stored_config_keys_are_checked():
+    """A stored ``model`` dict may hold other methods' preset options (every checkpoint does),
+    never one that no method reads."""
+    cfg = TrainConfig(bench="", method="3detr", preset="tiny").resolve()
+    assert "tokens" in cfg["model"]                   # stored, as before; not 3detr's
+    assert "tokens" not in method_options("3detr", cfg["model"])
+    with pytest.raises(NerfLocBenchError, match="run.pt: model option.*'bogus' read by no "
+                                                "method; 3detr's options: crop_classify") as e:
+        build_model({**cfg, "model": {**cfg["model"], "bogus": 1}}, INFO, "run.pt")
+    assert "\n" not in str(e.value)
