@@ -10,7 +10,8 @@ import torch
 from nerflocbench.geometry.boxes import box_from_corners, corners_from_box
 from nerflocbench.geometry.iou import iou_3d
 from nerflocbench.model.heads import BoxHead, rotation_6d
-from nerflocbench.training.losses import SetCriterion, aligned_iou_giou, pairwise_giou
+from nerflocbench.geometry.giou import aligned_iou_giou, pairwise_giou
+from nerflocbench.training.losses import SetCriterion
 from nerflocbench.training.matcher import cost_matrix, hungarian_match
 
 torch.set_num_threads(1)

@@ -324,7 +324,8 @@ def render_streams(field, pose: np.ndarray, k_fine: np.ndarray, k_coarse: np.nda
 def stored_samples(samples: np.ndarray) -> np.ndarray:
     """:func:`~nerflocbench.dataset.shards.store_samples` of float32 samples (..., 4), the same
     bytes (NaN -> 0, +inf -> SIGMA_MAX, rgb clipped to [0, 1], sigma to [0, SIGMA_MAX],
-    float16 round-to-nearest-even), computed in torch: 5x faster on a view."""
+    float16 round-to-nearest-even), computed in torch (faster than numpy on a view's
+    samples: ``benchmarks/build.py`` times a build's stages)."""
     import torch
     from .shards import SIGMA_MAX
     s = torch.nan_to_num(torch.as_tensor(np.asarray(samples, dtype=np.float32)), nan=0.0,

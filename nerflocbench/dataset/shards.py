@@ -11,9 +11,9 @@ Storage choices (measured with ``benchmarks/shard_storage.py`` and ``benchmarks/
 - ``samples`` are float16 (rgb in [0, 1] loses nothing a network sees; sigma is clamped to
   ``[0, sigma_max]`` with ``sigma_max`` = 60000 /m, inside float16's range), one HDF5 chunk per
   view and stream, so reading a view is one chunk read;
-- no compression: a fitted field's density is small but rarely exactly 0, so on a built shard
-  LZF saved nothing (100.4% of the raw size) and read 15% slower, and gzip level 1 saved 14%
-  but read 8x slower (636 vs 5679 views/s, tiny preset) - a cost the data loader pays every epoch;
+- no compression: a fitted field's density is small but rarely exactly 0, so LZF saves
+  nearly nothing and gzip a little, while both slow every read of the data loader, every
+  epoch (figures: README, "Measurements behind the defaults");
 - no pickled objects anywhere: strings are stored as UTF-8 variable-length HDF5 strings.
 """
 

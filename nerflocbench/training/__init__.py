@@ -12,7 +12,8 @@ The small fabricated benchmark the tests train on is a test fixture
 """
 
 from .detections import predict, reference_frame
-from .losses import SetCriterion, aligned_iou_giou
+from ..geometry.giou import aligned_iou_giou
+from .losses import SetCriterion
 from .matcher import hungarian_match
 from .trainer import (METHODS, PRESETS, TrainConfig, TrainOptions, load_model, register_method,
                       train)

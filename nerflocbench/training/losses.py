@@ -1,21 +1,8 @@
 """The set loss: Hungarian matching, cross-entropy, corner L1 and a differentiable 3D GIoU.
 
-Differentiable IoU used here (:func:`aligned_iou_giou`), stated exactly: for a predicted set
-of 8 corners P and a ground-truth box G (a true box: centre c, orthonormal axes R, half sizes
-h, all computed differentiably from G's corners), let ``A(P)`` be the smallest box with G's
-axes that contains P, i.e. the axis-aligned bounding box of ``(P - c) R^T`` in G's frame.
-The IoU and GIoU are those of the two boxes ``A(P)`` and ``G``, which share their axes, so
-
-    IoU  = |A(P) ∩ G| / |A(P) ∪ G|,   GIoU = IoU - (|H| - |A(P) ∪ G|) / |H|
-
-with H the smallest G-aligned box containing both (all volumes exact products of interval
-lengths). ``L_iou = 1 - GIoU``. This equals the exact oriented 3D IoU (GIoU) whenever P is a
-true box with G's orientation up to a permutation of its axes (in particular at a perfect
-prediction); when P is rotated relative to G, A(P) contains P, so the value is an
-approximation that charges the misrotation as extra volume. It is piecewise smooth
-(min/max/clamp), with gradients for P and for G at generic configurations (checked with
-``torch.autograd.gradcheck`` in tests/test_losses.py). It is NOT the evaluation IoU: that is
-:func:`nerflocbench.geometry.iou.iou_3d` (exact for oriented boxes, not differentiable).
+The IoU term is the differentiable aligned 3D GIoU of
+:func:`nerflocbench.geometry.giou.aligned_iou_giou` (its definition is stated there); it is NOT
+the evaluation IoU (:func:`nerflocbench.geometry.iou.iou_3d`).
 
 All losses work in the normalised frame of :mod:`.detections` (metres minus (0, 0, t_mid),
 divided by the sampled depth range), so L1 is unitless and IoU is scale-free.
@@ -29,36 +16,9 @@ import torch
 import torch.nn.functional as F
 
 from ..geometry.boxes import box_axes
+from ..geometry.giou import aligned_iou_giou
 from .matcher import anchor_match, hungarian_match
 from .symmetry import nearest_orders
-
-def aligned_iou_giou(pred: torch.Tensor, gt: torch.Tensor, eps: float = 1e-9):
-    """IoU and GIoU of the G-aligned hull of ``pred`` with ``gt`` (see the module docstring).
-
-    Args:
-        pred: (..., 8, 3) predicted corners (any 8 points), normalised or metres.
-        gt: (..., 8, 3) ground-truth corners of true boxes, same frame; broadcast with pred.
-
-    Returns:
-        (iou, giou), each (...) broadcast shape; iou in [0, 1], giou in (-1, 1].
-    """
-    centre, axes, half = box_axes(gt)
-    q = (pred - centre[..., None, :]) @ axes.transpose(-1, -2)  # (..., 8, 3) in G's frame
-    qmin, qmax = q.min(-2).values, q.max(-2).values
-    inter = (torch.minimum(qmax, half) - torch.maximum(qmin, -half)).clamp(min=0).prod(-1)
-    vol_p = (qmax - qmin).prod(-1)
-    vol_g = (2.0 * half).prod(-1)
-    union = vol_p + vol_g - inter
-    iou = inter / (union + eps)
-    hull = (torch.maximum(qmax, half) - torch.minimum(qmin, -half)).prod(-1)
-    giou = iou - (hull - union) / (hull + eps)
-    return iou, giou
-
-
-def pairwise_giou(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
-    """(J, 8, 3) x (G, 8, 3) -> (J, G) GIoU of :func:`aligned_iou_giou`."""
-    return aligned_iou_giou(pred[:, None], gt[None, :])[1]
-
 
 def targets_from_batch(batch: dict, min_visibility: float = 0.0,
                        num_classes: int = 9) -> list[dict]:

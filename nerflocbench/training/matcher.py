@@ -16,6 +16,9 @@ import numpy as np
 import torch
 from scipy.optimize import linear_sum_assignment
 
+from ..geometry.giou import pairwise_giou
+from .symmetry import symmetric_l1
+
 
 @torch.no_grad()
 def cost_matrix(logits: torch.Tensor, corners: torch.Tensor, labels: torch.Tensor,
@@ -23,8 +26,6 @@ def cost_matrix(logits: torch.Tensor, corners: torch.Tensor, labels: torch.Tenso
                 weight_iou: float = 2.0, orders: str = "symmetries") -> torch.Tensor:
     """(J, C+1) logits, (J, 8, 3) corners, (G,) labels, (G, 8, 3) gt corners -> (J, G) cost.
     ``orders``: the gt corner orders the L1 may use (:func:`.symmetry.admissible_orders`)."""
-    from .losses import pairwise_giou
-    from .symmetry import symmetric_l1
     prob = logits.float().softmax(-1)
     cost_cls = -prob[:, labels]
     p, g = corners.float(), gt_corners.float()
