@@ -263,10 +263,6 @@ VIEW_OPTIONS = frozenset({"modality", "streams"})
 #: sizes, :func:`size_defaults`); each baseline declares the ones it reads.
 TRANSFORMER_OPTIONS = frozenset({"d_model", "num_heads", "enc_layers", "dec_layers", "ff_dim",
                                  "dropout", "num_queries"})
-#: The options of the shared crop refinement stage, as
-#: :func:`nerflocbench.model.crop.crop_cascade` reads them (with ``modality``).
-CROP_OPTIONS = frozenset({"crop_refine", "crop_steps", "crop_top", "crop_scale", "crop_min",
-                          "crop_classify"})
 
 
 def streams_of(options: dict) -> tuple[str, ...]:

@@ -44,14 +44,14 @@ import torch.nn.functional as F
 from torch import nn
 
 from nerflocbench.dataset.torch_dataset import parse_modality
-from nerflocbench.model.crop import crop_cascade
+from nerflocbench.model.crop import CROP_OPTIONS, crop_cascade
 from nerflocbench.model.heads import BoxHead
 from nerflocbench.model.tokens import mlp
 from nerflocbench.training.detections import denormalise
 from nerflocbench.training.losses import SetCriterion
 
-from .common import (CROP_OPTIONS, TRANSFORMER_OPTIONS, VIEW_OPTIONS, box_corners, cam_to_ref,
-                     project, size_defaults, streams_of)
+from .common import (TRANSFORMER_OPTIONS, VIEW_OPTIONS, box_corners, cam_to_ref, project,
+                     size_defaults, streams_of)
 
 #: DETR3D's own option, tiny (``d_model`` < 128) and full: ``channels`` the image CNN's widths
 #: per pyramid level.
@@ -59,8 +59,8 @@ TINY = {"channels": [16, 32, 64]}
 FULL = {"channels": [32, 64, 128]}
 #: Every model option detr3d reads (registered with the trainer, which refuses an override
 #: outside them): the run's, the transformer's but ``enc_layers`` (it has no encoder), its own.
-OPTIONS = (VIEW_OPTIONS | (TRANSFORMER_OPTIONS - {"enc_layers"}) | CROP_OPTIONS | {"proj_hidden"}
-           | set(TINY))
+OPTIONS = (VIEW_OPTIONS | (TRANSFORMER_OPTIONS - {"enc_layers"}) | CROP_OPTIONS
+           | {"proj_hidden"} | set(TINY))
 REF_LO = (-1.0, -1.0, -0.5)
 REF_HI = (1.0, 1.0, 0.5)
 

@@ -36,14 +36,14 @@ import torch
 from torch import nn
 
 from nerflocbench.dataset.torch_dataset import parse_modality
-from nerflocbench.model.crop import crop_cascade
+from nerflocbench.model.crop import CROP_OPTIONS, crop_cascade
 from nerflocbench.model.heads import BoxHead
 from nerflocbench.model.tokens import mlp
 from nerflocbench.training.detections import normalise
 
-from .common import (CROP_OPTIONS, TRANSFORMER_OPTIONS, VIEW_OPTIONS, FourierPositions,
-                     SetAbstraction, box_corners, cam_to_ref, farthest_point_sample,
-                     gather_points, nerf_point_cloud, size_defaults, streams_of)
+from .common import (TRANSFORMER_OPTIONS, VIEW_OPTIONS, FourierPositions, SetAbstraction,
+                     box_corners, cam_to_ref, farthest_point_sample, gather_points,
+                     nerf_point_cloud, size_defaults, streams_of)
 
 #: 3detr's own options, tiny sizes (``d_model`` < 128) and full ones: ``num_points`` points of
 #: the cloud (after FPS), ``top_k_factor`` candidates per point (the samples of largest weight

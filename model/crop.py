@@ -34,8 +34,9 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from nerflocbench.training.detections import denormalise, reference_frame
+from nerflocbench.dataset.torch_dataset import parse_modality
 from nerflocbench.geometry.boxes import box_axes, corners_from_axes
+from nerflocbench.training.detections import denormalise, reference_frame
 
 from .heads import upright_rotation
 from .tokens import mlp, view_up
@@ -157,7 +158,7 @@ class CropCascade(nn.ModuleList):
     """``steps`` refinement steps (each its own :class:`CropRefiner`, module ``i`` of the list)
     applied in turn to the ``top`` likeliest predictions of a view: the second stage any method
     that reads the samples X may put after its own heads (NeRF-Loc's ``crop_refine``, the
-    3DETR-style baseline's).
+    3DETR- and DETR3D-style baselines').
 
     forward(corners (B, J, 8, 3) normalised, logits (B, J, C + 1), batch) -> (corners, logits,
     aux) with ``aux`` the list of the earlier stages' corners (first stage first), which the
@@ -181,16 +182,22 @@ class CropCascade(nn.ModuleList):
         return corners, logits, aux
 
 
+#: The options of the cascade other than its grid side ``crop_refine`` -> the
+#: :class:`CropCascade` arguments they set (an option left out keeps that argument's default).
+CASCADE_ARGS = {"crop_steps": "steps", "crop_top": "top", "crop_scale": "scale",
+                "crop_min": "min_half_m", "crop_classify": "classify"}
+#: Every option :func:`crop_cascade` reads (with ``modality``): what a method that puts the
+#: cascade after its heads declares.
+CROP_OPTIONS = frozenset({"crop_refine", *CASCADE_ARGS})
+
+
 def crop_cascade(options: dict, streams: tuple[str, ...], num_classes: int,
                  hidden: int) -> CropCascade | None:
-    """The cascade a method's options ask for (``crop_refine`` = grid side, 0: none;
-    ``crop_steps``, ``crop_top``, ``crop_scale``, ``crop_min`` metres, ``crop_classify``), or
-    None. Without the samples X in ``options["modality"]`` there is nothing to read: None."""
-    from nerflocbench.dataset.torch_dataset import parse_modality
+    """The cascade a method's options ask for (``crop_refine`` = grid side, 0: none; the
+    others: :data:`CASCADE_ARGS`, ``crop_min`` in metres), or None. Without the samples X in
+    ``options["modality"]`` there is nothing to read: None."""
     res = int(options.get("crop_refine", 0))
     if res <= 0 or "X" not in parse_modality(options.get("modality", "X")):
         return None
-    return CropCascade(streams, num_classes, res, int(options.get("crop_steps", 1)),
-                       int(options.get("crop_top", 32)), float(options.get("crop_scale", 1.3)),
-                       float(options.get("crop_min", 0.15)), hidden,
-                       bool(options.get("crop_classify", False)))
+    return CropCascade(streams, num_classes, res, hidden=hidden,
+                       **{arg: options[key] for key, arg in CASCADE_ARGS.items() if key in options})

@@ -115,7 +115,7 @@ def write_config(folder: Path, ctx: click.Context, **resolved) -> Path:
     A folder whose ``config.json`` another writer made (the trainer's in a run folder that
     ``score --out`` reuses, another command's) keeps it, and this command's goes to
     ``config.<command>.json`` beside it."""
-    from .dataset.manifest import write_json_atomic
+    from .atomic import write_json_atomic
     names, c = [], ctx
     while c.parent is not None:          # the command's names below the root (its program
         names.append(c.info_name)        # name depends on how it was started)
@@ -134,7 +134,7 @@ def write_config(folder: Path, ctx: click.Context, **resolved) -> Path:
         if not (isinstance(old, dict) and old.get("format") == doc["format"]
                 and old.get("command") == command):
             path = folder / f"config.{command}.json"
-    return write_json_atomic(path, doc)
+    return write_json_atomic(path, doc, indent=2)
 
 
 def _parse_rgb(value: str) -> tuple[int, int, int]:
@@ -379,9 +379,9 @@ def download(ctx, root: Path, classes: str | None, split: str | None, limit: int
                    "queries with Hungarian matching, dense = one box per spatial token, "
                    "assigned by location; tiny: dense).")
 @click.option("--crop-refine", type=click.IntRange(min=0), default=None,
-              help="The shared second stage of nerfloc and 3detr (model/crop.py): side of the "
-                   "opacity grid read around each likely box, 0 for none (default: the "
-                   "preset's; tiny: 8, two steps; default: none).")
+              help="The shared second stage of nerfloc, 3detr and detr3d (model/crop.py): "
+                   "side of the opacity grid read around each likely box, 0 for none "
+                   "(default: the preset's; tiny: 8; default: none).")
 @click.option("--preset", type=click.Choice(["tiny", "default"]), default="default",
               show_default=True)
 @click.option("--out", "out_dir", default=None, type=click.Path(file_okay=False, path_type=Path),

@@ -152,7 +152,7 @@ def test_baselines_declare_exactly_what_they_read(method):
 
 
 def test_crop_options_are_what_crop_cascade_reads():
-    from nerflocbench.baselines.common import CROP_OPTIONS
+    from nerflocbench.model.crop import CROP_OPTIONS
     opts = Recording({"crop_refine": 2, "modality": "X"})
     assert crop_cascade(opts, ("fine",), 9, 16) is not None
     assert opts.read == CROP_OPTIONS | {"modality"}

@@ -39,14 +39,13 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from ..atomic import remove_temporaries
+from ..atomic import remove_temporaries, write_json_atomic
 from ..errors import NerfLocBenchError
 from ..locking import holds_folder_lock
 from ..geometry.cameras import corner_visibility
 from .shards import (OBJECTRON_CLASSES, BenchLayout, load_schema, open_shard, shard_filename,
                      store_samples, write_shard)
-from .manifest import (MANIFEST_NAME, file_sha256, merge_into_manifest, write_json_atomic,
-                       write_manifest)
+from .manifest import MANIFEST_NAME, file_sha256, merge_into_manifest, write_manifest
 from .splits import split_of_clip
 
 @dataclass(frozen=True)
@@ -649,7 +648,7 @@ def build(inputs: Sequence[str], out_dir: str | os.PathLike, *, preset: str = "d
     write_manifest(out, *_merged(out, entries, config, failures))
     failures_path = layout.failures
     if failures:
-        write_json_atomic(failures_path, failures)
+        write_json_atomic(failures_path, failures, indent=2)
     elif failures_path.exists():
         failures_path.unlink()
     return {"manifest": str(layout.manifest), "built": len(entries), "failed": failures}

@@ -15,7 +15,7 @@ import os
 from pathlib import Path
 
 from .. import __version__
-from ..atomic import write_json_atomic as _write_json_atomic
+from ..atomic import write_json_atomic
 from ..errors import NerfLocBenchError
 from .shards import BenchLayout, load_schema, validate_shard
 
@@ -51,13 +51,7 @@ def write_manifest(out_dir: Path, entries: list[dict], config,
         "poor_fits": [e["clip_id"] for e in entries if e.get("poor_fit")],
         "failures": failures,
     }
-    return write_json_atomic(BenchLayout(out_dir).manifest, manifest)
-
-
-def write_json_atomic(path: Path, doc) -> Path:
-    """``doc`` as indented JSON onto ``path``, atomically (:func:`nerflocbench.atomic.atomic_path`:
-    a temporary unique per process and call, renamed into place; nothing left on failure)."""
-    return _write_json_atomic(path, doc, indent=2)
+    return write_json_atomic(BenchLayout(out_dir).manifest, manifest, indent=2)
 
 
 def merge_into_manifest(out_dir: str | os.PathLike, entries: list[dict],

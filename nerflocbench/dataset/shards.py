@@ -34,7 +34,7 @@ import numpy as np
 import yaml
 
 from .. import __version__
-from ..atomic import atomic_path
+from ..atomic import atomic_path, write_json_atomic
 from ..errors import NerfLocBenchError
 #: Classes every shard's ``classes`` attribute starts with (alphabetical); defined once in
 #: :mod:`nerflocbench.geometry.conventions`.
@@ -556,10 +556,9 @@ def _load_verify_cache(bench: Path) -> dict:
 
 def _save_verify_cache(bench: Path, files: dict) -> None:
     """Best effort: a read-only benchmark is verified again next time, nothing more."""
-    from .manifest import write_json_atomic  # manifest imports this module
     try:
         write_json_atomic(BenchLayout(bench).verify_cache,
-                          {"format": "nerflocbench-verify-cache", "files": files})
+                          {"format": "nerflocbench-verify-cache", "files": files}, indent=2)
     except OSError:
         pass
 
