@@ -166,12 +166,14 @@ class CropCascade(nn.ModuleList):
 
     def __init__(self, streams: tuple[str, ...], num_classes: int, res: int = 8, steps: int = 1,
                  top: int = 32, scale: float = 1.3, min_half_m: float = 0.15,
-                 hidden: int = 128, classify: bool = False):
+                 hidden: int = 128, classify: bool = False, min_half_next: float | None = None):
         if res < 1 or steps < 1 or top < 1:
             raise ValueError(f"crop refinement needs res, steps and top >= 1, got {res}, "
                              f"{steps}, {top}")
-        super().__init__(CropRefiner(streams, num_classes, res, scale, min_half_m, hidden,
-                                     classify) for _ in range(int(steps)))
+        later = min_half_m if min_half_next is None else min_half_next
+        super().__init__(CropRefiner(streams, num_classes, res, scale,
+                                     min_half_m if i == 0 else later, hidden, classify)
+                         for i in range(int(steps)))
         self.top = int(top)
 
     def forward(self, corners: torch.Tensor, logits: torch.Tensor, batch: dict):
@@ -185,7 +187,8 @@ class CropCascade(nn.ModuleList):
 #: The options of the cascade other than its grid side ``crop_refine`` -> the
 #: :class:`CropCascade` arguments they set (an option left out keeps that argument's default).
 CASCADE_ARGS = {"crop_steps": "steps", "crop_top": "top", "crop_scale": "scale",
-                "crop_min": "min_half_m", "crop_classify": "classify"}
+                "crop_min": "min_half_m", "crop_classify": "classify",
+                "crop_min_next": "min_half_next"}
 #: Every option :func:`crop_cascade` reads (with ``modality``): what a method that puts the
 #: cascade after its heads declares.
 CROP_OPTIONS = frozenset({"crop_refine", *CASCADE_ARGS})

@@ -100,6 +100,9 @@ class NeRFLocConfig:
     crop_scale: float = 1.3
     #: ... and at least this many metres.
     crop_min: float = 0.15
+    #: ... in the steps after the first, at least this many metres (None: ``crop_min``); the
+    #: first step's box can be far off, later ones are near their object.
+    crop_min_next: float | None = None
     #: Refinement steps in turn, each with its own weights.
     crop_steps: int = 1
     #: Predictions refined per view (the likeliest ones).

@@ -175,3 +175,22 @@ def test_stored_config_keys_are_checked():
                                                 "method; 3detr's options: crop_classify") as e:
         build_model({**cfg, "model": {**cfg["model"], "bogus": 1}}, INFO, "run.pt")
     assert "\n" not in str(e.value)
+
+
+def test_crop_min_next_shrinks_the_cube_of_the_later_steps_only():
+    """``crop_min_next`` is the smallest half side of steps 2.. (a cup's box, 5 cm half size,
+    is read in a 0.08 m cube there instead of the first step's 0.15 m); left out, every step
+    keeps ``crop_min``."""
+    import torch
+    opts = {"crop_refine": 4, "crop_steps": 3, "crop_min": 0.15, "modality": "X"}
+    same = crop_cascade(opts, ("fine",), 9, 16)
+    assert [s.min_half_m for s in same] == [0.15, 0.15, 0.15]
+    cascade = crop_cascade({**opts, "crop_min_next": 0.08}, ("fine",), 9, 16)
+    assert [s.min_half_m for s in cascade] == [0.15, 0.08, 0.08]
+    t = torch.linspace(1.0, 2.0, 8)[None]                        # normalised unit: 1 m
+    unit = torch.tensor([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)],
+                        dtype=torch.float32)
+    corners = (0.05 * unit)[None, None]                           # 5 cm half sizes
+    batch = {"t": t, "up": torch.tensor([[0.0, -1.0, 0.0]])}
+    half = [float(step.crop(corners, batch)[3]) for step in cascade]
+    assert half == pytest.approx([0.15, 0.08, 0.08])

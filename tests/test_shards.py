@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from nerflocbench.dataset import shards as sh
+from nerflocbench.errors import NerfLocBenchError
 from nerflocbench.dataset.splits import (clip_hash_fraction, parse_fractions, split_of_clip,
                                          view_in_split)
 
@@ -200,3 +201,48 @@ def test_augmentations_are_deterministic_per_seed_and_epoch(tmp_path):
     flipped = [not torch.allclose(x["gt_corners"], p["gt_corners"]) for x, p in
                zip(draw(0) + draw(1) + draw(2), [plain[i] for i in range(len(plain))] * 3)]
     assert 0 < sum(flipped) < len(flipped)
+
+
+def test_scale_world_is_the_same_picture_of_a_scaled_world(tmp_path):
+    """Scaling the world about the camera: every sample's opacity, colour and pixel stays,
+    depths, t and corners scale (the box keeps its orientation and grows by s); the dataset
+    draws the factor per (seed, epoch, item) inside [1 / (1 + j), 1 + j]."""
+    import torch
+    from nerflocbench.dataset.torch_dataset import NeRFLocDataset, scale_world
+    from nerflocbench.geometry.boxes import box_from_corners
+    from fixtures.fake_bench import make_fake_bench
+    bench = make_fake_bench(tmp_path / "b", clips=1, views=4, splits=["train"])
+    plain = NeRFLocDataset(bench, "train", modality="X+C+D")
+    item = plain[0]
+    s = 1.25
+    out = scale_world(item, s)
+    def alpha(it):
+        dt = it["t"][1] - it["t"][0]
+        return 1 - torch.exp(-it["fine_samples"].float()[..., 3] * dt)
+    torch.testing.assert_close(alpha(out), alpha(item), atol=2e-3, rtol=0)
+    torch.testing.assert_close(out["fine_samples"][..., :3], item["fine_samples"][..., :3])
+    torch.testing.assert_close(out["fine_rgb"], item["fine_rgb"])
+    torch.testing.assert_close(out["fine_depth"], item["fine_depth"] * s)
+    torch.testing.assert_close(out["t"], item["t"] * s)
+    for key in ("fine_K", "up", "gt_visibility", "gt_ignore", "fine_opacity"):
+        torch.testing.assert_close(out[key], item[key])
+    proj = lambda p: p[..., :2] / p[..., 2:]                      # noqa: E731
+    torch.testing.assert_close(proj(out["gt_corners"]), proj(item["gt_corners"]))
+    r0, c0, s0 = box_from_corners(item["gt_corners"][0, 1:].double().numpy())
+    r1, c1, s1 = box_from_corners(out["gt_corners"][0, 1:].double().numpy())
+    np.testing.assert_allclose(r1, r0, atol=1e-5)
+    np.testing.assert_allclose(s1, s0 * s, rtol=1e-5)
+    with pytest.raises(NerfLocBenchError):
+        scale_world(item, 0.0)
+    with pytest.raises(NerfLocBenchError):
+        NeRFLocDataset(bench, "train", scale_jitter=-0.1)
+
+    def ratios(epoch, seed=0):
+        ds = NeRFLocDataset(bench, "train", modality="X", augment=True, scale_jitter=0.2,
+                            seed=seed)
+        ds.set_epoch(epoch)
+        return np.array([float(ds[i]["t"][0] / plain[i]["t"][0]) for i in range(len(ds))])
+    a, b, c = ratios(0), ratios(0), ratios(1)
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, c)
+    assert np.all((a >= 1 / 1.2 - 1e-6) & (a <= 1.2 + 1e-6)) and np.ptp(np.r_[a, c]) > 0.01

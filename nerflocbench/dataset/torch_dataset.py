@@ -79,7 +79,11 @@ class NeRFLocDataset(Dataset):
 
     def __init__(self, bench_dir: str | os.PathLike, split: str = "train",
                  streams: Sequence[str] = STREAMS, modality: str = "X+C+D", downsample: int = 1,
-                 exclude_poor_fits: bool = True, augment: bool = False, seed: int = 0):
+                 exclude_poor_fits: bool = True, augment: bool = False, seed: int = 0,
+                 scale_jitter: float = 0.0):
+        if scale_jitter < 0:
+            raise NerfLocBenchError(f"scale_jitter must be >= 0, got {scale_jitter}")
+        self.scale_jitter = float(scale_jitter)
         self.bench_dir = Path(bench_dir)
         self.manifest = load_manifest(bench_dir)
         self.split = split
@@ -146,6 +150,9 @@ class NeRFLocDataset(Dataset):
             rng = np.random.default_rng([self.seed, self.epoch, idx])
             if rng.uniform() < 0.5:
                 item = flip_horizontal(item)
+            if self.scale_jitter > 0:
+                j = np.log1p(self.scale_jitter)
+                item = scale_world(item, float(np.exp(rng.uniform(-j, j))))
             item = jitter_colour(item, rng)
         return item
 
@@ -192,6 +199,31 @@ def flip_horizontal(item: dict) -> dict:
     sign = torch.tensor([-1.0, 1.0, 1.0])
     out["up"] = item["up"] * sign
     out["gt_corners"] = (item["gt_corners"] * sign)[:, _FLIP_X_ORDER]
+    return out
+
+
+def scale_world(item: dict, s: float) -> dict:
+    """The item of the world scaled by ``s`` about the camera centre, exactly.
+
+    A pinhole camera cannot tell: every pixel sees the same colours and K is unchanged, while
+    every length scales: the sample depths ``t`` and the rendered depths by ``s``, the box
+    corners (centre and 8, camera frame) by ``s``, and the densities sigma (1/m) by 1 / s, so
+    that each sample's opacity ``1 - exp(-sigma dt)`` is unchanged. Colours, opacities, ``up``,
+    ``gt_visibility`` and ``gt_ignore`` (projections) are unchanged. A network can then no
+    longer read an object's size off its class alone; it has to measure it.
+    """
+    if not s > 0:
+        raise NerfLocBenchError(f"scale must be > 0, got {s}")
+    out = dict(item)
+    for key, val in item.items():
+        if key.endswith("_samples"):
+            x = val.float().clone()
+            x[..., 3] /= s
+            out[key] = x.to(val.dtype)
+        elif key.endswith("_depth"):
+            out[key] = val * s
+    out["t"] = item["t"] * s
+    out["gt_corners"] = item["gt_corners"] * s
     return out
 
 

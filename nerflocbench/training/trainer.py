@@ -182,6 +182,10 @@ class TrainOptions:
     #: Mirror (probability 1/2) and colour-jitter each training view, drawn from
     #: (seed, epoch, item) (:class:`~nerflocbench.dataset.torch_dataset.NeRFLocDataset`).
     augment: bool = False
+    #: With ``augment``: also scale each training view's world about its camera by a factor
+    #: in [1 / (1 + j), 1 + j] (log-uniform; exact:
+    #: :func:`~nerflocbench.dataset.torch_dataset.scale_world`); 0: no scaling.
+    scale_jitter: float = 0.0
     #: Weight of the rotation term (mean absolute difference of the unit box axes) of the set
     #: criterion; 0: no such term.
     weight_rot: float = SetCriterion.weight_rot
@@ -651,6 +655,7 @@ def setup_run(cfg: TrainConfig, log: Callable[[str], None] = print) -> TrainRun:
     streams = STREAM_CHOICES[mo["streams"]]
     train_ds = NeRFLocDataset(cfg.bench, "train", streams=streams, modality=mo["modality"],
                               downsample=tr.downsample, augment=bool(tr.augment),
+                              scale_jitter=float(tr.scale_jitter),
                               seed=config["seed"])
     info = dataset_info(train_ds) if state is None else state["info"]
     val_ds = NeRFLocDataset(cfg.bench, "val", streams=streams, modality=mo["modality"],
