@@ -542,6 +542,11 @@ _PROTOCOLS = ["ranked", "objectron", "nerfloc-paper"]
               help="Also report the symmetric IoU for cup and bottle (its own block).")
 @click.option("--refine", is_flag=True,
               help="Also score after test-time refinement against the NeRF density.")
+@click.option("--refine-fields", type=click.Path(exists=True, file_okay=False, path_type=Path),
+              default=None,
+              help="Refine against the fields in this folder (DIR/<clip>/field.pt, the layout "
+                   "of BENCH/fields/, e.g. from 'nerflocbench fit --preset default') instead "
+                   "of the bench's own; implies --refine.")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Output folder (default: score-SPLIT-PROTOCOL beside the checkpoint or "
                    "the predictions file; for prior / oracle "
@@ -557,7 +562,8 @@ _PROTOCOLS = ["ranked", "objectron", "nerfloc-paper"]
 @threads_option
 @click.pass_context
 def score(ctx, method, checkpoint, predictions_file, bench, split, protocol, symmetric, refine,
-          out_dir, batch_size, device, top_k, no_figures, qualitative, threads) -> None:
+          refine_fields, out_dir, batch_size, device, top_k, no_figures, qualitative,
+          threads) -> None:
     """Score a checkpoint, a predictions.json or a reference row (--method prior|oracle alone)
     on a benchmark split; print the table."""
     from .dataset.shards import verify_bench
@@ -592,16 +598,22 @@ def score(ctx, method, checkpoint, predictions_file, bench, split, protocol, sym
     # what is read is checked first: the prior also reads the train split
     verify_bench(bench, [split] + (["train"] if method == "prior" else []))
     threads = _threads(threads)
+    refine = refine or refine_fields is not None
     if method in REFERENCE_KINDS:
+        if refine_fields is not None:
+            raise click.UsageError("--refine-fields refines a method's predictions; the "
+                                   "reference rows are refined against the bench's fields")
         result = score_reference(bench, split, method, protocol, symmetric=symmetric,
                                  top_k=top_k, refine=refine)
     elif checkpoint is not None:
         result = score_checkpoint(checkpoint, bench, split, protocol, method=method,
                                   batch_size=batch_size, device=device, top_k=top_k,
-                                  symmetric=symmetric, refine=refine)
+                                  symmetric=symmetric, refine=refine,
+                                  refine_fields=refine_fields)
     else:
         result = score_predictions(predictions_file, bench, split, protocol,
-                                   symmetric=symmetric, top_k=top_k, refine=refine)
+                                   symmetric=symmetric, top_k=top_k, refine=refine,
+                                   refine_fields=refine_fields)
         if method:
             result.metrics["method"] = method
     save_result(result, out_dir, figures=not no_figures, num_qualitative=qualitative)

@@ -143,6 +143,34 @@ def test_criterion_terms():
     assert float(l_b["loss_ce"]) == pytest.approx(3 * ce_empty / 4, rel=1e-4)
 
 
+def test_iou_class_target_asks_the_class_probability_for_the_boxs_iou():
+    """IoU-aware class targets: a perfect box costs what the one-hot term costs (IoU 1), and a
+    box of IoU q is cheapest when p(class) = q and p(no object) = 1 - q (the gradient on its
+    logits vanishes there), where the one-hot term still pushes p(class) to 1."""
+    gt = box(torch.eye(3, dtype=torch.float64), [0.0, 0.0, 0.0], [0.4, 0.3, 0.5]).float()
+    corners = torch.zeros(1, 4, 8, 3)
+    corners[0, 2] = gt
+    corners[0, [0, 1, 3]] = gt + 3.0
+    logits = torch.randn(1, 4, 10, generator=torch.Generator().manual_seed(0))
+    target = [{"labels": torch.tensor([5]), "corners": gt[None]}]
+    one_hot = SetCriterion(no_object_weight=0.1)({"logits": logits, "corners": corners}, target)
+    aware = SetCriterion(no_object_weight=0.1, iou_class_target=True)(
+        {"logits": logits, "corners": corners}, target)
+    assert float(aware["loss_ce"]) == pytest.approx(float(one_hot["loss_ce"]), rel=1e-5)
+    shifted = corners.clone()
+    shifted[0, 2] = gt + torch.tensor([0.1, 0.0, 0.0])            # IoU 0.6
+    q = float(aligned_iou_giou(shifted[0, 2], gt)[0])
+    assert q == pytest.approx(0.3 / 0.5, rel=1e-4)
+    lg = torch.full((1, 4, 10), -30.0)
+    lg[0, [0, 1, 3], 9] = 0.0
+    lg[0, 2, 5], lg[0, 2, 9] = math.log(q), math.log(1 - q)        # p = (q, 1 - q)
+    for iou_target, flat in ((True, True), (False, False)):
+        x = lg.clone().requires_grad_(True)
+        SetCriterion(iou_class_target=iou_target)(
+            {"logits": x, "corners": shifted}, target)["loss"].backward()
+        assert (float(x.grad[0, 2].abs().max()) < 1e-6) == flat
+
+
 def test_criterion_no_targets_keeps_graph():
     corners = torch.randn(2, 3, 8, 3, requires_grad=True)
     logits = torch.randn(2, 3, 10, requires_grad=True)

@@ -146,6 +146,28 @@ def test_refine_predictions_on_a_bench(tmp_path):
     write_predictions(tmp_path / "p.json", out)           # still the shared format
     assert len(read_predictions(tmp_path / "p.json")[0]["boxes"]) == len(boxes)
 
+    # the same refinement against a field kept outside the bench (--refine-fields): the
+    # bench's own field is now an empty room, so only the other folder's can snap the boxes
+    other = tmp_path / "sharper"
+    with pytest.raises(NerfLocBenchError, match="no fitted field at .*sharper"):
+        refine_predictions(views, bench, fields_dir=other)
+    save_field(BoxDensityField(boxes), other / stem)
+    save_field(BoxDensityField([]), bench / "fields" / stem)
+    empty = refine_predictions(views, bench, config=RefineConfig(ground=False))  # unchanged
+    np.testing.assert_allclose(empty[0]["boxes"][0]["corners"],
+                               views[0]["boxes"][0]["fitted_corners"], atol=1e-9)
+    again = refine_predictions(views, bench, config=RefineConfig(ground=False), fields_dir=other)
+    assert [b["corners"] for b in again[0]["boxes"]] == [b["corners"] for b in out[0]["boxes"]]
+    # a field whose fit saw other cameras (other scene bounds) is refused
+    import json as _json
+    bounds = [[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]]
+    (bench / "fields" / stem / "metrics.json").write_text(_json.dumps({"bounds": bounds}))
+    (other / stem / "metrics.json").write_text(_json.dumps({"bounds": bounds}))
+    refine_predictions(views, bench, config=RefineConfig(ground=False), fields_dir=other)
+    (other / stem / "metrics.json").write_text(_json.dumps({"bounds": [[-2.0, -1, -1], [1, 1, 1]]}))
+    with pytest.raises(NerfLocBenchError, match="not a fit of this capture"):
+        refine_predictions(views, bench, fields_dir=other)
+
 
 class SoftBoxField(GreyField):
     """A blurred, faint box (as fitted NeRFs make them): sigma = ``peak`` x prod_i

@@ -343,7 +343,7 @@ def test_refined_block(bench, monkeypatch):
     calls = []
 
     def refine_predictions(views, bench_dir, split, **kw):  # refined = the gt boxes
-        calls.append((len(views), split))
+        calls.append((len(views), split, kw.get("fields_dir")))
         good = {(v["shard"], v["view"]): v for v in perfect(bench)["views"]}
         out = []
         for v in views:
@@ -362,12 +362,20 @@ def test_refined_block(bench, monkeypatch):
     res = score_predictions(doc, bench, "test-scenes", refine=True)
     assert len(reads) == 1              # the refined predictions reuse the ground truth
     m = res.metrics
-    assert calls == [(15, "test-scenes")]
+    assert calls == [(15, "test-scenes", None)] and m["refined"]["fields"] is None
     assert m["refined"]["mAP"]["0.9"] == 1.0 and m["mAP"]["0.9"] < 1.0
     assert m["mAP"] == score_predictions(doc, bench, "test-scenes").metrics["mAP"]
     assert res.refined.predictions[0]["boxes"][0]["refined"] is True
     assert res.refined.accumulation.pr_curves()           # the refined PR arrays, for reports
     assert "after test-time refinement" in format_table(m)
+    # against fields kept elsewhere (--refine-fields): passed on, recorded, labelled
+    from nerflocbench.evaluation.leaderboard import _refined_label
+    other = score_predictions(doc, bench, "test-scenes", refine=True,
+                              refine_fields="/data/sharp_fields/")
+    assert calls[-1][2] == "/data/sharp_fields/"
+    assert other.metrics["refined"]["fields"] == "/data/sharp_fields/"
+    assert _refined_label(other.metrics["refined"]) == "yes (fields: sharp_fields)"
+    assert _refined_label(m["refined"]) == "yes"
 
 
 def test_a_checkpoint_scoring_reads_the_ground_truth_once(bench, checkpoint, monkeypatch):

@@ -68,11 +68,18 @@ def collect_runs(runs_dir: str | os.PathLike) -> tuple[list[dict], list[str]]:
     return runs, skipped
 
 
+def _refined_label(block: dict) -> str:
+    """``yes`` (refined against the bench's fields) or ``yes (fields: NAME)`` (against the
+    fields of folder NAME, ``score --refine-fields``: a row not comparable to the others)."""
+    fields = block.get("fields")
+    return "yes" if not fields else f"yes (fields: {os.path.basename(os.path.normpath(fields))})"
+
+
 def _row(m: dict, block: dict, refined: bool) -> dict:
     run = os.path.dirname(m["_path"]) or "."
     return {
         "method": m.get("method"), "modality": m.get("modality"), "fusion": m.get("fusion"),
-        "streams": m.get("streams"), "refined": "yes" if refined else "no",
+        "streams": m.get("streams"), "refined": _refined_label(block) if refined else "no",
         "split": m.get("split"), "protocol": m.get("protocol"),
         "dataset_version": m.get("dataset_schema_version"),
         "manifest_hash": m.get("manifest_hash"),

@@ -155,6 +155,7 @@ def score_predictions(predictions, bench_dir: str | os.PathLike, split: str = "t
                       top_k: int | None = None, thresholds: Sequence[float] | None = None,
                       refine: bool = False, metadata: Mapping | None = None,
                       source: str = "predictions.json",
+                      refine_fields: str | os.PathLike | None = None,
                       ground_truth: tuple[list[GroundTruthView], dict] | None = None
                       ) -> ScoreResult:
     """Score predictions of any method against the ground truth of a split.
@@ -172,6 +173,9 @@ def score_predictions(predictions, bench_dir: str | os.PathLike, split: str = "t
             :func:`nerflocbench.evaluation.refine.refine_predictions` (default
             :class:`~nerflocbench.evaluation.refine.RefineConfig`; ``metrics["refined"]``),
             on the device each fitted field is loaded on (the CPU).
+        refine_fields: with ``refine``, the folder of fields to refine against instead of
+            the bench's own (``refine_predictions``' ``fields_dir``); recorded as
+            ``metrics["refined"]["fields"]`` (None: the bench's).
         metadata: from :func:`~.metadata.run_metadata` (default: from the file's ``meta``).
         source: name used in error messages.
         ground_truth: ``load_ground_truth(bench_dir, split)`` when the caller has read it
@@ -217,7 +221,8 @@ def score_predictions(predictions, bench_dir: str | os.PathLike, split: str = "t
     if refine:
         from . import refine as refinement   # torch and scipy: only when asked
 
-        refined_views = refinement.refine_predictions(result.predictions, bench_dir, split)
+        refined_views = refinement.refine_predictions(result.predictions, bench_dir, split,
+                                                      fields_dir=refine_fields)
         sub = score_predictions(refined_views, bench_dir, split, protocol, symmetric=symmetric,
                                 thresholds=thresholds, metadata=meta,
                                 source="refine_predictions output", ground_truth=(gt, info))
@@ -226,6 +231,7 @@ def score_predictions(predictions, bench_dir: str | os.PathLike, split: str = "t
                 "per_class_recall", "num_views", "num_gt", "num_gt_ignored", "num_predictions",
                 "per_class_num_gt", "classes_in_mean", "symmetric")
         metrics["refined"] = {k: sub.metrics[k] for k in keep}
+        metrics["refined"]["fields"] = None if refine_fields is None else str(refine_fields)
     return result
 
 
@@ -284,7 +290,8 @@ def score_checkpoint(checkpoint: str | os.PathLike, bench_dir: str | os.PathLike
                      split: str = "test-scenes", protocol: str = "ranked", *,
                      method: str | None = None, batch_size: int = 8, device: str = "auto",
                      top_k: int | None = None, symmetric: bool = False, refine: bool = False,
-                     thresholds: Sequence[float] | None = None) -> ScoreResult:
+                     thresholds: Sequence[float] | None = None,
+                     refine_fields: str | os.PathLike | None = None) -> ScoreResult:
     """:func:`predict_split` then :func:`score_predictions` (metadata from the checkpoint)."""
     get_protocol(protocol)
     gt = load_ground_truth(bench_dir, split)  # fail early on a bad bench or split; read once
@@ -293,7 +300,8 @@ def score_checkpoint(checkpoint: str | os.PathLike, bench_dir: str | os.PathLike
     meta = run_metadata(state, checkpoint)
     return score_predictions(views, bench_dir, split, protocol, symmetric=symmetric,
                              thresholds=thresholds, refine=refine, metadata=meta,
-                             source=f"predictions of {checkpoint}", ground_truth=gt)
+                             source=f"predictions of {checkpoint}", ground_truth=gt,
+                             refine_fields=refine_fields)
 
 
 def _json_default(x):

@@ -63,6 +63,13 @@ class SetCriterion:
     with the box turned by 90 degrees about its y axis and relabelled (x and z sizes
     exchanged), the same eight points and so the same IoU.
 
+    With ``iou_class_target`` the class term is IoU-aware (as VarifocalNet's): a matched
+    prediction's target puts the IoU of its (final) box with its object (the aligned IoU of
+    :func:`~nerflocbench.geometry.giou.aligned_iou_giou`, no gradient) on its class and the rest
+    on no-object, instead of all on its class, so that a class probability also says how well
+    the box sits and the ranked protocols rank well-placed boxes first. The term stays
+    normalised by the summed class weights of the targets, as the one-hot one is.
+
     Outputs of a refining network may carry ``aux_corners``, a list of (B, J, 8, 3) boxes of
     its earlier stages: each gets the L1 and IoU terms with the same matches.
     """
@@ -76,6 +83,7 @@ class SetCriterion:
     weight_size: float = 0.0
     weight_rot: float = 0.0
     box_orders: str = "symmetries"
+    iou_class_target: bool = False
 
     def box_terms(self, p: torch.Tensor, g: torch.Tensor, anything: torch.Tensor) -> dict:
         """The box terms of matched pairs p, g (M, 8, 3): ``loss`` (weighted sum) and each
@@ -123,10 +131,13 @@ class SetCriterion:
             gt_sel.append(targets[i]["corners"][gi].to(corners))
         weight = torch.ones(c1, device=logits.device, dtype=logits.dtype)
         weight[-1] = self.no_object_weight
-        loss_ce = F.cross_entropy(logits.transpose(1, 2), target_cls, weight=weight)
         p = torch.cat(pred_sel) if pred_sel else corners.new_zeros(0, 8, 3)
         g = torch.cat(gt_sel) if gt_sel else corners.new_zeros(0, 8, 3)
         n = p.shape[0]
+        if self.iou_class_target:
+            loss_ce = self._iou_aware_ce(logits, target_cls, matches, p, g, weight)
+        else:
+            loss_ce = F.cross_entropy(logits.transpose(1, 2), target_cls, weight=weight)
         terms = self.box_terms(p, g, corners)
         loss = self.weight_class * loss_ce + terms.pop("loss")
         for aux in outputs.get("aux_corners", ()):
@@ -136,3 +147,30 @@ class SetCriterion:
             loss = loss + self.box_terms(pa, g, aux)["loss"]
         out = {"loss_ce": loss_ce.detach(), **terms, "num_boxes": n}
         return {"loss": loss, **out}
+
+    @staticmethod
+    def _iou_aware_ce(logits: torch.Tensor, target_cls: torch.Tensor, matches, p: torch.Tensor,
+                      g: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+        """The class term with IoU targets (see the class docstring): ``logits`` (B, J, C + 1),
+        ``target_cls`` (B, J) the one-hot labels, ``p``, ``g`` (M, 8, 3) the matched pairs in
+        the order of ``matches``. Each prediction weighs what its one-hot target's class
+        weighs (1 matched, ``no_object_weight`` unmatched) and its term is the cross-entropy
+        with its soft target, so it is smallest at p = target; the sum is divided by the
+        summed weights (the one-hot term's normalisation, which it equals at IoU 1)."""
+        c1 = logits.shape[-1]
+        target = F.one_hot(target_cls, c1).to(logits.dtype)            # (B, J, C + 1)
+        if p.shape[0]:
+            iou = aligned_iou_giou(p.detach(), g)[0].clamp(0.0, 1.0).to(logits.dtype)
+            start = 0
+            for i, (pi, _) in enumerate(matches):
+                k = len(pi)
+                if k:
+                    q = iou[start:start + k]
+                    rows = target[i, pi]
+                    rows[torch.arange(k, device=rows.device), target_cls[i, pi]] = q
+                    rows[:, -1] = 1.0 - q
+                    target[i, pi] = rows
+                start += k
+        w = weight[target_cls]                                          # (B, J)
+        nll = -(target * F.log_softmax(logits, -1)).sum(-1)             # (B, J)
+        return (w * nll).sum() / w.sum().clamp_min(1e-12)

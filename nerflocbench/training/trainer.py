@@ -200,6 +200,9 @@ class TrainOptions:
     #: Corner orders a prediction is compared in: ``symmetries`` or ``quarter_turns``
     #: (:func:`~.symmetry.admissible_orders`).
     box_orders: str = SetCriterion.box_orders
+    #: The class term's target of a matched prediction: its box's IoU on its class, the rest
+    #: on no-object (IoU-aware scores; :class:`~.losses.SetCriterion`); False: one-hot.
+    iou_class_target: bool = SetCriterion.iou_class_target
 
     @classmethod
     def from_dict(cls, options: Mapping[str, Any], where: str = "train options") -> TrainOptions:
@@ -245,19 +248,20 @@ PRESETS: dict[str, dict] = {
     },
     # Small enough to train on the tiny demo shards on 2 CPU cores within minutes. NeRF-Loc's
     # tokens, decoder, head, sizes and refinement chosen by measurement on the demo's bench
-    # (README, "Choices"): spatial cells of 4 x 4 rays x 8 samples, the dense decoder (one box
-    # per cell), upright boxes with per-class sizes in metres, then three crop refinement steps
-    # (8^3 opacity grid around each of the 32 likeliest boxes; classes corrected too), which
-    # 3DETR and DETR3D share; the criterion's rotation and size terms (weight 1 each) for every
-    # method trained with the set criterion.
+    # (README, "Choices"): spatial cells of 4 x 4 rays x 16 samples, the dense decoder (one box
+    # per cell), upright boxes with per-class sizes in metres, then four crop refinement steps
+    # (8^3 opacity grid around each of the 32 likeliest boxes, a cube of half side >= 0.15 m in
+    # the first step and >= 0.10 m after it; classes corrected too), which 3DETR and DETR3D
+    # share; the criterion's rotation and size terms (weight 1 each) for every method trained
+    # with the set criterion.
     "tiny": {
         "model": {**DEFAULT_MODEL,
                   "d_model": 64, "num_heads": 4, "enc_layers": 2, "dec_layers": 2,
                   "ff_dim": 128, "dropout": 0.0, "proj_hidden": 128, "num_queries": 12,
-                  "patch": 4, "slice_pool": 3, "tokens": "spatial", "depth_group": 8,
+                  "patch": 4, "slice_pool": 3, "tokens": "spatial", "depth_group": 16,
                   "up": True, "head": "box", "class_sizes": True, "decoder": "dense",
-                  "metric_sizes": True, "upright": True, "crop_refine": 8, "crop_steps": 3,
-                  "crop_classify": True},
+                  "metric_sizes": True, "upright": True, "crop_refine": 8, "crop_steps": 4,
+                  "crop_min_next": 0.10, "crop_classify": True},
         "train": TrainOptions(epochs=200, batch_size=4, lr=1e-3, warmup_epochs=2,
                               warmup_lr=1e-6, min_lr=1e-5, weight_decay=1e-4, clip_norm=1.0,
                               val_every=20, downsample=1, num_workers=0, augment=True,
@@ -394,7 +398,8 @@ def build_criterion(options: TrainOptions, num_classes: int) -> SetCriterion:
                         weight_iou=float(options.weight_iou),
                         weight_size=float(options.weight_size),
                         weight_rot=float(options.weight_rot), anchor_k=int(options.anchor_k),
-                        box_orders=str(options.box_orders))
+                        box_orders=str(options.box_orders),
+                        iou_class_target=bool(options.iou_class_target))
 
 
 def _dist_info() -> tuple[int, int, int]:

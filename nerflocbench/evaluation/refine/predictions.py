@@ -11,20 +11,45 @@ from ...errors import NerfLocBenchError
 from .boxes import refine_boxes
 from .config import RefineConfig
 
-__all__ = ["field_path", "refine_predictions"]
+__all__ = ["check_same_capture", "field_path", "refine_predictions"]
 
 
-def field_path(bench_dir: Path, clip_id: str, shard_file: str | None = None) -> Path:
+def field_path(bench_dir: Path, clip_id: str, shard_file: str | None = None,
+               fields_dir: str | Path | None = None) -> Path:
     """``BENCH/fields/<shard stem>/field.pt`` (the stem of the manifest's file, else of
-    ``clip_shard_name(clip_id)``)."""
+    ``clip_shard_name(clip_id)``); with ``fields_dir``, ``fields_dir/<shard stem>/field.pt``
+    (the same layout outside the bench)."""
     from ...dataset.shards import BenchLayout
     layout = BenchLayout(bench_dir)
-    return layout.field_path(shard_file) if shard_file else layout.clip_field_path(clip_id)
+    path = layout.field_path(shard_file) if shard_file else layout.clip_field_path(clip_id)
+    if fields_dir is None:
+        return path
+    return Path(fields_dir) / path.relative_to(layout.fields_dir)
+
+
+def check_same_capture(bench_field: Path, other_field: Path, clip_id: str) -> None:
+    """A field from ``fields_dir`` must be a fit of the bench's capture: the scene bounds its
+    fit derived from the capture's cameras (``metrics.json`` beside each field) must agree
+    with those of the bench's own field (when both are recorded); else a one-line error."""
+    import json
+    def bounds(field: Path):
+        m = field.parent / "metrics.json"
+        try:
+            b = json.loads(m.read_text()).get("bounds")
+        except (OSError, ValueError):
+            return None
+        return None if b is None else np.asarray(b, dtype=np.float64)
+    a, b = bounds(bench_field), bounds(other_field)
+    if a is not None and b is not None and (a.shape != b.shape or not np.allclose(a, b, atol=1e-4)):
+        raise NerfLocBenchError(f"clip {clip_id}: {other_field} is not a fit of this capture "
+                                f"(its scene bounds {b.round(3).tolist()} differ from the "
+                                f"bench's field's {a.round(3).tolist()})")
 
 
 def refine_predictions(views: list[dict], bench_dir, split: str | None = None, *,
                        source: str = "fitted_corners", min_score: float = 0.0,
-                       config: RefineConfig | None = None) -> list[dict]:
+                       config: RefineConfig | None = None,
+                       fields_dir: str | Path | None = None) -> list[dict]:
     """Refine every box of predicted views (the shared detection format) against each clip's
     fitted field ``BENCH/fields/<shard stem>/field.pt``.
 
@@ -38,6 +63,11 @@ def refine_predictions(views: list[dict], bench_dir, split: str | None = None, *
         min_score: boxes scoring below this are copied unchanged with ``"refined": False``
             (refinement costs about 0.3-0.5 s per box on one CPU core).
         config: the options of :func:`~.boxes.refine_boxes` (default: :class:`RefineConfig`).
+        fields_dir: refine against the fields in this folder instead of the bench's own
+            (``fields_dir/<shard stem>/field.pt``, the layout of ``BENCH/fields/``: e.g. each
+            test clip fitted again with ``nerflocbench fit --preset default``, a sharper
+            field than the one the shards were sampled from). Each must be a fit of the same
+            capture (:func:`check_same_capture`).
 
     Returns:
         New view dicts (other keys copied): each refined box's ``corners`` and
@@ -57,10 +87,12 @@ def refine_predictions(views: list[dict], bench_dir, split: str | None = None, *
     for clip_id, idx in by_clip.items():
         rel = files.get(clip_id, BenchLayout(bench).shard_entry_file(clip_id))
         shard_path = bench / rel
-        fpath = field_path(bench, clip_id, rel)
+        fpath = field_path(bench, clip_id, rel, fields_dir)
         if not fpath.is_file():
             raise NerfLocBenchError(f"clip {clip_id}: no fitted field at {fpath} (needed for "
                                     f"--refine{'' if split is None else f' on {split}'})")
+        if fields_dir is not None:
+            check_same_capture(field_path(bench, clip_id, rel), fpath, clip_id)
         field = load_field(fpath)
         with open_shard(shard_path) as shard:
             poses = shard["views/cam_to_world"][()]
