@@ -43,8 +43,9 @@ class FitPreset:
 
 
 PRESETS: dict[str, FitPreset] = {
-    # 260 iterations: about 21 s on 2 quiet cores (the old 45 s budget's cap).
-    "tiny": FitPreset(name="tiny", width=90, height=120, iterations=260,
+    # 200 iterations: about 14 s in a one-thread build worker (the demo's); 260 gave the demo's
+    # clips 0.6 dB more held-out PSNR for 1.4x the time (README, "Choices, measured").
+    "tiny": FitPreset(name="tiny", width=90, height=120, iterations=200,
                       batch_rays=2048, res_schedule=((0, 48), (80, 64), (160, 80)),
                       lr_decay_iters=1000),
     # 600 iterations: about 90 s on 2 quiet cores (what the old 90 s budget reached there).
