@@ -41,6 +41,12 @@ focal loss on the heatmap (Gaussian targets, sigma = max(1, r / 3) px with r the
 half size), L1 on offset and centre depth at the gt peak pixels, L1 on coordinates and votes on
 gt mask pixels, BCE on the mask.
 
+Second stage: with the samples X in the modality and ``crop_refine`` > 0 (the tiny preset's),
+the fitted boxes go through the crop refinement shared with NeRF-Loc and the other baselines
+(:mod:`nerflocbench.model.crop`), in training too; the fit gives them no gradient, so the set
+criterion on the stage's boxes (its earlier stages as ``aux_corners``) is added to the dense
+losses and trains the stage alone.
+
 Single view = ``--streams fine``; multi-view = ``--streams both``: the network runs on the fine
 and the coarse view, dense losses on both, and the detections of both views (moved into the fine
 camera frame with ``{s}_cam_to_ref``, identity by default) are concatenated, then duplicates
@@ -54,7 +60,9 @@ import torch.nn.functional as F
 from torch import nn
 
 from nerflocbench.dataset.torch_dataset import parse_modality
+from nerflocbench.model.crop import CROP_OPTIONS, crop_cascade
 from nerflocbench.training.detections import normalise, reference_frame
+from nerflocbench.training.losses import SetCriterion, targets_from_batch
 from nerflocbench.geometry.boxes import box_axes
 
 from .common import (VIEW_OPTIONS, backproject_depth, box_corners, cam_to_ref, pixel_rays,
@@ -70,7 +78,7 @@ FULL = {"channels": [32, 64, 128], "vote_radius": 0.1, "fit_iters": 10}
 #: Every model option cdpn reads (registered with the trainer, which refuses an override
 #: outside them): the run's, ``d_model`` (only to pick TINY or FULL), ``num_queries`` (the
 #: heatmap peaks kept per view) and its own.
-OPTIONS = VIEW_OPTIONS | {"d_model", "num_queries"} | set(TINY)
+OPTIONS = VIEW_OPTIONS | {"d_model", "num_queries", "proj_hidden"} | set(TINY) | CROP_OPTIONS
 _HEADS = {"heat": None, "offset": 2, "depth": 1, "coords": 3, "mask": 1, "vote": 2}
 
 
@@ -308,6 +316,14 @@ class CDPN(nn.Module):
             for k, n in _HEADS.items()})
         with torch.no_grad():
             self.heads["heat"][-1].bias.fill_(-2.19)   # CenterNet's prior of 0.1
+        # the shared second stage (model/crop.py) after the fit, when the modality has X; its
+        # input boxes carry no gradient (the fit is not differentiable, and the stage detaches
+        # them anyway), so it is trained by the set criterion on its own output beside the
+        # dense losses (the trainer puts the run's criterion in place of this default one)
+        self.refiners = crop_cascade(options, self.streams, self.num_classes,
+                                     int(options.get("proj_hidden", 128)))
+        if self.refiners is not None:
+            self.criterion = SetCriterion(num_classes=self.num_classes)
 
     def dense(self, batch: dict, stream: str) -> dict:
         f = self.net(image_input(batch, stream, self.modality))
@@ -318,11 +334,14 @@ class CDPN(nn.Module):
     def forward(self, batch: dict) -> dict:
         dense = {s: self.dense(batch, s) for s in self.streams}
         out: dict = {"dense": dense}
-        if not self.training:
+        if not self.training or self.refiners is not None:
             logits, corners = zip(*(self.detect(batch, s, dense[s]) for s in self.streams))
-            out["logits"], out["corners"] = torch.cat(logits, 1), torch.cat(corners, 1)
-            if len(self.streams) > 1:
-                out["logits"] = cross_view_suppression(out["logits"], out["corners"])
+            logits, corners = torch.cat(logits, 1), torch.cat(corners, 1)
+            if self.refiners is not None:
+                corners, logits, out["aux_corners"] = self.refiners(corners, logits, batch)
+            if not self.training and len(self.streams) > 1:
+                logits = cross_view_suppression(logits, corners)
+            out["logits"], out["corners"] = logits, corners
         return out
 
     @torch.no_grad()
@@ -375,7 +394,9 @@ class CDPN(nn.Module):
         return logits, normalise(corners, t)
 
     def loss(self, batch: dict, outputs: dict, targets=None) -> dict:
-        """CDPN's dense losses summed over the streams (see the module docstring)."""
+        """CDPN's dense losses summed over the streams (see the module docstring), plus with
+        the crop stage the set criterion on its boxes (``targets``: of
+        :func:`~nerflocbench.training.losses.targets_from_batch`, made here when None)."""
         total = {"loss_heat": 0.0, "loss_offset": 0.0, "loss_depth": 0.0, "loss_coords": 0.0,
                  "loss_mask": 0.0, "loss_vote": 0.0}
         for s, d in outputs["dense"].items():
@@ -399,6 +420,13 @@ class CDPN(nn.Module):
             total["loss_mask"] = total["loss_mask"] + \
                 F.binary_cross_entropy_with_logits(d["mask"][:, 0], m)
         total["loss"] = sum(total.values())
+        if self.refiners is not None:       # the crop stage: the set criterion on its boxes
+            if targets is None:
+                targets = targets_from_batch(batch, 0.0, self.num_classes)
+            crop = self.criterion({k: outputs[k] for k in ("logits", "corners", "aux_corners")},
+                                  targets)
+            total["loss"] = total["loss"] + crop.pop("loss")
+            total.update(crop)
         return total
 
 

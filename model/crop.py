@@ -158,7 +158,7 @@ class CropCascade(nn.ModuleList):
     """``steps`` refinement steps (each its own :class:`CropRefiner`, module ``i`` of the list)
     applied in turn to the ``top`` likeliest predictions of a view: the second stage any method
     that reads the samples X may put after its own heads (NeRF-Loc's ``crop_refine``, the
-    3DETR- and DETR3D-style baselines').
+    3DETR-, DETR3D- and CDPN-style baselines').
 
     forward(corners (B, J, 8, 3) normalised, logits (B, J, C + 1), batch) -> (corners, logits,
     aux) with ``aux`` the list of the earlier stages' corners (first stage first), which the

@@ -379,7 +379,7 @@ def download(ctx, root: Path, classes: str | None, split: str | None, limit: int
                    "queries with Hungarian matching, dense = one box per spatial token, "
                    "assigned by location; tiny: dense).")
 @click.option("--crop-refine", type=click.IntRange(min=0), default=None,
-              help="The shared second stage of nerfloc, 3detr and detr3d (model/crop.py): "
+              help="The shared second stage of nerfloc, 3detr, detr3d and cdpn (model/crop.py): "
                    "side of the opacity grid read around each likely box, 0 for none "
                    "(default: the preset's; tiny: 8; default: none).")
 @click.option("--preset", type=click.Choice(["tiny", "default"]), default="default",

@@ -309,6 +309,24 @@ def test_3detr_and_detr3d_share_the_crop_refinement_stage(bench):
     out = _model("detr3d", "both").eval()(batch)
     assert len(out["aux_corners"]) == steps and out["corners"].shape == out["aux_corners"][0].shape
     assert "aux_corners" not in _model("detr3d", "both", modality="C+D").eval()(batch)
+    # CDPN-style too, after its fit (the stage's input boxes carry no gradient: the set
+    # criterion on the stage's boxes is added to the dense losses, and trains the stage)
+    model = _model("cdpn", "both")
+    out = model.eval()(batch)
+    assert len(out["aux_corners"]) == steps and out["corners"].shape == out["aux_corners"][0].shape
+    _, axes, _ = box_axes(out["corners"])
+    cos = (axes[..., 1, :] * up[:, None]).sum(-1).abs()
+    assert torch.allclose(cos, torch.ones_like(cos), atol=1e-4)
+    model.train()
+    train_out = model(batch)
+    with_stage = model.loss(batch, train_out, tg)
+    plain_cdpn = _model("cdpn", "both", crop_refine=0).train()
+    assert "aux_corners" not in plain_cdpn(batch) and "corners" not in plain_cdpn(batch)
+    assert {"loss_l1", "loss_iou"} <= set(with_stage)
+    model.zero_grad()
+    with_stage["loss"].backward()
+    assert all(p.grad is not None and p.grad.abs().sum() > 0
+               for p in model.refiners.parameters() if p.dim() > 1)
 
 
 @pytest.mark.parametrize("method", BASELINES)
@@ -389,7 +407,7 @@ def test_cdpn_dense_targets_and_fit_recover_gt(bench):
 
 
 def test_cdpn_scores_and_cross_view_suppression(bench):
-    model = _model("cdpn", "fine").eval()
+    model = _model("cdpn", "fine", crop_refine=0).eval()     # its own first stage
     batch = _batch(bench, "fine")
     out = model(batch)
     prob = out["logits"].softmax(-1)

@@ -101,15 +101,20 @@ def test_train_model_crop_refine_sets_the_second_stage_of_the_methods_that_have_
         return {"checkpoint": f"{cfg.out}/last.pt", "epoch": 0}
 
     monkeypatch.setattr(trainer, "train", fake_train)
-    for method in ("nerfloc", "3detr"):
+    for method in ("nerfloc", "3detr", "cdpn", "detr3d"):
         _run(["train-model", "--method", method, "--bench", bench, "--preset", "tiny",
               "--crop-refine", "0", "--out", tmp_path / method])
         assert seen["model"]["crop_refine"] == 0, method
     _run(["train-model", "--bench", bench, "--preset", "tiny", "--out", tmp_path / "p"])
     assert seen["model"]["crop_refine"] == trainer.PRESETS["tiny"]["model"]["crop_refine"] > 0
     # a method without the stage refuses it in one line instead of ignoring it
-    r = _run(["train-model", "--method", "cdpn", "--bench", bench, "--preset", "tiny",
-              "--crop-refine", "8", "--out", tmp_path / "c"], ok=False)
+    trainer.register_method("no-crop-stage", trainer.METHODS["nerfloc"], options={"d_model"})
+    try:
+        r = _run(["train-model", "--method", "no-crop-stage", "--bench", bench, "--preset",
+                  "tiny", "--crop-refine", "8", "--out", tmp_path / "c"], ok=False)
+    finally:
+        trainer.METHODS.pop("no-crop-stage")
+        trainer.METHOD_OPTIONS.pop("no-crop-stage")
     assert "crop_refine" in _one_error_line(r) and r.exit_code == 1
 
 

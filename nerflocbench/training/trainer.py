@@ -251,7 +251,7 @@ PRESETS: dict[str, dict] = {
     # (README, "Choices"): spatial cells of 4 x 4 rays x 16 samples, the dense decoder (one box
     # per cell), upright boxes with per-class sizes in metres, then four crop refinement steps
     # (8^3 opacity grid around each of the 32 likeliest boxes, a cube of half side >= 0.15 m in
-    # the first step and >= 0.10 m after it; classes corrected too), which 3DETR and DETR3D
+    # the first step and >= 0.10 m after it; classes corrected too), which the baselines
     # share; the criterion's rotation and size terms (weight 1 each) for every method trained
     # with the set criterion.
     "tiny": {
