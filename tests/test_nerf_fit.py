@@ -112,8 +112,10 @@ def test_heldout_pixels_fixed_and_distinct():
 
 
 def test_heldout_psnr_of_the_subset_and_the_fast_renderer(tiny_fit, toy_clip):
-    """The fit's PSNR (fast renderer, a fixed pixel subset) against every pixel rendered by
-    the field's own render_rays (the evaluation before issue 15): within 0.1 dB."""
+    """The fit's PSNR (fast renderer, a fixed pixel subset of 8192) against every pixel
+    rendered by the field's own render_rays (the evaluation before issue 15): within 0.1 dB;
+    smaller subsets within 0.1 dB x sqrt(2048 / pixels) (a mean over n pixels has a sampling
+    error falling as 1 / sqrt(n))."""
     from nerflocbench.nerf.fit import evaluate, load_views, psnr, view_rays
     result, _ = tiny_fit
     field, h, w = result.field, 120, 90
@@ -131,6 +133,6 @@ def test_heldout_psnr_of_the_subset_and_the_fast_renderer(tiny_fit, toy_clip):
     assert abs(result.metrics["psnr_heldout"] - full) <= 0.1
     for pixels in (1024, 2048):  # a tenth and a fifth of the frame
         sub, sub_derr = evaluate(field, toy_clip, images, ks, held, h, w, pixels=pixels)
-        assert abs(sub - full) <= 0.1, (pixels, sub, full)
+        assert abs(sub - full) <= 0.1 * (2048 / pixels) ** 0.5, (pixels, sub, full)
         assert abs(sub_derr - derr) < 0.1 * derr
     assert result.metrics["eval_seconds"] >= 0.0   # recorded (its cost: benchmarks/build.py)
