@@ -157,20 +157,16 @@ class SetCriterion:
         weighs (1 matched, ``no_object_weight`` unmatched) and its term is the cross-entropy
         with its soft target, so it is smallest at p = target; the sum is divided by the
         summed weights (the one-hot term's normalisation, which it equals at IoU 1)."""
-        c1 = logits.shape[-1]
-        target = F.one_hot(target_cls, c1).to(logits.dtype)            # (B, J, C + 1)
+        q = torch.ones(target_cls.shape, dtype=logits.dtype, device=logits.device)  # (B, J)
         if p.shape[0]:
-            iou = aligned_iou_giou(p.detach(), g)[0].clamp(0.0, 1.0).to(logits.dtype)
-            start = 0
-            for i, (pi, _) in enumerate(matches):
-                k = len(pi)
-                if k:
-                    q = iou[start:start + k]
-                    rows = target[i, pi]
-                    rows[torch.arange(k, device=rows.device), target_cls[i, pi]] = q
-                    rows[:, -1] = 1.0 - q
-                    target[i, pi] = rows
-                start += k
+            rows = torch.cat([torch.full((len(pi),), i, dtype=torch.long)
+                              for i, (pi, _) in enumerate(matches)]).to(logits.device)
+            cols = torch.cat([torch.as_tensor(pi, dtype=torch.long)
+                              for pi, _ in matches]).to(logits.device)
+            q[rows, cols] = aligned_iou_giou(p.detach(), g)[0].clamp(0.0, 1.0).to(q.dtype)
+        # q on the target class, 1 - q on no-object (an unmatched prediction: q = 1, one-hot)
+        target = F.one_hot(target_cls, logits.shape[-1]).to(logits.dtype) * q[..., None]
+        target[..., -1] += 1.0 - q
         w = weight[target_cls]                                          # (B, J)
         nll = -(target * F.log_softmax(logits, -1)).sum(-1)             # (B, J)
         return (w * nll).sum() / w.sum().clamp_min(1e-12)

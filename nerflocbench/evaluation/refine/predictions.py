@@ -87,12 +87,13 @@ def refine_predictions(views: list[dict], bench_dir, split: str | None = None, *
     for clip_id, idx in by_clip.items():
         rel = files.get(clip_id, BenchLayout(bench).shard_entry_file(clip_id))
         shard_path = bench / rel
-        fpath = field_path(bench, clip_id, rel, fields_dir)
+        own = field_path(bench, clip_id, rel)
+        fpath = own if fields_dir is None else field_path(bench, clip_id, rel, fields_dir)
         if not fpath.is_file():
             raise NerfLocBenchError(f"clip {clip_id}: no fitted field at {fpath} (needed for "
                                     f"--refine{'' if split is None else f' on {split}'})")
-        if fields_dir is not None:
-            check_same_capture(field_path(bench, clip_id, rel), fpath, clip_id)
+        if fpath != own:
+            check_same_capture(own, fpath, clip_id)
         field = load_field(fpath)
         with open_shard(shard_path) as shard:
             poses = shard["views/cam_to_world"][()]
