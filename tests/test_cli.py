@@ -150,6 +150,17 @@ def test_score_takes_the_method_from_the_checkpoint(bench, fake_checkpoint, monk
     assert line.startswith("Error: unknown method 'no-such'; registered: ")
 
 
+def test_refine_fields_is_refused_for_the_reference_rows(bench, tmp_path):
+    """The reference rows are refined against the bench's own fields only: asking for other
+    fields is a usage error (exit 2) that says so, not silently ignored."""
+    fields = tmp_path / "sharper"
+    fields.mkdir()
+    r = _run(["score", "--method", "oracle", "--bench", bench, "--no-figures", "--out",
+              tmp_path / "o", "--refine-fields", fields], ok=False)
+    assert r.exit_code == 2 and "--refine-fields refines a method's predictions" in r.output
+    assert not (tmp_path / "o" / "metrics.json").exists()
+
+
 def test_every_output_folder_holds_its_config(bench, tmp_path):
     out = tmp_path / "scored"
     _run(["score", "--method", "oracle", "--bench", bench, "--split", "test-scenes",
