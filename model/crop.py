@@ -42,28 +42,41 @@ from .heads import upright_rotation
 from .tokens import mlp, view_up
 
 
+def stream_volume(batch: dict, stream: str, alpha_only: bool = False) -> torch.Tensor:
+    """A stream's samples as the volume :func:`sample_volume` reads: (B, 4, N, H, W) rgb and
+    alpha = 1 - exp(-sigma dt), or (B, 1, N, H, W) alpha alone with ``alpha_only``. It depends
+    on the batch only, so a caller that reads the same batch several times (the cascade's
+    steps) computes it once."""
+    s = batch[f"{stream}_samples"].float()                      # (B, H, W, N, 4)
+    t = batch["t"].float()
+    n = s.shape[3]
+    dt = (t[:, 1] - t[:, 0]) if n > 1 else torch.ones_like(t[:, 0])
+    alpha = 1.0 - torch.exp(-s[..., 3] * dt[:, None, None, None])
+    vol = alpha[..., None] if alpha_only else torch.cat([s[..., :3], alpha[..., None]], dim=-1)
+    return vol.permute(0, 4, 3, 1, 2)                            # (B, 4 or 1, N, H, W)
+
+
 def sample_volume(batch: dict, stream: str, points: torch.Tensor,
-                  alpha_only: bool = False) -> torch.Tensor:
+                  alpha_only: bool = False, volume: torch.Tensor | None = None) -> torch.Tensor:
     """Trilinear read of a stream's samples at camera-frame points.
 
     Args:
         batch: holds ``{stream}_samples`` (B, H, W, N, 4), ``{stream}_K`` (B, 3, 3), ``t``
             (B, N) metres.
         points: (B, P, 3) metres, camera frame.
+        volume: :func:`stream_volume` of the same batch, stream and ``alpha_only``, if the
+            caller has it (None: computed here).
 
     Returns:
         (B, P, 4): rgb in [0, 1] and alpha = 1 - exp(-sigma dt) ((B, P, 1), alpha alone, with
         ``alpha_only``); zero where a point is behind the camera, outside the image or
         outside the sampled depths.
     """
-    s = batch[f"{stream}_samples"].float()                      # (B, H, W, N, 4)
+    vol = stream_volume(batch, stream, alpha_only) if volume is None else volume
     t = batch["t"].float()
     k = batch[f"{stream}_K"].float()
-    b, h, w, n, _ = s.shape
+    n, h, w = vol.shape[2:]
     dt = (t[:, 1] - t[:, 0]) if n > 1 else torch.ones_like(t[:, 0])
-    alpha = 1.0 - torch.exp(-s[..., 3] * dt[:, None, None, None])
-    vol = alpha[..., None] if alpha_only else torch.cat([s[..., :3], alpha[..., None]], dim=-1)
-    vol = vol.permute(0, 4, 3, 1, 2)                             # (B, 4 or 1, N, H, W)
     x, y, z = points.unbind(-1)
     zs = z.clamp_min(1e-6)
     u = k[:, None, 0, 0] * x / zs + k[:, None, 0, 2]             # pixels, centres at +0.5
@@ -115,12 +128,16 @@ class CropRefiner(nn.Module):
         pts_m = denormalise(pts.reshape(b, -1, 3), t).reshape(b, j, -1, 3)
         return centre, frame, crop, half_m, pts_m
 
-    def forward(self, corners: torch.Tensor, probs: torch.Tensor, batch: dict):
+    def forward(self, corners: torch.Tensor, probs: torch.Tensor, batch: dict,
+                volumes: dict | None = None):
         """-> refined corners (B, J, 8, 3), and with ``classify`` a correction (B, J, C + 1)
-        of the class logits (else None)."""
+        of the class logits (else None). ``volumes``: stream -> its alpha
+        :func:`stream_volume` of ``batch``, when the caller has computed them."""
         b, j = corners.shape[:2]
         centre, frame, crop, half_m, pts_m = self.crop(corners, batch)
-        feats = [sample_volume(batch, s, pts_m.reshape(b, -1, 3), alpha_only=True).reshape(b, j, -1)
+        volumes = volumes or {}
+        feats = [sample_volume(batch, s, pts_m.reshape(b, -1, 3), alpha_only=True,
+                               volume=volumes.get(s)).reshape(b, j, -1)
                  for s in self.streams]                            # alpha, (B, J, P) each
         x = torch.cat(feats + [probs.detach(), torch.log(half_m)[..., None]], dim=-1)
         out = self.net(x)                                          # (B, J, 8)
@@ -134,7 +151,7 @@ class CropRefiner(nn.Module):
 
 
 def refine_top(refiner: CropRefiner, corners: torch.Tensor, logits: torch.Tensor, batch: dict,
-               top: int) -> tuple[torch.Tensor, torch.Tensor]:
+               top: int, volumes: dict | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Refine the ``top`` predictions of each view most likely to be objects (1 - p(no
     object), ties by index) and keep the others: corners (B, J, 8, 3) and logits (B, J, C + 1)
     -> the same, refined where chosen. Only boxes that are trained (matched ones become the
@@ -146,7 +163,7 @@ def refine_top(refiner: CropRefiner, corners: torch.Tensor, logits: torch.Tensor
     idx = torch.topk(1.0 - probs[..., -1], m, dim=1, sorted=True).indices  # (B, M)
     sel = torch.gather(corners, 1, idx[..., None, None].expand(-1, -1, 8, 3))
     p = torch.gather(probs[..., :-1], 1, idx[..., None].expand(-1, -1, probs.shape[-1] - 1))
-    boxes, dlogits = refiner(sel, p, batch)
+    boxes, dlogits = refiner(sel, p, batch, volumes)
     corners = corners.scatter(1, idx[..., None, None].expand(-1, -1, 8, 3), boxes)
     if dlogits is not None:
         ix = idx[..., None].expand(-1, -1, logits.shape[-1])
@@ -177,10 +194,12 @@ class CropCascade(nn.ModuleList):
         self.top = int(top)
 
     def forward(self, corners: torch.Tensor, logits: torch.Tensor, batch: dict):
+        # every step reads the same opacity volumes: computed once (no gradient flows to them)
+        volumes = {s: stream_volume(batch, s, alpha_only=True) for s in self[0].streams}
         aux = []
         for step in self:
             aux.append(corners)
-            corners, logits = refine_top(step, corners, logits, batch, self.top)
+            corners, logits = refine_top(step, corners, logits, batch, self.top, volumes)
         return corners, logits, aux
 
 

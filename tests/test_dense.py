@@ -243,6 +243,44 @@ def test_sample_volume_reads_the_sample_at_its_pixel_centre_and_depth():
     assert torch.equal(out[2], torch.zeros(4)) and torch.equal(out[3], torch.zeros(4))
 
 
+def test_crop_cascade_reads_each_streams_volume_once_with_the_same_result():
+    """The cascade computes every stream's opacity volume once for all its steps; each step
+    reading its own gives the same boxes and logits, bit for bit."""
+    from nerflocbench.model import crop
+    torch.manual_seed(0)
+    batch = _volume_batch()
+    for s in ("fine", "coarse"):
+        batch[f"{s}_samples"] = torch.rand_like(batch[f"{s}_samples"]) * 20.0
+    cascade = crop.CropCascade(("fine", "coarse"), 9, res=4, steps=3, top=2, hidden=16,
+                               classify=True)
+    for p in cascade.parameters():                 # an untrained last layer barely moves boxes
+        torch.nn.init.normal_(p, std=0.3)
+    unit = torch.tensor([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)],
+                        dtype=torch.float32)
+    # three 0.2 m boxes about the normalised origin (the middle of the sampled depths)
+    corners = (0.1 * unit)[None, None] + torch.randn(1, 3, 1, 3) * 0.05
+    logits = torch.randn(1, 3, 10)
+    calls = []
+    real = crop.stream_volume
+    def counted(*a, **k):
+        calls.append(a[1])
+        return real(*a, **k)
+    crop.stream_volume = counted
+    try:
+        got, got_logits, aux = cascade(corners, logits, batch)
+        assert sorted(calls) == ["coarse", "fine"]
+        own_c, own_l = corners, logits
+        for step in cascade:                       # every step computing its own volumes
+            own_c, own_l = crop.refine_top(step, own_c, own_l, batch, cascade.top)
+    finally:
+        crop.stream_volume = real
+    assert len(calls) == 2 + 2 * 3
+    assert torch.equal(got, own_c) and torch.equal(got_logits, own_l)
+    assert not torch.equal(got, corners) and len(aux) == 3
+    step0 = cascade[0].crop(corners, batch)[-1].reshape(1, -1, 3)
+    assert float(crop.sample_volume(batch, "fine", step0, alpha_only=True).mean()) > 0.1
+
+
 def test_crop_refiner_reads_a_gravity_aligned_cube_and_returns_upright_boxes():
     from nerflocbench.model.crop import CropRefiner
     from nerflocbench.training.detections import denormalise
