@@ -1,5 +1,7 @@
 """Shard schema round trip, version refusal, validation, splits."""
 
+import pickle
+
 import h5py
 import numpy as np
 import pytest
@@ -201,6 +203,41 @@ def test_augmentations_are_deterministic_per_seed_and_epoch(tmp_path):
     flipped = [not torch.allclose(x["gt_corners"], p["gt_corners"]) for x, p in
                zip(draw(0) + draw(1) + draw(2), [plain[i] for i in range(len(plain))] * 3)]
     assert 0 < sum(flipped) < len(flipped)
+
+
+def test_cached_items_are_the_items_read_and_augmented_alike(tmp_path):
+    """``cache_mb`` keeps items as read: every epoch's augmented items are those of an
+    uncached dataset, bit for bit, the cache holds no augmented copy, and it stops at its
+    size (one item's worth keeps one item)."""
+    import torch
+    from nerflocbench.dataset.torch_dataset import NeRFLocDataset
+    from fixtures.fake_bench import make_fake_bench
+    bench = make_fake_bench(tmp_path / "b", clips=1, views=4, splits=["train"])
+    kw = dict(modality="X+C+D", augment=True, seed=3, scale_jitter=0.2)
+    plain, cached = NeRFLocDataset(bench, "train", **kw), NeRFLocDataset(bench, "train",
+                                                                          cache_mb=64, **kw)
+    for epoch in (0, 1, 2):
+        plain.set_epoch(epoch)
+        cached.set_epoch(epoch)
+        for i in range(len(plain)):
+            x, y = plain[i], cached[i]
+            assert x.keys() == y.keys()
+            for key in x:
+                if torch.is_tensor(x[key]):
+                    assert torch.equal(x[key], y[key]), (epoch, i, key)
+                else:
+                    assert x[key] == y[key]
+    assert len(cached._cache) == len(plain)
+    raw = NeRFLocDataset(bench, "train", modality="X+C+D")
+    for i, item in cached._cache.items():
+        assert all(torch.equal(v, raw[i][k]) for k, v in item.items() if torch.is_tensor(v))
+    size = sum(v.numel() * v.element_size() for v in raw[0].values() if torch.is_tensor(v))
+    one = NeRFLocDataset(bench, "train", modality="X+C+D", cache_mb=1.5 * size / 2 ** 20)
+    [one[i] for i in range(len(one))]
+    assert len(one._cache) == 1
+    assert len(pickle.loads(pickle.dumps(cached))._cache) == 0      # never sent to workers
+    with pytest.raises(NerfLocBenchError, match="cache_mb"):
+        NeRFLocDataset(bench, "train", cache_mb=-1)
 
 
 def test_scale_world_is_the_same_picture_of_a_scaled_world(tmp_path):

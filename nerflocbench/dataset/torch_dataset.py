@@ -64,6 +64,9 @@ class NeRFLocDataset(Dataset):
         augment: training augmentations, deterministic per (``seed``, epoch, item): a
             horizontal mirror with probability 1/2 (:func:`flip_horizontal`, exact) and a
             colour jitter (:func:`jitter_colour`); call :meth:`set_epoch` every epoch.
+        cache_mb: keep up to this many MiB of items in memory as read (before any
+            augmentation; later epochs then skip the shard reads); 0: none. Each process
+            (a DataLoader worker) keeps its own.
 
     Each item is a dict (per stream s):
         ``{s}_samples`` (H, W, N, 4) float16 (as stored; cast on the device) rgb + sigma
@@ -80,9 +83,14 @@ class NeRFLocDataset(Dataset):
     def __init__(self, bench_dir: str | os.PathLike, split: str = "train",
                  streams: Sequence[str] = STREAMS, modality: str = "X+C+D", downsample: int = 1,
                  exclude_poor_fits: bool = True, augment: bool = False, seed: int = 0,
-                 scale_jitter: float = 0.0):
+                 scale_jitter: float = 0.0, cache_mb: float = 0.0):
         if scale_jitter < 0:
             raise NerfLocBenchError(f"scale_jitter must be >= 0, got {scale_jitter}")
+        if cache_mb < 0:
+            raise NerfLocBenchError(f"cache_mb must be >= 0, got {cache_mb}")
+        self.cache_bytes = int(cache_mb * 2 ** 20)
+        self._cache: dict[int, dict] = {}
+        self._cached_bytes = 0
         self.scale_jitter = float(scale_jitter)
         self.bench_dir = Path(bench_dir)
         self.manifest = load_manifest(bench_dir)
@@ -119,6 +127,26 @@ class NeRFLocDataset(Dataset):
         return self._handles[file]
 
     def __getitem__(self, idx: int) -> dict:
+        item = self._cache.get(idx)
+        if item is None:
+            item = self._read(idx)
+            size = sum(x.numel() * x.element_size() for x in item.values() if torch.is_tensor(x))
+            if self._cached_bytes + size <= self.cache_bytes:
+                self._cache[idx] = item
+                self._cached_bytes += size
+        item = dict(item)      # the augmentations make new tensors: the cached ones stay as read
+        if self.augment:
+            rng = np.random.default_rng([self.seed, self.epoch, idx])
+            if rng.uniform() < 0.5:
+                item = flip_horizontal(item)
+            if self.scale_jitter > 0:
+                j = np.log1p(self.scale_jitter)
+                item = scale_world(item, float(np.exp(rng.uniform(-j, j))))
+            item = jitter_colour(item, rng)
+        return item
+
+    def _read(self, idx: int) -> dict:
+        """Item ``idx`` as stored (before any augmentation)."""
         file, clip_id, v = self.items[idx]
         shard = self._shard(file)
         k = self.downsample
@@ -146,14 +174,6 @@ class NeRFLocDataset(Dataset):
             shard["objects/category_id"][()].astype(np.int64))
         item["gt_visibility"] = torch.from_numpy(shard["views/gt_visibility"][v].astype(np.float32))
         item["gt_ignore"] = torch.from_numpy(_ignored(shard, v, item["gt_corners"].numpy()))
-        if self.augment:
-            rng = np.random.default_rng([self.seed, self.epoch, idx])
-            if rng.uniform() < 0.5:
-                item = flip_horizontal(item)
-            if self.scale_jitter > 0:
-                j = np.log1p(self.scale_jitter)
-                item = scale_world(item, float(np.exp(rng.uniform(-j, j))))
-            item = jitter_colour(item, rng)
         return item
 
     def close(self) -> None:
@@ -164,6 +184,7 @@ class NeRFLocDataset(Dataset):
     def __getstate__(self):  # handles never travel to workers
         state = dict(self.__dict__)
         state["_handles"], state["_pid"] = {}, None
+        state["_cache"], state["_cached_bytes"] = {}, 0     # nor does the cache
         return state
 
 
@@ -236,9 +257,9 @@ def jitter_colour(item: dict, rng: np.random.Generator, strength: float = 0.15) 
     out = dict(item)
     for key, val in item.items():
         if key.endswith("_samples"):
-            s = val.float().clone()
-            s[..., :3] = (s[..., :3] * gain + offset).clamp(0, 1)
-            out[key] = s.to(val.dtype)
+            s = val.clone()                    # sigma as it is; rgb computed in float32
+            s[..., :3] = (val[..., :3].float() * gain + offset).clamp(0, 1).to(val.dtype)
+            out[key] = s
         elif key.endswith("_rgb"):
             out[key] = (val * gain + offset).clamp(0, 1)
     return out
