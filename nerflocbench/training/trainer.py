@@ -236,6 +236,10 @@ PRESET_MODEL_OPTIONS = ("d_model", "num_heads", "enc_layers", "dec_layers", "ff_
 DEFAULT_MODEL = {k: v for k, v in NeRFLocConfig().options().items() if k in PRESET_MODEL_OPTIONS}
 
 #: Presets: ``model`` options (architecture, a dict) and ``train`` options (optimisation).
+#: MiB of shard items each training split keeps in memory per process (NeRFLocDataset's
+#: ``cache_mb``): the tiny demo's whole training split (about 65 MiB) and more.
+CACHE_MB = 512
+
 PRESETS: dict[str, dict] = {
     # The paper's: d = 256, 4 encoder layers per stream, 4 decoder layers, J = 100, depth
     # slices pooled 6 x 6 with the up direction, corner head (NeRFLocConfig's defaults);
@@ -658,17 +662,24 @@ def setup_run(cfg: TrainConfig, log: Callable[[str], None] = print) -> TrainRun:
     tr, mo = TrainOptions.from_dict(config["train"]), config["model"]
 
     streams = STREAM_CHOICES[mo["streams"]]
+    # items as read stay in memory (the epochs after the first skip the shard reads) up to
+    # CACHE_MB per split, when the loader has no worker processes (theirs end with each
+    # epoch); the results do not depend on it
+    cache = CACHE_MB if tr.num_workers == 0 else 0
     train_ds = NeRFLocDataset(cfg.bench, "train", streams=streams, modality=mo["modality"],
                               downsample=tr.downsample, augment=bool(tr.augment),
                               scale_jitter=float(tr.scale_jitter),
-                              seed=config["seed"])
+                              seed=config["seed"], cache_mb=cache)
     info = dataset_info(train_ds) if state is None else state["info"]
     val_ds = NeRFLocDataset(cfg.bench, "val", streams=streams, modality=mo["modality"],
-                            downsample=tr.downsample)
+                            downsample=tr.downsample, cache_mb=cache)
 
     torch.manual_seed(config["seed"])
     model = build_model(config, info).to(device)
-    opt = torch.optim.AdamW(model.parameters(), lr=tr.lr, weight_decay=tr.weight_decay)
+    # foreach: one multi-tensor update instead of a loop over the parameters (the same numbers;
+    # torch only picks it by itself on CUDA)
+    opt = torch.optim.AdamW(model.parameters(), lr=tr.lr, weight_decay=tr.weight_decay,
+                            foreach=True)
     start_epoch, step, history = 0, 0, []
     if state is not None:
         model.load_state_dict(state["model"])
@@ -737,7 +748,7 @@ def train_one_epoch(run: TrainRun, epoch: int, bar: Progress) -> dict:
         run.opt.zero_grad(set_to_none=True)
         losses["loss"].backward()
         if tr.clip_norm:
-            nn.utils.clip_grad_norm_(run.model.parameters(), tr.clip_norm)
+            nn.utils.clip_grad_norm_(run.model.parameters(), tr.clip_norm, foreach=True)
         run.opt.step()
         run.step += 1
         nb += 1
