@@ -131,8 +131,11 @@ def test_refine_predictions_on_a_bench(tmp_path):
         refine_predictions(views, bench)
     stem = entry["file"].split("/")[-1][:-3]
     save_field(BoxDensityField(boxes), bench / "fields" / stem)
-    # the fake world's up is the camera's -y; its boxes are upright about y either way
-    out = refine_predictions(views, bench, config=RefineConfig(ground=False))
+    # the fake world's up is the camera's -y; its boxes are upright about y either way. Its
+    # two cameras leave faces unseen that the analytic field does hold: measured (the
+    # default keeps an unseen face from shrinking a box below its start: below)
+    exact = RefineConfig(ground=False, unseen_faces="measure")
+    out = refine_predictions(views, bench, config=exact)
     assert len(out) == 1 and out[0]["view"] == 1 and out[0]["shard"] == entry["clip_id"]
     for b_in, b_out, g in zip(views[0]["boxes"], out[0]["boxes"], gt_cam[1]):
         assert b_out["refined"] is True and b_out["raw_corners"] == b_in["corners"]
@@ -143,6 +146,24 @@ def test_refine_predictions_on_a_bench(tmp_path):
         assert float(iou_3d(fitted[None], g[None])[0]) > 0.98
         assert float(iou_3d(np.asarray(b_in["fitted_corners"])[None], g[None])[0]) < 0.85
     assert "refined" not in views[0]["boxes"][0]          # the input is not modified
+    # by default the shard's observation views are the cameras: no box ends smaller than it
+    # started along an axis with an unseen face
+    from nerflocbench.evaluation.refine.box import Box
+    from nerflocbench.evaluation.refine.unseen import face_seen
+    floor = refine_predictions(views, bench, config=RefineConfig(ground=False))
+    up = np.array([0.0, 1.0, 0.0])
+    grown = 0
+    for b_in, b_out in zip(views[0]["boxes"], floor[0]["boxes"]):
+        start = Box(to_world(np.asarray(b_in["fitted_corners"]), poses[1]), up, True)
+        box = Box(to_world(np.asarray(b_out["corners"]), poses[1]), up, True)
+        for axis in range(3):
+            if axis == box.v or all(face_seen(box, axis, sg, poses[:, :3, 3], 10.0)
+                                    for sg in (-1.0, 1.0)):
+                continue
+            k = int(np.argmax(np.abs(start.frame.T @ box.frame[:, axis])))
+            assert box.half[axis] >= start.half[k] - 1e-6
+            grown += 1
+    assert grown > 0
     write_predictions(tmp_path / "p.json", out)           # still the shared format
     assert len(read_predictions(tmp_path / "p.json")[0]["boxes"]) == len(boxes)
 
@@ -153,10 +174,10 @@ def test_refine_predictions_on_a_bench(tmp_path):
         refine_predictions(views, bench, fields_dir=other)
     save_field(BoxDensityField(boxes), other / stem)
     save_field(BoxDensityField([]), bench / "fields" / stem)
-    empty = refine_predictions(views, bench, config=RefineConfig(ground=False))  # unchanged
+    empty = refine_predictions(views, bench, config=exact)  # unchanged
     np.testing.assert_allclose(empty[0]["boxes"][0]["corners"],
                                views[0]["boxes"][0]["fitted_corners"], atol=1e-9)
-    again = refine_predictions(views, bench, config=RefineConfig(ground=False), fields_dir=other)
+    again = refine_predictions(views, bench, config=exact, fields_dir=other)
     assert [b["corners"] for b in again[0]["boxes"]] == [b["corners"] for b in out[0]["boxes"]]
     # a field whose fit saw other cameras (other scene bounds) is refused
     import json as _json
@@ -312,6 +333,55 @@ def test_faint_base_rests_on_the_floor_an_empty_gap_does_not():
     assert abs(to_world(ref)[0, :, 1].min() - 0.08) < 0.003
 
 
+def test_a_face_no_camera_saw_does_not_collapse_the_box():
+    """A cereal box's far face, never seen, is missing from the fitted field (only the 2 cm
+    behind the seen face hold density): snapped to the field, the 6 cm thin side collapses
+    to 2 cm; with the capture's cameras (all in front of the near face) the unseen face moves
+    out to the start's size (``unseen_min`` 1; 0.8 of it with 0.8) and the seen face stays
+    where the field puts it."""
+    rot, c, s = yaw(0.4), np.array([0.1, 0.15, -0.1]), np.array([0.06, 0.3, 0.2])
+    near = c - rot[:, 0] * 0.02                        # the field's slab: x in [-3, -1] cm
+    field = SoftBoxField(rot, near, np.array([0.02, 0.3, 0.2]), blur=0.002)
+    gt = corners(rot, c, s)
+    start = corners(rot, c + rot[:, 0] * 0.005, s * np.array([1.1, 1.0, 1.0]))[None]
+    cams = []
+    for z in (-0.8, 0.0, 0.8):                          # all on the -x side of the box
+        pose = np.eye(4)
+        pose[:3, 3] = c + rot @ np.array([-1.2, 0.5, z])
+        cams.append(pose)
+    cfg = RefineConfig(ground=False)
+    measured = to_world(refine_boxes(field, to_cam(start), POSE, cfg))
+    kept, info = refine_boxes(field, to_cam(start), POSE, cfg, cameras=np.stack(cams),
+                              return_info=True)
+    kept, measured = to_world(kept)[0], measured[0]
+    thin = lambda b: float(box_from_corners(b[None])[2][0].min())
+    assert thin(measured) == pytest.approx(0.02, abs=0.004)
+    assert thin(kept) == pytest.approx(0.066, abs=0.001)          # the start's 6.6 cm
+    assert info["unseen_faces"].tolist() == [1]
+    # the seen (-x) face is the field's, i.e. the true one
+    lo = lambda b: float(((b - c) @ rot[:, 0]).min())
+    assert lo(kept) == pytest.approx(-0.03, abs=0.002)
+    assert float(iou_3d(kept[None], gt[None])[0]) > 0.85 > 0.4 > float(
+        iou_3d(measured[None], gt[None])[0])
+    same = to_world(refine_boxes(field, to_cam(start), POSE,
+                                 RefineConfig(ground=False, unseen_faces="measure"),
+                                 cameras=np.stack(cams)))[0]
+    np.testing.assert_allclose(same, measured, atol=1e-9)
+    part = to_world(refine_boxes(field, to_cam(start), POSE, RefineConfig(ground=False,
+                                 unseen_min=0.8), cameras=np.stack(cams)))[0]
+    assert thin(part) == pytest.approx(0.8 * 0.066, abs=0.001)
+    assert lo(part) == pytest.approx(-0.03, abs=0.002)
+    # a box that an unseen face makes larger than it started is measured as before (the
+    # field holds the whole box; the start is 10 % too thin)
+    whole = SoftBoxField(rot, c, s, blur=0.002)
+    small = to_cam(corners(rot, c, s * np.array([0.9, 1.0, 1.0]))[None])
+    grown = refine_boxes(whole, small, POSE, cfg, cameras=np.stack(cams))
+    np.testing.assert_allclose(grown, refine_boxes(whole, small, POSE, cfg), atol=1e-12)
+    assert thin(to_world(grown)[0]) == pytest.approx(0.06, abs=0.002)
+    with pytest.raises(NerfLocBenchError, match="unseen_faces"):
+        RefineConfig(unseen_faces="other")
+
+
 def test_refine_config_documents_every_option():
     """Each RefineConfig field has its own docstring, and refine_boxes takes the config, not
     the options one by one."""
@@ -331,6 +401,6 @@ def test_refine_config_documents_every_option():
     fields = {f.name for f in dataclasses.fields(RefineConfig)}
     assert len(fields) >= 20 and fields == documented, fields ^ documented
     assert list(inspect.signature(refine_boxes).parameters) == [
-        "field", "corners_cam", "cam_to_world", "config", "return_info"]
+        "field", "corners_cam", "cam_to_world", "config", "return_info", "cameras"]
     with pytest.raises(dataclasses.FrozenInstanceError):
         RefineConfig().iters = 3

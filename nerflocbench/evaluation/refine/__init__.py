@@ -51,6 +51,14 @@ options named below are the fields of :class:`RefineConfig`:
    (within 0.3 degrees) the box turns by their median (irregular or round objects, whose
    faces disagree, keep their yaw).
 
+8. **Faces no camera saw** (``unseen_faces="floor"``, with the capture's cameras: the shard's
+   observation views). A capture circles part of an object, and a fitted field leaves little
+   or no density behind the faces turned away from every camera; snapped to it, a cereal
+   box's 6 cm thin side can collapse to 1-2 cm. Along a horizontal axis with a face that no
+   camera sees (none on its outer side, ``seen_elevation`` degrees above its plane), the box
+   may not end smaller than ``unseen_min`` x its starting size: the unseen face moves out,
+   the seen one stays (:func:`~.unseen.keep_unseen_faces`).
+
 Capture range: when the object's points reach the boundary of the coarse search region (a
 box predicted too small or off centre), the coarse pass is repeated around the grown box, at
 most ``grow`` times, before the fine passes.
@@ -66,7 +74,7 @@ Everything is in metres; ``corners`` follow the Objectron order of
 Modules: :mod:`.config` (:class:`RefineConfig`), :mod:`.box` (a box in its upright frame,
 density sampling, point grids), :mod:`.search` (steps 2-6 on a sampled grid), :mod:`.profiles`
 (step 7, ``faces="profile"``), :mod:`.bisection` (``faces="occupied"`` and ``face_yaw``),
-:mod:`.boxes` (:func:`refine_boxes`, one view's boxes), :mod:`.predictions`
+:mod:`.unseen` (step 8), :mod:`.boxes` (:func:`refine_boxes`, one view's boxes), :mod:`.predictions`
 (:func:`refine_predictions`, views of a benchmark against their clips' fields).
 
 Measured (``python benchmarks/refine.py --clips 8 --seed 3 --time-budget 90 --perturb 6
@@ -80,6 +88,13 @@ mAP@0.9 0 -> 14.3 % (the paper's NeRF-Loc: 1.70 %), all of it from cereal boxes 
 0.68, mAP@0.9 0 -> 4.4 % (chairs); hard 0.35 -> 0.59. The ``occupied`` rule: 0.57 -> 0.58
 (easy, seeds 3-10), never IoU >= 0.9. Cups (thin handle) end slightly worse (0.60 -> 0.58);
 thin objects and curved faces are bounded by the fields' ~1 cm blur, not by the search.
+(That benchmark passes no cameras: step 8 is off there.)
+
+Step 8, measured on the demo's NeRF-Loc boxes (``score --refine --refine-fields`` with each
+clip fitted again at the ``default`` preset; ranked mAP@0.5 / @0.7 / @0.9, percent): the 3
+validation clips 52.2 / 36.2 / 17.5 without it, 52.3 / 44.3 / 17.4 with it (``unseen_min``
+1.0, chosen there over 0.7-0.9 on the Average); the 4 test-scenes clips 48.2 / 27.2 / 0
+without, 71.9 / 36.6 / 0.4 with it.
 """
 
 from .boxes import refine_boxes

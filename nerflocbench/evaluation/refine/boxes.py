@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import copy
 import math
 
 import numpy as np
@@ -15,12 +16,13 @@ from .box import Box, Criterion, density, field_device, grid
 from .config import RefineConfig
 from .profiles import profile_faces, profile_floor
 from .search import search_pass
+from .unseen import keep_unseen_faces
 
 __all__ = ["refine_boxes"]
 
 
 def refine_boxes(field, corners_cam, cam_to_world, config: RefineConfig | None = None, *,
-                 return_info: bool = False):
+                 return_info: bool = False, cameras=None):
     """Refine the boxes of one view against the field's density (see
     :mod:`nerflocbench.evaluation.refine`).
 
@@ -32,7 +34,12 @@ def refine_boxes(field, corners_cam, cam_to_world, config: RefineConfig | None =
         cam_to_world: (4, 4) OpenCV camera -> world of the view.
         config: the options (:class:`~.config.RefineConfig`; None: the defaults).
         return_info: also return a dict ``accepted`` (K,) bool, ``on_floor`` (K,) bool,
-            ``sigma_threshold`` (K,) per metre.
+            ``sigma_threshold`` (K,) per metre, ``unseen_faces`` (K,) int (faces moved out
+            by step 8).
+        cameras: (C, 4, 4) camera -> world poses of the capture's views (the observed
+            ones), or None. Given, with ``config.unseen_faces == "floor"``, a face none of
+            them sees may not shrink the box below ``config.unseen_min`` of the start's
+            size along its axis (:func:`~.unseen.keep_unseen_faces`).
 
     Returns:
         (K, 8, 3) refined corners in the camera frame, metres, float64 numpy (and the info dict
@@ -48,13 +55,14 @@ def refine_boxes(field, corners_cam, cam_to_world, config: RefineConfig | None =
     k = len(c)
     pose = np.asarray(cam_to_world, dtype=np.float64)
     info = {"accepted": np.zeros(k, bool), "on_floor": np.zeros(k, bool),
-            "sigma_threshold": np.zeros(k)}
+            "sigma_threshold": np.zeros(k), "unseen_faces": np.zeros(k, int)}
     if k == 0:
         return (c.copy(), info) if return_info else c.copy()
     up_v = np.asarray(cfg.up, dtype=np.float64)
     up_v = up_v / np.linalg.norm(up_v)
     world = c @ pose[:3, :3].T + pose[:3, 3]
     boxes = [Box(w, up_v, cfg.upright) for w in world]
+    starts = copy.deepcopy(boxes)
     start = np.stack([b.corners() for b in boxes])
     start_sizes = np.sort(np.stack([2 * b.half for b in boxes]), axis=1)
     sigma_occ = -math.log(1 - cfg.occ_threshold) / cfg.occ_step
@@ -111,6 +119,12 @@ def refine_boxes(field, corners_cam, cam_to_world, config: RefineConfig | None =
             else:
                 bisect_faces(field, bx, cl, cr, cfg.face_samples, cfg.bisect_steps, device)
                 bisect_floor(field, bx, cl, cr, cfg.face_samples, cfg.bisect_steps, device)
+    if cameras is not None and cfg.unseen_faces == "floor" and cfg.iters > 0:
+        centres = np.asarray(cameras, dtype=np.float64).reshape(-1, 4, 4)[:, :3, 3]
+        sel = [i for i in range(k) if alive[i]]
+        moved = keep_unseen_faces([boxes[i] for i in sel], [starts[i] for i in sel], centres,
+                                  cfg.unseen_min, cfg.seen_elevation)
+        info["unseen_faces"][sel] = moved
     out = np.stack([b.corners() for b in boxes])
     if cfg.iters > 0:
         ious = np.asarray(iou_3d(out, start), dtype=np.float64)

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 from ...errors import NerfLocBenchError
 
-__all__ = ["DEFAULT_UP", "RefineConfig", "CRITERIA", "FACE_RULES"]
+__all__ = ["DEFAULT_UP", "RefineConfig", "CRITERIA", "FACE_RULES", "UNSEEN_RULES"]
 
 #: World up of Objectron / ARKit / the synthetic clips.
 DEFAULT_UP = (0.0, 1.0, 0.0)
@@ -14,6 +14,8 @@ DEFAULT_UP = (0.0, 1.0, 0.0)
 CRITERIA = ("transmittance", "density")
 #: How faces are placed after the search (:attr:`RefineConfig.faces`).
 FACE_RULES = ("profile", "occupied")
+#: What becomes of the faces no camera saw (:attr:`RefineConfig.unseen_faces`).
+UNSEEN_RULES = ("floor", "measure")
 
 
 @dataclass(frozen=True)
@@ -119,9 +121,27 @@ class RefineConfig:
     """Quantile of sigma over a face that is profiled; a tuple: each is profiled and the
     outermost half-peak point wins."""
 
+    unseen_faces: str = "floor"
+    """With the capture's cameras given: ``"floor"``, along a horizontal axis with a face no
+    camera sees (none on its outer side, ``seen_elevation`` above its plane), the box may not
+    end smaller than ``unseen_min`` x the start box's size: the unseen face moves out to it,
+    the seen face opposite staying put (the field knows nothing behind an unseen face; step
+    8); ``"measure"``: such faces are placed on the field like the others."""
+
+    unseen_min: float = 1.0
+    """``unseen_faces="floor"``: the fraction of the start's size (1: an unseen face never
+    makes the box smaller than it started; chosen on the demo's validation clips, 0.7-1.0
+    tried: README, "Choices, measured")."""
+
+    seen_elevation: float = 10.0
+    """Degrees above a face's plane (from its centre) a camera must be to see it."""
+
     def __post_init__(self):
         if self.criterion not in CRITERIA:
             raise NerfLocBenchError(f"criterion must be transmittance or density, got "
                                     f"{self.criterion!r}")
         if self.faces not in FACE_RULES:
             raise NerfLocBenchError(f"faces must be profile or occupied, got {self.faces!r}")
+        if self.unseen_faces not in UNSEEN_RULES:
+            raise NerfLocBenchError(f"unseen_faces must be floor or measure, got "
+                                    f"{self.unseen_faces!r}")

@@ -69,6 +69,9 @@ def refine_predictions(views: list[dict], bench_dir, split: str | None = None, *
             field than the one the shards were sampled from). Each must be a fit of the same
             capture (:func:`check_same_capture`).
 
+    The shard's observation views (not its novel ones) are the capture's cameras: a face
+    none of them sees may not collapse the box (``RefineConfig.unseen_faces``).
+
     Returns:
         New view dicts (other keys copied): each refined box's ``corners`` and
         ``fitted_corners`` are the refined true box (camera frame, metres: what is scored),
@@ -97,6 +100,8 @@ def refine_predictions(views: list[dict], bench_dir, split: str | None = None, *
         field = load_field(fpath)
         with open_shard(shard_path) as shard:
             poses = shard["views/cam_to_world"][()]
+            novel = shard["views/is_novel"][()].astype(bool)
+        cameras = poses[~novel]          # where the capture looked from (step 8)
         for i in idx:
             v = views[i]
             boxes = v["boxes"]
@@ -106,7 +111,8 @@ def refine_predictions(views: list[dict], bench_dir, split: str | None = None, *
             if todo:
                 start = np.asarray([boxes[j][source] for j in todo],
                                    dtype=np.float64).reshape(-1, 8, 3)
-                ref = refine_boxes(field, start, poses[int(v["view"])], config)
+                ref = refine_boxes(field, start, poses[int(v["view"])], config,
+                                   cameras=cameras)
                 for j, r in zip(todo, ref):
                     new["boxes"][j] = {**boxes[j], "corners": r.tolist(),
                                        "fitted_corners": r.tolist(), "refined": True,
