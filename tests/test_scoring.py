@@ -376,6 +376,26 @@ def test_refined_block(bench, monkeypatch):
     assert other.metrics["refined"]["fields"] == "/data/sharp_fields/"
     assert _refined_label(other.metrics["refined"]) == "yes (fields: sharp_fields)"
     assert _refined_label(m["refined"]) == "yes"
+    # refining against tiny-preset fits (too coarse) says so, once, naming the way out
+    assert not any("tiny-preset" in w for w in m["warnings"])
+    import json
+    from nerflocbench.evaluation.refine.predictions import field_path
+    entry = next(e for e in json.loads((Path(bench) / "manifest.json").read_text())["shards"]
+                 if e["clip_id"] == doc["views"][0]["shard"])
+    meta = field_path(Path(bench), entry["clip_id"], entry["file"]).parent / "metrics.json"
+    meta.parent.mkdir(parents=True, exist_ok=True)
+    meta.write_text(json.dumps({"preset": "tiny"}))
+    warned = score_predictions(doc, bench, "test-scenes", refine=True).metrics["warnings"]
+    assert [w for w in warned if "tiny-preset" in w] == [
+        next(w for w in warned if "tiny-preset" in w)]
+    assert "--refine-fields" in warned[-1] and entry["clip_id"] in warned[-1]
+    sharp = score_predictions(doc, bench, "test-scenes", refine=True,
+                              refine_fields="/data/sharp_fields/").metrics["warnings"]
+    assert not any("tiny-preset" in w for w in sharp)
+    meta.write_text(json.dumps({"preset": "default"}))
+    assert not any("tiny-preset" in w for w in score_predictions(
+        doc, bench, "test-scenes", refine=True).metrics["warnings"])
+    meta.unlink()
 
 
 def test_a_checkpoint_scoring_reads_the_ground_truth_once(bench, checkpoint, monkeypatch):

@@ -232,6 +232,15 @@ def score_predictions(predictions, bench_dir: str | os.PathLike, split: str = "t
                 "per_class_num_gt", "classes_in_mean", "symmetric")
         metrics["refined"] = {k: sub.metrics[k] for k in keep}
         metrics["refined"]["fields"] = None if refine_fields is None else str(refine_fields)
+        from .refine.predictions import field_presets
+        presets = field_presets(bench_dir, sorted({v["shard"] for v in result.predictions}),
+                                refine_fields)
+        coarse = sorted(c for c, p in presets.items() if p == "tiny")
+        if coarse:
+            warnings.append(f"refined against tiny-preset fields ({len(coarse)} of "
+                            f"{len(presets)} clips, e.g. {coarse[0]}): too coarse to refine "
+                            f"boxes (README, Choices); fit the clips with `nerflocbench fit "
+                            f"--preset default` and pass --refine-fields")
     return result
 
 

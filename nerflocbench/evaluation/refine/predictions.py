@@ -11,7 +11,7 @@ from ...errors import NerfLocBenchError
 from .boxes import refine_boxes
 from .config import RefineConfig
 
-__all__ = ["check_same_capture", "field_path", "refine_predictions"]
+__all__ = ["check_same_capture", "field_path", "field_presets", "refine_predictions"]
 
 
 def field_path(bench_dir: Path, clip_id: str, shard_file: str | None = None,
@@ -44,6 +44,25 @@ def check_same_capture(bench_field: Path, other_field: Path, clip_id: str) -> No
         raise NerfLocBenchError(f"clip {clip_id}: {other_field} is not a fit of this capture "
                                 f"(its scene bounds {b.round(3).tolist()} differ from the "
                                 f"bench's field's {a.round(3).tolist()})")
+
+
+def field_presets(bench_dir, clip_ids, fields_dir: str | Path | None = None) -> dict[str, str]:
+    """clip id -> the fit preset its refinement field was fitted with (``metrics.json`` beside
+    ``field.pt``; clips whose preset is not recorded are left out)."""
+    import json
+    from ...dataset.torch_dataset import load_manifest
+    bench = Path(bench_dir)
+    files = {e["clip_id"]: e["file"] for e in load_manifest(bench)["shards"]}
+    out = {}
+    for clip_id in clip_ids:
+        m = field_path(bench, clip_id, files.get(clip_id), fields_dir).parent / "metrics.json"
+        try:
+            preset = json.loads(m.read_text()).get("preset")
+        except (OSError, ValueError):
+            continue
+        if isinstance(preset, str):
+            out[clip_id] = preset
+    return out
 
 
 def refine_predictions(views: list[dict], bench_dir, split: str | None = None, *,
