@@ -93,6 +93,9 @@ def threads_option(f):
 
 #: The file every output folder holds: the command and options it was made with.
 CONFIG_NAME = "config.json"
+#: The NeRF fit presets (nerflocbench.nerf.presets.PRESETS; named here so that the CLI loads
+#: without torch; a test keeps the two the same).
+FIT_PRESET_NAMES = ["tiny", "default", "refine"]
 
 
 def _jsonable(value):
@@ -228,7 +231,7 @@ def synth(out: Path, num_clips: int, seed: int, frames: int, size: str,
               help="local processes, or one task per clip on a Ray cluster (RAY_ADDRESS, else local).")
 @click.option("--views", type=click.IntRange(min=1), default=None,
               help="Observation views per clip (default: the preset's; tiny 6, default 20).")
-@click.option("--nerf-preset", type=click.Choice(["tiny", "default"]), default=None,
+@click.option("--nerf-preset", type=click.Choice(FIT_PRESET_NAMES), default=None,
               help="NeRF fit preset (default: the build preset's own).")
 @click.option("--novel-views", type=click.IntRange(min=0), default=None,
               help="Novel poses per clip, interpolated between its cameras and rendered from "
@@ -428,8 +431,9 @@ def train_model(method, bench, modality, fusion, streams, head, tokens, decoder,
 
 @main.command()
 @click.argument("clip_path", metavar="CLIP", type=click.Path(exists=True, path_type=Path))
-@click.option("--preset", type=click.Choice(["tiny", "default"]), default="default",
-              show_default=True, help="Fitting preset.")
+@click.option("--preset", type=click.Choice(FIT_PRESET_NAMES), default="default",
+              show_default=True, help="Fitting preset (refine: the sharpest, for "
+                                      "score --refine-fields).")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), required=True,
               help="Folder for field.pt, metrics.json and heldout.png.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Random seed.")

@@ -252,3 +252,19 @@ def test_usage_errors_exit_2(tmp_path, bench, args, text):
     args = [{"OUT": tmp_path / "o", "CLIP": tmp_path, "BENCH": bench}.get(a, a) for a in args]
     r = _run(args, ok=False)
     assert r.exit_code == 2 and text in r.output, r.output
+
+
+def test_fit_preset_choices_are_the_fit_presets():
+    """``fit --preset`` and ``build --nerf-preset`` offer exactly the fit presets (the CLI
+    names them without importing torch), each a FitPreset of that name with a fixed count."""
+    from nerflocbench.cli import FIT_PRESET_NAMES
+    from nerflocbench.nerf.presets import PRESETS
+    assert FIT_PRESET_NAMES == list(PRESETS)
+    for name, p in PRESETS.items():
+        assert p.name == name and p.iterations > 0 and p.time_budget is None
+    for cmd, opt in (("fit", "preset"), ("build", "nerf_preset")):
+        param = next(p for p in main.commands[cmd].params if p.name == opt)
+        assert list(param.type.choices) == FIT_PRESET_NAMES
+    assert PRESETS["refine"].iterations > PRESETS["default"].iterations
+    assert max(r for _, r in PRESETS["refine"].res_schedule) > max(
+        r for _, r in PRESETS["default"].res_schedule)

@@ -50,6 +50,12 @@ PRESETS: dict[str, FitPreset] = {
                       lr_decay_iters=1000),
     # 600 iterations: about 90 s on 2 quiet cores (what the old 90 s budget reached there).
     "default": FitPreset(name="default"),
+    # For test-time refinement (``score --refine-fields``): 1500 iterations on a grid grown to
+    # 192^3, about 8 min a demo clip on one shared thread. On a demo test clip it gave 27.2 dB
+    # held out (default: 26.4) and lifted the refined ground-truth boxes' median IoU from 0.84
+    # to 0.91 (cereal box) and 0.77 to 0.84 (laptop) (README, "Choices, measured").
+    "refine": FitPreset(name="refine", iterations=1500,
+                        res_schedule=((0, 64), (100, 96), (250, 128), (450, 160), (800, 192))),
 }
 
 
