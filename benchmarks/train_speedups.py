@@ -1,0 +1,173 @@
+"""Benchmark: the training loop's exact speed-ups, the old path and the new side by side (CPU).
+
+    python benchmarks/train_speedups.py --bench demo_out/bench [--methods nerfloc,3detr,cdpn,detr3d]
+                                        [--batches 9] [--rounds 5] [--busy 0]
+
+For each method (its tiny preset's network, built as ``train-model`` builds it, on the bench's
+training split; batch 4, one thread) three parts of a training step:
+
+- ``items``: ``--batches`` batches of augmented training items read from the shards every time
+  (``cache_mb=0``, the old path) against read from the item cache (filled beforehand);
+- ``crop``: the crop cascade on the batch's ground-truth boxes (jittered, as many as the
+  cascade refines), each step computing its own opacity volumes (the old path) against the
+  volumes computed once for all steps;
+- ``optim``: gradient clip and AdamW over the network's parameters with the per-parameter loop
+  (the old path) against the multi-tensor (foreach) kernels.
+
+Before timing, each new path's results are checked equal to the old one's, bit for bit (items,
+refined boxes and logits, parameters after three updates). Old and new alternate within each
+of ``--rounds`` rounds; the table gives the median milliseconds per batch and old / new.
+``--busy N`` keeps N ``python -c "while True: pass"`` processes running for the whole run (the
+machine is only as quiet as it is otherwise: the load average is printed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import os
+import statistics
+import subprocess
+import sys
+import time
+
+import torch
+
+from nerflocbench.dataset.torch_dataset import STREAM_CHOICES, NeRFLocDataset, collate_views
+from nerflocbench.model.crop import refine_top
+from nerflocbench.training.detections import normalise
+from nerflocbench.training.trainer import TrainConfig, build_model, dataset_info
+
+BATCH = 4
+
+
+def datasets(bench: str, model_cfg: dict, batches: int):
+    kw = dict(streams=STREAM_CHOICES[model_cfg["streams"]], modality=model_cfg["modality"],
+              augment=True, seed=0)
+    old, new = NeRFLocDataset(bench, "train", **kw), NeRFLocDataset(bench, "train",
+                                                                    cache_mb=1024, **kw)
+    idx = [i % len(old) for i in range(batches * BATCH)]
+    for i in idx:                                     # fill the cache (and the OS file cache)
+        new[i], old[i]
+    return old, new, idx
+
+
+def read_batches(ds, idx):
+    return [collate_views([ds[i] for i in idx[s:s + BATCH]]) for s in range(0, len(idx), BATCH)]
+
+
+def crop_inputs(cascade, batch):
+    """Each view's ground-truth boxes (normalised), jittered, as many as the cascade refines."""
+    g = torch.Generator().manual_seed(0)
+    gt = normalise(batch["gt_corners"][:, :, 1:].float(), batch["t"].float())   # (B, O, 8, 3)
+    j = cascade.top
+    reps = -(-j // gt.shape[1])
+    corners = gt.repeat(1, reps, 1, 1)[:, :j]
+    corners = corners + 0.03 * torch.randn(corners.shape[:2] + (1, 3), generator=g)
+    logits = torch.randn(corners.shape[0], j, 10, generator=g)
+    return corners, logits
+
+
+def crop_old(cascade, corners, logits, batch):
+    for step in cascade:                              # each step reads its own volumes
+        corners, logits = refine_top(step, corners, logits, batch, cascade.top)
+    return corners, logits
+
+
+def crop_new(cascade, corners, logits, batch):
+    return cascade(corners, logits, batch)[:2]
+
+
+def optimiser(model, foreach: bool):
+    params = [p for p in model.parameters() if p.requires_grad]
+    g = torch.Generator().manual_seed(1)
+    for p in params:
+        p.grad = torch.randn(p.shape, generator=g) * 1e-3
+    opt = torch.optim.AdamW(params, lr=1e-3, weight_decay=1e-4, foreach=foreach)
+
+    def step():
+        torch.nn.utils.clip_grad_norm_(params, 1.0, foreach=foreach)
+        opt.step()
+    return params, step
+
+
+def timed(fn, n: int = 1) -> float:
+    t0 = time.perf_counter()
+    for _ in range(n):
+        fn()
+    return (time.perf_counter() - t0) / n * 1000.0
+
+
+def bench_method(bench: str, method: str, batches: int, rounds: int) -> list[tuple]:
+    cfg = TrainConfig(bench=bench, method=method, preset="tiny").resolve()
+    old_ds, new_ds, idx = datasets(bench, cfg["model"], batches)
+    info = dataset_info(old_ds)
+    torch.manual_seed(0)
+    model = build_model(cfg, info).train()
+    rows = []
+
+    a, b = read_batches(old_ds, idx), read_batches(new_ds, idx)
+    assert all(torch.equal(x[k], y[k]) for x, y in zip(a, b) for k in x if torch.is_tensor(x[k]))
+    times = {"old": [], "new": []}
+    for _ in range(rounds):
+        times["old"].append(timed(lambda: read_batches(old_ds, idx)) / batches)
+        times["new"].append(timed(lambda: read_batches(new_ds, idx)) / batches)
+    rows.append(("items", times))
+
+    cascade = getattr(model, "refiners", None)
+    if cascade is not None:
+        batch = a[0]
+        corners, logits = crop_inputs(cascade, batch)
+        with torch.no_grad():
+            co, lo = crop_old(cascade, corners, logits, batch)
+            cn, ln = crop_new(cascade, corners, logits, batch)
+            assert torch.equal(co, cn) and torch.equal(lo, ln)
+            times = {"old": [], "new": []}
+            for _ in range(rounds):
+                times["old"].append(timed(lambda: crop_old(cascade, corners, logits, batch), 3))
+                times["new"].append(timed(lambda: crop_new(cascade, corners, logits, batch), 3))
+        rows.append(("crop", times))
+
+    m_old, m_new = copy.deepcopy(model), copy.deepcopy(model)
+    (p_old, s_old), (p_new, s_new) = optimiser(m_old, False), optimiser(m_new, True)
+    for _ in range(3):
+        s_old()
+        s_new()
+    assert all(torch.equal(x, y) for x, y in zip(p_old, p_new))
+    times = {"old": [], "new": []}
+    for _ in range(rounds):
+        times["old"].append(timed(s_old, 10))
+        times["new"].append(timed(s_new, 10))
+    rows.append(("optim", times))
+    return rows
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--bench", required=True, help="a built benchmark (e.g. demo_out/bench)")
+    ap.add_argument("--methods", default="nerfloc,3detr,cdpn,detr3d")
+    ap.add_argument("--batches", type=int, default=9)
+    ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--busy", type=int, default=0, help="busy-loop processes during the run")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(1)
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"])
+            for _ in range(args.busy)]
+    try:
+        print(f"== training-loop speed-ups: ms per batch of {BATCH} (median of {args.rounds} "
+              f"rounds), old path / new path; one thread; busy processes: {args.busy}; load "
+              f"average {os.getloadavg()[0]:.2f}")
+        print(f"{'method':8s} {'part':6s} {'old ms':>9s} {'new ms':>9s} {'old/new':>8s}")
+        for method in args.methods.split(","):
+            for part, t in bench_method(args.bench, method, args.batches, args.rounds):
+                o, n = statistics.median(t["old"]), statistics.median(t["new"])
+                print(f"{method:8s} {part:6s} {o:9.2f} {n:9.2f} {o / n:8.2f}", flush=True)
+        print("(every new path gave the old path's numbers bit for bit before it was timed)")
+    finally:
+        for h in hogs:
+            h.kill()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
