@@ -56,15 +56,16 @@ def read_batches(ds, idx):
     return [collate_views([ds[i] for i in idx[s:s + BATCH]]) for s in range(0, len(idx), BATCH)]
 
 
-def crop_inputs(cascade, batch):
-    """Each view's ground-truth boxes (normalised), jittered, as many as the cascade refines."""
+def crop_inputs(cascade, batch, num_classes: int):
+    """Each view's ground-truth boxes (normalised), jittered, as many as the cascade refines,
+    with random logits over the classes and no-object."""
     g = torch.Generator().manual_seed(0)
     gt = normalise(batch["gt_corners"][:, :, 1:].float(), batch["t"].float())   # (B, O, 8, 3)
     j = cascade.top
     reps = -(-j // gt.shape[1])
     corners = gt.repeat(1, reps, 1, 1)[:, :j]
     corners = corners + 0.03 * torch.randn(corners.shape[:2] + (1, 3), generator=g)
-    logits = torch.randn(corners.shape[0], j, 10, generator=g)
+    logits = torch.randn(corners.shape[0], j, num_classes + 1, generator=g)
     return corners, logits
 
 
@@ -117,7 +118,7 @@ def bench_method(bench: str, method: str, batches: int, rounds: int) -> list[tup
     cascade = getattr(model, "refiners", None)
     if cascade is not None:
         batch = a[0]
-        corners, logits = crop_inputs(cascade, batch)
+        corners, logits = crop_inputs(cascade, batch, int(info["num_classes"]))
         with torch.no_grad():
             co, lo = crop_old(cascade, corners, logits, batch)
             cn, ln = crop_new(cascade, corners, logits, batch)

@@ -235,11 +235,11 @@ PRESET_MODEL_OPTIONS = ("d_model", "num_heads", "enc_layers", "dec_layers", "ff_
 #: values live in the dataclass, so the two cannot disagree).
 DEFAULT_MODEL = {k: v for k, v in NeRFLocConfig().options().items() if k in PRESET_MODEL_OPTIONS}
 
-#: Presets: ``model`` options (architecture, a dict) and ``train`` options (optimisation).
 #: MiB of shard items each training split keeps in memory per process (NeRFLocDataset's
 #: ``cache_mb``): the tiny demo's whole training split (about 65 MiB) and more.
 CACHE_MB = 512
 
+#: Presets: ``model`` options (architecture, a dict) and ``train`` options (optimisation).
 PRESETS: dict[str, dict] = {
     # The paper's: d = 256, 4 encoder layers per stream, 4 decoder layers, J = 100, depth
     # slices pooled 6 x 6 with the up direction, corner head (NeRFLocConfig's defaults);

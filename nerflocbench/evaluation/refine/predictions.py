@@ -27,17 +27,23 @@ def field_path(bench_dir: Path, clip_id: str, shard_file: str | None = None,
     return Path(fields_dir) / path.relative_to(layout.fields_dir)
 
 
+def _fit_metrics(field: Path) -> dict:
+    """The fit's ``metrics.json`` beside ``field`` (``nerflocbench fit`` / ``build`` write it),
+    or {} when it is missing or unreadable."""
+    import json
+    try:
+        doc = json.loads((field.parent / "metrics.json").read_text())
+    except (OSError, ValueError):
+        return {}
+    return doc if isinstance(doc, dict) else {}
+
+
 def check_same_capture(bench_field: Path, other_field: Path, clip_id: str) -> None:
     """A field from ``fields_dir`` must be a fit of the bench's capture: the scene bounds its
     fit derived from the capture's cameras (``metrics.json`` beside each field) must agree
     with those of the bench's own field (when both are recorded); else a one-line error."""
-    import json
     def bounds(field: Path):
-        m = field.parent / "metrics.json"
-        try:
-            b = json.loads(m.read_text()).get("bounds")
-        except (OSError, ValueError):
-            return None
+        b = _fit_metrics(field).get("bounds")
         return None if b is None else np.asarray(b, dtype=np.float64)
     a, b = bounds(bench_field), bounds(other_field)
     if a is not None and b is not None and (a.shape != b.shape or not np.allclose(a, b, atol=1e-4)):
@@ -49,17 +55,13 @@ def check_same_capture(bench_field: Path, other_field: Path, clip_id: str) -> No
 def field_presets(bench_dir, clip_ids, fields_dir: str | Path | None = None) -> dict[str, str]:
     """clip id -> the fit preset its refinement field was fitted with (``metrics.json`` beside
     ``field.pt``; clips whose preset is not recorded are left out)."""
-    import json
     from ...dataset.torch_dataset import load_manifest
     bench = Path(bench_dir)
     files = {e["clip_id"]: e["file"] for e in load_manifest(bench)["shards"]}
     out = {}
     for clip_id in clip_ids:
-        m = field_path(bench, clip_id, files.get(clip_id), fields_dir).parent / "metrics.json"
-        try:
-            preset = json.loads(m.read_text()).get("preset")
-        except (OSError, ValueError):
-            continue
+        preset = _fit_metrics(field_path(bench, clip_id, files.get(clip_id), fields_dir)).get(
+            "preset")
         if isinstance(preset, str):
             out[clip_id] = preset
     return out
