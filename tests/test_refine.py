@@ -380,6 +380,10 @@ def test_a_face_no_camera_saw_does_not_collapse_the_box():
     assert thin(to_world(grown)[0]) == pytest.approx(0.06, abs=0.002)
     with pytest.raises(NerfLocBenchError, match="unseen_faces"):
         RefineConfig(unseen_faces="other")
+    for bad in ({"unseen_min": 1.5}, {"unseen_min": -0.1}, {"seen_elevation": 90.0}):
+        with pytest.raises(NerfLocBenchError, match=next(iter(bad))) as e:
+            RefineConfig(**bad)
+        assert "\n" not in str(e.value)
 
 
 def test_refine_config_documents_every_option():

@@ -145,3 +145,9 @@ class RefineConfig:
         if self.unseen_faces not in UNSEEN_RULES:
             raise NerfLocBenchError(f"unseen_faces must be floor or measure, got "
                                     f"{self.unseen_faces!r}")
+        if not 0.0 <= self.unseen_min <= 1.0:
+            raise NerfLocBenchError(f"unseen_min must be in [0, 1] (a fraction of the start's "
+                                    f"size), got {self.unseen_min!r}")
+        if not 0.0 <= self.seen_elevation < 90.0:
+            raise NerfLocBenchError(f"seen_elevation must be in [0, 90) degrees, got "
+                                    f"{self.seen_elevation!r}")
