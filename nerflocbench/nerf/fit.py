@@ -17,6 +17,7 @@ import cv2
 import numpy as np
 import torch
 
+from ..allocator import keep_freed_memory
 from ..devices import resolve_device
 from ..errors import NerfLocBenchError
 from ..geometry.cameras import camera_rays, scale_intrinsics
@@ -237,6 +238,7 @@ def fit_clip(clip, preset="default", *, seed: int = 0, device: str = "auto",
     p = get_preset(preset, **overrides)
     budget = p.time_budget if time_budget is None else time_budget
     check_poses(clip)
+    keep_freed_memory()   # freed tensors reused, not zero-filled anew (no number changes)
     dev = resolve_device(device)
     old_threads = torch.get_num_threads()
     if threads is not None:

@@ -828,6 +828,8 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print,
 
     The main process holds the lock of ``OUT`` (:mod:`nerflocbench.locking`) for the whole
     run: a second run into the same folder is refused, a dead run's lock taken over."""
+    from ..allocator import keep_freed_memory
+    keep_freed_memory()   # freed tensors reused, not zero-filled anew (no number changes)
     run = setup_run(cfg, log)
     epochs = int(run.options.epochs)
     first_step, t_start = run.step, time.perf_counter()
