@@ -210,3 +210,44 @@ def test_warp_planes_is_the_fields_warp_bit_for_bit():
     shared = torch.linspace(0.1, 4.0, 40)
     ref = f.warp((o[:, None, :] + shared[None, :, None] * d[:, None, :]).reshape(-1, 3))
     assert torch.equal(R.warp_planes(f, o, d, shared).reshape(3, -1).t(), ref)
+
+
+# --------------------------------------------------------------------------------------------
+# the fit's trilinear gather: the same numbers as the plain formulas, bit for bit
+# --------------------------------------------------------------------------------------------
+def _plain_corners(g, res):
+    """The corners' indices and weights as one broadcast product (the formula before)."""
+    g = g.clamp(0, res - 1 - 1e-4)
+    i0 = g.floor()
+    f = g - i0
+    i0 = i0.long()
+    base = (i0[:, 0] * res + i0[:, 1]) * res + i0[:, 2]
+    offs = torch.tensor([(a * res + b) * res + c for a in (0, 1) for b in (0, 1) for c in (0, 1)])
+    wx, wy, wz = (torch.stack([1 - f[:, i], f[:, i]], 1) for i in range(3))
+    w = (wx[:, :, None, None] * wy[:, None, :, None] * wz[:, None, None, :]).reshape(-1, 8)
+    return base[:, None] + offs, w
+
+
+@pytest.mark.parametrize("channels", [1, 3, 4])
+def test_gather_matches_plain_indexing_and_autograd_bit_for_bit(channels):
+    from nerflocbench.nerf.field import gather, trilinear_corners
+    torch.manual_seed(channels)
+    res = 9
+    g = torch.rand(5000, 3) * (res - 1)
+    g[:7] = torch.tensor([0.0, res - 1.0, res - 1e-6])           # at and beyond the edges
+    idx, w = trilinear_corners(g, res)
+    idx0, w0 = _plain_corners(g, res)
+    assert torch.equal(idx, idx0) and torch.equal(w, w0)
+    grid = torch.randn(res ** 3, channels, requires_grad=True)
+    out = gather(grid, idx, w)
+    upstream = torch.randn_like(out)
+    (out * upstream).sum().backward()
+    plain = grid.detach().clone().requires_grad_(True)
+    out0 = (plain[idx] * w.unsqueeze(-1)).sum(dim=1)              # autograd's own gradient
+    (out0 * upstream).sum().backward()
+    assert torch.equal(out, out0)
+    # the gradient adds each corner's share in the points' order, as index_add_ does
+    want = torch.zeros(res ** 3, channels).index_add_(
+        0, idx.reshape(-1), (w.unsqueeze(-1) * upstream.unsqueeze(1)).reshape(-1, channels))
+    assert torch.equal(grid.grad, want)
+    assert torch.allclose(grid.grad, plain.grad, rtol=0, atol=1e-5)

@@ -102,6 +102,23 @@ class RadianceField(nn.Module):
 
 
 # ----------------------------------------------------------------------------- trilinear gather
+def gather_rows(grid: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """``grid[idx]`` for a (V, C) grid and (P, K) indices -> (P, K, C), the same values.
+
+    ``index_select`` of whole rows is 2-4x faster than advanced indexing on CPU (measured in
+    ``benchmarks/fit_speed.py``)."""
+    return torch.index_select(grid, 0, idx.reshape(-1)).reshape(*idx.shape, grid.shape[1])
+
+
+def _pair_view(x: torch.Tensor) -> torch.Tensor:
+    """A contiguous real (M, C) tensor with C even as complex (M, C / 2) (two channels per
+    element; complex addition adds each part on its own, so sums are bit for bit those of
+    the real channels), or ``x`` itself where there is no such view."""
+    if x.shape[-1] % 2 or x.dtype not in (torch.float32, torch.float64) or not x.is_contiguous():
+        return x
+    return x.view(torch.complex64 if x.dtype == torch.float32 else torch.complex128)
+
+
 class _Gather(torch.autograd.Function):
     """out (P, C) = sum_c w[:, c] * grid[idx[:, c]]; backward scatters with index_add_."""
 
@@ -111,7 +128,7 @@ class _Gather(torch.autograd.Function):
         ctx.num_rows = grid.shape[0]
         if grid.shape[1] == 1:
             return (grid[:, 0][idx] * w).sum(dim=1, keepdim=True)
-        return (grid[idx] * w.unsqueeze(-1)).sum(dim=1)
+        return (gather_rows(grid, idx) * w.unsqueeze(-1)).sum(dim=1)
 
     @staticmethod
     def backward(ctx, grad_out):
@@ -119,7 +136,8 @@ class _Gather(torch.autograd.Function):
         c = grad_out.shape[1]
         grad = torch.zeros(ctx.num_rows, c, dtype=grad_out.dtype, device=grad_out.device)
         contrib = (w.unsqueeze(-1) * grad_out.unsqueeze(1)).reshape(-1, c)
-        grad.index_add_(0, idx.reshape(-1), contrib)
+        # the same additions in the same order, two channels at a time (1.3-1.5x faster)
+        _pair_view(grad).index_add_(0, idx.reshape(-1), _pair_view(contrib))
         return grad, None, None
 
 
@@ -137,11 +155,12 @@ def trilinear_corners(g: torch.Tensor, res: int) -> tuple[torch.Tensor, torch.Te
     offs = torch.tensor([(a * res + b) * res + c for a in (0, 1) for b in (0, 1) for c in (0, 1)],
                         device=g.device)
     idx = base[:, None] + offs
-    fx, fy, fz = f[:, 0:1], f[:, 1:2], f[:, 2:3]
-    wx = torch.cat([1 - fx, fx], dim=1)  # (P, 2)
-    wy = torch.cat([1 - fy, fy], dim=1)
-    wz = torch.cat([1 - fz, fz], dim=1)
-    w = (wx[:, :, None, None] * wy[:, None, :, None] * wz[:, None, None, :]).reshape(-1, 8)
+    fx, fy, fz = f.unbind(1)
+    wx, wy, wz = (1 - fx, fx), (1 - fy, fy), (1 - fz, fz)
+    # (wx * wy) * wz per corner, in the corners' order, on whole columns (2.5x faster than one
+    # broadcast product over (P, 2, 2, 2), the same numbers)
+    wxy = [a * b for a in wx for b in wy]
+    w = torch.stack([ab * c for ab in wxy for c in wz], dim=1)
     return idx, w
 
 
@@ -301,7 +320,7 @@ class GridField(RadianceField):
         if torch.is_grad_enabled() and self.grid.requires_grad:
             v = gather(self.grid[:, 1:].contiguous(), idx, w)
         else:
-            v = (self.grid.detach()[idx][..., 1:] * w.unsqueeze(-1)).sum(dim=1)
+            v = (gather_rows(self.grid.detach(), idx)[..., 1:] * w.unsqueeze(-1)).sum(dim=1)
         return torch.sigmoid(v)
 
     def query(self, xyz, dirs):
