@@ -12,10 +12,12 @@ training split; batch 4, one thread) three parts of a training step:
   cascade refines), each step computing its own opacity volumes (the old path) against the
   volumes computed once for all steps;
 - ``optim``: gradient clip and AdamW over the network's parameters with the per-parameter loop
-  (the old path) against the multi-tensor (foreach) kernels.
+  (the old path) against the multi-tensor (foreach) kernels;
+- ``jitter``: the colour augmentation of a batch's items (both streams) on the interleaved
+  (rgb, sigma) channels (the old path) against on a channel-major copy.
 
 Before timing, each new path's results are checked equal to the old one's, bit for bit (items,
-refined boxes and logits, parameters after three updates). Old and new alternate within each
+refined boxes and logits, parameters after three updates, jittered items). Old and new alternate within each
 of ``--rounds`` rounds; the table gives the median milliseconds per batch and old / new.
 ``--busy N`` keeps N ``python -c "while True: pass"`` processes running for the whole run (the
 machine is only as quiet as it is otherwise: the load average is printed).
@@ -31,9 +33,11 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import torch
 
-from nerflocbench.dataset.torch_dataset import STREAM_CHOICES, NeRFLocDataset, collate_views
+from nerflocbench.dataset.torch_dataset import (STREAM_CHOICES, NeRFLocDataset, collate_views,
+                                                jitter_colour)
 from nerflocbench.model.crop import refine_top
 from nerflocbench.training.detections import normalise
 from nerflocbench.training.trainer import TrainConfig, build_model, dataset_info
@@ -92,6 +96,25 @@ def optimiser(model, foreach: bool):
     return params, step
 
 
+def jitter_old(item: dict, rng, strength: float = 0.15) -> dict:
+    """The colour jitter as it was: the same draws and numbers, on the interleaved channels."""
+    gain = torch.as_tensor(1.0 + rng.uniform(-strength, strength, 3), dtype=torch.float32)
+    offset = float(rng.uniform(-strength, strength) * 0.5)
+    out = dict(item)
+    for key, val in item.items():
+        if key.endswith("_samples"):
+            s = val.clone()
+            s[..., :3] = (val[..., :3].float() * gain + offset).clamp(0, 1).to(val.dtype)
+            out[key] = s
+        elif key.endswith("_rgb"):
+            out[key] = (val * gain + offset).clamp(0, 1)
+    return out
+
+
+def jitter_items(fn, items: list[dict]) -> list[dict]:
+    return [fn(it, np.random.default_rng(i)) for i, it in enumerate(items)]
+
+
 def timed(fn, n: int = 1) -> float:
     t0 = time.perf_counter()
     for _ in range(n):
@@ -140,6 +163,16 @@ def bench_method(bench: str, method: str, batches: int, rounds: int) -> list[tup
         times["old"].append(timed(s_old, 10))
         times["new"].append(timed(s_new, 10))
     rows.append(("optim", times))
+
+    items = [new_ds._cache[i] for i in idx[:BATCH]]      # as read, before any augmentation
+    ja, jb = jitter_items(jitter_old, items), jitter_items(jitter_colour, items)
+    assert all(torch.equal(x[k], y[k]) and x[k].dtype == y[k].dtype
+               for x, y in zip(ja, jb) for k in x if torch.is_tensor(x[k]))
+    times = {"old": [], "new": []}
+    for _ in range(rounds):
+        times["old"].append(timed(lambda: jitter_items(jitter_old, items), 5))
+        times["new"].append(timed(lambda: jitter_items(jitter_colour, items), 5))
+    rows.append(("jitter", times))
     return rows
 
 

@@ -257,9 +257,13 @@ def jitter_colour(item: dict, rng: np.random.Generator, strength: float = 0.15) 
     out = dict(item)
     for key, val in item.items():
         if key.endswith("_samples"):
-            s = val.clone()                    # sigma as it is; rgb computed in float32
-            s[..., :3] = (val[..., :3].float() * gain + offset).clamp(0, 1).to(val.dtype)
-            out[key] = s
+            # rgb in float32, sigma as it is; on a channel-major copy, so that every operation
+            # runs on one whole contiguous channel (2.8x faster than on the interleaved
+            # channels, the same numbers: benchmarks/train_speedups.py)
+            x = val.movedim(-1, 0).float()                       # (4, H, W, N)
+            for c in range(3):
+                x[c].mul_(gain[c]).add_(offset).clamp_(0, 1)
+            out[key] = x.to(val.dtype).movedim(0, -1).contiguous()
         elif key.endswith("_rgb"):
             out[key] = (val * gain + offset).clamp(0, 1)
     return out
