@@ -188,3 +188,26 @@ def test_margins_over_the_prior(runs, tmp_path):
                                     md[2 + int(df.index[df["method"] == "prior"][0])]
                                     .strip("|").split("|")]))
     assert prior_cells["margin_mAP@0.1 (pp)"] == "-"
+
+
+def test_manifest_hash_is_the_content_not_the_build_timings(tmp_path):
+    """The same build on a slow machine (other seconds, another key order) has the same
+    manifest hash; another shard checksum or split has another."""
+    import json
+    bench = make_fake_bench(tmp_path / "bench", clips=2, views=2,
+                            splits=["train", "test-scenes"], seed=1)
+    path = bench / "manifest.json"
+    doc = json.loads(path.read_text())
+    for i, e in enumerate(doc["shards"]):
+        e["seconds"] = {"fit": 11.2 + i, "total": 12.3 + i}
+    path.write_text(json.dumps(doc))
+    want = manifest_hash(bench)
+    for e in doc["shards"]:
+        e["seconds"] = {"fit": 35.9, "total": 41.0}          # three times slower
+    path.write_text(json.dumps(dict(reversed(list(doc.items()))), indent=2))
+    assert manifest_hash(bench) == want
+    for change in ("sha256", "split"):
+        other = json.loads(path.read_text())
+        other["shards"][0][change] = "val" if change == "split" else "0" * 64
+        path.write_text(json.dumps(other))
+        assert manifest_hash(bench) != want, change

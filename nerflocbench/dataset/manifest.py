@@ -11,6 +11,7 @@ split, views, objects, categories, nerf_psnr_heldout, config_hash, bytes, sha256
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 from pathlib import Path
 
@@ -80,12 +81,26 @@ def merge_into_manifest(out_dir: str | os.PathLike, entries: list[dict],
     return kept + list(entries), {**old_failures, **failures}
 
 
+#: Manifest entries that record how long the build took, not what it built: left out of
+#: :func:`manifest_hash`.
+TIMING_KEYS = ("seconds",)
+
+
 def manifest_hash(bench_dir: str | os.PathLike) -> str:
-    """sha256 of a dataset's manifest file (recorded by training and scoring)."""
+    """sha256 of what a dataset's manifest says about its content (recorded by training and
+    scoring; the leaderboard's ``manifest_hash``): its canonical JSON (sorted keys, no
+    spaces) without the shards' build timings (:data:`TIMING_KEYS`), so that the same build
+    on a fast and on a slow or busy machine has the same hash, and a changed shard (its
+    sha256), split or configuration another."""
     layout = BenchLayout(bench_dir)
     if not layout.is_bench():
         raise NerfLocBenchError(f"{bench_dir}: no {MANIFEST_NAME}; build the benchmark first")
-    return file_sha256(layout.manifest)
+    doc = layout.read_manifest()
+    if isinstance(doc.get("shards"), list):
+        doc = {**doc, "shards": [{k: v for k, v in e.items() if k not in TIMING_KEYS}
+                                 if isinstance(e, dict) else e for e in doc["shards"]]}
+    text = json.dumps(doc, sort_keys=True, separators=(",", ":"), ensure_ascii=False)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
 def validate_bench(bench_dir: str | os.PathLike, check_shards: bool = True) -> list[str]:

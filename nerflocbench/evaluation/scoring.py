@@ -62,7 +62,7 @@ __all__ = [
 #: Classes whose symmetric IoU is reported (EVALUATION.md).
 SYMMETRIC_CLASSES = ("bottle", "cup")
 METRICS_FORMAT = "nerflocbench-metrics"
-METRICS_VERSION = 1
+METRICS_VERSION = 2   # 2: manifest_hash leaves the build timings out (1: the file's bytes)
 
 
 # --------------------------------------------------------------------------------------------
