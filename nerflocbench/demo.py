@@ -74,7 +74,6 @@ def run_demo(out_dir: str | os.PathLike = "demo_out", config: DemoConfig = DemoC
     from .dataset.shards import BenchLayout
     from .evaluation.leaderboard import export_leaderboard
     from .evaluation.scoring import save_result
-    from .io.synth import generate_clips
     from .threads import resolve_threads, usable_cpus
 
     threads = resolve_threads(threads)[0]
@@ -88,7 +87,7 @@ def run_demo(out_dir: str | os.PathLike = "demo_out", config: DemoConfig = DemoC
 
     _check_config(out, config)
     log(f"{stamp()} 1/5 synthetic clips -> {out / 'clips'}")
-    clips = _synth_resumable(out / "clips", config, generate_clips, progress)
+    clips = _synth_resumable(out / "clips", config, progress, lanes)
 
     log(f"{stamp()} 2/5 build (NeRF fits and shards) -> {bench.root}")
     result = build([str(c) for c in clips], bench.root, preset="tiny", seed=config.seed,
@@ -183,19 +182,32 @@ def _check_config(out: Path, config: DemoConfig) -> None:
     path.write_text(json.dumps(doc, indent=2) + "\n")
 
 
-def _synth_resumable(root: Path, config: DemoConfig, generate_clips, progress: bool) -> list[Path]:
-    """Generate the demo clips, skipping the ones already on disk (complete folders)."""
-    paths = []
-    for i in range(config.num_clips):
-        seed = config.seed + i
-        folder = root / f"synth_{seed:05d}"
-        if not all((folder / f).is_file() for f in ("video.MOV", "geometry.pbdata",
-                                                     "annotation.pbdata")):
-            generate_clips(root, num_clips=1, seed=seed, num_frames=config.num_frames,
-                           width=config.width, height=config.height, progress=progress,
-                           category_pool=config.categories, num_objects=config.objects)
-        paths.append(folder)
-    return paths
+def _synth_resumable(root: Path, config: DemoConfig, progress: bool, lanes: int = 1
+                     ) -> list[Path]:
+    """Generate the demo clips, skipping the ones already on disk (complete folders), in
+    ``lanes`` processes (each clip depends on its seed only: the same files either way)."""
+    folders = [root / f"synth_{config.seed + i:05d}" for i in range(config.num_clips)]
+    missing = [config.seed + i for i, folder in enumerate(folders)
+               if not all((folder / f).is_file() for f in ("video.MOV", "geometry.pbdata",
+                                                             "annotation.pbdata"))]
+    if lanes > 1 and len(missing) > 1:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+        with ProcessPoolExecutor(max_workers=min(lanes, len(missing)),
+                                 mp_context=mp.get_context("spawn")) as pool:
+            for fut in [pool.submit(_synth_one, root, seed, config, False) for seed in missing]:
+                fut.result()
+    else:
+        for seed in missing:
+            _synth_one(root, seed, config, progress)
+    return folders
+
+
+def _synth_one(root: Path, seed: int, config: DemoConfig, progress: bool) -> None:
+    from .io.synth import generate_clips
+    generate_clips(root, num_clips=1, seed=seed, num_frames=config.num_frames,
+                   width=config.width, height=config.height, progress=progress,
+                   category_pool=config.categories, num_objects=config.objects)
 
 
 def _finished(ckpt: Path) -> bool:

@@ -66,3 +66,24 @@ def test_demo_refuses_a_folder_of_another_configuration(tmp_path):
         assert sorted(o.category for o in scene.objects) == sorted(cfg.categories)  # balanced
         cats.setdefault(sp, set()).update(o.category for o in scene.objects)
     assert cats["test-scenes"] <= cats["train"] and cats["train"] == set(cfg.categories)
+
+
+def test_demo_clips_are_the_same_from_two_processes_and_resume(tmp_path):
+    import hashlib
+    from nerflocbench.demo import _synth_resumable
+
+    def digests(root):
+        return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+                for p in sorted(root.rglob("*")) if p.is_file()}
+    cfg = DemoConfig(num_clips=3, num_frames=6, width=60, height=80)
+    one = _synth_resumable(tmp_path / "one", cfg, progress=False, lanes=1)
+    two = _synth_resumable(tmp_path / "two", cfg, progress=False, lanes=2)
+    assert [p.name for p in one] == [p.name for p in two] == \
+        ["synth_00000", "synth_00001", "synth_00002"]
+    want = digests(tmp_path / "one")
+    assert len(want) >= 9 and digests(tmp_path / "two") == want
+    (tmp_path / "two" / "synth_00001" / "video.MOV").unlink()   # an unfinished clip
+    stamp = (tmp_path / "two" / "synth_00000" / "video.MOV").stat().st_mtime_ns
+    _synth_resumable(tmp_path / "two", cfg, progress=False, lanes=2)
+    assert digests(tmp_path / "two") == want
+    assert (tmp_path / "two" / "synth_00000" / "video.MOV").stat().st_mtime_ns == stamp
