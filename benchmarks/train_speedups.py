@@ -36,6 +36,7 @@ import time
 import numpy as np
 import torch
 
+from nerflocbench.allocator import keep_freed_memory
 from nerflocbench.dataset.torch_dataset import (STREAM_CHOICES, NeRFLocDataset, collate_views,
                                                 jitter_colour)
 from nerflocbench.model.crop import refine_top
@@ -185,6 +186,7 @@ def main(argv=None) -> int:
     ap.add_argument("--busy", type=int, default=0, help="busy-loop processes during the run")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
+    keep_freed_memory()                  # as in a training (both paths alike)
     hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"])
             for _ in range(args.busy)]
     try:
