@@ -6,8 +6,9 @@ blocks above its mmap threshold with fresh ``mmap`` pages and gives freed memory
 of the heap back to the kernel (its trim threshold), so every such tensor is zero-filled page
 by page anew. With a fixed mmap threshold of :data:`MMAP_THRESHOLD` (glibc's largest) and a
 trim threshold of :data:`TRIM_THRESHOLD`, freed blocks are reused instead. Measured on a demo
-clip's tiny fit, one thread: 11.3 s -> 9.3 s (``benchmarks/fit_speed.py``). Where memory comes
-from changes no number a fit or a training computes.
+clip's tiny fit, one thread: 11.5 s -> 10.4 s quiet, 12.6 s -> 10.6 s beside one busy process
+(``benchmarks/fit_speed.py``). Where memory comes from changes no number a fit or a training
+computes (the benchmark checks the fitted fields' hashes).
 
 Only glibc has these settings; elsewhere (macOS, musl) nothing is done. A process that set
 ``MALLOC_MMAP_THRESHOLD_``, ``MALLOC_TRIM_THRESHOLD_`` or ``MALLOC_TOP_PAD_`` itself keeps its

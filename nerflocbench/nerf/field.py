@@ -105,8 +105,8 @@ class RadianceField(nn.Module):
 def gather_rows(grid: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     """``grid[idx]`` for a (V, C) grid and (P, K) indices -> (P, K, C), the same values.
 
-    ``index_select`` of whole rows is 2-4x faster than advanced indexing on CPU (measured in
-    ``benchmarks/fit_speed.py``)."""
+    ``index_select`` of whole rows is faster than advanced indexing on CPU (the whole gather,
+    forward and backward, 1.3-1.4x: ``benchmarks/fit_speed.py``)."""
     return torch.index_select(grid, 0, idx.reshape(-1)).reshape(*idx.shape, grid.shape[1])
 
 
@@ -136,7 +136,7 @@ class _Gather(torch.autograd.Function):
         c = grad_out.shape[1]
         grad = torch.zeros(ctx.num_rows, c, dtype=grad_out.dtype, device=grad_out.device)
         contrib = (w.unsqueeze(-1) * grad_out.unsqueeze(1)).reshape(-1, c)
-        # the same additions in the same order, two channels at a time (1.3-1.5x faster)
+        # the same additions in the same order, two channels at a time (fewer, wider elements)
         _pair_view(grad).index_add_(0, idx.reshape(-1), _pair_view(contrib))
         return grad, None, None
 
@@ -157,8 +157,8 @@ def trilinear_corners(g: torch.Tensor, res: int) -> tuple[torch.Tensor, torch.Te
     idx = base[:, None] + offs
     fx, fy, fz = f.unbind(1)
     wx, wy, wz = (1 - fx, fx), (1 - fy, fy), (1 - fz, fz)
-    # (wx * wy) * wz per corner, in the corners' order, on whole columns (2.5x faster than one
-    # broadcast product over (P, 2, 2, 2), the same numbers)
+    # (wx * wy) * wz per corner, in the corners' order, on whole columns (1.8x faster than one
+    # broadcast product over (P, 2, 2, 2), the same numbers: benchmarks/fit_speed.py)
     wxy = [a * b for a in wx for b in wy]
     w = torch.stack([ab * c for ab in wxy for c in wz], dim=1)
     return idx, w
