@@ -549,7 +549,7 @@ _PROTOCOLS = ["ranked", "objectron", "nerfloc-paper"]
 @click.option("--refine-fields", type=click.Path(exists=True, file_okay=False, path_type=Path),
               default=None,
               help="Refine against the fields in this folder (DIR/<clip>/field.pt, the layout "
-                   "of BENCH/fields/, e.g. from 'nerflocbench fit --preset default') instead "
+                   "of BENCH/fields/, e.g. from 'nerflocbench fit --preset refine') instead "
                    "of the bench's own; implies --refine.")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Output folder (default: score-SPLIT-PROTOCOL beside the checkpoint or "

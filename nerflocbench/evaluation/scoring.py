@@ -240,7 +240,7 @@ def score_predictions(predictions, bench_dir: str | os.PathLike, split: str = "t
             warnings.append(f"refined against tiny-preset fields ({len(coarse)} of "
                             f"{len(presets)} clips, e.g. {coarse[0]}): too coarse to refine "
                             f"boxes (README, Choices); fit the clips with `nerflocbench fit "
-                            f"--preset default` and pass --refine-fields")
+                            f"--preset refine` and pass --refine-fields")
     return result
 
 
