@@ -44,7 +44,7 @@ from ..errors import NerfLocBenchError
 from ..locking import holds_folder_lock
 from ..geometry.cameras import corner_visibility
 from .shards import (OBJECTRON_CLASSES, BenchLayout, load_schema, open_shard, shard_filename,
-                     store_samples, write_shard)
+                     write_shard)
 from .manifest import MANIFEST_NAME, file_sha256, merge_into_manifest, write_manifest
 from .splits import split_of_clip
 

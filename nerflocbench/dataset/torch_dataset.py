@@ -6,7 +6,6 @@ each item reads one view: the datasets its streams and modality need, nothing el
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 from typing import Sequence
@@ -17,7 +16,6 @@ from torch.utils.data import Dataset
 
 from ..errors import NerfLocBenchError
 from ..geometry.cameras import outside_image
-from .manifest import MANIFEST_NAME
 from .shards import BenchLayout, open_shard
 from .splits import view_in_split
 

@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from ..allocator import keep_freed_memory
+from ..atomic import write_json_atomic
 from ..devices import resolve_device
 from ..errors import NerfLocBenchError
 from ..geometry.cameras import camera_rays, scale_intrinsics
@@ -316,7 +317,7 @@ def _fit(clip, p: FitPreset, seed, dev, budget, progress, trace_times, trace_str
                 last_loss = float(loss.detach())
                 bar.advance(20, info=f"mse {last_loss:.4f} res {field.res}")
             while trace_times and train_seconds >= trace_times[0]:
-                tt = trace_times.pop(0)
+                trace_times.pop(0)
                 ps, _ = evaluate(field, clip, images, ks, held_idx, p.height, p.width,
                                  stride=trace_stride, device=dev)
                 trace.append((round(train_seconds, 2), it, round(ps, 3)))
@@ -389,11 +390,10 @@ def write_fit_report(result: FitResult, clip, out_dir) -> None:
     source = getattr(clip, "source_info", None)
     if source:
         m["source"] = source
-    (out / "metrics.json").write_text(json.dumps(m, indent=2, default=float))
+    write_json_atomic(out / "metrics.json", m, indent=2, default=float)
     h, w = m["train_size"]
     held = result.heldout_indices[:2] or [0]
     rows = []
-    images, ks = None, None
     for i in held:
         gt = np.asarray(clip.frame(i))
         gt = cv2.resize(gt, (w, h), interpolation=cv2.INTER_AREA)

@@ -160,7 +160,7 @@ def fit_vanilla(clip, *, duration: float = 600.0, seed: int = 0, threads: int | 
     ``trace`` [(seconds, iteration, PSNR)] (when ``trace_every``), ``near``, ``far``.
     """
     from ..devices import resolve_device
-    from .bounds import convergence_point, scene_bounds
+    from .bounds import scene_bounds
     from .fit import evaluate, heldout_split, load_views, view_rays
 
     dev = resolve_device(device)
