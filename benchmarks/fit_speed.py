@@ -35,6 +35,7 @@ import time
 
 import torch
 
+import busy
 from nerflocbench.nerf.field import gather, trilinear_corners
 
 FIT = r"""
@@ -110,9 +111,7 @@ def main(argv=None) -> int:
     ap.add_argument("--busy", type=int, default=0, help="busy-loop processes during the run")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
-    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"])
-            for _ in range(args.busy)]
-    try:
+    with busy.running(args.busy):
         print(f"== NeRF fit speed-ups, old path / new path; one thread; busy processes: "
               f"{args.busy}; load average {os.getloadavg()[0]:.2f}")
         print(f"{'part':8s} {'old':>10s} {'new':>10s} {'old/new':>8s}")
@@ -160,9 +159,6 @@ def main(argv=None) -> int:
                 o, n = statistics.median(t["old"]), statistics.median(t["new"])
                 print(f"{'fit':8s} {o:9.2f}s {n:9.2f}s {o / n:8.2f}", flush=True)
         print("(every new path gave the old path's numbers bit for bit before it was timed)")
-    finally:
-        for h in hogs:
-            h.kill()
     return 0
 
 

@@ -62,19 +62,9 @@ def main(argv=None) -> int:
                              "reference and iou_3d under the same load; 1 on 2 cores: one core "
                              "busy)")
     args = parser.parse_args(argv)
-    if args.busy:
-        import subprocess
-        import sys
-        hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"],
-                                 stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                 stderr=subprocess.DEVNULL) for _ in range(args.busy)]
-        try:
-            return _run(args, parser)
-        finally:
-            for h in hogs:
-                h.kill()
-                h.wait()
-    return _run(args, parser)
+    import busy
+    with busy.running(args.busy):
+        return _run(args, parser)
 
 
 def _run(args, parser) -> int:

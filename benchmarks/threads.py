@@ -25,12 +25,13 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import subprocess
 import sys
 import time
 
 import numpy as np
 import torch
+
+import busy
 
 from nerflocbench.geometry import iou_3d
 from nerflocbench.threads import default_threads, usable_cpus
@@ -104,20 +105,6 @@ def rate(run, threads: int, seconds: float) -> float:
             return done / elapsed
 
 
-def start_busy(count: int) -> list[subprocess.Popen]:
-    """``count`` busy-looping Python processes (one per CPU to load)."""
-    return [subprocess.Popen([sys.executable, "-c", "while True: pass"],
-                             stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                             stderr=subprocess.DEVNULL) for _ in range(count)]
-
-
-def stop_busy(procs: list[subprocess.Popen]) -> None:
-    for p in procs:
-        p.kill()
-    for p in procs:
-        p.wait()
-
-
 def fmt(value: float) -> str:
     return f"{value / 1000:,.1f}k" if value >= 10000 else f"{value:,.2f}"
 
@@ -137,19 +124,19 @@ def main(argv=None) -> int:
     if not counts or min(counts) < 1 or args.pairs < 1 or args.seconds <= 0:
         parser.error("need thread counts >= 1, --pairs >= 1 and --seconds > 0")
     cpus = usable_cpus()
-    busy = cpus if args.busy is None else args.busy
+    spinning = cpus if args.busy is None else args.busy
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"# {platform.processor() or platform.machine()}, {cpus} usable CPU(s) of "
           f"{os.cpu_count()}, load average {load:.2f} before the run, torch {torch.__version__}, "
           f"torch default {torch.get_num_threads()} thread(s), nerflocbench default "
-          f"{default_threads(cpus)}; busy = {busy} spinning process(es)")
+          f"{default_threads(cpus)}; busy = {spinning} spinning process(es)")
 
     workloads = [iou_workload(args.pairs, args.seed),
                  step_workload(args.tokens, args.batch, args.seed),
                  fit_workload(args.seed)]
     results: dict[tuple[int, int, str], float] = {}
     for condition in ("quiet", "busy"):
-        procs = start_busy(busy) if condition == "busy" else []
+        procs = busy.start(spinning) if condition == "busy" else []
         try:
             if procs:
                 time.sleep(0.5)  # let them get going
@@ -157,7 +144,7 @@ def main(argv=None) -> int:
                 for n in counts:
                     results[w, n, condition] = rate(run, n, args.seconds)
         finally:
-            stop_busy(procs)
+            busy.stop(procs)
 
     head = f"{'workload':<44} {'threads':>7} {'quiet':>12} {'busy':>12} {'busy/quiet':>10}"
     print(head)

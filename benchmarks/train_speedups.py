@@ -29,13 +29,13 @@ import argparse
 import copy
 import os
 import statistics
-import subprocess
 import sys
 import time
 
 import numpy as np
 import torch
 
+import busy
 from nerflocbench.allocator import keep_freed_memory
 from nerflocbench.dataset.torch_dataset import (STREAM_CHOICES, NeRFLocDataset, collate_views,
                                                 jitter_colour)
@@ -187,9 +187,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     keep_freed_memory()                  # as in a training (both paths alike)
-    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"])
-            for _ in range(args.busy)]
-    try:
+    with busy.running(args.busy):
         print(f"== training-loop speed-ups: ms per batch of {BATCH} (median of {args.rounds} "
               f"rounds), old path / new path; one thread; busy processes: {args.busy}; load "
               f"average {os.getloadavg()[0]:.2f}")
@@ -199,9 +197,6 @@ def main(argv=None) -> int:
                 o, n = statistics.median(t["old"]), statistics.median(t["new"])
                 print(f"{method:8s} {part:6s} {o:9.2f} {n:9.2f} {o / n:8.2f}", flush=True)
         print("(every new path gave the old path's numbers bit for bit before it was timed)")
-    finally:
-        for h in hogs:
-            h.kill()
     return 0
 
 
