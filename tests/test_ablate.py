@@ -130,3 +130,21 @@ def test_a_failing_run_is_reported_not_fatal(tmp_path, monkeypatch):
     cli = CliRunner().invoke(main, ["ablate", "--bench", str(bench), "--preset", "tiny",
                                     "--out", str(tmp_path / "a"), "--epochs", "1"])
     assert cli.exit_code == 1 and "2 run(s) failed" in cli.output
+
+
+def test_scores_of_the_old_manifest_hash_are_reused(tmp_path):
+    """A metrics.json of format_version 1 (manifest_hash: the manifest file's sha256) counts
+    as scored on this bench; another bench's hash does not."""
+    from nerflocbench.dataset.manifest import file_sha256, manifest_hash
+    from nerflocbench.evaluation.ablate import _finished_scores
+    bench = make_fake_bench(tmp_path / "b", clips=2, views=3, splits=["train", "test-scenes"])
+    path = tmp_path / "metrics.json"
+    doc = {"format_version": 1, "config_hash": "c", "split": "test-scenes",
+           "protocol": "ranked", "manifest_hash": file_sha256(bench / "manifest.json")}
+    path.write_text(json.dumps(doc))
+    now = manifest_hash(bench)
+    assert doc["manifest_hash"] != now
+    assert _finished_scores(path, "c", "test-scenes", "ranked", now, bench) == doc
+    assert _finished_scores(path, "other", "test-scenes", "ranked", now, bench) is None
+    path.write_text(json.dumps({**doc, "manifest_hash": "f" * 64}))
+    assert _finished_scores(path, "c", "test-scenes", "ranked", now, bench) is None

@@ -6,6 +6,7 @@ import os
 import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -148,6 +149,22 @@ def test_resume_refuses_another_bench(bench, tmp_path):
     other = make_fake_bench(tmp_path / "other", clips=2, views=5, splits=["train", "val"], seed=9)
     with pytest.raises(NerfLocBenchError, match="another manifest"):
         train(_cfg(other, tmp_path / "r", resume=True, epochs=2))
+
+
+def test_resume_accepts_the_old_kind_of_manifest_hash(bench, tmp_path):
+    """A checkpoint written before manifest_hash left the build timings out recorded the
+    manifest file's sha256: the same bench, so it resumes."""
+    from nerflocbench.dataset.manifest import file_sha256, is_manifest_hash
+    train(_cfg(bench, tmp_path / "o", epochs=1))
+    path = tmp_path / "o" / "last.pt"
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    old = file_sha256(Path(bench) / "manifest.json")
+    assert old != state["manifest_hash"] and is_manifest_hash(old, bench)
+    assert not is_manifest_hash("0" * 64, bench) and not is_manifest_hash(None, bench)
+    state["manifest_hash"] = old
+    torch.save(state, path)
+    train(_cfg(bench, tmp_path / "o", resume=True, epochs=2))
+    assert torch.load(path, map_location="cpu", weights_only=True)["epoch"] == 2
 
 
 def test_register_method_is_used(bench, tmp_path):

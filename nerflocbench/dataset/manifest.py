@@ -103,6 +103,17 @@ def manifest_hash(bench_dir: str | os.PathLike) -> str:
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
+def is_manifest_hash(recorded: str | None, bench_dir: str | os.PathLike) -> bool:
+    """Whether a hash recorded by a checkpoint or a metrics.json names this dataset: its
+    :func:`manifest_hash`, or the sha256 of the manifest file's bytes that the toolkit
+    recorded before (checkpoints and metrics format_version 1), so that their runs resume
+    and are reused as before."""
+    if not recorded:
+        return False
+    return recorded == manifest_hash(bench_dir) or \
+        recorded == file_sha256(BenchLayout(bench_dir).manifest)
+
+
 def validate_bench(bench_dir: str | os.PathLike, check_shards: bool = True) -> list[str]:
     """Every problem of a built benchmark: the manifest's keys, each shard's presence, size,
     checksum and (``check_shards``) conformance to the shard schema. Empty when all is well."""

@@ -31,6 +31,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable, Collection, Mapping
 
+from ..dataset.manifest import is_manifest_hash
 from ..errors import NerfLocBenchError
 from .metadata import config_hash
 from .reports import pct
@@ -85,15 +86,18 @@ def _run_name(run: AblationRun, chash: str) -> str:
 
 
 def _finished_scores(path: Path, chash: str, split: str, protocol: str,
-                     bench_hash: str) -> dict | None:
+                     bench_hash: str, bench=None) -> dict | None:
     if not path.is_file():
         return None
     try:
         m = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
         return None
+    recorded = m.get("manifest_hash")
+    same_bench = recorded == bench_hash or (bench is not None
+                                            and is_manifest_hash(recorded, bench))
     ok = (m.get("config_hash") == chash and m.get("split") == split
-          and m.get("protocol") == protocol and m.get("manifest_hash") == bench_hash)
+          and m.get("protocol") == protocol and same_bench)
     return m if ok else None
 
 
@@ -199,7 +203,7 @@ def run_ablation(bench: str | os.PathLike, preset: str = "tiny",
 def _do_run(cfg, run_dir: Path, chash: str, bench, split, protocol, bench_hash,
             score_batch_size, device, figures, log, title, load_checkpoint, train) -> dict:
     score_dir = run_dir / f"score-{split}-{protocol}"
-    m = _finished_scores(score_dir / "metrics.json", chash, split, protocol, bench_hash)
+    m = _finished_scores(score_dir / "metrics.json", chash, split, protocol, bench_hash, bench)
     if m is not None:
         log(f"ablate {title}: finished earlier, reused ({run_dir.name})")
         return {"status": "reused", "metrics": m}

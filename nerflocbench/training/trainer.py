@@ -79,7 +79,7 @@ from torch import nn
 from torch.utils.data import DataLoader
 from torch.utils.data.distributed import DistributedSampler
 
-from ..dataset.manifest import manifest_hash
+from ..dataset.manifest import is_manifest_hash, manifest_hash
 from ..dataset.shards import OBJECTRON_CLASSES
 from ..dataset.torch_dataset import STREAM_CHOICES, NeRFLocDataset, collate_views, parse_modality
 from ..devices import resolve_device
@@ -618,7 +618,8 @@ def _resumed_or_new(cfg: TrainConfig, ckpt_path: Path, bench_hash: str,
         raise NerfLocBenchError(f"{ckpt_path} exists: pass --resume to continue it, or "
                                 f"choose another --out")
     state = load_checkpoint(ckpt_path)
-    if state["manifest_hash"] != bench_hash:
+    if state["manifest_hash"] != bench_hash and not is_manifest_hash(state["manifest_hash"],
+                                                                     cfg.bench):
         raise NerfLocBenchError(f"{ckpt_path} was trained on a benchmark with another "
                                 f"manifest (hash {state['manifest_hash'][:12]}...)")
     config = state["config"]
