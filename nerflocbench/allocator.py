@@ -8,7 +8,9 @@ by page anew. With a fixed mmap threshold of :data:`MMAP_THRESHOLD` (glibc's lar
 trim threshold of :data:`TRIM_THRESHOLD`, freed blocks are reused instead. Measured on a demo
 clip's tiny fit, one thread: 11.5 s -> 10.4 s quiet, 12.6 s -> 10.6 s beside one busy process
 (``benchmarks/fit_speed.py``). Where memory comes from changes no number a fit or a training
-computes (the benchmark checks the fitted fields' hashes).
+computes (the benchmark checks the fitted fields' hashes). The price: a process keeps the
+memory of its peak instead of giving what it freed back (the demo's peak RSS: 795 MB, 809 MB
+before).
 
 Only glibc has these settings; elsewhere (macOS, musl) nothing is done. A process that set
 ``MALLOC_MMAP_THRESHOLD_``, ``MALLOC_TRIM_THRESHOLD_`` or ``MALLOC_TOP_PAD_`` itself keeps its
