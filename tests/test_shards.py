@@ -5,6 +5,7 @@ import pickle
 import h5py
 import numpy as np
 import pytest
+import torch
 
 from nerflocbench.dataset import shards as sh
 from nerflocbench.errors import NerfLocBenchError
@@ -283,3 +284,21 @@ def test_scale_world_is_the_same_picture_of_a_scaled_world(tmp_path):
     np.testing.assert_array_equal(a, b)
     assert not np.array_equal(a, c)
     assert np.all((a >= 1 / 1.2 - 1e-6) & (a <= 1.2 + 1e-6)) and np.ptp(np.r_[a, c]) > 0.01
+
+
+@pytest.mark.parametrize("dtype", [torch.float16, torch.float32])
+def test_colour_jitter_changes_colours_only_and_never_its_input(dtype):
+    """The jitter returns new samples of the input's dtype: rgb changed, sigma as it was; the
+    input (a cached item) is untouched, float32 samples too (no in-place view of them)."""
+    from nerflocbench.dataset.torch_dataset import jitter_colour
+    g = torch.Generator().manual_seed(0)
+    item = {"fine_samples": torch.rand(5, 4, 3, 4, generator=g).to(dtype),
+            "fine_rgb": torch.rand(5, 4, 3, generator=g)}
+    keep = {k: v.clone() for k, v in item.items()}
+    out = jitter_colour(item, np.random.default_rng(0))
+    assert all(torch.equal(item[k], keep[k]) for k in item)
+    s = out["fine_samples"]
+    assert s.dtype == dtype and s.is_contiguous() and s.shape == item["fine_samples"].shape
+    assert torch.equal(s[..., 3], item["fine_samples"][..., 3])
+    assert not torch.equal(s[..., :3], item["fine_samples"][..., :3])
+    assert float(s[..., :3].min()) >= 0 and float(s[..., :3].max()) <= 1

@@ -258,7 +258,7 @@ def jitter_colour(item: dict, rng: np.random.Generator, strength: float = 0.15) 
             # rgb in float32, sigma as it is; on a channel-major copy, so that every operation
             # runs on one whole contiguous channel (2.8x faster than on the interleaved
             # channels, the same numbers: benchmarks/train_speedups.py)
-            x = val.movedim(-1, 0).float()                       # (4, H, W, N)
+            x = val.movedim(-1, 0).to(torch.float32, copy=True)  # (4, H, W, N), a copy
             for c in range(3):
                 x[c].mul_(gain[c]).add_(offset).clamp_(0, 1)
             out[key] = x.to(val.dtype).movedim(0, -1).contiguous()

@@ -114,7 +114,8 @@ def _pair_view(x: torch.Tensor) -> torch.Tensor:
     """A contiguous real (M, C) tensor with C even as complex (M, C / 2) (two channels per
     element; complex addition adds each part on its own, so sums are bit for bit those of
     the real channels), or ``x`` itself where there is no such view."""
-    if x.shape[-1] % 2 or x.dtype not in (torch.float32, torch.float64) or not x.is_contiguous():
+    if x.shape[-1] % 2 or x.dtype not in (torch.float32, torch.float64) or \
+            not x.is_contiguous() or x.device.type != "cpu":     # measured on CPU only
         return x
     return x.view(torch.complex64 if x.dtype == torch.float32 else torch.complex128)
 
