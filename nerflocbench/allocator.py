@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import ctypes
 import os
-import platform
 
 #: mallopt parameters (glibc's malloc.h).
 M_TRIM_THRESHOLD, M_TOP_PAD, M_MMAP_THRESHOLD = -1, -2, -3
@@ -39,6 +38,14 @@ ENV_VAR = "NERFLOCBENCH_MALLOC"
 _applied: bool | None = None
 
 
+def is_glibc() -> bool:
+    """Whether this process runs on glibc (its C library answers ``CS_GNU_LIBC_VERSION``)."""
+    try:
+        return os.confstr("CS_GNU_LIBC_VERSION").startswith("glibc")
+    except (AttributeError, ValueError, OSError):
+        return False
+
+
 def keep_freed_memory() -> bool:
     """Apply the settings of the module docstring to this process, once; returns whether they
     are in force. Idempotent and cheap: every entry point that fits or trains calls it."""
@@ -49,7 +56,7 @@ def keep_freed_memory() -> bool:
     if os.environ.get(ENV_VAR, "").strip().lower() == "system" or \
             any(v in os.environ for v in GLIBC_ENV):
         return False
-    if platform.system() != "Linux" or platform.libc_ver()[0] != "glibc":
+    if not is_glibc():
         return False
     try:
         libc = ctypes.CDLL(None)

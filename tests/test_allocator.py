@@ -28,7 +28,7 @@ returned = before - rss()                                   # bytes given back t
 print(applied, returned < (4 << 20))
 """
 
-GLIBC = platform.system() == "Linux" and platform.libc_ver()[0] == "glibc"
+GLIBC = platform.system() == "Linux" and platform.libc_ver()[0] == "glibc"   # independent check
 
 
 def _run(**env):
@@ -57,5 +57,5 @@ def test_the_user_can_keep_glibcs_defaults(env):
 def test_elsewhere_nothing_is_done(monkeypatch):
     from nerflocbench import allocator
     monkeypatch.setattr(allocator, "_applied", None)
-    monkeypatch.setattr(allocator.platform, "libc_ver", lambda: ("", ""))
+    monkeypatch.setattr(allocator, "is_glibc", lambda: False)
     assert allocator.keep_freed_memory() is False
