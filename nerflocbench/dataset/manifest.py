@@ -103,15 +103,17 @@ def manifest_hash(bench_dir: str | os.PathLike) -> str:
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
-def is_manifest_hash(recorded: str | None, bench_dir: str | os.PathLike) -> bool:
+def is_manifest_hash(recorded: str | None, bench_dir: str | os.PathLike,
+                     current: str | None = None) -> bool:
     """Whether a hash recorded by a checkpoint or a metrics.json names this dataset: its
-    :func:`manifest_hash`, or the sha256 of the manifest file's bytes that the toolkit
-    recorded before (checkpoints and metrics format_version 1), so that their runs resume
-    and are reused as before."""
+    :func:`manifest_hash` (``current``, when the caller has it), or the sha256 of the
+    manifest file's bytes that the toolkit recorded before (checkpoints and metrics
+    format_version 1), so that their runs resume and are reused as before."""
     if not recorded:
         return False
-    return recorded == manifest_hash(bench_dir) or \
-        recorded == file_sha256(BenchLayout(bench_dir).manifest)
+    if recorded == (manifest_hash(bench_dir) if current is None else current):
+        return True
+    return recorded == file_sha256(BenchLayout(bench_dir).manifest)
 
 
 def validate_bench(bench_dir: str | os.PathLike, check_shards: bool = True) -> list[str]:

@@ -86,18 +86,16 @@ def _run_name(run: AblationRun, chash: str) -> str:
 
 
 def _finished_scores(path: Path, chash: str, split: str, protocol: str,
-                     bench_hash: str, bench=None) -> dict | None:
+                     bench_hash: str, bench) -> dict | None:
     if not path.is_file():
         return None
     try:
         m = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
         return None
-    recorded = m.get("manifest_hash")
-    same_bench = recorded == bench_hash or (bench is not None
-                                            and is_manifest_hash(recorded, bench))
     ok = (m.get("config_hash") == chash and m.get("split") == split
-          and m.get("protocol") == protocol and same_bench)
+          and m.get("protocol") == protocol
+          and is_manifest_hash(m.get("manifest_hash"), bench, bench_hash))
     return m if ok else None
 
 

@@ -79,6 +79,7 @@ from torch import nn
 from torch.utils.data import DataLoader
 from torch.utils.data.distributed import DistributedSampler
 
+from ..allocator import keep_freed_memory
 from ..dataset.manifest import is_manifest_hash, manifest_hash
 from ..dataset.shards import OBJECTRON_CLASSES
 from ..dataset.torch_dataset import STREAM_CHOICES, NeRFLocDataset, collate_views, parse_modality
@@ -618,8 +619,7 @@ def _resumed_or_new(cfg: TrainConfig, ckpt_path: Path, bench_hash: str,
         raise NerfLocBenchError(f"{ckpt_path} exists: pass --resume to continue it, or "
                                 f"choose another --out")
     state = load_checkpoint(ckpt_path)
-    if state["manifest_hash"] != bench_hash and not is_manifest_hash(state["manifest_hash"],
-                                                                     cfg.bench):
+    if not is_manifest_hash(state["manifest_hash"], cfg.bench, bench_hash):
         raise NerfLocBenchError(f"{ckpt_path} was trained on a benchmark with another "
                                 f"manifest (hash {state['manifest_hash'][:12]}...)")
     config = state["config"]
@@ -829,7 +829,6 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print,
 
     The main process holds the lock of ``OUT`` (:mod:`nerflocbench.locking`) for the whole
     run: a second run into the same folder is refused, a dead run's lock taken over."""
-    from ..allocator import keep_freed_memory
     keep_freed_memory()   # freed tensors reused, not zero-filled anew (no number changes)
     run = setup_run(cfg, log)
     epochs = int(run.options.epochs)
