@@ -2,6 +2,8 @@
 boxes, leaves boxes in empty space alone, never jumps to a neighbour, and the
 ``refine_predictions`` format on a benchmark folder."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -96,6 +98,40 @@ def test_neighbour_is_not_absorbed():
     assert float(iou_3d(ref, corners(*b)[None])[0]) == 0.0
 
 
+def test_a_part_cut_off_by_the_threshold_stays_part_of_the_object():
+    """A laptop-like object: a base and a thin lid 1.5 cm above its back edge (apart in the
+    occupancy grid, the lid a sixth of the base's volume). The lid lies inside the box, so it
+    is kept (``keep_inside``); by size alone (``keep_fraction``) it was dropped, and the box
+    without it failed the safeguards and stayed as it started."""
+    rot = yaw(0.3)
+    base = (rot, [0.0, 0.025, 0.0], [0.3, 0.05, 0.25])
+    lid = (rot, rot @ np.array([0.0, 0.0, -0.12]) + np.array([0.0, 0.165, 0.0]), [0.3, 0.2, 0.01])
+    field = BoxDensityField([base, lid], floor=0.0)
+    gt = corners(rot, [0.0, 0.1325, 0.0], [0.3, 0.265, 0.25])[None]
+    start = corners(yaw(0.3 + np.deg2rad(4)), [0.01, 0.14, 0.01], [0.32, 0.25, 0.27])[None]
+    assert float(iou_3d(start, gt)[0]) < 0.8
+    whole = to_world(refine_boxes(field, to_cam(start), POSE))
+    assert float(iou_3d(whole, gt)[0]) > 0.95
+    by_size = to_world(refine_boxes(field, to_cam(start), POSE, RefineConfig(keep_inside=None)))
+    assert float(iou_3d(by_size, gt)[0]) < 0.8
+
+
+@pytest.mark.parametrize("degrees", [25.0, 44.0])
+def test_a_yaw_far_off_is_found(degrees):
+    """The coarse pass searches 45 degrees either way: every orientation of a box's
+    footprint. A start 44 degrees off ends as near as one 25 degrees off; the earlier 15
+    degrees reached only the latter."""
+    b = (yaw(0.5), [0.1, 0.15, 0.0], [0.07, 0.3, 0.22])
+    field = BoxDensityField([b], floor=0.0)
+    gt = corners(*b)[None]
+    start = corners(yaw(0.5 + np.deg2rad(degrees)), [0.11, 0.15, 0.01],
+                    [0.075, 0.31, 0.23])[None]
+    ref = to_world(refine_boxes(field, to_cam(start), POSE))
+    assert float(iou_3d(ref, gt)[0]) > 0.98
+    narrow = to_world(refine_boxes(field, to_cam(start), POSE, RefineConfig(yaw_range=(15.0, 2.0))))
+    assert (float(iou_3d(narrow, gt)[0]) > 0.98) == (degrees < 30)
+
+
 def test_iters_zero_only_fits_the_boxes():
     field = BoxDensityField(BOXES)
     start = perturbed(np.random.default_rng(1), *BOXES[0], 2)
@@ -136,21 +172,36 @@ def test_refine_predictions_on_a_bench(tmp_path):
     # default keeps an unseen face from shrinking a box below its start: below)
     exact = RefineConfig(ground=False, unseen_faces="measure")
     out = refine_predictions(views, bench, config=exact)
+    hidden_any = 0
     assert len(out) == 1 and out[0]["view"] == 1 and out[0]["shard"] == entry["clip_id"]
     for b_in, b_out, g in zip(views[0]["boxes"], out[0]["boxes"], gt_cam[1]):
         assert b_out["refined"] is True and b_out["raw_corners"] == b_in["corners"]
         assert b_out["corners"] == b_out["fitted_corners"]    # the refined box is what is scored
-        assert b_out["category"] == "cup" and b_out["score"] == 0.9
+        assert b_out["category"] == "cup" and b_out["raw_score"] == 0.9
+        # each side face no camera saw lowers the score by unseen_score (counted here anew)
+        from nerflocbench.evaluation.refine.box import Box
+        from nerflocbench.evaluation.refine.unseen import face_seen
+        box = Box(to_world(np.asarray(b_out["corners"]), poses[1]), np.array([0.0, 1, 0]), True)
+        hidden = sum(not face_seen(box, ax, sg, poses[:, :3, 3], 10.0)
+                     for ax in range(3) if ax != box.v for sg in (-1.0, 1.0))
+        assert b_out["hidden_faces"] == hidden
+        assert b_out["score"] == pytest.approx(0.9 * exact.unseen_score ** hidden, rel=1e-12)
+        hidden_any += hidden
         fitted = np.asarray(b_out["fitted_corners"])
         assert fitted.shape == (8, 3)
         assert float(iou_3d(fitted[None], g[None])[0]) > 0.98
         assert float(iou_3d(np.asarray(b_in["fitted_corners"])[None], g[None])[0]) < 0.85
+    assert hidden_any > 0                                  # the rescoring was exercised
     assert "refined" not in views[0]["boxes"][0]          # the input is not modified
-    # by default the shard's observation views are the cameras: no box ends smaller than it
-    # started along an axis with an unseen face
+    plain = refine_predictions(views, bench, config=dataclasses.replace(exact, unseen_score=1.0))
+    assert [b["score"] for b in plain[0]["boxes"]] == [0.9] * len(boxes)
+    assert [b["corners"] for b in plain[0]["boxes"]] == [b["corners"] for b in out[0]["boxes"]]
+    # by default the shard's observation views are the cameras: no box ends smaller than
+    # unseen_min of its start along an axis with an unseen face
     from nerflocbench.evaluation.refine.box import Box
     from nerflocbench.evaluation.refine.unseen import face_seen
-    floor = refine_predictions(views, bench, config=RefineConfig(ground=False))
+    floor_cfg = RefineConfig(ground=False)
+    floor = refine_predictions(views, bench, config=floor_cfg)
     up = np.array([0.0, 1.0, 0.0])
     grown = 0
     for b_in, b_out in zip(views[0]["boxes"], floor[0]["boxes"]):
@@ -161,7 +212,7 @@ def test_refine_predictions_on_a_bench(tmp_path):
                                     for sg in (-1.0, 1.0)):
                 continue
             k = int(np.argmax(np.abs(start.frame.T @ box.frame[:, axis])))
-            assert box.half[axis] >= start.half[k] - 1e-6
+            assert box.half[axis] >= floor_cfg.unseen_min * start.half[k] - 1e-6
             grown += 1
     assert grown > 0
     write_predictions(tmp_path / "p.json", out)           # still the shared format
@@ -349,7 +400,7 @@ def test_a_face_no_camera_saw_does_not_collapse_the_box():
         pose = np.eye(4)
         pose[:3, 3] = c + rot @ np.array([-1.2, 0.5, z])
         cams.append(pose)
-    cfg = RefineConfig(ground=False)
+    cfg = RefineConfig(ground=False, unseen_min=1.0)
     measured = to_world(refine_boxes(field, to_cam(start), POSE, cfg))
     kept, info = refine_boxes(field, to_cam(start), POSE, cfg, cameras=np.stack(cams),
                               return_info=True)
@@ -358,6 +409,10 @@ def test_a_face_no_camera_saw_does_not_collapse_the_box():
     assert thin(measured) == pytest.approx(0.02, abs=0.004)
     assert thin(kept) == pytest.approx(0.066, abs=0.001)          # the start's 6.6 cm
     assert info["unseen_faces"].tolist() == [1]
+    assert info["hidden_faces"].tolist() == [1]        # the +x face; the other three are seen
+    default = to_world(refine_boxes(field, to_cam(start), POSE, RefineConfig(ground=False),
+                                    cameras=np.stack(cams)))[0]
+    assert thin(default) == pytest.approx(RefineConfig().unseen_min * 0.066, abs=0.001)
     # the seen (-x) face is the field's, i.e. the true one
     lo = lambda b: float(((b - c) @ rot[:, 0]).min())
     assert lo(kept) == pytest.approx(-0.03, abs=0.002)
@@ -380,7 +435,9 @@ def test_a_face_no_camera_saw_does_not_collapse_the_box():
     assert thin(to_world(grown)[0]) == pytest.approx(0.06, abs=0.002)
     with pytest.raises(NerfLocBenchError, match="unseen_faces"):
         RefineConfig(unseen_faces="other")
-    for bad in ({"unseen_min": 1.5}, {"unseen_min": -0.1}, {"seen_elevation": 90.0}):
+    for bad in ({"unseen_min": 1.5}, {"unseen_min": -0.1}, {"seen_elevation": 90.0},
+                {"unseen_score": 0.0}, {"unseen_score": 1.2}, {"keep_inside": 0.0},
+                {"keep_inside": 1.5}):
         with pytest.raises(NerfLocBenchError, match=next(iter(bad))) as e:
             RefineConfig(**bad)
         assert "\n" not in str(e.value)

@@ -16,7 +16,7 @@ from .box import Box, Criterion, density, field_device, grid
 from .config import RefineConfig
 from .profiles import profile_faces, profile_floor
 from .search import search_pass
-from .unseen import keep_unseen_faces
+from .unseen import hidden_faces, keep_unseen_faces
 
 __all__ = ["refine_boxes"]
 
@@ -35,7 +35,8 @@ def refine_boxes(field, corners_cam, cam_to_world, config: RefineConfig | None =
         config: the options (:class:`~.config.RefineConfig`; None: the defaults).
         return_info: also return a dict ``accepted`` (K,) bool, ``on_floor`` (K,) bool,
             ``sigma_threshold`` (K,) per metre, ``unseen_faces`` (K,) int (faces moved out
-            by step 8).
+            by step 8), ``hidden_faces`` (K,) int (horizontal faces of the returned box no
+            camera sees, :func:`~.unseen.hidden_faces`; 0 without ``cameras``).
         cameras: (C, 4, 4) camera -> world poses of the capture's views (the observed
             ones), or None. Given, with ``config.unseen_faces == "floor"``, a face none of
             them sees may not shrink the box below ``config.unseen_min`` of the start's
@@ -55,7 +56,8 @@ def refine_boxes(field, corners_cam, cam_to_world, config: RefineConfig | None =
     k = len(c)
     pose = np.asarray(cam_to_world, dtype=np.float64)
     info = {"accepted": np.zeros(k, bool), "on_floor": np.zeros(k, bool),
-            "sigma_threshold": np.zeros(k), "unseen_faces": np.zeros(k, int)}
+            "sigma_threshold": np.zeros(k), "unseen_faces": np.zeros(k, int),
+            "hidden_faces": np.zeros(k, int)}
     if k == 0:
         return (c.copy(), info) if return_info else c.copy()
     up_v = np.asarray(cfg.up, dtype=np.float64)
@@ -95,7 +97,8 @@ def refine_boxes(field, corners_cam, cam_to_world, config: RefineConfig | None =
                                    cfg.relative_threshold * float(np.percentile(s_i, 99)))
             ok = search_pass(boxes[i], s_i, local, cells, crits[i], cfg.ground,
                              cfg.yaw_range[min(p, len(cfg.yaw_range) - 1)],
-                             cfg.yaw_step[min(p, len(cfg.yaw_step) - 1)], cfg.keep_fraction)
+                             cfg.yaw_step[min(p, len(cfg.yaw_step) - 1)], cfg.keep_fraction,
+                             cfg.keep_inside)
             last_cells[i] = cells
             if not ok:
                 alive[i] = False
@@ -140,6 +143,10 @@ def refine_boxes(field, corners_cam, cam_to_world, config: RefineConfig | None =
         info["sigma_threshold"] = np.array([cr.thr for cr in crits])
     else:
         out = np.asarray(fit_box_corners(world))[:, 1:]
+    if cameras is not None:
+        centres = np.asarray(cameras, dtype=np.float64).reshape(-1, 4, 4)[:, :3, 3]
+        info["hidden_faces"] = np.array([hidden_faces(Box(o, up_v, cfg.upright), centres,
+                                                      cfg.seen_elevation) for o in out])
     inv_r = pose[:3, :3].T
     cam = (out - pose[:3, 3]) @ inv_r.T
     return (cam, info) if return_info else cam

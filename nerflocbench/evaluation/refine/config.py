@@ -52,8 +52,11 @@ class RefineConfig:
     res: tuple[int, ...] = (40, 48)
     """Grid points per axis of the search region, per pass."""
 
-    yaw_range: tuple[float, ...] = (15.0, 2.0)
-    """Yaw searched per pass, degrees either way of the current yaw."""
+    yaw_range: tuple[float, ...] = (45.0, 2.0)
+    """Yaw searched per pass, degrees either way of the current yaw. 45 in the coarse pass
+    covers every orientation of a box's footprint (a quarter turn maps a box onto itself), so
+    a start whose yaw is off by more than 15 degrees (the demo's laptops: a median 25) is
+    still found; 15 lost them (README, "Choices, measured")."""
 
     yaw_step: tuple[float, ...] = (1.0, 0.25)
     """Step of the yaw search per pass, degrees."""
@@ -87,6 +90,12 @@ class RefineConfig:
     keep_fraction: float = 0.2
     """Connected components with fewer points inside the box than this fraction of the best
     one are not part of the object (neighbours and floaters reaching into the margin)."""
+
+    keep_inside: float | None = 0.2
+    """A component below ``keep_fraction`` is kept too when at least this fraction of its
+    points lies inside the box: a part of the object that the threshold cut off from the rest
+    (a laptop's thin lid), not a neighbour that reaches in from outside (most of it outside);
+    None: ``keep_fraction`` alone decides."""
 
     face_samples: int = 24
     """Points per side of the grid over a face (``faces="occupied"`` bisection and the
@@ -128,10 +137,17 @@ class RefineConfig:
     the seen face opposite staying put (the field knows nothing behind an unseen face; step
     8); ``"measure"``: such faces are placed on the field like the others."""
 
-    unseen_min: float = 1.0
+    unseen_min: float = 0.9
     """``unseen_faces="floor"``: the fraction of the start's size (1: an unseen face never
-    makes the box smaller than it started; chosen on the demo's validation clips, 0.7-1.0
+    makes the box smaller than it started; 0.9 chosen on the demo's validation clips, 0.7-1.0
     tried: README, "Choices, measured")."""
+
+    unseen_score: float = 0.97
+    """With the capture's cameras given, a refined box's score is multiplied by this for each
+    horizontal face of it that no camera sees (``seen_elevation``): the field did not measure
+    that face, so the box's size along it is a guess. Among boxes scored alike, the ones
+    measured on every face rank first (1: the scores are left alone; chosen on the demo's
+    validation clips: README, "Choices, measured")."""
 
     seen_elevation: float = 10.0
     """Degrees above a face's plane (from its centre) a camera must be to see it."""
@@ -148,6 +164,12 @@ class RefineConfig:
         if not 0.0 <= self.unseen_min <= 1.0:
             raise NerfLocBenchError(f"unseen_min must be in [0, 1] (a fraction of the start's "
                                     f"size), got {self.unseen_min!r}")
+        if not 0.0 < self.unseen_score <= 1.0:
+            raise NerfLocBenchError(f"unseen_score must be in (0, 1] (a factor on the score), "
+                                    f"got {self.unseen_score!r}")
+        if self.keep_inside is not None and not 0.0 < self.keep_inside <= 1.0:
+            raise NerfLocBenchError(f"keep_inside must be in (0, 1] (a fraction of a "
+                                    f"component) or None, got {self.keep_inside!r}")
         if not 0.0 <= self.seen_elevation < 90.0:
             raise NerfLocBenchError(f"seen_elevation must be in [0, 90) degrees, got "
                                     f"{self.seen_elevation!r}")

@@ -91,17 +91,21 @@ def refine_predictions(views: list[dict], bench_dir, split: str | None = None, *
             capture (:func:`check_same_capture`).
 
     The shard's observation views (not its novel ones) are the capture's cameras: a face
-    none of them sees may not collapse the box (``RefineConfig.unseen_faces``).
+    none of them sees may not collapse the box (``RefineConfig.unseen_faces``), and each such
+    side face multiplies the box's score by ``RefineConfig.unseen_score``.
 
     Returns:
         New view dicts (other keys copied): each refined box's ``corners`` and
         ``fitted_corners`` are the refined true box (camera frame, metres: what is scored),
-        ``raw_corners`` the network's raw prediction, plus ``"refined": True``. A
-        clip whose field is missing raises :class:`NerfLocBenchError` naming the file.
+        ``raw_corners`` the network's raw prediction, plus ``"refined": True``;
+        ``score`` is the refined score, ``raw_score`` the given one and ``hidden_faces``
+        the count of side faces no camera sees. A clip whose field is missing raises
+        :class:`NerfLocBenchError` naming the file.
     """
     from ...dataset.shards import BenchLayout, open_shard
     from ...dataset.torch_dataset import load_manifest
     from ...nerf import load_field
+    cfg = RefineConfig() if config is None else config
     bench = Path(bench_dir)
     files = {e["clip_id"]: e["file"] for e in load_manifest(bench)["shards"]}
     by_clip: dict[str, list[int]] = {}
@@ -132,12 +136,15 @@ def refine_predictions(views: list[dict], bench_dir, split: str | None = None, *
             if todo:
                 start = np.asarray([boxes[j][source] for j in todo],
                                    dtype=np.float64).reshape(-1, 8, 3)
-                ref = refine_boxes(field, start, poses[int(v["view"])], config,
-                                   cameras=cameras)
-                for j, r in zip(todo, ref):
+                ref, info = refine_boxes(field, start, poses[int(v["view"])], cfg,
+                                         cameras=cameras, return_info=True)
+                for j, r, hidden in zip(todo, ref, info["hidden_faces"]):
+                    score = float(boxes[j].get("score", 1.0))
                     new["boxes"][j] = {**boxes[j], "corners": r.tolist(),
                                        "fitted_corners": r.tolist(), "refined": True,
                                        "raw_corners": boxes[j].get("raw_corners",
-                                                                   boxes[j]["corners"])}
+                                                                   boxes[j]["corners"]),
+                                       "score": score * cfg.unseen_score ** int(hidden),
+                                       "raw_score": score, "hidden_faces": int(hidden)}
             out[i] = new
     return out  # type: ignore[return-value]

@@ -44,8 +44,10 @@ def _optical_depths(sig3: np.ndarray, cells: np.ndarray) -> list[np.ndarray]:
 
 def search_pass(box: Box, sigma: np.ndarray, local: np.ndarray, cells: np.ndarray, crit,
                 ground: bool, yaw_range: float, yaw_step: float, keep_fraction: float,
-                gap: float = 0.01) -> bool:
-    """One search pass on a sampled grid; updates ``box``; False if nothing was found."""
+                keep_inside: float | None = None, gap: float = 0.01) -> bool:
+    """One search pass on a sampled grid; updates ``box``; False if nothing was found. The
+    object is every component with at least ``keep_fraction`` of the largest count of points
+    inside the box, or with at least ``keep_inside`` of its own points inside it."""
     from scipy import ndimage
     n = local.shape[0]
     v = box.v
@@ -80,7 +82,11 @@ def search_pass(box: Box, sigma: np.ndarray, local: np.ndarray, cells: np.ndarra
     counts = np.bincount(labels[inside], minlength=num + 1)[1:]
     if counts.max() <= 0:
         return False
-    keep = np.nonzero(counts >= max(1, keep_fraction * counts.max()))[0] + 1
+    big = counts >= max(1, keep_fraction * counts.max())
+    if keep_inside is not None:
+        sizes = np.bincount(labels.ravel(), minlength=num + 1)[1:]
+        big |= (counts >= 1) & (counts >= keep_inside * sizes)
+    keep = np.nonzero(big)[0] + 1
     sel = np.isin(labels, keep)
     pts = local[sel] @ box.frame.T + box.centre              # (M, 3) world
     if len(pts) == 0:

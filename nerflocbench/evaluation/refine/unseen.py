@@ -18,7 +18,7 @@ import numpy as np
 
 from .box import Box
 
-__all__ = ["face_seen", "keep_unseen_faces"]
+__all__ = ["face_seen", "hidden_faces", "keep_unseen_faces"]
 
 
 def face_seen(box: Box, axis: int, sign: float, centres: np.ndarray,
@@ -30,6 +30,13 @@ def face_seen(box: Box, axis: int, sign: float, centres: np.ndarray,
     d = centres - (box.centre + n * box.half[axis])
     dist = np.linalg.norm(d, axis=1)
     return bool(np.any(d @ n > math.sin(math.radians(min_elevation)) * np.maximum(dist, 1e-9)))
+
+
+def hidden_faces(box: Box, centres: np.ndarray, min_elevation: float) -> int:
+    """How many of the box's four vertical (side) faces no camera centre (C, 3) sees
+    (:func:`face_seen`): faces the field did not measure."""
+    return sum(not face_seen(box, axis, sign, centres, min_elevation)
+               for axis in range(3) if axis != box.v for sign in (-1.0, 1.0))
 
 
 def keep_unseen_faces(boxes: list[Box], starts: list[Box], centres: np.ndarray,
