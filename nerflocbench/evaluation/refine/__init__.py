@@ -23,10 +23,12 @@ options named below are the fields of :class:`RefineConfig`:
    it gets its bottom face on the floor's top.
 4. **The object.** The occupied points are split into 6-connected components
    (``scipy.ndimage.label``); the components with at least ``keep_fraction`` of the largest
-   count of points inside the current box are the object (neighbours and floaters that only
-   reach into the margin are dropped).
+   count of points inside the current box are the object, and so are those with at least
+   ``keep_inside`` of their own points inside it (the fragments a thin part breaks into at
+   the threshold); neighbours and floaters that only reach into the margin are dropped.
 5. **Yaw.** The box is rotated about its vertical axis by the angle within ``yaw_range[p]``
-   degrees (steps ``yaw_step[p]``) whose footprint (area of the object's points' extents in
+   degrees (steps ``yaw_step[p]``; 45 in the coarse pass: every orientation of a box's
+   footprint) whose footprint (area of the object's points' extents in
    the two horizontal axes) is smallest; among angles within 1 % of the smallest area the one
    closest to the current yaw wins, so round objects keep their predicted yaw.
 6. **Extents.** Each face goes to the object's extreme point along its axis plus half a cell.
@@ -58,6 +60,10 @@ options named below are the fields of :class:`RefineConfig`:
    camera sees (none on its outer side, ``seen_elevation`` degrees above its plane), the box
    may not end smaller than ``unseen_min`` x its starting size: the unseen face moves out,
    the seen one stays (:func:`~.unseen.keep_unseen_faces`).
+9. **Scores** (with the cameras). The field did not measure a side face no camera sees, so
+   each such face of the refined box multiplies its score by ``unseen_score``
+   (:func:`~.unseen.hidden_faces`; :func:`refine_predictions` keeps ``raw_score``): among
+   boxes scored alike, those measured on every face rank first.
 
 Capture range: when the object's points reach the boundary of the coarse search region (a
 box predicted too small or off centre), the coarse pass is repeated around the grown box, at
@@ -89,6 +95,12 @@ mAP@0.9 0 -> 14.3 % (the paper's NeRF-Loc: 1.70 %), all of it from cereal boxes 
 (easy, seeds 3-10), never IoU >= 0.9. Cups (thin handle) end slightly worse (0.60 -> 0.58);
 thin objects and curved faces are bounded by the fields' ~1 cm blur, not by the search.
 (That benchmark passes no cameras: step 8 is off there.)
+
+(The figures of that benchmark and of step 8 below were measured with the defaults before
+``keep_inside``, the 45-degree coarse search, ``unseen_min`` 0.9 and step 9; with them the
+demo's NeRF-Loc boxes refined against ``refine``-preset fields reach mAP@0.5 / @0.7 / @0.9
+76.3 / 56.5 / 15.6 on the validation clips and 74.9 / 47.8 / 16.2 on test-scenes: README,
+"Choices, measured".)
 
 Step 8, measured on the demo's NeRF-Loc boxes (``score --refine --refine-fields`` with each
 clip fitted again at the ``default`` preset; ranked mAP@0.5 / @0.7 / @0.9, percent): the 3

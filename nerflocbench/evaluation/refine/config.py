@@ -94,8 +94,8 @@ class RefineConfig:
     keep_inside: float | None = 0.2
     """A component below ``keep_fraction`` is kept too when at least this fraction of its
     points lies inside the box: a part of the object that the threshold cut off from the rest
-    (a laptop's thin lid), not a neighbour that reaches in from outside (most of it outside);
-    None: ``keep_fraction`` alone decides."""
+    (a laptop's thin lid breaks up into fragments of a few grid points), not a neighbour that
+    reaches in from outside (most of it outside); None: ``keep_fraction`` alone decides."""
 
     face_samples: int = 24
     """Points per side of the grid over a face (``faces="occupied"`` bisection and the
