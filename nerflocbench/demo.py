@@ -30,6 +30,10 @@ from typing import Callable
 from .errors import NerfLocBenchError
 
 DEMO_METHODS = ("nerfloc", "3detr", "cdpn", "detr3d")
+#: Seconds each method's tiny training and scoring took in a demo lane (8960fcb, one thread):
+#: the lanes take the longest first, so that the last to finish is a short one (3DETR then
+#: CDPN beside NeRF-Loc then DETR3D ended 32 s apart; longest first, about 20 s).
+LANE_SECONDS = {"cdpn": 200.0, "nerfloc": 194.0, "3detr": 134.0, "detr3d": 108.0}
 
 
 #: The demo's classes: every test-scenes class must be seen in training (per-class AP of a
@@ -111,10 +115,11 @@ def run_demo(out_dir: str | os.PathLike = "demo_out", config: DemoConfig = DemoC
         from concurrent.futures import ProcessPoolExecutor, as_completed
         log(f"{stamp()} 3/5 train and score {', '.join(config.methods)} in {lanes} processes "
             f"of {threads} thread(s) -> {runs}/<method>")
+        longest_first = sorted(jobs, key=lambda j: -LANE_SECONDS.get(j["method"], 0.0))
         with ProcessPoolExecutor(max_workers=min(lanes, len(jobs)),
                                  mp_context=mp.get_context("spawn")) as pool:
             futures = {pool.submit(_train_and_score, **job, progress=False): job["method"]
-                       for job in jobs}
+                       for job in longest_first}
             for fut in as_completed(futures):
                 fut.result()
                 log(f"{stamp()} 4/5 {futures[fut]} trained and scored on test-scenes")
