@@ -98,7 +98,7 @@ def refine_boxes(field, corners_cam, cam_to_world, config: RefineConfig | None =
             ok = search_pass(boxes[i], s_i, local, cells, crits[i], cfg.ground,
                              cfg.yaw_range[min(p, len(cfg.yaw_range) - 1)],
                              cfg.yaw_step[min(p, len(cfg.yaw_step) - 1)], cfg.keep_fraction,
-                             cfg.keep_inside)
+                             cfg.keep_inside, yaw_tolerance=cfg.yaw_tolerance)
             last_cells[i] = cells
             if not ok:
                 alive[i] = False

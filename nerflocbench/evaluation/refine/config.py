@@ -61,6 +61,10 @@ class RefineConfig:
     yaw_step: tuple[float, ...] = (1.0, 0.25)
     """Step of the yaw search per pass, degrees."""
 
+    yaw_tolerance: float = 0.01
+    """Footprints within this fraction of the smallest one tie, and of those the angle
+    nearest the current yaw wins (round objects keep their yaw)."""
+
     criterion: str = "density"
     """What "occupied" means. ``"density"``: sigma above a threshold,
     ``relative_threshold`` x the 99th percentile of sigma over the box's coarse grid (at least

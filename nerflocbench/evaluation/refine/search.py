@@ -44,7 +44,8 @@ def _optical_depths(sig3: np.ndarray, cells: np.ndarray) -> list[np.ndarray]:
 
 def search_pass(box: Box, sigma: np.ndarray, local: np.ndarray, cells: np.ndarray, crit,
                 ground: bool, yaw_range: float, yaw_step: float, keep_fraction: float,
-                keep_inside: float | None = None, gap: float = 0.01) -> bool:
+                keep_inside: float | None = None, gap: float = 0.01,
+                yaw_tolerance: float = 0.01) -> bool:
     """One search pass on a sampled grid; updates ``box``; False if nothing was found. The
     object is every component with at least ``keep_fraction`` of the largest count of points
     inside the box, or with at least ``keep_inside`` of its own points inside it."""
@@ -106,7 +107,7 @@ def search_pass(box: Box, sigma: np.ndarray, local: np.ndarray, cells: np.ndarra
         areas.append(area)
         angles.append(ang)
     areas = np.asarray(areas)
-    ok = np.nonzero(areas <= areas.min() * 1.01)[0]
+    ok = np.nonzero(areas <= areas.min() * (1.0 + yaw_tolerance))[0]
     best = ok[np.argmin(np.abs(np.asarray(angles)[ok]))]
     box.rotate(angles[best])
     q = rel @ box.frame
