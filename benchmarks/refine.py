@@ -132,6 +132,9 @@ def summary(name: str, before, after, exact, sec) -> dict:
 VARIANTS = {
     # the default: density search, then faces and floor on their density profiles
     "profile": {},
+    # the defaults before cf1a317 (no keep_inside, a 15-degree coarse yaw search); unseen_min
+    # and unseen_score act only with cameras, and this benchmark passes none
+    "before": {"yaw_range": (15.0, 2.0), "keep_inside": None},
     # the default without regrowing the coarse search, and with the earlier IoU safeguard
     "nogrow": {"grow": 0, "min_iou": 0.3},
     # faces bisected on "some point of the face is above the threshold" (the old default)

@@ -96,11 +96,17 @@ mAP@0.9 0 -> 14.3 % (the paper's NeRF-Loc: 1.70 %), all of it from cereal boxes 
 thin objects and curved faces are bounded by the fields' ~1 cm blur, not by the search.
 (That benchmark passes no cameras: step 8 is off there.)
 
-(The figures of that benchmark and of step 8 below were measured with the defaults before
-``keep_inside``, the 45-degree coarse search, ``unseen_min`` 0.9 and step 9; with them the
-demo's NeRF-Loc boxes refined against ``refine``-preset fields reach mAP@0.5 / @0.7 / @0.9
-76.3 / 56.5 / 15.6 on the validation clips and 74.9 / 47.8 / 16.2 on test-scenes: README,
-"Choices, measured".)
+The figures above and of step 8 below were measured with the defaults before
+``keep_inside``, the 45-degree coarse search, ``unseen_min`` 0.9 and step 9. The same
+benchmark on the held-out seeds with fixed-iteration fits (``python benchmarks/refine.py
+--clips 4 --seed 11 --preset default --variants profile,before [--difficulty hard]``; 72
+boxes: camera, chair, cup, laptop; ``before`` is the earlier defaults): easy 0.574 -> 0.670
+(before 0.668), mAP@0.5 / @0.7 / @0.9 84.8 / 44.0 / 4.5 (before 90.0 / 32.5 / 2.4), laptops
+0.77 (0.69), chairs 0.82 (0.82), cups 0.48 (0.51), cameras 0.58 (0.61); hard 0.358 -> 0.583
+(before 0.550), mAP@0.5 / @0.7 50.5 / 24.1 (41.1 / 19.7), laptops 0.62 (0.49). On the demo's
+NeRF-Loc boxes refined against ``refine``-preset fields the new defaults reach mAP@0.5 / @0.7
+/ @0.9 76.3 / 56.5 / 15.6 on the validation clips and 74.9 / 47.8 / 16.2 on test-scenes
+(README, "Choices, measured").
 
 Step 8, measured on the demo's NeRF-Loc boxes (``score --refine --refine-fields`` with each
 clip fitted again at the ``default`` preset; ranked mAP@0.5 / @0.7 / @0.9, percent): the 3
