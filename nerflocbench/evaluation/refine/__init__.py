@@ -29,8 +29,9 @@ options named below are the fields of :class:`RefineConfig`:
 5. **Yaw.** The box is rotated about its vertical axis by the angle within ``yaw_range[p]``
    degrees (steps ``yaw_step[p]``; 45 in the coarse pass: every orientation of a box's
    footprint) whose footprint (area of the object's points' extents in
-   the two horizontal axes) is smallest; among angles within 1 % of the smallest area the one
-   closest to the current yaw wins, so round objects keep their predicted yaw.
+   the two horizontal axes) is smallest; among angles within ``yaw_tolerance`` (1 %) of the
+   smallest area the one closest to the current yaw wins, so round objects keep their
+   predicted yaw.
 6. **Extents.** Each face goes to the object's extreme point along its axis plus half a cell.
 7. **Faces and floor on their density profiles** (``faces="profile"``, the default). Fitted
    fields' surfaces are blurred over about a voxel (~1 cm on CPU fits), and their density

@@ -139,7 +139,8 @@ def refine_predictions(views: list[dict], bench_dir, split: str | None = None, *
                 ref, info = refine_boxes(field, start, poses[int(v["view"])], cfg,
                                          cameras=cameras, return_info=True)
                 for j, r, hidden in zip(todo, ref, info["hidden_faces"]):
-                    score = float(boxes[j].get("score", 1.0))
+                    # the unrefined score, also when these predictions were refined before
+                    score = float(boxes[j].get("raw_score", boxes[j].get("score", 1.0)))
                     new["boxes"][j] = {**boxes[j], "corners": r.tolist(),
                                        "fitted_corners": r.tolist(), "refined": True,
                                        "raw_corners": boxes[j].get("raw_corners",
