@@ -195,7 +195,8 @@ def test_refine_predictions_on_a_bench(tmp_path):
     assert "refined" not in views[0]["boxes"][0]          # the input is not modified
     twice = refine_predictions(out, bench, config=exact)    # refined again: not lowered twice
     assert [b["score"] for b in twice[0]["boxes"]] == [b["score"] for b in out[0]["boxes"]]
-    assert [b["raw_corners"] for b in twice[0]["boxes"]] == [b["corners"] for b in views[0]["boxes"]]
+    assert ([b["raw_corners"] for b in twice[0]["boxes"]]
+            == [b["corners"] for b in views[0]["boxes"]])
     plain = refine_predictions(views, bench, config=dataclasses.replace(exact, unseen_score=1.0))
     assert [b["score"] for b in plain[0]["boxes"]] == [0.9] * len(boxes)
     assert [b["corners"] for b in plain[0]["boxes"]] == [b["corners"] for b in out[0]["boxes"]]
