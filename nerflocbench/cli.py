@@ -430,12 +430,17 @@ def train_model(method, bench, modality, fusion, streams, head, tokens, decoder,
 
 
 @main.command()
-@click.argument("clip_path", metavar="CLIP", type=click.Path(exists=True, path_type=Path))
+@click.argument("clip_paths", metavar="CLIP...", nargs=-1, required=True,
+                type=click.Path(exists=True, path_type=Path))
 @click.option("--preset", type=click.Choice(FIT_PRESET_NAMES), default="default",
               show_default=True, help="Fitting preset (refine: the sharpest, for "
                                       "score --refine-fields).")
-@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), required=True,
-              help="Folder for field.pt, metrics.json and heldout.png.")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Folder for field.pt, metrics.json and heldout.png (one CLIP).")
+@click.option("--fields-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Instead of --out: each CLIP's fit goes to DIR/<its shard name>/, the "
+                   "layout of BENCH/fields/ that score --refine-fields reads; several CLIPs "
+                   "allowed, and a clip already fitted there is skipped.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Random seed.")
 @device_option
 @threads_option
@@ -448,12 +453,19 @@ def train_model(method, bench, modality, fusion, streams, head, tokens, decoder,
               help="nerfstudio scenes: background under RGBA images, white, black or R,G,B "
                    "(default white).")
 @click.pass_context
-def fit(ctx, clip_path: Path, preset: str, out_dir: Path, seed: int, device: str,
-        threads: int | None, time_budget: float | None, strict: bool,
-        background: str | None) -> None:
-    """Fit a radiance field to CLIP; write field.pt, metrics.json and heldout.png to --out."""
+def fit(ctx, clip_paths: tuple[Path, ...], preset: str, out_dir: Path | None,
+        fields_dir: Path | None, seed: int, device: str, threads: int | None,
+        time_budget: float | None, strict: bool, background: str | None) -> None:
+    """Fit a radiance field to CLIP; write field.pt, metrics.json and heldout.png to --out
+    (or each CLIP's to --fields-dir DIR/<its shard name>/)."""
+    from .dataset.shards import BenchLayout
     from .io import read_clip
     from .nerf.fit import fit_clip, save_field, write_fit_report
+    if (out_dir is None) == (fields_dir is None):
+        raise click.UsageError("give exactly one of --out and --fields-dir")
+    if out_dir is not None and len(clip_paths) > 1:
+        raise click.UsageError(f"--out takes one CLIP ({len(clip_paths)} given); use "
+                               f"--fields-dir for several")
     threads = _threads(threads)
     opts = {}
     if strict:
@@ -461,16 +473,32 @@ def fit(ctx, clip_path: Path, preset: str, out_dir: Path, seed: int, device: str
     if background is not None:
         opts["background"] = (background if background in ("white", "black") else
                               _parse_rgb(background))
-    clip = read_clip(clip_path, **opts)
-    result = fit_clip(clip, preset, seed=seed, device=device, threads=threads,
-                      time_budget=time_budget, progress=True)
-    save_field(result, out_dir)
-    write_fit_report(result, clip, out_dir)
-    write_config(out_dir, ctx, threads=threads)
-    m = result.metrics
-    click.echo(f"psnr_heldout {m['psnr_heldout']:.2f} dB, {m['train_seconds']:.1f} s, "
-               f"{m['num_train_frames']} train / {m['num_heldout_frames']} held-out frames")
-    click.echo(f"wrote {out_dir / 'field.pt'}, {out_dir / 'metrics.json'}, {out_dir / 'heldout.png'}")
+    for clip_path in clip_paths:
+        clip = read_clip(clip_path, **opts)
+        out = out_dir
+        if fields_dir is not None:   # BENCH/fields/<stem>/ with DIR for BENCH/fields
+            layout = BenchLayout(fields_dir)
+            out = fields_dir / layout.clip_field_path(clip.clip_id).parent.relative_to(
+                layout.fields_dir)
+            if (out / "field.pt").is_file() and (out / "metrics.json").is_file():
+                done = json.loads((out / "metrics.json").read_text())
+                if done.get("preset") != preset or done.get("seed", seed) != seed:
+                    raise NerfLocBenchError(
+                        f"{out} holds a fit of preset {done.get('preset')!r}, seed "
+                        f"{done.get('seed')!r}, not {preset!r}, seed {seed}: remove it or use "
+                        f"another --fields-dir")
+                click.echo(f"{clip.clip_id}: fitted already in {out}, skipped")
+                continue
+        result = fit_clip(clip, preset, seed=seed, device=device, threads=threads,
+                          time_budget=time_budget, progress=True)
+        save_field(result, out)
+        write_fit_report(result, clip, out)
+        write_config(out, ctx, threads=threads)
+        m = result.metrics
+        click.echo(f"{clip.clip_id}: psnr_heldout {m['psnr_heldout']:.2f} dB, "
+                   f"{m['train_seconds']:.1f} s, {m['num_train_frames']} train / "
+                   f"{m['num_heldout_frames']} held-out frames")
+        click.echo(f"wrote {out / 'field.pt'}, {out / 'metrics.json'}, {out / 'heldout.png'}")
 
 
 @main.command()
@@ -549,8 +577,8 @@ _PROTOCOLS = ["ranked", "objectron", "nerfloc-paper"]
 @click.option("--refine-fields", type=click.Path(exists=True, file_okay=False, path_type=Path),
               default=None,
               help="Refine against the fields in this folder (DIR/<clip>/field.pt, the layout "
-                   "of BENCH/fields/, e.g. from 'nerflocbench fit --preset refine') instead "
-                   "of the bench's own; implies --refine.")
+                   "of BENCH/fields/, e.g. from 'nerflocbench fit CLIP... --preset refine "
+                   "--fields-dir DIR') instead of the bench's own; implies --refine.")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Output folder (default: score-SPLIT-PROTOCOL beside the checkpoint or "
                    "the predictions file; for prior / oracle "

@@ -102,6 +102,48 @@ def test_cli_fit_writes_outputs(tmp_path):
     assert res.exit_code == 2  # click: path does not exist
 
 
+def test_cli_fit_fields_dir_takes_several_clips_in_the_bench_layout(tmp_path):
+    """``fit CLIP... --fields-dir DIR`` writes each clip's fit where ``score --refine-fields
+    DIR`` looks for it (DIR/<the clip's shard name>/), skips clips fitted there already with
+    the same preset, and refuses to overwrite another preset's fit."""
+    from click.testing import CliRunner
+
+    from nerflocbench.cli import main
+    from nerflocbench.evaluation.refine.predictions import field_path
+    from nerflocbench.io import write_objectron_clip
+
+    folders = [write_objectron_clip(tmp_path / f"clip{i}", make_toy_clip(i, num_frames=12,
+                                                                         width=48, height=64))
+               for i in (1, 2)]
+    fields = tmp_path / "sharper"
+    args = ["fit", *map(str, folders), "--preset", "tiny", "--fields-dir", str(fields),
+            "--device", "cpu", "--threads", "1", "--time-budget", "2"]
+    res = CliRunner().invoke(main, args)
+    assert res.exit_code == 0, res.output
+    from nerflocbench.io import read_clip
+    paths = []
+    for folder in folders:
+        clip_id = read_clip(folder).clip_id
+        path = field_path(tmp_path / "any_bench", clip_id, None, fields)
+        assert path.is_file() and load_field(path) is not None
+        assert json.loads((path.parent / "metrics.json").read_text())["preset"] == "tiny"
+        paths.append(path)
+    assert len(set(paths)) == 2
+    stamps = [p.stat().st_mtime_ns for p in paths]
+    again = CliRunner().invoke(main, args)                       # resumed: nothing refitted
+    assert again.exit_code == 0, again.output
+    assert again.output.count("skipped") == 2
+    assert [p.stat().st_mtime_ns for p in paths] == stamps
+    other = CliRunner().invoke(main, [a if a != "tiny" else "default" for a in args])
+    assert other.exit_code == 1 and "holds a fit of preset 'tiny'" in other.output
+    assert [p.stat().st_mtime_ns for p in paths] == stamps
+    for bad in (["fit", *map(str, folders), "--out", str(tmp_path / "o")],          # one CLIP
+                ["fit", str(folders[0])],                                            # neither
+                ["fit", str(folders[0]), "--out", "o", "--fields-dir", str(fields)]):  # both
+        res = CliRunner().invoke(main, bad)
+        assert res.exit_code == 2, res.output
+
+
 def test_heldout_pixels_fixed_and_distinct():
     from nerflocbench.nerf.fit import heldout_pixels
     a, b = heldout_pixels(8, 120, 90, 2048), heldout_pixels(8, 120, 90, 2048)

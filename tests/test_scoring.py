@@ -389,7 +389,7 @@ def test_refined_block(bench, monkeypatch):
     assert [w for w in warned if "tiny-preset" in w] == [
         next(w for w in warned if "tiny-preset" in w)]
     assert "--refine-fields" in warned[-1] and entry["clip_id"] in warned[-1]
-    assert "fit --preset refine" in warned[-1]          # the preset made for it
+    assert "--preset refine --fields-dir DIR" in warned[-1]   # the preset made for it
     sharp = score_predictions(doc, bench, "test-scenes", refine=True,
                               refine_fields="/data/sharp_fields/").metrics["warnings"]
     assert not any("tiny-preset" in w for w in sharp)

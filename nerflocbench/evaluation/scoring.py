@@ -240,7 +240,8 @@ def score_predictions(predictions, bench_dir: str | os.PathLike, split: str = "t
             warnings.append(f"refined against tiny-preset fields ({len(coarse)} of "
                             f"{len(presets)} clips, e.g. {coarse[0]}): too coarse to refine "
                             f"boxes (README, Choices); fit the clips with `nerflocbench fit "
-                            f"--preset refine` and pass --refine-fields")
+                            f"CLIP... --preset refine --fields-dir DIR` and pass "
+                            f"--refine-fields DIR")
     return result
 
 
