@@ -458,7 +458,7 @@ def fit(ctx, clip_paths: tuple[Path, ...], preset: str, out_dir: Path | None,
         time_budget: float | None, strict: bool, background: str | None) -> None:
     """Fit a radiance field to CLIP; write field.pt, metrics.json and heldout.png to --out
     (or each CLIP's to --fields-dir DIR/<its shard name>/)."""
-    from .dataset.shards import BenchLayout
+    from .evaluation.refine.predictions import field_path
     from .io import read_clip
     from .nerf.fit import fit_clip, save_field, write_fit_report
     if (out_dir is None) == (fields_dir is None):
@@ -476,10 +476,8 @@ def fit(ctx, clip_paths: tuple[Path, ...], preset: str, out_dir: Path | None,
     for clip_path in clip_paths:
         clip = read_clip(clip_path, **opts)
         out = out_dir
-        if fields_dir is not None:   # BENCH/fields/<stem>/ with DIR for BENCH/fields
-            layout = BenchLayout(fields_dir)
-            out = fields_dir / layout.clip_field_path(clip.clip_id).parent.relative_to(
-                layout.fields_dir)
+        if fields_dir is not None:   # where score --refine-fields DIR looks for the clip
+            out = field_path(fields_dir, clip.clip_id, fields_dir=fields_dir).parent
             if (out / "field.pt").is_file() and (out / "metrics.json").is_file():
                 done = json.loads((out / "metrics.json").read_text())
                 if done.get("preset") != preset or done.get("seed", seed) != seed:

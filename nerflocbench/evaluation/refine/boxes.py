@@ -122,8 +122,10 @@ def refine_boxes(field, corners_cam, cam_to_world, config: RefineConfig | None =
             else:
                 bisect_faces(field, bx, cl, cr, cfg.face_samples, cfg.bisect_steps, device)
                 bisect_floor(field, bx, cl, cr, cfg.face_samples, cfg.bisect_steps, device)
-    if cameras is not None and cfg.unseen_faces == "floor" and cfg.iters > 0:
-        centres = np.asarray(cameras, dtype=np.float64).reshape(-1, 4, 4)[:, :3, 3]
+    # (C, 3) camera centres, world (steps 8 and 9)
+    centres = (None if cameras is None else
+               np.asarray(cameras, dtype=np.float64).reshape(-1, 4, 4)[:, :3, 3])
+    if centres is not None and cfg.unseen_faces == "floor" and cfg.iters > 0:
         sel = [i for i in range(k) if alive[i]]
         moved = keep_unseen_faces([boxes[i] for i in sel], [starts[i] for i in sel], centres,
                                   cfg.unseen_min, cfg.seen_elevation)
@@ -143,8 +145,7 @@ def refine_boxes(field, corners_cam, cam_to_world, config: RefineConfig | None =
         info["sigma_threshold"] = np.array([cr.thr for cr in crits])
     else:
         out = np.asarray(fit_box_corners(world))[:, 1:]
-    if cameras is not None:
-        centres = np.asarray(cameras, dtype=np.float64).reshape(-1, 4, 4)[:, :3, 3]
+    if centres is not None:
         info["hidden_faces"] = np.array([hidden_faces(Box(o, up_v, cfg.upright), centres,
                                                       cfg.seen_elevation) for o in out])
     inv_r = pose[:3, :3].T
