@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -117,9 +118,17 @@ gather_points = _gather
 def farthest_point_sample(xyz: torch.Tensor, m: int) -> torch.Tensor:
     """Farthest-point sampling: (B, P, 3) -> (B, m) indices.
 
-    Starts at point 0; each step adds the point whose distance to the chosen set is largest
-    (ties to the lowest index). Deterministic.
-    """
+    Starts at point 0; each step adds the point whose squared distance to the chosen set,
+    ``(dx^2 + dy^2) + dz^2``, is largest (ties to the lowest index). Deterministic. On the
+    CPU the loop runs in numpy (:func:`_fps_numpy`, about 2x faster: its m steps are a few
+    small operations each, where a torch call costs more than the work); elsewhere in torch
+    (:func:`_fps_torch`). Both give the same indices bit for bit."""
+    if xyz.device.type == "cpu" and m > 0 and xyz.dtype in (torch.float32, torch.float64):
+        return _fps_numpy(xyz, m)
+    return _fps_torch(xyz, m)
+
+
+def _fps_torch(xyz: torch.Tensor, m: int) -> torch.Tensor:
     b, p, _ = xyz.shape
     idx = torch.zeros(b, m, dtype=torch.long, device=xyz.device)
     dist = torch.full((b, p), float("inf"), dtype=xyz.dtype, device=xyz.device)
@@ -132,6 +141,24 @@ def farthest_point_sample(xyz: torch.Tensor, m: int) -> torch.Tensor:
             dist = torch.minimum(dist, d)
             cur = dist.argmax(dim=1)
     return idx
+
+
+def _fps_numpy(xyz: torch.Tensor, m: int) -> torch.Tensor:
+    x = xyz.detach().contiguous().numpy()
+    b, p, _ = x.shape
+    idx = np.zeros((b, m), dtype=np.int64)
+    dist = np.full((b, p), np.inf, dtype=x.dtype)
+    cur = np.zeros(b, dtype=np.int64)
+    ar = np.arange(b)
+    for i in range(m):
+        idx[:, i] = cur
+        diff = x - x[ar, cur][:, None, :]
+        diff *= diff
+        d = diff[..., 0] + diff[..., 1]          # the order of torch's sum over the 3 axes
+        d += diff[..., 2]
+        np.minimum(dist, d, out=dist)
+        cur = dist.argmax(axis=1)                # the first of equal maxima, as torch's
+    return torch.from_numpy(idx)
 
 
 def ball_query(xyz: torch.Tensor, centres: torch.Tensor, radius: float, k: int):

@@ -14,10 +14,13 @@ training split; batch 4, one thread) three parts of a training step:
 - ``optim``: gradient clip and AdamW over the network's parameters with the per-parameter loop
   (the old path) against the multi-tensor (foreach) kernels;
 - ``jitter``: the colour augmentation of a batch's items (both streams) on the interleaved
-  (rgb, sigma) channels (the old path) against on a channel-major copy.
+  (rgb, sigma) channels (the old path) against on a channel-major copy;
+- ``fps`` (methods that sample point clouds, 3detr): every farthest-point sampling of a
+  forward pass on the batch (the same clouds, sizes and counts) with the torch loop (the old
+  path) against the numpy loop the CPU takes now.
 
 Before timing, each new path's results are checked equal to the old one's, bit for bit (items,
-refined boxes and logits, parameters after three updates, jittered items). Old and new alternate within each
+refined boxes and logits, parameters after three updates, jittered items, sampled indices). Old and new alternate within each
 of ``--rounds`` rounds; the table gives the median milliseconds per batch and old / new.
 ``--busy N`` keeps N ``python -c "while True: pass"`` processes running for the whole run (the
 machine is only as quiet as it is otherwise: the load average is printed).
@@ -36,6 +39,7 @@ import numpy as np
 import torch
 
 import busy
+import nerflocbench.baselines.common as baseline_common
 from nerflocbench.allocator import keep_freed_memory
 from nerflocbench.dataset.torch_dataset import (STREAM_CHOICES, NeRFLocDataset, collate_views,
                                                 jitter_colour)
@@ -116,6 +120,29 @@ def jitter_items(fn, items: list[dict]) -> list[dict]:
     return [fn(it, np.random.default_rng(i)) for i, it in enumerate(items)]
 
 
+def fps_calls(model, batch) -> list[tuple[torch.Tensor, int]]:
+    """The (cloud, count) of every farthest-point sampling of ``model``'s forward on ``batch``
+    (none for a method that samples no clouds)."""
+    calls, real = [], baseline_common.farthest_point_sample
+
+    def record(xyz, m):
+        calls.append((xyz.detach().clone(), m))
+        return real(xyz, m)
+    modules = [sys.modules[name] for name in ("nerflocbench.baselines.common",
+                                               "nerflocbench.baselines.threedetr")
+               if name in sys.modules]
+    saved = [getattr(mod, "farthest_point_sample", None) for mod in modules]
+    for mod in modules:
+        mod.farthest_point_sample = record
+    try:
+        with torch.no_grad():
+            model(batch)
+    finally:
+        for mod, fn in zip(modules, saved):
+            mod.farthest_point_sample = fn
+    return calls
+
+
 def timed(fn, n: int = 1) -> float:
     t0 = time.perf_counter()
     for _ in range(n):
@@ -174,6 +201,17 @@ def bench_method(bench: str, method: str, batches: int, rounds: int) -> list[tup
         times["old"].append(timed(lambda: jitter_items(jitter_old, items), 5))
         times["new"].append(timed(lambda: jitter_items(jitter_colour, items), 5))
     rows.append(("jitter", times))
+
+    calls = fps_calls(model, a[0])
+    if calls:
+        fps_old = lambda: [baseline_common._fps_torch(x, m) for x, m in calls]  # noqa: E731
+        fps_new = lambda: [baseline_common._fps_numpy(x, m) for x, m in calls]  # noqa: E731
+        assert all(torch.equal(x, y) for x, y in zip(fps_old(), fps_new()))
+        times = {"old": [], "new": []}
+        for _ in range(rounds):
+            times["old"].append(timed(fps_old, 3))
+            times["new"].append(timed(fps_new, 3))
+        rows.append(("fps", times))
     return rows
 
 

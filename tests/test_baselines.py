@@ -69,6 +69,31 @@ def test_fps_matches_bruteforce_and_spreads():
     assert (two < 20).sum() == 1
 
 
+def test_fps_numpy_path_equals_torch_path(monkeypatch):
+    """The CPU path (numpy) picks exactly the torch loop's points: sums in the same order,
+    the same first-of-equal-maxima rule (grid-snapped clouds make many ties)."""
+    from nerflocbench.baselines.common import _fps_numpy, _fps_torch
+    g = torch.Generator().manual_seed(3)
+    for b, p, m, dtype in [(4, 256, 256, torch.float32), (4, 512, 256, torch.float32),
+                           (3, 100, 37, torch.float64), (2, 7, 7, torch.float32),
+                           (1, 1, 1, torch.float32)]:
+        for trial in range(6):
+            xyz = (torch.randn(b, p, 3, generator=g, dtype=dtype) * (0.1 + trial)
+                   + torch.randn(1, 1, 3, generator=g, dtype=dtype) * 3)
+            if trial % 2:
+                xyz = (xyz * 4).round() / 4                 # ties
+            assert torch.equal(_fps_numpy(xyz, m), _fps_torch(xyz, m)), (b, p, m, trial)
+    # the public function takes the numpy path on the CPU
+    xyz = torch.rand(2, 30, 3, generator=g)
+    expected = _fps_torch(xyz, 9)
+    import nerflocbench.baselines.common as common
+
+    def no_torch_loop(*args):
+        raise AssertionError("the torch loop ran on the CPU")
+    monkeypatch.setattr(common, "_fps_torch", no_torch_loop)
+    assert torch.equal(farthest_point_sample(xyz, 9), expected)
+
+
 def test_ball_query_only_within_radius():
     g = torch.Generator().manual_seed(1)
     xyz = torch.rand(2, 200, 3, generator=g)
