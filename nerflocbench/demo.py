@@ -30,10 +30,11 @@ from typing import Callable
 from .errors import NerfLocBenchError
 
 DEMO_METHODS = ("nerfloc", "3detr", "cdpn", "detr3d")
-#: Seconds each method's tiny training and scoring took in a demo lane (8960fcb, one thread):
-#: the lanes take the longest first, so that the last to finish is a short one (3DETR then
-#: CDPN beside NeRF-Loc then DETR3D ended 32 s apart; longest first, about 20 s).
-LANE_SECONDS = {"cdpn": 200.0, "nerfloc": 194.0, "3detr": 134.0, "detr3d": 108.0}
+#: Seconds each method's tiny training and scoring took in a demo lane (7d83b5e, one thread;
+#: 3DETR's were 153 s before its farthest-point sampling ran in numpy): the lanes take the
+#: longest first, so that the last to finish is a short one (3DETR then CDPN beside NeRF-Loc
+#: then DETR3D ended 32 s apart at 8960fcb; longest first 20 s, and now 7 s).
+LANE_SECONDS = {"cdpn": 222.0, "nerfloc": 219.0, "3detr": 127.0, "detr3d": 117.0}
 
 
 #: The demo's classes: every test-scenes class must be seen in training (per-class AP of a
