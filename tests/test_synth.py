@@ -477,3 +477,49 @@ def test_feature_points_lie_on_visible_surfaces(caps):
             close += (err < 0.03 + 0.02 * pc[:, 2]).sum()
             total += len(pc)
         assert close > 0.9 * total, close / total
+
+
+# ------------------------------------------------------------ the easy suite is frozen
+#: sha256 of every file (and of the raw in-memory frames) of small easy clips, recorded before
+#: the hard suite was added (issue 26): the easy suite's output must never change, so that the
+#: demo's clips, shards and leaderboard stay the same. (video.MOV's bytes depend on the
+#: OpenCV/FFmpeg build as well; the frames' digest does not.)
+EASY_GOLDEN = [
+    (dict(seed=3, num_frames=6, width=90, height=120), {
+        "annotation.pbdata": "7ba213e5305288d20f92f6d5014d022d1400a1644684bcbea5d6123c657173e7",
+        "geometry.pbdata": "5bf2e174e52fbbdc65edc521c59173edbcabddf1e58f0556c9f88e13ee3932ea",
+        "synth_info.json": "20766c6ee978fdbd654ac82f8c0d9d3a8eb18135b366a2df654efce20534ba17",
+        "video.MOV": "b7570d19626ffad124a88fff873d7bcdd7bd53d318348e3e8461e44dc52e40be",
+        "frames": "14995edf2284052568334a5ed3af3fb0d5fc2d14a24cda120130bb92a2bb583d"}),
+    (dict(seed=0, num_frames=4, width=90, height=120,
+          category_pool=("cereal_box", "cup", "laptop"), num_objects=3), {
+        "annotation.pbdata": "797820d361fc69eef79b3dc5aed2ecc48476acc69aa0e2af8b11491126d49b03",
+        "geometry.pbdata": "509c8d87c5a568c0cc277636e98e38a236f49d5b0b705caef0427aaba1e3a78c",
+        "synth_info.json": "1609d04368492aeb7661db790a74ece68b8f8ca8624dceccd661f78ea375dc71",
+        "video.MOV": "49007e03934bab3c9375b758d3f16a3c0b083f4993505f736ba43df39c5fcf86",
+        "frames": "f61a8474f87a8abc1f28f55dfe5939a3ae630a51060d57072966bb90931e4f53"}),
+    (dict(seed=21, num_frames=3, width=45, height=60, num_objects=2), {
+        "annotation.pbdata": "41d1827aa36fe7ac47bfa9e6835a487b4788910e00d2349c83098eea8a9d4227",
+        "geometry.pbdata": "2c07d8f6790e20bb2ee7a6819b0d2265390873f3e2429874fe2f6b212704b563",
+        "synth_info.json": "dc7c9dba1be12a284618cd0a2d30b075bf4478559a0cb062e4faa635fc884085",
+        "video.MOV": "830eadcecd74cfab16c4b7c587dd87ba46adcca602b5792204e6b2f3258203d2",
+        "frames": "b6aacb674106a95415a0276698798f3432e89945b0beae6141bc1f598e0b59e5"}),
+]
+
+
+@pytest.mark.parametrize("kwargs,digests", EASY_GOLDEN)
+def test_easy_suite_output_is_byte_identical(tmp_path, kwargs, digests):
+    import hashlib
+
+    from nerflocbench.io.synth import generate_clips
+
+    folder = generate_clips(tmp_path, num_clips=1, progress=False, **kwargs)[0]
+    got = {f.name: hashlib.sha256(f.read_bytes()).hexdigest() for f in folder.iterdir()}
+    kw = dict(kwargs)
+    cap = build_synthetic_capture(kw.pop("seed"), kw.pop("num_frames"), kw.pop("width"),
+                                  kw.pop("height"), **kw)
+    h = hashlib.sha256()
+    for frame in cap.frames:
+        h.update(frame.tobytes())
+    got["frames"] = h.hexdigest()
+    assert got == digests
