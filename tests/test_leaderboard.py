@@ -112,10 +112,90 @@ def test_errors(runs, tmp_path):
     del bad["mAP"]
     (tmp_path / "x").mkdir()
     (tmp_path / "x" / "metrics.json").write_text(json.dumps(bad))
-    with pytest.raises(NerfLocBenchError, match=r"x/metrics.json: missing key 'mAP'"):
+    # the only run is invalid: no table, and the message names it and its problem
+    with pytest.raises(NerfLocBenchError, match=r"no scored run .* skipped 1 invalid, e\.g\. "
+                                                r"x/metrics.json \(missing key 'mAP'\)"):
         export_leaderboard(tmp_path, "csv")
     with pytest.raises(NerfLocBenchError, match="unknown format"):
         export_leaderboard(root, "xlsx")
+
+
+def _put(board: Path, name: str, doc) -> None:
+    (board / name).mkdir(parents=True)
+    text = doc if isinstance(doc, str) else json.dumps(doc)
+    (board / name / "metrics.json").write_text(text)
+
+
+def _tampered(expected):
+    """name -> (metrics.json content, the problem its skipped entry names)."""
+    good = expected["shifty"]
+
+    def edit(fn):
+        doc = json.loads(json.dumps(good))
+        fn(doc)
+        return doc
+    return {
+        "avg5": (edit(lambda d: d.update(average=5.0)), "average: 5.0 is above the maximum 1"),
+        "pct": (edit(lambda d: d["mAP"].update({"0.5": "91%"})),
+                "mAP.0.5: expected number or null, got string"),
+        "neg": (edit(lambda d: d["recall"].update({"0.5": -0.1})),
+                "recall.0.5: -0.1 is below the minimum 0"),
+        "cls": (edit(lambda d: d["per_class"][next(iter(d["per_class"]))].update({"0.9": 6.11})),
+                "is above the maximum 1"),
+        "ref": (edit(lambda d: d.update(refined={"mAP": {"0.5": 1.17}, "average": 0.5})),
+                "refined.mAP.0.5: 1.17 is above the maximum 1"),
+        "refstr": (edit(lambda d: d.update(refined={"mAP": {}, "average": "50 %"})),
+                   "refined.average: expected number or null, got string"),
+        "views": (edit(lambda d: d.update(num_views="10")),
+                  "num_views: expected integer, got string"),
+        "nan": (json.dumps(good).replace(f'"average": {json.dumps(good["average"])}',
+                                         '"average": NaN'), "average: non-finite number nan"),
+        "broken": ('{"format": "nerflocbench-metrics", "mAP": ', "not readable JSON"),
+    }
+
+
+def test_invalid_runs_are_skipped_and_the_export_goes_on(runs, tmp_path):
+    """A metrics.json that breaks the schema (an Average of 5.0 would print as 500 %, a
+    "91%" string would go into the CSV) or is not JSON is left out with a one-line reason
+    naming it; the valid runs still make the table, with the same numbers."""
+    root, expected, _ = runs
+    board = Path(shutil.copytree(root, tmp_path / "runs"))
+    want, _ = export_leaderboard(root, "csv")
+    tampered = _tampered(expected)
+    for name, (doc, _) in tampered.items():
+        _put(board, name, doc)
+    text, skipped = export_leaderboard(board, "csv")
+    assert text == want                              # the same rows, the bad ones left out
+    assert skipped[skipped.index("fit/metrics.json")] == "fit/metrics.json"
+    for name, (_, problem) in tampered.items():
+        entry = [s for s in skipped if s.startswith(f"{name}/metrics.json (")]
+        assert len(entry) == 1 and problem in entry[0] and "\n" not in entry[0], (name, skipped)
+    assert len(skipped) == 1 + len(tampered)
+    md, _ = export_leaderboard(board, "md")
+    assert "500.00" not in md and "91%" not in md and "nan" not in md.lower()
+
+
+def test_cli_export_names_the_skipped_invalid_run(runs, tmp_path):
+    root, expected, _ = runs
+    board = Path(shutil.copytree(root, tmp_path / "runs"))
+    doc, problem = _tampered(expected)["avg5"]
+    _put(board, "avg5", doc)
+    res = CliRunner().invoke(main, ["leaderboard", "export", "--runs", str(board),
+                                    "--format", "csv"])
+    assert res.exit_code == 0, res.output
+    assert len(pd.read_csv(io.StringIO(res.stdout))) == 3
+    assert f"avg5/metrics.json ({problem})" in res.stderr
+    assert "Traceback" not in res.output
+
+
+def test_schema_accepts_what_score_writes(runs):
+    """The metrics score wrote pass the stricter schema, and its bounds are really there."""
+    from nerflocbench.schemas import first_problem
+    _, expected, _ = runs
+    for m in expected.values():
+        assert first_problem(m, "metrics.schema.json") is None
+    bad = dict(expected["oracle"], average=1.0 + 1e-12)
+    assert "above the maximum 1" in first_problem(bad, "metrics.schema.json")
 
 
 def test_cli_leaderboard_export(runs, tmp_path):

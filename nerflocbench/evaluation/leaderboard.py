@@ -2,9 +2,12 @@
 
 Every ``metrics.json`` under the folder (recursively) that carries ``"format":
 "nerflocbench-metrics"`` is a scored run; other files called ``metrics.json`` (NeRF fits, for
-instance) are listed in ``skipped`` and left out. A scored run that does not follow
-``data_specs/metrics.schema.json`` is an error (one line naming the file). A run scored with
-``--refine`` adds a second row, ``refined = yes``.
+instance) are listed in ``skipped`` and left out. A file that is not readable JSON, or a scored
+run that does not follow ``data_specs/metrics.schema.json`` (an AP, recall or Average that is
+not a fraction in [0, 1] or null - ``5.0``, ``"91%"`` -, a missing block, a count that is no
+integer, ...), is also left out, listed in ``skipped`` as ``"PATH (problem)"``: a file handed
+over by someone else must not print 500 % into the table, nor stop the others' rows. A run
+scored with ``--refine`` adds a second row, ``refined = yes``.
 
 Columns (:data:`COLUMNS`): method, modality, fusion, streams, refined, split, protocol,
 dataset_version (the benchmark's shard schema version), manifest_hash, mAP@0.1, mAP@0.5,
@@ -29,7 +32,8 @@ import os
 from pathlib import Path
 
 from ..errors import NerfLocBenchError
-from .scoring import METRICS_FORMAT, validate_against_schema
+from ..schemas import first_problem
+from .scoring import METRICS_FORMAT
 
 __all__ = ["COLUMNS", "PERCENT_COLUMNS", "MARGIN_COLUMNS", "collect_runs", "leaderboard_frame",
            "to_markdown", "export_leaderboard"]
@@ -45,26 +49,38 @@ MARGIN_COLUMNS = {"margin_mAP@0.1": "mAP@0.1", "margin_mAP@0.5": "mAP@0.5",
                   "margin_mAP@0.9": "mAP@0.9", "margin_average": "Average"}
 
 
+def _problem(path: Path) -> tuple[dict | None, str | None]:
+    """``(doc, problem)`` of one ``metrics.json``: the parsed document, and None or the one
+    line that makes it unusable (not readable JSON; for a scored run, its first deviation from
+    ``metrics.schema.json``, ``"average: 5.0 is above the maximum 1"``)."""
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        return None, " ".join(f"not readable JSON ({exc})".split())
+    if isinstance(doc, dict) and doc.get("format") == METRICS_FORMAT:
+        return doc, first_problem(doc, "metrics.schema.json")
+    return doc, None
+
+
 def collect_runs(runs_dir: str | os.PathLike) -> tuple[list[dict], list[str]]:
     """``(runs, skipped)``: the parsed scored ``metrics.json`` files under ``runs_dir``
-    (sorted by path; each with ``"_path"`` added, relative to ``runs_dir``) and the paths of
-    the other ``metrics.json`` files."""
+    (sorted by path; each with ``"_path"`` added, relative to ``runs_dir``) and the others,
+    sorted by path: the path of each file that is not a scored run, ``"PATH (problem)"`` (one
+    line) for each that cannot be read or breaks the schema (module docstring)."""
     root = Path(runs_dir)
     if not root.is_dir():
         raise NerfLocBenchError(f"{root}: no such folder")
     runs, skipped = [], []
     for path in sorted(root.rglob("metrics.json")):
         rel = str(path.relative_to(root))
-        try:
-            doc = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            raise NerfLocBenchError(f"{path}: not readable JSON ({exc})") from None
-        if not isinstance(doc, dict) or doc.get("format") != METRICS_FORMAT:
+        doc, problem = _problem(path)
+        if problem is not None:
+            skipped.append(f"{rel} ({problem})")
+        elif not isinstance(doc, dict) or doc.get("format") != METRICS_FORMAT:
             skipped.append(rel)
-            continue
-        validate_against_schema(doc, "metrics.schema.json", str(path), NerfLocBenchError)
-        doc["_path"] = rel
-        runs.append(doc)
+        else:
+            doc["_path"] = rel
+            runs.append(doc)
     return runs, skipped
 
 
@@ -161,13 +177,17 @@ def to_markdown(df) -> str:
 def export_leaderboard(runs_dir: str | os.PathLike, fmt: str = "md",
                        out: str | os.PathLike | None = None) -> tuple[str, list[str]]:
     """The leaderboard of ``runs_dir`` as CSV (``fmt="csv"``, fractions) or Markdown
-    (``"md"``); written to ``out`` when given. Returns ``(text, skipped files)``."""
+    (``"md"``); written to ``out`` when given. Returns ``(text, skipped files)``
+    (:func:`collect_runs`: the files that are not scored runs, and the invalid ones with
+    their problem, each left out while the others make the table)."""
     if fmt not in ("csv", "md"):
         raise NerfLocBenchError(f"unknown format {fmt!r}; choose csv or md")
     runs, skipped = collect_runs(runs_dir)
     if not runs:
+        bad = [s for s in skipped if not s.endswith("metrics.json")]  # "PATH (problem)"
         raise NerfLocBenchError(f"{runs_dir}: no scored run (metrics.json written by "
-                                f"`nerflocbench score`) found")
+                                f"`nerflocbench score`) found"
+                                + (f"; skipped {len(bad)} invalid, e.g. {bad[0]}" if bad else ""))
     df = leaderboard_frame(runs)
     text = df.to_csv(index=False) if fmt == "csv" else to_markdown(df)
     if out is not None:
