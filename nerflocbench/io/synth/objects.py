@@ -1,7 +1,8 @@
 """Object models of the nine Objectron categories, built from primitives with typical metric sizes.
 
 An object lives in its own frame (y up, resting on y = 0, its tight box centred over the
-origin) and is posed in the scene by a yaw about +y and a translation.
+origin) and is posed in the scene by a yaw about +y and a translation; a lying object (the hard
+suite) is first turned by a quarter turn about a horizontal axis of its own frame (``tilt``).
 """
 
 from __future__ import annotations
@@ -30,6 +31,9 @@ class SceneObject:
         position: (3,) object-frame origin in the scene, metres.
         box_center: (3,) tight box centre in the object frame, metres.
         box_scale: (3,) tight box full extents along the object axes, metres.
+        tilt: ``None`` (upright) or a (3, 3) rotation of the object frame applied before the
+            yaw: a quarter turn about the object's x or z axis for a lying object, so that its
+            box stays tight and one box axis stays vertical.
     """
 
     category: str
@@ -38,6 +42,7 @@ class SceneObject:
     position: np.ndarray = field(default_factory=lambda: np.zeros(3))
     box_center: np.ndarray = field(default_factory=lambda: np.zeros(3))
     box_scale: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    tilt: np.ndarray | None = None
 
     def fit_box(self) -> None:
         """Set ``box_center``/``box_scale`` to the tight box of the primitives (object frame)."""
@@ -51,8 +56,9 @@ class SceneObject:
 
     @property
     def rotation(self) -> np.ndarray:
-        """(3, 3) object -> scene rotation."""
-        return rot_y(self.yaw)
+        """(3, 3) object -> scene rotation: ``rot_y(yaw)``, times ``tilt`` when lying."""
+        r = rot_y(self.yaw)
+        return r if self.tilt is None else r @ self.tilt
 
     def to_scene(self, pts: np.ndarray) -> np.ndarray:
         """Object-frame points (..., 3) -> scene frame (..., 3)."""
@@ -60,7 +66,23 @@ class SceneObject:
 
     def footprint_radius(self) -> float:
         """Radius (m) of the vertical cylinder about the box centre that holds the box."""
-        return float(0.5 * np.hypot(self.box_scale[0], self.box_scale[2]))
+        s = self.box_scale if self.tilt is None else np.abs(self.tilt) @ self.box_scale
+        return float(0.5 * np.hypot(s[0], s[2]))
+
+    def scene_half_extents(self) -> np.ndarray:
+        """(3,) half extents (m) of the posed box along scene x, y, z (its support function)."""
+        return 0.5 * np.abs(self.rotation) @ self.box_scale
+
+    def box_center_scene(self) -> np.ndarray:
+        """(3,) the tight box centre in the scene, metres."""
+        return self.to_scene(self.box_center)
+
+    def rest_on(self, x: float, z: float, top: float) -> None:
+        """Move the object so that its box centre is above scene (x, z) and its box bottom
+        (= its lowest point: the box is tight) lies at height ``top`` (m): it rests there."""
+        half = self.scene_half_extents()
+        want = np.array([x, top + half[1], z])
+        self.position = want - self.rotation @ self.box_center
 
 
 def build_object(category: str, rng: np.random.Generator) -> SceneObject:

@@ -1,7 +1,10 @@
 """Rendering a synthetic scene: one pinhole view ray-cast with supersampling and simple shading.
 
-Shading is Lambertian with one fixed directional light plus ambient (view independent), with
-soft blob shadows of the objects on the floor; the supersampled image is box filtered.
+Shading is Lambertian (view independent): in the easy suite one fixed directional light plus
+ambient, with soft blob shadows of the objects on the floor; in the hard suite the scene's
+:class:`~.lights.Lighting` (coloured lights, an exposure gain per frame), with soft contact
+shadows under every object and piece of furniture on whatever it stands on. The supersampled
+image is box filtered.
 """
 
 from __future__ import annotations
@@ -30,7 +33,8 @@ class RenderResult:
         rgb: (H, W, 3) uint8 RGB, the frame (box-filtered from the supersampled render).
         depth: (Hs, Ws) float32, camera z-depth (metres) of the supersampled rays.
         primitive: (Hs, Ws) int32, index into ``scene.flat_primitives()`` hit, -1 = room.
-        object_index: (Hs, Ws) int32, index of the object hit, -1 = room.
+        object_index: (Hs, Ws) int32, index of the (annotated) object hit, -1 = room, and
+            ``-2 - j`` for furniture piece j (so ``< 0``: not an annotated object).
         supersample: the integer supersampling factor s (Hs = s H, Ws = s W); with s = 1 every
             ray goes through a pixel centre; ray (row i, col j) passes through the continuous
             pixel point ((j + 0.5) / s, (i + 0.5) / s).
@@ -87,7 +91,7 @@ def _project_rect(corners: np.ndarray, w2c: np.ndarray, k: np.ndarray, ws: int, 
 
 
 def render_view(scene: Scene, k: np.ndarray, cam_to_world: np.ndarray, width: int, height: int,
-                supersample: int = 2) -> RenderResult:
+                supersample: int = 2, gain: float = 1.0) -> RenderResult:
     """Ray-cast one pinhole view of ``scene``.
 
     Args:
@@ -95,6 +99,8 @@ def render_view(scene: Scene, k: np.ndarray, cam_to_world: np.ndarray, width: in
             at +0.5).
         cam_to_world: (4, 4) OpenCV camera -> world (the scene's world, metres).
         supersample: integer s >= 1: s x s rays per pixel on a regular sub-grid, box filtered.
+        gain: exposure gain multiplying the linear image before quantisation (the hard
+            suite's per-frame drift; 1 leaves the image as it is).
 
     Returns:
         a :class:`RenderResult`.
@@ -131,7 +137,7 @@ def render_view(scene: Scene, k: np.ndarray, cam_to_world: np.ndarray, width: in
 
     flat = scene.flat_primitives()
     obj_rects = []
-    for obj in scene.objects:
+    for obj in scene.solids:
         corners = _box_corners(obj.box_center, obj.box_scale)
         obj_rects.append(_project_rect(obj.to_scene(corners), w2c, ks, ws, hs))
     for pi, (oi, prim, r_p, c_p) in enumerate(flat):
@@ -155,6 +161,8 @@ def render_view(scene: Scene, k: np.ndarray, cam_to_world: np.ndarray, width: in
 
     light = LIGHT_DIR.astype(np.float32)
     planes = [np.empty(n, dtype=np.float32) for _ in range(3)]
+    lighting = scene.lighting
+    casters = _contact_casters(scene) if lighting is not None else None
 
     # --- room shading (floor = ground plane, walls, ceiling)
     is_room = prim_buf < 0
@@ -167,7 +175,15 @@ def render_view(scene: Scene, k: np.ndarray, cam_to_world: np.ndarray, width: in
     def hit(idx, a):
         return np.float32(o[a]) + np.take(t_buf, idx) * np.take(dirs[a], idx)
 
-    if len(floor_idx):
+    if len(floor_idx) and lighting is not None:
+        fx, fz = hit(floor_idx, 0), hit(floor_idx, 2)
+        alb = room.floor.planes(fx, None, fz)
+        fy = np.full(len(fx), np.float32(room.lo[1]), np.float32)
+        irr = lighting.irradiance(fx, fy, fz, 0.0, 1.0, 0.0)
+        dark = _contact_shadow(casters, fx, fy, fz)
+        for c in range(3):
+            planes[c][floor_idx] = alb[c] * irr[c] * dark
+    elif len(floor_idx):
         fx, fz = hit(floor_idx, 0), hit(floor_idx, 2)
         alb = room.floor.planes(fx, None, fz)
         shade = np.full(len(fx), np.float32(AMBIENT + DIFFUSE * light[1]), np.float32)
@@ -178,7 +194,14 @@ def render_view(scene: Scene, k: np.ndarray, cam_to_world: np.ndarray, width: in
             shade *= np.float32(1.0) - np.float32(0.45) * np.exp(dd * np.float32(-1.0 / (0.8 * rad * rad)))
         for c in range(3):
             planes[c][floor_idx] = alb[c] * shade
-    if len(ceil_idx):
+    if len(ceil_idx) and lighting is not None:
+        cx_, cz_ = hit(ceil_idx, 0), hit(ceil_idx, 2)
+        alb = room.ceiling.planes(cx_, None, cz_)
+        cy_ = np.full(len(cx_), np.float32(room.hi[1]), np.float32)
+        irr = lighting.irradiance(cx_, cy_, cz_, 0.0, -1.0, 0.0)
+        for c in range(3):
+            planes[c][ceil_idx] = alb[c] * irr[c]
+    elif len(ceil_idx):
         cx_, cz_ = hit(ceil_idx, 0), hit(ceil_idx, 2)
         alb = room.ceiling.planes(cx_, None, cz_)
         for c in range(3):
@@ -191,13 +214,21 @@ def render_view(scene: Scene, k: np.ndarray, cam_to_world: np.ndarray, width: in
         # horizontal coordinate along the wall, offset per wall so each wall differs
         u = np.where(on_x, wz + np.float32(17.3) * sx, wx + np.float32(31.7) * sz)
         alb = room.walls.planes(u, wy, None)
-        n_dot = np.where(on_x, -sx * light[0], -sz * light[2])
-        lam = np.float32(AMBIENT) + np.float32(DIFFUSE) * np.maximum(n_dot, np.float32(0.0))
-        for c in range(3):
-            planes[c][wall_idx] = alb[c] * lam
+        if lighting is not None:
+            zero = np.float32(0.0)
+            irr = lighting.irradiance(wx, wy, wz, np.where(on_x, -sx, zero), zero,
+                                      np.where(on_x, zero, -sz))
+            for c in range(3):
+                planes[c][wall_idx] = alb[c] * irr[c]
+        else:
+            n_dot = np.where(on_x, -sx * light[0], -sz * light[2])
+            lam = np.float32(AMBIENT) + np.float32(DIFFUSE) * np.maximum(n_dot, np.float32(0.0))
+            for c in range(3):
+                planes[c][wall_idx] = alb[c] * lam
 
     # --- objects
     obj_buf = np.full(n, -1, dtype=np.int32)
+    n_obj = len(scene.objects)
     hit_idx = np.nonzero(~is_room)[0]
     if len(hit_idx):
         hp = prim_buf[hit_idx]
@@ -208,12 +239,24 @@ def render_view(scene: Scene, k: np.ndarray, cam_to_world: np.ndarray, width: in
             sel = hit_idx[starts[pi]:starts[pi + 1]]
             if not len(sel):
                 continue
-            obj_buf[sel] = oi
+            obj_buf[sel] = oi if oi < n_obj else -2 - (oi - n_obj)
             p_s = np.stack([hit(sel, a) for a in range(3)], axis=1)
             p_l = (p_s - c_p.astype(np.float32)) @ r_p.astype(np.float32)
             n_s = surface_normals(prim, p_l) @ r_p.T.astype(np.float32)
-            lam = np.float32(AMBIENT) + np.float32(DIFFUSE) * np.maximum(n_s @ light, 0.0)
             alb = prim.texture.planes(p_l[:, 0].copy(), p_l[:, 1].copy(), p_l[:, 2].copy())
+            if lighting is not None:
+                irr = lighting.irradiance(p_s[:, 0].copy(), p_s[:, 1].copy(), p_s[:, 2].copy(),
+                                          n_s[:, 0], n_s[:, 1], n_s[:, 2])
+                if oi >= n_obj:     # furniture: contact shadows on its tops
+                    up = n_s[:, 1] > 0.99
+                    dark = np.ones(len(sel), np.float32)
+                    dark[up] = _contact_shadow(casters, p_s[up, 0].copy(), p_s[up, 1].copy(),
+                                               p_s[up, 2].copy())
+                    irr = [i * dark for i in irr]
+                for c in range(3):
+                    planes[c][sel] = alb[c] * irr[c]
+                continue
+            lam = np.float32(AMBIENT) + np.float32(DIFFUSE) * np.maximum(n_s @ light, 0.0)
             for c in range(3):
                 planes[c][sel] = alb[c] * lam
 
@@ -224,6 +267,8 @@ def render_view(scene: Scene, k: np.ndarray, cam_to_world: np.ndarray, width: in
             pl = cv2.resize(pl, (width, height), interpolation=cv2.INTER_AREA)
         chans.append(pl)
     img = np.stack(chans, axis=-1) * np.float32(255.0)
+    if gain != 1.0:
+        img *= np.float32(gain)
     rgb = np.clip(np.round(img), 0, 255).astype(np.uint8)
     return RenderResult(rgb=rgb, depth=t2, primitive=p2, object_index=obj_buf.reshape(hs, ws),
                         supersample=s, cam_to_world=np.asarray(cam_to_world, dtype=np.float64),
@@ -233,3 +278,34 @@ def render_view(scene: Scene, k: np.ndarray, cam_to_world: np.ndarray, width: in
 def _box_corners(center: np.ndarray, scale: np.ndarray) -> np.ndarray:
     """(8, 3) corners of an axis-aligned box (centre (3,), full extents (3,)), Objectron order."""
     return center + UNIT_BOX_KEYPOINTS[1:] * scale
+
+
+def _contact_casters(scene: Scene) -> np.ndarray:
+    """(M, 5) float32 rows (x, z, bottom height, 1 / (0.8 r^2), strength) of every solid.
+
+    r is the solid's footprint radius (at least 5 cm); objects darken what they stand on by up
+    to 45 %, furniture by up to 30 % (its footprint is large and mostly open, as under a table).
+    """
+    rows = []
+    n_obj = len(scene.objects)
+    for i, solid in enumerate(scene.solids):
+        c = solid.to_scene(solid.box_center)
+        half = solid.scene_half_extents()
+        rad = max(solid.footprint_radius(), 0.05)
+        rows.append((c[0], c[2], c[1] - half[1], 1.0 / (0.8 * rad * rad),
+                     0.45 if i < n_obj else 0.3))
+    return np.asarray(rows, np.float32).reshape(-1, 5)
+
+
+def _contact_shadow(casters: np.ndarray, x: np.ndarray, y: np.ndarray, z: np.ndarray
+                    ) -> np.ndarray:
+    """(M,) float32 darkening factor in (0, 1] at up-facing points (M,) (scene frame, m):
+    a soft blob under each solid whose bottom lies within 2 mm of the point's height."""
+    dark = np.ones(len(x), np.float32)
+    for cx, cz, bottom, inv, strength in casters:
+        on = np.abs(y - bottom) < np.float32(2e-3)
+        if not on.any():
+            continue
+        dd = (x[on] - cx) ** 2 + (z[on] - cz) ** 2
+        dark[on] *= np.float32(1.0) - strength * np.exp(-dd * inv)
+    return dark

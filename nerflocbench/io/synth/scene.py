@@ -39,18 +39,33 @@ class Scene:
 
     Attributes:
         room: the :class:`Room`.
-        objects: the :class:`SceneObject` list (index = object index, id = index + 1).
+        objects: the annotated :class:`SceneObject` list (index = object index, id = index + 1).
         scene_to_world: (4, 4) rigid transform scene -> world (ARKit-like world).
+        furniture: tables and boxes (:class:`~.furniture.Furniture`, never annotated; the hard
+            suite's; empty in the easy suite).
+        lighting: the hard suite's :class:`~.lights.Lighting`; ``None``: the easy suite's one
+            fixed light.
     """
 
     room: Room
     objects: list[SceneObject]
     scene_to_world: np.ndarray = field(default_factory=lambda: np.eye(4))
+    furniture: list[SceneObject] = field(default_factory=list)
+    lighting: object | None = None
+
+    @property
+    def solids(self) -> list[SceneObject]:
+        """The objects, then the furniture: what :meth:`flat_primitives` indexes."""
+        return list(self.objects) + list(self.furniture)
 
     def flat_primitives(self) -> list[tuple[int, Primitive, np.ndarray, np.ndarray]]:
-        """(object index, primitive, (3, 3) local -> scene rotation, (3,) scene centre) list."""
+        """(solid index, primitive, (3, 3) local -> scene rotation, (3,) scene centre) list.
+
+        The solid index indexes :attr:`solids`: ``i < len(objects)`` is object i, larger ones
+        are furniture ``i - len(objects)``.
+        """
         out = []
-        for oi, obj in enumerate(self.objects):
+        for oi, obj in enumerate(self.solids):
             ro = obj.rotation
             for prim in obj.primitives:
                 out.append((oi, prim, ro @ prim.rotation, ro @ prim.center + obj.position))
