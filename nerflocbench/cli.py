@@ -184,12 +184,19 @@ def main(debug: bool) -> None:
               help="Portrait frame size WIDTHxHEIGHT.")
 @click.option("--categories", default=None, metavar="A,B,...",
               help="Draw the objects' categories from these only (default: all nine).")
-@click.option("--objects", "num_objects", type=click.IntRange(min=1, max=3), default=None,
-              help="Distinct objects per clip (default: 1 to 3 at random).")
+@click.option("--objects", "num_objects", type=click.IntRange(min=1, max=6), default=None,
+              help="Objects per clip: easy 1-3 distinct (default 1 to 3 at random), hard 1-6 "
+                   "(repeats possible; default 1 to 6 at random).")
+@click.option("--suite", type=click.Choice(["easy", "hard"]), default="easy", show_default=True,
+              help="easy: objects upright on the floor, one light (the demo's); hard: lying "
+                   "objects, tables and boxes, near walls, coloured lights, partial orbits.")
 def synth(out: Path, num_clips: int, seed: int, frames: int, size: str,
-          categories: str | None, num_objects: int | None) -> None:
+          categories: str | None, num_objects: int | None, suite: str) -> None:
     """Write synthetic clips in the exact Objectron format to OUT/<clip>/."""
     from .io.synth import check_category_pool, generate_clips
+    if suite == "easy" and num_objects is not None and num_objects > 3:
+        raise click.BadParameter(f"{num_objects} is more than the easy suite's 3 (the hard "
+                                 f"suite holds up to 6)", param_hint="--objects")
     width, height = _parse_size(size)
     pool = None
     if categories is not None:

@@ -1,11 +1,28 @@
-"""Procedural synthetic captures shaped like Objectron clips.
+"""Procedural synthetic captures shaped like Objectron clips, in two suites.
 
 What a scene contains (all deterministic per seed). One module per concept:
 :mod:`~.textures` (procedural textures and their random styles), :mod:`~.primitives` (boxes,
 tubes, ellipsoids), :mod:`~.raycast` (ray / primitive intersections, normals),
 :mod:`~.objects` (the nine categories' models), :mod:`~.scene` (room and object layout),
-:mod:`~.render` (ray-cast views, shading) and :mod:`~.capture` (camera path, feature points,
-annotations, clip files):
+:mod:`~.render` (ray-cast views, shading), :mod:`~.noise` (smooth random signals) and
+:mod:`~.capture` (camera path, feature points, annotations, clip files; the suite switch).
+The hard suite adds :mod:`~.layout` (objects lying or on supports, walls), :mod:`~.furniture`
+(tables, boxes), :mod:`~.lights` (coloured lights, exposure drift), :mod:`~.orbit` (partial
+orbits) and :mod:`~.hard` (their order and record); :mod:`~.info` reads either suite's
+``synth_info.json``.
+
+The **hard** suite (``suite="hard"``, ``nerflocbench synth --suite hard``): 1-6 objects drawn
+from the nine classes with replacement (several instances of a class possible), upright or
+lying (a quarter turn about a horizontal axis of the object, resting on its support), on the
+floor, on tables (0.42-0.8 m) or on boxes (on the floor, or small ones on a table), so at
+several heights; sometimes an empty table or box beside them; walls 0.15-1.2 m from the group
+where the camera does not pass; 2-3 coloured lights (directional or point) and an exposure
+gain drifting along the clip; a partial orbit of 60-360 degrees at varied heights
+(0.35-1.9 m) and distances, always looking at the objects. The up direction still comes from
+the capture (the floor's plane anchor), never from the boxes, which follow the objects (a
+lying object's box y axis is horizontal). Furniture and walls are never annotated.
+
+The **easy** suite (the default, the demo's; its output is frozen):
 
 - A room: an axis-aligned box whose walls stand 3-5 m from the objects and whose ceiling is
   2.6-3.2 m high. Its floor is the ground plane, textured as tiles, wooden planks or carpet
@@ -36,11 +53,14 @@ annotations, clip files):
 
 from __future__ import annotations
 
-from .capture import (FPS, GENERATOR_VERSION, SyntheticCapture, build_synthetic_capture,
-                      generate_clips, make_synthetic_capture, make_synthetic_clip)
+from .capture import (FPS, GENERATOR_VERSION, SUITES, SyntheticCapture,
+                      build_synthetic_capture, generate_clips, make_synthetic_capture,
+                      make_synthetic_clip)
+from .info import read_synth_info
+from .layout import MAX_OBJECTS as HARD_MAX_OBJECTS
 from .objects import CATEGORIES
 from .scene import check_category_pool
 
 __all__ = ["make_synthetic_clip", "make_synthetic_capture", "build_synthetic_capture",
            "generate_clips", "SyntheticCapture", "CATEGORIES", "GENERATOR_VERSION", "FPS",
-           "check_category_pool"]
+           "check_category_pool", "SUITES", "HARD_MAX_OBJECTS", "read_synth_info"]

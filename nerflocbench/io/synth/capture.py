@@ -7,23 +7,29 @@ See :mod:`nerflocbench.io.synth` for what a capture holds.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
 
 import cv2
 import numpy as np
 
+from ...errors import NerfLocBenchError
 from ...geometry.boxes import corners_from_box
 from ...geometry.cameras import corner_visibility, invert_pose, look_at, project
 from ...geometry.rotations import rot_y
 from ...progress import Progress
 from ..clip import Clip, ClipObject, FrameAnnotation, frames_from_arrays
+from .noise import smooth_noise as _smooth_noise
 from .render import RenderResult, render_view
 from .scene import Scene, build_scene
 
 GENERATOR_VERSION = "1"
 FPS = 30.0
+#: The scene suites: ``easy`` (1-3 distinct objects upright on the floor, one fixed light; the
+#: demo's) and ``hard`` (:mod:`~.hard`: 1-6 objects, lying ones, tables and boxes, near walls,
+#: coloured lights, exposure drift, partial orbits of 60-360 degrees).
+SUITES = ("easy", "hard")
 
 
 @dataclass
@@ -37,6 +43,9 @@ class SyntheticCapture:
         point_ids_per_frame: per frame, (P_i,) int64 ids (the same id = the same point).
         scene: the :class:`~nerflocbench.io.synth.scene.Scene` (scene frame + scene_to_world).
         seed: the seed.
+        suite: ``"easy"`` or ``"hard"``.
+        record: the hard suite's record of the scene (:func:`~.hard.build_hard_scene`), what
+            ``synth_info.json`` adds; empty for the easy suite.
     """
 
     clip: Clip
@@ -45,22 +54,13 @@ class SyntheticCapture:
     point_ids_per_frame: list[np.ndarray]
     scene: Scene
     seed: int
+    suite: str = "easy"
+    record: dict = field(default_factory=dict)
 
 
 def _f32(x) -> np.ndarray:
     """float64 array holding float32-representable values."""
     return np.asarray(x, dtype=np.float32).astype(np.float64)
-
-
-def _smooth_noise(rng: np.random.Generator, n: int, terms: int = 3,
-                  max_cycles: float = 2.0) -> np.ndarray:
-    """(n,) smooth random signal in about [-1, 1] (a few low-frequency sinusoids)."""
-    t = np.linspace(0.0, 1.0, n)
-    out = np.zeros(n)
-    amps = rng.uniform(0.3, 1.0, terms)
-    for a, f, ph in zip(amps, rng.uniform(0.2, max_cycles, terms), rng.uniform(0, 2 * np.pi, terms)):
-        out += a * np.sin(2 * np.pi * f * t + ph)
-    return out / amps.sum()
 
 
 def _camera_path(rng: np.random.Generator, scene: Scene, n: int) -> np.ndarray:
@@ -172,7 +172,8 @@ def build_synthetic_capture(seed: int, num_frames: int = 90, width: int = 360, h
                             categories: list[str] | None = None,
                             progress: Progress | None = None,
                             category_pool: Sequence[str] | None = None,
-                            num_objects: int | None = None) -> SyntheticCapture:
+                            num_objects: int | None = None, suite: str = "easy"
+                            ) -> SyntheticCapture:
     """Build and render one synthetic capture (see the module docstring).
 
     Args:
@@ -181,18 +182,34 @@ def build_synthetic_capture(seed: int, num_frames: int = 90, width: int = 360, h
         width, height: portrait frame size, pixels.
         clip_id: defaults to ``synth_<seed:05d>``.
         supersample: rays per pixel per axis (2 = 2 x 2, 1 = one ray through each pixel centre).
-        categories: force the objects' categories (default: 1-3 distinct random ones).
+        categories: force the objects' categories (default: random ones; easy: 1-3 distinct,
+            hard: 1-6, repeats allowed, and a repeated name here gives several instances).
         category_pool: draw the random categories from these only (default: all nine).
-        num_objects: how many objects (default: 1-3 at random; capped at the pool's size).
+        num_objects: how many objects (default: easy 1-3 at random, capped at the pool's size;
+            hard 1-6, drawn from the pool with replacement).
         progress: an open :class:`Progress` to advance once per rendered frame.
+        suite: ``"easy"`` (the default; its output never changes) or ``"hard"`` (see
+            :mod:`~.hard`).
     """
     if num_frames < 1:
         raise ValueError(f"num_frames must be >= 1, got {num_frames}")
+    if suite not in SUITES:
+        raise NerfLocBenchError(f"unknown suite {suite!r}; choose from {', '.join(SUITES)}")
     ss = np.random.SeedSequence(int(seed))
-    r_scene, r_cam, r_pts = (np.random.default_rng(s) for s in ss.spawn(3))
-    scene = build_scene(r_scene, num_objects=num_objects, categories=categories,
-                        category_pool=category_pool)
-    poses_scene = _camera_path(r_cam, scene, num_frames)
+    record: dict = {}
+    gains = None
+    if suite == "easy":
+        r_scene, r_cam, r_pts = (np.random.default_rng(s) for s in ss.spawn(3))
+        scene = build_scene(r_scene, num_objects=num_objects, categories=categories,
+                            category_pool=category_pool)
+        poses_scene = _camera_path(r_cam, scene, num_frames)
+    else:
+        from .hard import build_hard_scene
+        r_scene, r_cam, r_pts, r_light = (np.random.default_rng(s) for s in ss.spawn(4))
+        scene, poses_scene, record = build_hard_scene(
+            r_scene, r_cam, r_light, num_frames, num_objects=num_objects,
+            categories=categories, category_pool=category_pool)
+        gains = scene.lighting.gains
     scene.scene_to_world = _arkit_world(poses_scene[0])
     t = scene.scene_to_world
     c2w = _f32(t @ poses_scene)
@@ -213,7 +230,8 @@ def build_synthetic_capture(seed: int, num_frames: int = 90, width: int = 360, h
     tracker = _PointTracker(r_pts)
     frames, annotations, ppf, pids = [], [], [], []
     for i in range(num_frames):
-        res = render_view(scene, k, c2w[i], width, height, supersample=supersample)
+        res = render_view(scene, k, c2w[i], width, height, supersample=supersample,
+                          gain=1.0 if gains is None else float(gains[i]))
         frames.append(res.rgb)
         pts, ids = tracker.observe(res, k, c2w[i])
         ppf.append(pts)
@@ -238,7 +256,7 @@ def build_synthetic_capture(seed: int, num_frames: int = 90, width: int = 360, h
                 annotations=annotations, points_world=all_pts[np.sort(first)],
                 plane_transforms=plane, source_format="memory",
                 frame_reader=frames_from_arrays(frames))
-    return SyntheticCapture(clip, frames, ppf, pids, scene, int(seed))
+    return SyntheticCapture(clip, frames, ppf, pids, scene, int(seed), suite, record)
 
 
 def make_synthetic_capture(seed: int, num_frames: int = 90, width: int = 360, height: int = 480,
@@ -268,12 +286,17 @@ def make_synthetic_clip(seed: int, num_frames: int = 90, width: int = 360, heigh
 def generate_clips(out_dir, num_clips: int = 1, seed: int = 0, num_frames: int = 90,
                    width: int = 360, height: int = 480, progress: bool = True,
                    category_pool: Sequence[str] | None = None,
-                   num_objects: int | None = None) -> list[Path]:
+                   num_objects: int | None = None, suite: str = "easy") -> list[Path]:
     """Write ``num_clips`` synthetic clips in the Objectron format; clip i uses ``seed + i``.
 
     ``category_pool`` restricts the objects' random categories (default: all nine);
-    ``num_objects`` fixes how many distinct ones each clip holds (default: 1-3 at random),
-    e.g. every class of a pool of three in every clip (classes balanced).
+    ``num_objects`` fixes how many each clip holds (easy: distinct ones, default 1-3 at
+    random, e.g. every class of a pool of three in every clip: classes balanced; hard: drawn
+    with replacement, default 1-6). ``suite``: ``"easy"`` (the default, byte for byte what it
+    always wrote) or ``"hard"``, whose ``synth_info.json`` adds ``"suite": "hard"`` and the
+    scene's record (per object its class, pose, support and support height; the furniture,
+    room, lights with the exposure gains, and the orbit's arc: see
+    :func:`~.hard.build_hard_scene`); :func:`~.info.read_synth_info` reads either suite's.
 
     Each goes to ``out_dir/synth_<seed+i:05d>/`` (video.MOV, geometry.pbdata,
     annotation.pbdata, plus ``synth_info.json``); the clip id is the folder name.
@@ -281,6 +304,8 @@ def generate_clips(out_dir, num_clips: int = 1, seed: int = 0, num_frames: int =
     """
     from ..objectron import write_objectron_clip
 
+    if suite not in SUITES:
+        raise NerfLocBenchError(f"unknown suite {suite!r}; choose from {', '.join(SUITES)}")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
@@ -289,7 +314,8 @@ def generate_clips(out_dir, num_clips: int = 1, seed: int = 0, num_frames: int =
             s = int(seed) + i
             name = f"synth_{s:05d}"
             cap = build_synthetic_capture(s, num_frames, width, height, clip_id=name, progress=bar,
-                                          category_pool=category_pool, num_objects=num_objects)
+                                          category_pool=category_pool, num_objects=num_objects,
+                                          suite=suite)
             folder = out_dir / name
             folder.mkdir(parents=True, exist_ok=True)
             write_objectron_clip(folder, cap.clip, frames=cap.frames, fps=FPS,
@@ -301,6 +327,8 @@ def generate_clips(out_dir, num_clips: int = 1, seed: int = 0, num_frames: int =
                     "category_pool": None if category_pool is None else list(category_pool),
                     "num_objects": num_objects,
                     "categories": [o.category for o in cap.clip.objects]}
+            if suite != "easy":     # the easy suite's record stays exactly what it was
+                info = {**info, "suite": suite, **cap.record}
             (folder / "synth_info.json").write_text(json.dumps(info, indent=2) + "\n")
             paths.append(folder)
             bar.advance(0, info=name)
