@@ -31,7 +31,10 @@ def fake_arrays(v=3, o=2, h=6, w=4, n=5, seed=0):
         samples = rng.uniform(size=(v, h, w, n, 4)).astype(np.float32)
         samples[..., 3] *= 1e6  # beyond float16: must be clamped, not inf
         arrays[f"views/{s}/samples"] = samples
-        arrays[f"views/{s}/K"] = np.tile(np.eye(3), (v, 1, 1))
+        kmat = np.array([[0.9 * w, 0, w / 2], [0, 0.9 * w, h / 2], [0, 0, 1.0]])
+        if s == "coarse":                       # f / coarse_focal_divisor, as a build has it
+            kmat[[0, 1], [0, 1]] /= ATTRS["coarse_focal_divisor"]
+        arrays[f"views/{s}/K"] = np.tile(kmat, (v, 1, 1))
         arrays[f"views/{s}/rgb"] = rng.integers(0, 255, size=(v, h, w, 3), dtype=np.uint8)
         arrays[f"views/{s}/depth"] = rng.uniform(size=(v, h, w))
         arrays[f"views/{s}/opacity"] = rng.uniform(size=(v, h, w))

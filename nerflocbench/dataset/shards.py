@@ -4,7 +4,7 @@ The schema file is the single definition: :func:`write_shard` checks what it wri
 :func:`open_shard` refuses files written with an unknown or newer schema version, and
 :func:`validate_shard` (``nerflocbench validate``) reports every deviation. The files of a
 built benchmark (``manifest.json``, ``shards/``, ``fields/<stem>/field.pt``) are laid out by
-:class:`BenchLayout`, and :func:`verify_bench` checks one before it is read.
+:class:`BenchLayout`, and :func:`verify_bench` (:mod:`.verify`) checks one before it is read.
 
 Storage choices (measured with ``benchmarks/shard_storage.py`` and ``benchmarks/shard_read.py``):
 
@@ -23,7 +23,6 @@ import hashlib
 import json
 import os
 import re
-import time
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -34,7 +33,7 @@ import numpy as np
 import yaml
 
 from .. import __version__
-from ..atomic import atomic_path, write_json_atomic
+from ..atomic import atomic_path
 from ..errors import NerfLocBenchError
 #: Classes every shard's ``classes`` attribute starts with (alphabetical); defined once in
 #: :mod:`nerflocbench.geometry.conventions`.
@@ -302,59 +301,199 @@ def open_shard(path: str | os.PathLike) -> Shard:
 
 
 def validate_shard(path: str | os.PathLike) -> list[str]:
-    """Every deviation of the shard from the schema, as lines (empty when it conforms)."""
+    """Every deviation of the shard from the schema and from plausible values
+    (:func:`shard_problems`), as ``"<file name>: <problem>"`` lines (empty when it conforms)."""
     try:
         shard = open_shard(path)
     except ShardError as exc:
         return [str(exc)]
     with shard:
-        schema = load_schema()
-        problems = _check_attrs(shard.attrs, schema)
-        present = {}
-        for name in schema.datasets:
-            if name in shard.file:
-                present[name] = shard.file[name]
-        try:
-            check_arrays(present, schema)
-        except ShardError as exc:
-            problems.extend(str(exc).split("; "))
-        if not problems:
-            problems.extend(_check_values(shard, schema))
+        problems = shard_problems(shard)
     return [f"{Path(path).name}: {p}" for p in problems]
 
 
-def _check_values(shard: Shard, schema: Schema) -> list[str]:
-    """Value-level checks beyond shapes: ids in range, poses rigid, depths ordered."""
+def shard_problems(shard: Shard) -> list[str]:
+    """Every deviation of an open shard from the schema (attributes, shapes, dtypes) and, when
+    it conforms, from plausible values (:func:`_check_values`), as ``"<problem>"`` lines.
+
+    Cheap enough to run before every ``score``: it reads the attributes, the datasets' shapes
+    and the small per-view and per-object datasets (poses, intrinsics, depths, ground truth),
+    never the sample arrays or the renders."""
+    schema = load_schema()
+    problems = _check_attrs(shard.attrs, schema)
+    present = {}
+    for name in schema.datasets:
+        if name in shard.file:
+            present[name] = shard.file[name]
+    try:
+        check_arrays(present, schema)
+    except ShardError as exc:
+        problems.extend(str(exc).split("; "))
+    if not problems:
+        problems.extend(_check_values(shard, schema))
+    return problems
+
+
+# Plausibility bounds of a shard's values. They are wide: each refuses only values no capture
+# of objects on a phone (or a NeRF scene of them) can have, which a careless or hostile edit of
+# a shard can (the checksums are only as good as the manifest that holds them).
+#: Rays per image side (H and W, pixels): below this a box centre barely has a pixel to fall
+#: in (every box is ignored, a class vanishes from the mean); above it one view's samples alone
+#: would not fit in memory.
+IMAGE_SIDE_RANGE = (4, 8192)
+#: Field of view along each image axis, degrees (2 atan(side / 2f)): a pinhole camera outside
+#: it is a telescope or a fisheye, which no NeRF sampling here models (fx = 1e-30 is 180).
+FOV_DEGREES_RANGE = (1.0, 170.0)
+#: Largest distance in metres of a camera from the world origin, of a box keypoint from the
+#: camera, and of the far sample depth: a hand-held capture of objects spans a room, not this.
+MAX_SCENE_METRES = 1000.0
+#: Full box sides in metres: smaller than a grain of rice or larger than a house is not an
+#: annotated object (Objectron's readers already skip zero sides).
+BOX_SIDE_METRES_RANGE = (1e-3, 100.0)
+#: Tolerances of exact relations the writer keeps (float32 storage of ``up``; float64 K).
+_UNIT_TOL, _K_TOL = 1e-3, 1e-6
+
+
+def _finite(arr: np.ndarray) -> bool:
+    return bool(np.all(np.isfinite(arr)))
+
+
+def _g(x: float) -> str:
+    return f"{float(x):.3g}"
+
+
+def _intrinsics_problems(name: str, k: np.ndarray, h: int, w: int) -> list[str]:
+    """Problems of finite intrinsics ``k`` (V, 3, 3), pixels, of H x W views: a pinhole matrix
+    (last row 0 0 1, K[1, 0] = 0), positive focal lengths, a field of view inside
+    :data:`FOV_DEGREES_RANGE` on both axes and the principal point inside the image widened by
+    half its size on each side."""
+    if not len(k):
+        return []
+    if (np.abs(k[:, [1, 2, 2], [0, 0, 1]]).max() > _K_TOL
+            or np.abs(k[:, 2, 2] - 1.0).max() > _K_TOL):
+        return [f"{name} is not a pinhole camera matrix (its last row must be 0 0 1 and "
+                f"K[1, 0] 0)"]
     problems = []
+    lo, hi = FOV_DEGREES_RANGE
+    for axis, f, side in (("x", k[:, 0, 0], w), ("y", k[:, 1, 1], h)):
+        if f.min() <= 0:
+            problems.append(f"{name}: focal length f{axis} = {_g(f.min())} pixels is not "
+                            f"positive")
+            continue
+        fov = np.degrees(2 * np.arctan(side / (2 * f)))
+        bad = (fov < lo) | (fov > hi)
+        if bad.any():
+            i = int(np.argmax(bad))
+            problems.append(f"{name}: focal length f{axis} = {_g(f[i])} pixels on a "
+                            f"{side}-pixel side is a field of view of {fov[i]:.4g} degrees, "
+                            f"outside [{lo:g}, {hi:g}]")
+    for axis, c, side in (("cx", k[:, 0, 2], w), ("cy", k[:, 1, 2], h)):
+        if c.min() < -side / 2 or c.max() > 1.5 * side:
+            worst = c.min() if c.min() < -side / 2 else c.max()
+            problems.append(f"{name}: principal point {axis} = {_g(worst)} pixels is far "
+                            f"outside the {side}-pixel side")
+    return problems
+
+
+def _check_values(shard: Shard, schema: Schema) -> list[str]:
+    """Value-level checks beyond shapes: ids in range, finite values, rigid poses, ordered
+    depths, and values inside the plausibility bounds (:data:`IMAGE_SIDE_RANGE`,
+    :data:`FOV_DEGREES_RANGE`, :data:`MAX_SCENE_METRES`, :data:`BOX_SIDE_METRES_RANGE`)."""
+    problems = []
+    f, attrs = shard.file, shard.attrs
     classes = shard.classes
-    cid = shard.file["objects/category_id"][()]
+    cid = f["objects/category_id"][()]
     if cid.size and (cid.min() < 0 or cid.max() >= len(classes)):
-        problems.append("objects/category_id out of range of the classes attribute")
+        problems.append(f"objects/category_id {int(cid.min() if cid.min() < 0 else cid.max())}"
+                        f" out of range of the classes attribute ({len(classes)} classes)")
     elif cid.size:
         cats = shard.categories()
         for c, i in zip(cats, cid):
             if classes[int(i)] != c:
                 problems.append(f"objects/category {c!r} disagrees with category_id {int(i)}")
                 break
-    poses = shard.file["views/cam_to_world"][()]
-    if not np.all(np.isfinite(poses)):
+    for key in ("near", "far", "sample_spacing", "coarse_focal_divisor", "sigma_max",
+                "nerf_psnr_heldout"):
+        value = float(attrs[key])
+        if np.isnan(value) or (key != "nerf_psnr_heldout" and not np.isfinite(value)):
+            problems.append(f"attribute {key} is {value}")
+        elif key in ("sample_spacing", "coarse_focal_divisor", "sigma_max") and value <= 0:
+            problems.append(f"attribute {key} is {_g(value)}, not positive")
+    near, far = float(attrs["near"]), float(attrs["far"])
+    if np.isfinite(near) and np.isfinite(far) and not 0 <= near < far <= MAX_SCENE_METRES:
+        problems.append(f"attributes near {_g(near)} and far {_g(far)} are not 0 <= near < far "
+                        f"<= {MAX_SCENE_METRES:g} m")
+    h, w = f["views/fine/rgb"].shape[1:3]        # the schema's H x W, shared by the streams
+    lo, hi = IMAGE_SIDE_RANGE
+    if not (lo <= h <= hi and lo <= w <= hi):
+        problems.append(f"views are {h}x{w} pixels (H x W); each side must be in [{lo}, {hi}]")
+    kmats = {}
+    for stream in schema.streams:
+        name = f"views/{stream}/K"
+        k = np.asarray(f[name][()], np.float64)
+        if not _finite(k):
+            problems.append(f"{name} has non-finite values")
+            continue
+        kmats[stream] = k
+        problems.extend(_intrinsics_problems(name, k, h, w))
+    div = float(attrs["coarse_focal_divisor"])
+    if len(kmats) == 2 and np.isfinite(div) and div > 0 and len(kmats["fine"]):
+        fine, coarse = kmats["fine"], kmats["coarse"]
+        if not (np.allclose(coarse[:, [0, 1], [0, 1]] * div, fine[:, [0, 1], [0, 1]],
+                            rtol=1e-6, atol=0)
+                and np.allclose(coarse[:, :2, 2], fine[:, :2, 2], rtol=0, atol=_K_TOL)):
+            problems.append(f"views/coarse/K is not views/fine/K with its focal lengths divided "
+                            f"by coarse_focal_divisor ({div:g}) about the same principal point")
+    poses = np.asarray(f["views/cam_to_world"][()], np.float64)
+    if not _finite(poses):
         problems.append("views/cam_to_world has non-finite values")
-    else:
+    elif len(poses):
         r = poses[:, :3, :3]
-        err = np.abs(r @ np.swapaxes(r, 1, 2) - np.eye(3)).max() if len(r) else 0.0
+        err = np.abs(r @ np.swapaxes(r, 1, 2) - np.eye(3)).max()
+        dist = np.linalg.norm(poses[:, :3, 3], axis=-1).max()
+        if np.abs(poses[:, 3] - [0.0, 0.0, 0.0, 1.0]).max() > _K_TOL:
+            problems.append("views/cam_to_world: a bottom row is not 0 0 0 1")
         if err > 1e-4:
             problems.append(f"views/cam_to_world rotations are not orthonormal (error {err:.2e})")
+        elif np.linalg.det(r).min() < 0:
+            problems.append("views/cam_to_world: a rotation is a reflection (determinant -1)")
+        if dist > MAX_SCENE_METRES:
+            problems.append(f"views/cam_to_world: a camera {_g(dist)} m from the world origin "
+                            f"(more than {MAX_SCENE_METRES:g} m)")
     for stream in schema.streams:
-        t = shard.file[f"views/{stream}/t"][()]
+        t = f[f"views/{stream}/t"][()]
+        if not _finite(t):
+            problems.append(f"views/{stream}/t has non-finite values")
+            continue
         if t.shape[-1] > 1 and not np.all(np.diff(t, axis=-1) > 0):
             problems.append(f"views/{stream}/t is not increasing")
-        if t.size and (t.min() < shard.attrs["near"] - 1e-4 or t.max() > shard.attrs["far"] + 1e-4):
+        if t.size and (t.min() < near - 1e-4 or t.max() > far + 1e-4):
             problems.append(f"views/{stream}/t leaves [near, far]")
-    vis = shard.file["views/gt_visibility"][()]
-    if vis.size and (np.nanmin(vis) < 0 or np.nanmax(vis) > 1):
+    frames, novel = f["views/frame_index"][()], f["views/is_novel"][()]
+    if frames.size and frames.min() < 0:
+        problems.append("views/frame_index has negative frame indices")
+    if novel.size and novel.max() > 1:
+        problems.append("views/is_novel holds values other than 0 and 1")
+    up = np.asarray(f["views/up"][()], np.float64)
+    if not _finite(up):
+        problems.append("views/up has non-finite values")
+    elif up.size and np.abs(np.linalg.norm(up, axis=-1) - 1.0).max() > _UNIT_TOL:
+        problems.append("views/up is not a unit vector in every view")
+    vis = f["views/gt_visibility"][()]
+    if vis.size and _finite(vis) and (vis.min() < 0 or vis.max() > 1):
         problems.append("views/gt_visibility outside [0, 1]")
-    problems.extend(nonfinite_problems(shard, GROUND_TRUTH_DATASETS + tuple(
-        f"views/{s}/K" for s in schema.streams) + ("views/up",)))
+    corners = np.asarray(f["views/gt_corners"][()], np.float64)
+    if corners.size and _finite(corners):
+        dist = np.linalg.norm(corners, axis=-1).max()
+        if dist > MAX_SCENE_METRES:
+            problems.append(f"views/gt_corners: a keypoint {_g(dist)} m from the camera (more "
+                            f"than {MAX_SCENE_METRES:g} m)")
+    scale = np.asarray(f["objects/scale"][()], np.float64)
+    lo, hi = BOX_SIDE_METRES_RANGE
+    if scale.size and _finite(scale) and (scale.min() < lo or scale.max() > hi):
+        worst = scale.min() if scale.min() < lo else scale.max()
+        problems.append(f"objects/scale: a box side of {_g(worst)} m, outside [{lo:g}, {hi:g}] m")
+    problems.extend(nonfinite_problems(shard))
     return problems
 
 
@@ -380,7 +519,6 @@ class BenchLayout:
         ROOT/shards/<name>.h5               one shard per clip (``clip_shard_name``)
         ROOT/fields/<name>/field.pt         the clip's fitted NeRF (and its metrics.json)
         ROOT/build_failures.json            clips that failed (``build --keep-going``)
-        ROOT/.verify_cache.json             shards already hashed by ``verify_bench``
 
     A manifest entry's ``file`` is the shard's path relative to ROOT (``shards/<name>.h5``);
     the field folder of a shard is named by the shard file's stem.
@@ -393,7 +531,6 @@ class BenchLayout:
     FIELDS_DIR = "fields"
     FIELD_NAME = "field.pt"
     FAILURES_NAME = "build_failures.json"
-    VERIFY_CACHE_NAME = ".verify_cache.json"     # see verify_bench
 
     def __init__(self, root: str | os.PathLike):
         object.__setattr__(self, "root", Path(root))
@@ -413,10 +550,6 @@ class BenchLayout:
     @property
     def failures(self) -> Path:
         return self.root / self.FAILURES_NAME
-
-    @property
-    def verify_cache(self) -> Path:
-        return self.root / self.VERIFY_CACHE_NAME
 
     def is_bench(self) -> bool:
         """Whether ROOT holds a manifest (a built, or partly built, benchmark)."""
@@ -506,145 +639,19 @@ def entry_problems(shard: Shard, entry: Mapping[str, Any]) -> list[str]:
 
 
 def bench_entry_problems(bench_dir: str | os.PathLike) -> list[str]:
-    """Disagreements of a benchmark's manifest entries with their (readable) shards, as
-    ``"<file>: <problem>"`` lines; what :func:`~.manifest.validate_bench` reports
-    (missing files, unreadable shards, a broken manifest) is left to it."""
-    layout = BenchLayout(bench_dir)
-    try:
-        entries = list(layout.read_manifest()["shards"])
-    except (NerfLocBenchError, KeyError, TypeError):
-        return []
-    problems = []
-    for entry in entries:
-        if not isinstance(entry, dict) or not layout.entry_path(entry).is_file():
-            continue
-        try:
-            shard = open_shard(layout.entry_path(entry))
-        except ShardError:
-            continue
-        with shard:
-            problems.extend(f"{entry['file']}: {p}" for p in entry_problems(shard, entry))
-    return problems
+    """Where a benchmark's manifest disagrees with itself or with its shards (steps 0 and 2
+    of :mod:`.verify`, without the shards' values and checksums), as the lines
+    :func:`~.manifest.validate_bench` gives them (which lists these among the rest)."""
+    from .verify import bench_problems  # verify imports this module
+    return bench_problems(bench_dir, values=False, checksums=False)
 
 
 # --------------------------------------------------------------------------------------------
 # what score and train-model check before reading a benchmark
 # --------------------------------------------------------------------------------------------
-#: The benchmark's record of shards already checked against the manifest
-#: (:attr:`BenchLayout.verify_cache`): relative file -> size, mtime_ns, ctime_ns, inode and
-#: sha256 when it was hashed.
-VERIFY_CACHE_NAME = BenchLayout.VERIFY_CACHE_NAME
-#: A file changed less than this many seconds before it was hashed is not remembered (a
-#: second change within the file system's time resolution would not show in its stat).
-_RACY_SECONDS = 2.0
-#: This process's memory of hashed files: (resolved path, stat key) -> sha256.
-_VERIFIED: dict[tuple, str] = {}
-
-
-def _stat_key(st: os.stat_result) -> list[int]:
-    return [int(st.st_size), int(st.st_mtime_ns), int(st.st_ctime_ns), int(st.st_ino)]
-
-
-def _load_verify_cache(bench: Path) -> dict:
-    try:
-        doc = json.loads(BenchLayout(bench).verify_cache.read_text())
-        files = doc["files"]
-        return files if isinstance(files, dict) else {}
-    except (OSError, ValueError, KeyError, TypeError):
-        return {}
-
-
-def _save_verify_cache(bench: Path, files: dict) -> None:
-    """Best effort: a read-only benchmark is verified again next time, nothing more."""
-    try:
-        write_json_atomic(BenchLayout(bench).verify_cache,
-                          {"format": "nerflocbench-verify-cache", "files": files}, indent=2)
-    except OSError:
-        pass
-
-
-def _cached_sha256(path: Path, rel: str, disk: dict) -> tuple[str, bool]:
-    """(sha256 of ``path``, whether ``disk`` changed): from this process's memory or the
-    benchmark's cache when the file's size, times and inode are those it was hashed with,
-    else hashed with :func:`~.manifest.file_sha256` (the function ``validate`` uses)."""
-    from . import manifest as _manifest  # manifest imports this module
-    st = os.stat(path)
-    key = _stat_key(st)
-    mem_key = (str(path.resolve()), tuple(key))
-    if mem_key in _VERIFIED:
-        return _VERIFIED[mem_key], False
-    rec = disk.get(rel)
-    if isinstance(rec, dict) and rec.get("stat") == key and isinstance(rec.get("sha256"), str):
-        _VERIFIED[mem_key] = rec["sha256"]
-        return rec["sha256"], False
-    digest = _manifest.file_sha256(path)
-    changed_at = max(st.st_mtime_ns, st.st_ctime_ns) / 1e9
-    if _stat_key(os.stat(path)) == key and time.time() - changed_at >= _RACY_SECONDS:
-        _VERIFIED[mem_key] = digest
-        disk[rel] = {"stat": key, "sha256": digest}
-        return digest, True
-    return digest, False
-
-
-def verify_bench(bench_dir: str | os.PathLike, splits=None) -> dict:
-    """Check a benchmark before ``score`` or ``train-model`` reads it; return its manifest.
-
-    The manifest must have this toolkit's shard schema version; every shard with views in
-    ``splits`` (None: every shard) must exist with the manifest's size and sha256 (hashed
-    once per file: remembered in this process and in ``BENCH/.verify_cache.json``, keyed by
-    size, modification / change times and inode), agree with its entry (views, objects) and
-    hold finite ground truth (:data:`GROUND_TRUTH_DATASETS`).
-
-    Raises:
-        ShardError: one line naming the file, for the first problem found.
-    """
-    from .splits import view_in_split
-    layout = BenchLayout(bench_dir)
-    bench, path = layout.root, layout.manifest
-    try:
-        manifest = layout.read_manifest()
-    except NerfLocBenchError as exc:
-        raise ShardError(str(exc)) from None
-    if not isinstance(manifest.get("shards"), list):
-        raise ShardError(f"{path}: not a benchmark manifest (no list of shards)")
-    version, supported = manifest.get("schema_version"), load_schema().version
-    if version != supported:
-        if isinstance(version, int) and version > supported:
-            hint = "upgrade nerflocbench"
-        else:
-            hint = "rebuild the benchmark"
-        raise ShardError(f"{path}: shard schema version {version!r}; this toolkit reads "
-                         f"version {supported}: {hint}")
-    disk = _load_verify_cache(bench)
-    dirty = False
-    try:
-        for entry in manifest["shards"]:
-            file = entry.get("file") if isinstance(entry, dict) else None
-            if not isinstance(file, str):
-                raise ShardError(f"{path}: a shard entry without a file")
-            if splits is not None and not any(
-                    view_in_split(s, entry.get("split"), v)
-                    for s in splits for v in range(int(entry.get("views", 0)))):
-                continue
-            f = layout.entry_path(file)
-            if not f.is_file():
-                raise ShardError(f"{f}: missing (listed in {path})")
-            size = f.stat().st_size
-            if size != entry.get("bytes"):
-                raise ShardError(f"{f}: size {size} bytes, the manifest's is "
-                                 f"{entry.get('bytes')}: the shard changed after the build; "
-                                 f"rebuild it (`nerflocbench validate` lists every problem)")
-            digest, changed = _cached_sha256(f, file, disk)
-            dirty |= changed
-            if digest != entry.get("sha256"):
-                raise ShardError(f"{f}: checksum differs from the manifest's: the shard "
-                                 f"changed after the build; rebuild it (`nerflocbench "
-                                 f"validate` lists every problem)")
-            with open_shard(f) as shard:
-                problems = entry_problems(shard, entry) + nonfinite_problems(shard)
-            if problems:
-                raise ShardError(f"{f}: {'; '.join(problems)}")
-    finally:
-        if dirty:
-            _save_verify_cache(bench, disk)
-    return manifest
+def verify_bench(bench_dir: str | os.PathLike, splits=None, *, checksums: bool = True) -> dict:
+    """Check a benchmark before it is read; return its manifest. The one verification:
+    :func:`nerflocbench.dataset.verify.verify_bench` (values, manifest consistency, checksums;
+    raises :class:`ShardError`, one line naming the file)."""
+    from .verify import verify_bench as _verify  # verify imports this module
+    return _verify(bench_dir, splits, checksums=checksums)
