@@ -178,9 +178,11 @@ def test_train_model_refuses_a_changed_shard(bench, tmp_path):
 
 def test_verification_is_cached_and_notices_changes(bench, tmp_path, monkeypatch):
     from nerflocbench.dataset import manifest as manifest_mod
-    from nerflocbench.dataset import shards as shards_mod
+    from nerflocbench.dataset import verify as verify_mod
     b = _copy(bench, tmp_path)
-    monkeypatch.setattr(shards_mod, "_RACY_SECONDS", 0.0)
+    cache = tmp_path / "cache"
+    monkeypatch.setenv(verify_mod.CACHE_ENV, str(cache))
+    monkeypatch.setattr(verify_mod, "_RACY_SECONDS", 0.0)
     calls = []
     real = manifest_mod.file_sha256
 
@@ -189,22 +191,23 @@ def test_verification_is_cached_and_notices_changes(bench, tmp_path, monkeypatch
         return real(path)
 
     monkeypatch.setattr(manifest_mod, "file_sha256", counting)
-    shards_mod.verify_bench(b)
+    verify_mod.verify_bench(b)
     assert len(calls) == 4                          # every shard hashed once
-    shards_mod.verify_bench(b, ["test-scenes"])
-    shards_mod.verify_bench(b)
+    verify_mod.verify_bench(b, ["test-scenes"])
+    verify_mod.verify_bench(b)
     assert len(calls) == 4                          # then remembered in this process
-    shards_mod._VERIFIED.clear()
-    shards_mod.verify_bench(b)
-    assert len(calls) == 4                          # and across processes (the bench's cache)
-    assert (b / shards_mod.VERIFY_CACHE_NAME).is_file()
+    verify_mod._VERIFIED.clear()
+    verify_mod.verify_bench(b)
+    assert len(calls) == 4                          # and across processes (the user's cache)
+    assert (cache / verify_mod.CACHE_NAME).is_file()
+    assert sorted(p.name for p in b.iterdir()) == ["manifest.json", "shards"]  # not the bench
     # only the shards of the asked splits are read
     test_file = b / _entry(b, "test-scenes")["file"]
     with h5py.File(b / _entry(b, "train")["file"], "r+") as f:
         f["views/up"][0] = f["views/up"][0] * -1.0
-    shards_mod.verify_bench(b, ["test-scenes"])
-    with pytest.raises(shards_mod.ShardError, match="checksum"):
-        shards_mod.verify_bench(b, ["train"])
+    verify_mod.verify_bench(b, ["test-scenes"])
+    with pytest.raises(verify_mod.ShardError, match="checksum"):
+        verify_mod.verify_bench(b, ["train"])
     assert test_file.name not in calls[4:]
 
 

@@ -18,7 +18,7 @@ from pathlib import Path
 from .. import __version__
 from ..atomic import write_json_atomic
 from ..errors import NerfLocBenchError
-from .shards import BenchLayout, load_schema, validate_shard
+from .shards import BenchLayout, load_schema
 
 
 #: The names of :class:`BenchLayout`, for callers that join them themselves.
@@ -117,44 +117,8 @@ def is_manifest_hash(recorded: str | None, bench_dir: str | os.PathLike,
 
 
 def validate_bench(bench_dir: str | os.PathLike, check_shards: bool = True) -> list[str]:
-    """Every problem of a built benchmark: the manifest's keys, each shard's presence, size,
-    checksum and (``check_shards``) conformance to the shard schema. Empty when all is well."""
-    layout = BenchLayout(bench_dir)
-    if not layout.is_bench():
-        return [f"{layout.root}: no {MANIFEST_NAME}"]
-    try:
-        manifest = layout.read_manifest()
-    except NerfLocBenchError as exc:
-        return [str(exc)]
-    problems = []
-    for key in ("format", "schema_version", "splits", "shards", "config_hash"):
-        if key not in manifest:
-            problems.append(f"{MANIFEST_NAME}: missing key {key}")
-    if problems:
-        return problems
-    if manifest["schema_version"] > load_schema().version:
-        return [f"{MANIFEST_NAME}: schema version {manifest['schema_version']} is newer than "
-                f"this toolkit's {load_schema().version}; upgrade nerflocbench"]
-    seen = set()
-    for entry in manifest["shards"]:
-        cid = entry.get("clip_id")
-        f = layout.entry_path(entry)
-        if cid in seen:
-            problems.append(f"{MANIFEST_NAME}: clip {cid} listed twice")
-        seen.add(cid)
-        if not f.is_file():
-            problems.append(f"{MANIFEST_NAME}: shard {entry.get('file')} of clip {cid} is missing")
-            continue
-        if f.stat().st_size != entry.get("bytes"):
-            problems.append(f"{entry['file']}: size {f.stat().st_size} differs from the "
-                            f"manifest's {entry.get('bytes')}")
-        elif file_sha256(f) != entry.get("sha256"):
-            problems.append(f"{entry['file']}: checksum differs from the manifest's")
-        if check_shards:
-            problems.extend(validate_shard(f))
-    split_ids = [c for ids in manifest["splits"].values() for c in ids]
-    if len(split_ids) != len(set(split_ids)):
-        problems.append(f"{MANIFEST_NAME}: a clip is in more than one split")
-    if set(split_ids) != seen:
-        problems.append(f"{MANIFEST_NAME}: splits and shards list different clips")
-    return problems
+    """Every problem of a built benchmark (``nerflocbench validate``), empty when all is well:
+    :func:`nerflocbench.dataset.verify.bench_problems`, the one verification (the shards'
+    values when ``check_shards``, the manifest's consistency, the checksums)."""
+    from .verify import bench_problems  # verify imports this module
+    return bench_problems(bench_dir, values=check_shards)

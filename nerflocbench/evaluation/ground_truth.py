@@ -67,15 +67,24 @@ def load_ground_truth(bench_dir: str | os.PathLike, split: str = "test-scenes",
 
     Returns ``(views, info)`` with ``info`` = ``{"manifest_hash", "schema_version",
     "index": BenchIndex, "excluded_poor_fits": [clip ids]}``.
+
+    Raises:
+        ShardError: the bench fails :func:`~nerflocbench.dataset.verify.verify_bench` for
+            ``split`` (values and manifest consistency; the checksums are the commands' to
+            check), one line naming the file.
     """
     import torch
 
     from ..dataset.manifest import manifest_hash
-    from ..dataset.shards import OBJECTRON_CLASSES, nonfinite_problems, open_shard
+    from ..dataset.shards import OBJECTRON_CLASSES, open_shard
+    from ..dataset.verify import verify_bench
     from ..dataset.torch_dataset import NeRFLocDataset
     from ..training.detections import gt_ignore
 
     check_split(split)
+    # the one verification (values and manifest; the commands have checked the checksums):
+    # no NaN intrinsics dropping boxes, no phantom class ids, each clip once, in its split
+    verify_bench(bench_dir, [split], checksums=False)
     ds = NeRFLocDataset(bench_dir, split, streams=("fine",), modality="C",
                         exclude_poor_fits=exclude_poor_fits)
     manifest = ds.manifest
@@ -86,17 +95,16 @@ def load_ground_truth(bench_dir: str | os.PathLike, split: str = "test-scenes",
     classes: set = set(OBJECTRON_CLASSES)
     for file in by_file:
         with open_shard(Path(bench_dir) / file) as sh:
-            bad = nonfinite_problems(sh)
-            if bad:
-                raise NerfLocBenchError(f"{sh.path}: {'; '.join(bad)}: the ground truth cannot "
-                                        f"be scored")
             corners = np.asarray(sh["views/gt_corners"][()], dtype=np.float64)  # (V, O, 9, 3)
             kmats = np.asarray(sh["views/fine/K"][()], dtype=np.float64)  # (V, 3, 3)
             h, w = sh["views/fine/rgb"].shape[1:3]
             vis = np.asarray(sh["views/gt_visibility"][()], dtype=np.float64)  # (V, O)
             names = list(sh.classes) if "classes" in sh.attrs else list(OBJECTRON_CLASSES)
             ids = np.asarray(sh["objects/category_id"][()], dtype=np.int64)
-        cats = [names[i] if 0 <= i < len(names) else str(int(i)) for i in ids]
+        if ids.size and (ids.min() < 0 or ids.max() >= len(names)):   # verified above
+            raise NerfLocBenchError(f"{Path(bench_dir) / file}: objects/category_id out of "
+                                    f"range of the classes attribute")
+        cats = [names[i] for i in ids]
         classes.update(cats)
         if corners.shape[1]:
             batch = {"gt_corners": torch.from_numpy(corners), "fine_K": torch.from_numpy(kmats),
