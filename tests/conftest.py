@@ -24,3 +24,17 @@ def data_file(name: str) -> Path:
 def iou_cases():
     """The 100 cases of ``iou3d_vectors.json`` (boxes, keypoints, expected IoU)."""
     return json.loads(data_file("iou3d_vectors.json").read_text())["cases"]
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _private_verify_cache(tmp_path_factory):
+    """The toolkit's cache of verified checksums (``nerflocbench.dataset.verify``) in a
+    temporary folder for the whole session, never the user's ``~/.cache/nerflocbench``."""
+    import os
+    old = os.environ.get("NERFLOCBENCH_CACHE_DIR")
+    os.environ["NERFLOCBENCH_CACHE_DIR"] = str(tmp_path_factory.mktemp("verify-cache"))
+    yield
+    if old is None:
+        os.environ.pop("NERFLOCBENCH_CACHE_DIR", None)
+    else:
+        os.environ["NERFLOCBENCH_CACHE_DIR"] = old
