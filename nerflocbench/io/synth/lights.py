@@ -119,8 +119,8 @@ def random_lighting(rng: np.random.Generator, centre: np.ndarray, num_frames: in
     Point lamps hang 0.25-0.5 m under the ceiling, 0.5-2 m from the centre horizontally, kept
     0.15 m inside the room (``room_lo``, ``room_hi``: (3,) its corners, m).
     Intensities: ambient 0.2-0.45, each light 0.2-0.55 (the lights together about what the
-    easy suite's 0.5 ambient + 0.5 diffuse give); the exposure gain drifts smoothly by up to
-    about +-25 % along the clip.
+    easy suite's 0.5 ambient + 0.5 diffuse give); the exposure gain drifts smoothly
+    (:func:`exposure_gains`).
     """
     ambient = rng.uniform(0.2, 0.45) * _white(rng) ** 0.3
     lights = []
@@ -142,13 +142,17 @@ def random_lighting(rng: np.random.Generator, centre: np.ndarray, num_frames: in
     return Lighting(ambient, lights, exposure_gains(rng, num_frames))
 
 
-def exposure_gains(rng: np.random.Generator, n: int) -> np.ndarray:
-    """(n,) exposure gains: exp of a smooth random drift (0.05-0.25 in log units) about 1."""
-    t = np.linspace(0.0, 1.0, n)
+def exposure_gains(rng: np.random.Generator, n: int, fps: float = 30.0) -> np.ndarray:
+    """(n,) exposure gains of frames at ``fps``: exp of a smooth drift about 1.
+
+    The drift is two sinusoids of 0.2-1 Hz (a phone's auto-exposure settling over seconds, so
+    the frame-to-frame change depends on time, not on the clip's length), 0.05-0.25 in log
+    units, plus an offset of up to +-0.1.
+    """
+    t = np.arange(n) / fps
     amp = rng.uniform(0.05, 0.25)
-    drift = np.zeros(n)
-    for _ in range(2):
-        drift += rng.uniform(0.3, 1.0) * np.sin(2 * np.pi * rng.uniform(0.2, 1.5) * t
-                                                + rng.uniform(0, 2 * np.pi))
-    drift = drift / max(np.abs(drift).max(), 1e-9)
+    w = rng.uniform(0.3, 1.0, 2)
+    f = rng.uniform(0.2, 1.0, 2)
+    ph = rng.uniform(0, 2 * np.pi, 2)
+    drift = (w[:, None] * np.sin(2 * np.pi * f[:, None] * t + ph[:, None])).sum(0) / w.sum()
     return np.exp(amp * drift + rng.uniform(-0.1, 0.1))

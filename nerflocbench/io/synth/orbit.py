@@ -7,7 +7,9 @@ object or piece of furniture (so it never enters a table or a box), varying smoo
 two radii drawn up to 0.2-1 m farther than that; its height varies smoothly
 between two heights drawn in 0.35-1.9 m (at least 0.15 m above the highest top holding an
 object, so objects on a table are never seen only from under its top). As in the easy suite:
-uneven but monotone speed, hand shake of a few mm, a little roll.
+uneven but monotone speed, hand shake of a few mm, a little roll. The arc is centred on the
+target's +x side (the layout's yaws are random, so this fixes no view of the objects), which
+leaves the room's -x side free for a near wall when the arc is short enough.
 """
 
 from __future__ import annotations
@@ -70,7 +72,9 @@ def orbit_path(rng: np.random.Generator, objects: Sequence[SceneObject],
     ha, hb = np.sort(rng.uniform(h_lo, h_hi, 2))
     arc = rng.uniform(60.0, 360.0)
     sign = float(rng.choice([-1.0, 1.0]))
-    theta0 = rng.uniform(-np.pi, np.pi)
+    # the swept arc is centred on the target's +x side (within 20 degrees), so that the room's
+    # -x wall can stand near the objects whenever the arc leaves that side free
+    theta0 = -sign * np.deg2rad(arc) / 2 + rng.uniform(-0.35, 0.35)
     t = np.linspace(0.0, 1.0, n)
     warp = t + rng.uniform(-0.03, 0.03) * np.sin(2 * np.pi * t)   # uneven but monotone speed
     theta = theta0 + sign * np.deg2rad(arc) * warp
