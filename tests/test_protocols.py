@@ -134,16 +134,23 @@ def test_objectron_matches_nearest_in_2d_not_best_iou():
     assert evaluate([view], thresholds=[0.5])["mAP"]["0.5"] == pytest.approx(0.5, abs=1e-12)
 
 
-def test_objectron_is_not_one_to_one():
+def test_objectron_counts_an_object_matched_twice_once():
     # two predictions both nearest gt0 (IoU .7 each); gt1 far away in 2D and 3D.
     view = {"gt_categories": ["cup", "cup"], "pred_categories": ["cup", "cup"],
             "pred_scores": [0.9, 0.8], "ious": [[0.7, 0.0], [0.7, 0.0]],
             "gt_2d": np.stack([_kp(100, 100), _kp(400, 400)]),
             "pred_2d": np.stack([_kp(101, 100), _kp(99, 100)])}
-    # objectron: 2 hits of 2 predictions, 2 gt -> (r 1, p 1) -> AP 1
-    assert evaluate([view], "objectron", [0.5])["mAP"]["0.5"] == pytest.approx(1.0, abs=1e-12)
-    # ranked: TP then FP (same best box) -> r [.5, .5], p [1, .5] -> AP .5
-    assert evaluate([view], "ranked", [0.5])["mAP"]["0.5"] == pytest.approx(0.5, abs=1e-12)
+    # the public rules: 2 hits of 2 predictions, 2 gt -> (r 1, p 1) -> AP 1, although gt1
+    # was never found. The toolkit: gt0 is hit once (equal IoUs: the first prediction), the
+    # second match is a miss -> (r .5, p .5) -> AP .25, and one duplicate
+    out = evaluate([view], "objectron", [0.5])
+    assert out["mAP"]["0.5"] == pytest.approx(0.25, abs=1e-12)
+    assert out["recall"]["0.5"] == pytest.approx(0.5, abs=1e-12)
+    assert out["duplicates"] == 1
+    assert objectron_sequence_ap([{"ious": [0.7, 0.7], "num_gt": 2}], [0.5]) == [1.0]
+    # ranked: TP then FP (same best box) -> r [.5, .5], p [1, .5] -> AP .5; no duplicates
+    ranked = evaluate([view], "ranked", [0.5])
+    assert ranked["mAP"]["0.5"] == pytest.approx(0.5, abs=1e-12) and ranked["duplicates"] == 0
 
 
 def test_objectron_dataset_order_and_view_with_ignored_centre():

@@ -9,7 +9,9 @@ Scoring runs in three phases, as COCOeval does; per class:
    :func:`ranked_matches` (protocols ``ranked`` and ``nerfloc-paper``: predictions ranked by
    confidence, each matched to its best ground-truth box - :func:`select_best_gt` - one to one
    per threshold, VOC style; one step per prediction) or :func:`objectron_matches` (protocol
-   ``objectron``: no ranking, one step per image in dataset order);
+   ``objectron``: no ranking, one step per image in dataset order; an object matched by
+   several predictions of its image is one hit, the others misses - the toolkit's one
+   deviation from the public evaluator);
 2. *accumulate* - :func:`accumulate_matches`: one precision and one recall array per
    threshold (:class:`PRCurve`, the points of the PR curve);
 3. *summarise* - :func:`summarise_curve`: AP (:func:`compute_ap`, the VOC 2010+ all-point
@@ -19,7 +21,7 @@ Scoring runs in three phases, as COCOeval does; per class:
 the three phases of one class in one call.
 
 IoUs are dimensionless fractions in [0, 1]; AP and recall are fractions in [0, 1] (never
-percentages). See ``EVALUATION.md`` for the written protocols.
+percentages). See ``docs/EVALUATION.md`` for the written protocols.
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ __all__ = [
     "compute_ap",
     "ranked_matches",
     "objectron_matches",
+    "keep_best_match",
     "accumulate_matches",
     "summarise_curve",
     "objectron_sequence_ap",
@@ -93,13 +96,15 @@ class ClassMatches(NamedTuple):
     taking-part image in dataset order. ``num_gt``: counted ground-truth boxes of the class;
     ``num_ignored`` and ``num_predictions``: the class's boxes that are not counted and all its
     predictions (see :func:`~nerflocbench.evaluation.protocols.evaluate`; bookkeeping only, the
-    curve does not use them)."""
+    curve does not use them); ``num_duplicates``: protocol ``objectron``, the hits the public
+    evaluator would count beyond one per object (:func:`objectron_matches`), 0 otherwise."""
 
     tp: np.ndarray
     step_predictions: np.ndarray
     num_gt: int
     num_ignored: int = 0
     num_predictions: int = 0
+    num_duplicates: int = 0
 
 
 class PRCurve(NamedTuple):
@@ -112,6 +117,7 @@ class PRCurve(NamedTuple):
     num_gt: int
     num_ignored: int = 0
     num_predictions: int = 0
+    num_duplicates: int = 0
 
 
 class ClassAP(NamedTuple):
@@ -137,7 +143,8 @@ def accumulate_matches(matches: ClassMatches) -> PRCurve:
     num_gt = int(matches.num_gt)
     recall = cum_tp / num_gt if num_gt > 0 else np.zeros_like(cum_tp)
     return PRCurve(np.ascontiguousarray(recall.T), np.ascontiguousarray(precision.T), num_gt,
-                   int(matches.num_ignored), int(matches.num_predictions))
+                   int(matches.num_ignored), int(matches.num_predictions),
+                   int(matches.num_duplicates))
 
 
 def summarise_curve(curve: PRCurve) -> ClassAP:
@@ -159,36 +166,74 @@ def summarise_curve(curve: PRCurve) -> ClassAP:
 # --------------------------------------------------------------------------------------------
 # protocol "objectron": one PR point per image, dataset order
 # --------------------------------------------------------------------------------------------
+def keep_best_match(ious, matched) -> np.ndarray:
+    """(n,) bool: for each prediction of one image, whether it is the match an object keeps.
+
+    Args:
+        ious: (n,) IoU of each prediction with the box it was matched to (fractions).
+        matched: (n,) int index of that box in the image (any integers; equal = same box).
+
+    Each box keeps one of the predictions matched to it: the one of highest IoU, the first
+    in the image's order among equal IoUs. The others are the duplicates that the public
+    Objectron evaluator would count as further hits on the same object.
+    """
+    ious = np.asarray(ious, dtype=np.float64).reshape(-1)
+    matched = np.asarray(matched).reshape(-1)
+    if matched.shape != ious.shape:
+        raise EvaluationError(f"{matched.size} matched boxes for {ious.size} predictions")
+    keep = np.zeros(ious.size, dtype=bool)
+    if ious.size:
+        # by box, then highest IoU, then order within the image: the first of each box kept
+        order = np.lexsort((np.arange(ious.size), -ious, matched))
+        first = np.ones(order.size, dtype=bool)
+        first[1:] = matched[order[1:]] != matched[order[:-1]]
+        keep[order[first]] = True
+    return keep
+
+
 def objectron_matches(images: Sequence[Mapping], thresholds: Iterable[float]) -> ClassMatches:
     """Phase 1 of protocol ``objectron``: one step per image.
 
     Args:
         images: in dataset order, each ``{"ious": (n_i,) IoU of each prediction of the image
             with the ground-truth box it was matched to (0 for a prediction with nothing to
-            match), "num_gt": number of ground-truth boxes in the image}``. n_i and num_gt may
+            match), "num_gt": number of ground-truth boxes in the image}``, optionally with
+            ``"matched": (n_i,) int`` the index of that box in the image. n_i and num_gt may
             be 0.
         thresholds: (T,) IoU thresholds; a prediction is a hit at t iff its IoU >= t.
 
     Returns:
         :class:`ClassMatches`: ``tp`` (I, T) the hits of each image, ``step_predictions`` (I,)
-        its n_i, ``num_gt`` the boxes of the whole sequence. There is no one-to-one matching,
-        so several hits on one box all count.
+        its n_i, ``num_gt`` the boxes of the whole sequence, ``num_duplicates``. With
+        ``matched`` (what :mod:`.protocols` passes), a box matched by several predictions is
+        hit at most once: by its match of highest IoU (:func:`keep_best_match`); the others
+        are misses at every threshold, and ``num_duplicates`` counts those the public
+        evaluator would have counted as hits at the lowest threshold (the most over the
+        thresholds). So hits <= boxes, and recall and AP stay in [0, 1]. Without
+        ``matched`` every hit counts, as in the public evaluator (its arithmetic, which
+        ``tests/data/objectron_ap_vectors.json`` pins; recall can then pass 1).
     """
     thr = np.asarray(list(thresholds), dtype=np.float64).reshape(-1)
+    lowest = float(thr.min()) if thr.size else np.inf
     n_img = len(images)
     hits = np.zeros((n_img, thr.size), dtype=np.int64)  # (I, T)
     n_pred = np.zeros(n_img, dtype=np.int64)  # (I,)
     total_gt = 0
+    duplicates = 0
     for k, image in enumerate(images):
         ious = np.asarray(image["ious"], dtype=np.float64).reshape(-1)
         n_pred[k] = ious.size
+        if image.get("matched") is not None and ious.size:
+            keep = keep_best_match(ious, image["matched"])
+            duplicates += int(np.count_nonzero(~keep & (ious >= lowest)))
+            ious = np.where(keep, ious, 0.0)
         if ious.size:
             hits[k] = (ious[:, None] >= thr[None, :]).sum(axis=0)
         num_gt = int(image["num_gt"])
         if num_gt < 0:
             raise EvaluationError(f"image {k}: num_gt {num_gt} < 0")
         total_gt += num_gt
-    return ClassMatches(hits, n_pred, total_gt)
+    return ClassMatches(hits, n_pred, total_gt, num_duplicates=duplicates)
 
 
 def objectron_sequence_ap(images: Sequence[Mapping], thresholds: Iterable[float]) -> list[float]:
@@ -203,8 +248,10 @@ def objectron_sequence_ap(images: Sequence[Mapping], thresholds: Iterable[float]
         the hits and predictions of images 0..k and G is the number of ground-truth boxes of
         the whole sequence (recall 0 if G = 0); then :func:`compute_ap`. An image with no
         predictions repeats the previous point (or adds (0, 0) before any prediction), which
-        changes nothing. There is no confidence ranking and no one-to-one matching, so several
-        hits on one box all count (recall can then pass 1, as in the public evaluator).
+        changes nothing. There is no confidence ranking; images without ``matched`` have no
+        one-to-one matching either, so several hits on one box all count (recall can then
+        pass 1, as in the public evaluator); with ``matched``, one hit per box
+        (:func:`objectron_matches`).
         All the counts are integers, so every PR point is one correctly rounded division.
     """
     curve = accumulate_matches(objectron_matches(images, thresholds))

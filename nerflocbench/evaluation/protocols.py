@@ -1,4 +1,5 @@
-"""The three scoring protocols of ``EVALUATION.md`` and :func:`evaluate`, which scores boxes.
+"""The three scoring protocols of ``docs/EVALUATION.md`` and :func:`evaluate`, which scores
+boxes.
 
 Protocols (names are what every output carries in ``"protocol"``):
 
@@ -8,21 +9,29 @@ Protocols (names are what every output carries in ``"protocol"``):
   is ignored are dropped; thresholds 0.1, 0.2, ..., 0.9; Average = mean of the nine mAPs.
 * ``nerfloc-paper``: the same with TP iff IoU > t (strictly), thresholds
   0.1, 0.2, 0.25, 0.3, 0.4, ..., 0.9 (ten); Average = mean of those ten.
-* ``objectron``: the public Objectron evaluator, rule for rule (``EVALUATION.md``), per class
-  and in dataset order, no ranking. A view takes part only if one of its gt boxes of the class
-  has visibility > 0.1 and its centre in front of the camera and strictly inside the image;
-  a view that does not take part adds nothing (neither its predictions nor its boxes). In a
+* ``objectron``: the public Objectron evaluator (``docs/EVALUATION.md``), per class and in
+  dataset order, no ranking. A view takes part only if one of its gt boxes of the class has
+  visibility > 0.1 and its centre in front of the camera and strictly inside the image; a
+  view that does not take part adds nothing (neither its predictions nor its boxes). In a
   taking-part view each prediction is matched to the same-class gt box whose 8 projected
   corners (centre excluded) are nearest in the Frobenius norm of the 8 x 2 difference (pixels;
-  ties: the first box; not one to one); a matched box with visibility < 0.1 makes it a miss,
-  otherwise it is a hit iff its 3D IoU with that box >= t. The view adds one PR point
-  (:func:`~nerflocbench.evaluation.ap.objectron_sequence_ap`) and ALL its gt boxes of the
-  class to the instance count. Thresholds 0.1, ..., 0.9. The ranked protocols' ignore rule
-  (drop predictions whose best box is ignored) does not apply; ``gt_ignore`` only stands in
-  for the centre test when a record lacks the geometry for it (see :func:`evaluate`).
+  ties: the first box; several predictions may match one box); a matched box with visibility
+  < 0.1 makes it a miss, otherwise it is a hit iff its 3D IoU with that box >= t. The view
+  adds one PR point (:func:`~nerflocbench.evaluation.ap.objectron_matches`) and ALL its gt
+  boxes of the class to the instance count. Thresholds 0.1, ..., 0.9. The ranked protocols'
+  ignore rule (drop predictions whose best box is ignored) does not apply; ``gt_ignore`` only
+  stands in for the centre test when a record lacks the geometry for it (see
+  :func:`evaluate`). The one deviation from the public rules: a box matched by several
+  predictions of its view is hit at most once, by its match of highest IoU (the first in the
+  view among equal IoUs); the others are misses, and ``duplicates`` counts those the public
+  evaluator would have counted as hits at the lowest threshold. Without it a file with each
+  box copied 10 times would score ten times its AP and recall; with it every hit is a
+  distinct object, so recall and AP stay in [0, 1], and a file with at most one prediction
+  per object scores exactly as under the public rules.
 
 In all three, mAP@t = mean AP over the classes that have (counted) ground truth in the split;
-classes with predictions but no such ground truth are listed with ``None`` and left out.
+classes with predictions but no such ground truth are listed with ``None`` and left out. In
+the ranked two a box is matched at most once per threshold, so there too TP <= counted gt.
 """
 
 from __future__ import annotations
@@ -377,6 +386,7 @@ def summarise(accumulation: Accumulation) -> dict:
     per_class_num_gt: dict[str, int] = {}
     num_ignored = 0
     num_pred = 0
+    num_dup = 0
     for cls, curve in accumulation.curves.items():
         res = summarise_curve(curve)
         per_class[cls] = {k: _none_if_nan(a) for k, a in zip(keys, res.ap)}
@@ -384,6 +394,7 @@ def summarise(accumulation: Accumulation) -> dict:
         per_class_num_gt[cls] = curve.num_gt
         num_ignored += curve.num_ignored
         num_pred += curve.num_predictions
+        num_dup += curve.num_duplicates
 
     class_list = list(accumulation.curves)
     in_mean = [c for c in class_list if per_class_num_gt[c] > 0]
@@ -402,6 +413,7 @@ def summarise(accumulation: Accumulation) -> dict:
         "num_gt": int(sum(per_class_num_gt.values())),
         "num_gt_ignored": int(num_ignored),
         "num_predictions": int(num_pred),
+        "duplicates": int(num_dup),
         "per_class_num_gt": per_class_num_gt,
         "classes_in_mean": in_mean,
     }
@@ -446,9 +458,11 @@ def evaluate(views: Sequence[Mapping[str, Any]], protocol: str = "ranked",
         that class); ``num_gt_ignored`` (the others: ignored boxes, resp. the class's boxes
         in views that do not take part); ``num_predictions`` (every prediction of the scored
         classes, also those dropped or in views that do not take part);
-        ``per_class_num_gt``; ``classes_in_mean``. AP and recall are fractions in [0, 1]
-        (``objectron`` recall can exceed 1 when several predictions hit one box: that
-        protocol does not match one to one, and recall = hits / instances).
+        ``duplicates`` (``objectron``: the predictions that the public evaluator would count
+        as further hits on a box another prediction of their view already hits, at the lowest
+        threshold, each scored as a miss here; 0 for the ranked protocols, which match one to
+        one); ``per_class_num_gt``; ``classes_in_mean``. AP and recall are fractions in
+        [0, 1] under every protocol.
 
     The three phases: :func:`evaluate_matches`, :func:`accumulate`, :func:`summarise`.
     IoUs (same-class pairs only) are computed with
@@ -500,7 +514,8 @@ def _objectron_images(parsed: list[_View], cls: str) -> tuple[list[dict], int, i
     """The views of class ``cls`` that take part, as the public evaluator walks them:
     (images, gt boxes of the class in views that do not take part, predictions of the class).
     ``images`` is, in dataset order, ``{"ious": (p,) IoU of each prediction with its matched
-    box, "num_gt": int instances}`` per taking-part view (rules of :func:`_objectron_class`)."""
+    box, "matched": (p,) index of that box, "num_gt": int instances}`` per taking-part view
+    (rules of :func:`_objectron_class`)."""
     vis_t = OBJECTRON_VISIBILITY_THRESHOLD
     images = []
     n_pred = n_out = 0
@@ -514,11 +529,12 @@ def _objectron_images(parsed: list[_View], cls: str) -> tuple[list[dict], int, i
             n_out += gi.size
             continue
         ious = np.zeros(pi.size)
+        nearest = np.zeros(pi.size, dtype=np.int64)
         if pi.size:
             nearest = _frobenius_nearest(v.pred_2d[pi], v.gt_2d[gi])  # (p,)
             full = _class_iou(v, pi, gi)  # (p, g)
             ious = np.where(vis[nearest] < vis_t, 0.0, full[np.arange(pi.size), nearest])
-        images.append({"ious": ious, "num_gt": int(gi.size)})
+        images.append({"ious": ious, "matched": nearest, "num_gt": int(gi.size)})
     return images, n_out, n_pred
 
 
@@ -526,12 +542,14 @@ def _objectron_class(parsed: list[_View], cls: str, thr, proto: Protocol) -> Cla
     """The ``objectron`` walk of one class (:func:`~.ap.objectron_matches`), with its counts:
     instances, gt boxes of the class in views that do not take part, predictions of the class.
 
-    Per view, in dataset order (EVALUATION.md, protocol ``objectron``, rules 1-5): the view
-    takes part iff one of its gt boxes of ``cls`` has visibility > 0.1 and its centre in front
-    of the camera and strictly inside the image (``view.gt_centre_ok``); otherwise it adds
-    nothing. In a taking-part view each prediction is matched to the gt box of ``cls``
+    Per view, in dataset order (docs/EVALUATION.md, protocol ``objectron``, rules 1-5): the
+    view takes part iff one of its gt boxes of ``cls`` has visibility > 0.1 and its centre in
+    front of the camera and strictly inside the image (``view.gt_centre_ok``); otherwise it
+    adds nothing. In a taking-part view each prediction is matched to the gt box of ``cls``
     nearest by :func:`_frobenius_nearest`; its IoU is that box's (0 if the box's visibility
-    is < 0.1); the view adds those IoUs and all its ``cls`` boxes as instances.
+    is < 0.1); the view adds those IoUs and all its ``cls`` boxes as instances. A box matched
+    more than once is hit at most once (the deviation: :func:`~.ap.objectron_matches` with
+    ``matched``).
     """
     images, n_out, n_pred = _objectron_images(parsed, cls)
     return objectron_matches(images, thr)._replace(num_ignored=n_out,
