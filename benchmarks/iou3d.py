@@ -1,10 +1,14 @@
 """Benchmark: vectorised exact 3D IoU against a plain per-pair scipy reference.
 
 Generates random overlapping pairs of oriented boxes (seeded), times
-``nerflocbench.geometry.iou_3d`` on all of them (float64, CPU, each thread count asked for,
-best of ``--repeats``) and ``reference_iou_3d`` (scipy half-space intersection + convex hull,
-one pair at a time in a Python loop) on the first ``--ref-pairs``, checks that they agree to
-``--atol`` and prints pairs/s for both and the ratio. Exit status 1 if they disagree.
+``nerflocbench.geometry.iou_3d`` on all of them (float64, CPU, best of ``--repeats``) with each
+count of ``--threads`` as its ``threads=`` argument (its chunks on that many Python threads,
+one torch thread each: the thread policy of issue 28) and, with ``--before``, the same kernel
+as it ran before that issue (``iou_3d.__wrapped__``: on torch's own OpenMP threads, that count
+set with ``torch.set_num_threads``), and ``reference_iou_3d`` (scipy half-space intersection +
+convex hull, one pair at a time in a Python loop) on the first ``--ref-pairs``, checks that
+they agree to ``--atol`` and prints pairs/s for both and the ratio. Exit status 1 if they
+disagree. ``benchmarks/threads.py`` prints the same ratio quiet and busy in one run.
 
     python benchmarks/iou3d.py --pairs 100000 --ref-pairs 2000
 """
@@ -53,7 +57,10 @@ def main(argv=None) -> int:
     parser.add_argument("--ref-pairs", type=int, default=2000, help="pairs for the reference")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", default="1,2",
-                        help="comma-separated torch thread counts to time (best is used)")
+                        help="comma-separated thread counts to time (best is used)")
+    parser.add_argument("--before", action="store_true",
+                        help="also time the kernel on torch's own OpenMP threads (as before "
+                             "issue 28)")
     parser.add_argument("--chunk", type=int, default=CHUNK_PAIRS, help="pairs per chunk")
     parser.add_argument("--repeats", type=int, default=3, help="timed runs of iou_3d (best)")
     parser.add_argument("--atol", type=float, default=1e-6, help="agreement tolerance")
@@ -90,28 +97,37 @@ def _run(args, parser) -> int:
 
     best = None
     ious = None
-    for threads in [int(t) for t in args.threads.split(",")]:
-        torch.set_num_threads(threads)
-        iou_3d(ta[:1000], tb[:1000], chunk=args.chunk)                 # warm-up
+    variants = [(t, False) for t in (int(x) for x in args.threads.split(","))]
+    if args.before:
+        variants += [(t, True) for t, _ in variants]
+    for threads, before in variants:
+        if before:
+            torch.set_num_threads(threads)
+            run = lambda x, y: iou_3d.__wrapped__(x, y, chunk=args.chunk, threads=1)  # noqa: E731
+            label = f"before #28, torch's {threads} OpenMP thread(s)"
+        else:
+            run = lambda x, y: iou_3d(x, y, chunk=args.chunk, threads=threads)  # noqa: E731
+            label = f"threads={threads}"
+        run(ta[:1000], tb[:1000])                                       # warm-up
         times, cpu = [], []
         for _ in range(args.repeats):
             start, start_cpu = time.perf_counter(), time.process_time()
-            ious = iou_3d(ta, tb, chunk=args.chunk)
+            ious = run(ta, tb)
             times.append(time.perf_counter() - start)
             cpu.append(time.process_time() - start_cpu)
         rate = args.pairs / min(times)
-        print(f"iou_3d     torch, {threads} thread(s): {rate:12,.0f} pairs/s wall, "
+        print(f"iou_3d     {label}: {rate:12,.0f} pairs/s wall, "
               f"{args.pairs / min(cpu):12,.0f} pairs per CPU-second "
               f"(best of {args.repeats}: {min(times):.3f} s wall, {min(cpu):.3f} s CPU); "
               f"ratio to the reference {rate / ref_rate:,.0f}x wall clock, "
               f"{args.pairs / min(cpu) / ref_cpu_rate:,.0f}x CPU time")
-        if best is None or rate > best[1]:
+        if not before and (best is None or rate > best[1]):
             best = (threads, rate)
     ious = ious.numpy()
     err = np.abs(ious[:args.ref_pairs] - ref)
     print(f"overlapping pairs: {np.mean(ious > 0):.1%}; mean IoU {ious.mean():.4f}; "
           f"max |iou_3d - reference| over {args.ref_pairs} pairs: {err.max():.2e}")
-    print(f"ratio (iou_3d at its fastest, {best[0]} thread(s), / reference): "
+    print(f"ratio (iou_3d at its fastest, threads={best[0]}, / reference): "
           f"{best[1] / ref_rate:,.0f}x wall clock (on a shared machine the CPU-time ratios "
           f"above are the steadier figures)")
     if not err.max() <= args.atol:

@@ -323,3 +323,43 @@ def test_symmetric_iou_batched_and_types():
     assert isinstance(st, torch.Tensor) and st.dtype == torch.float64 and st.shape == (3,)
     with pytest.raises(ValueError):
         symmetric_iou_3d(pred, gt, num_angles=0)
+
+
+# ------------------------------------------------------- threads (issue 28): same bits any count
+def _random_pairs(n, seed):
+    rng = np.random.default_rng(seed)
+    ta = rng.uniform(-1, 1, (n, 3))
+    a = corners_from_box(random_rotations(rng, n), ta, rng.uniform(0.2, 1.0, (n, 3)))
+    b = corners_from_box(random_rotations(rng, n), ta + rng.normal(scale=0.15, size=(n, 3)),
+                         rng.uniform(0.2, 1.0, (n, 3)))
+    return a, b
+
+
+def test_results_are_bit_identical_whatever_the_thread_count():
+    a, b = _random_pairs(700, 21)
+    for fn, args in ((iou_3d, (a, b)), (intersection_volume_3d, (a, b)),
+                     (iou_3d_matrix, (a[:40], b[:30]))):
+        ref = fn(*args, chunk=64, threads=1)            # 11 chunks, the last one short
+        assert (ref > 0).mean() > 0.1                   # many pairs really clipped
+        for n in (2, 3):
+            assert np.array_equal(fn(*args, chunk=64, threads=n), ref), (fn.__name__, n)
+    sym = symmetric_iou_3d(a[:30], b[:30], num_angles=8, chunk=16, threads=1)
+    assert np.array_equal(symmetric_iou_3d(a[:30], b[:30], num_angles=8, chunk=16, threads=2),
+                          sym)
+
+
+def test_iou_runs_on_one_torch_thread_and_restores_the_callers_count(monkeypatch):
+    from nerflocbench.geometry import iou as iou_module
+    seen = []
+    real = iou_module._pair_volumes
+    monkeypatch.setattr(iou_module, "_pair_volumes",
+                        lambda x, y: (seen.append(torch.get_num_threads()), real(x, y))[1])
+    old = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        a, b = _random_pairs(100, 4)
+        iou_3d(a, b, chunk=32, threads=2)
+        assert seen and set(seen) == {1}
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(old)

@@ -146,7 +146,8 @@ def test_layouts_cover_the_suite():
 
 def test_layout_honours_pool_count_and_categories():
     for seed in range(10):
-        lay = build_layout(np.random.default_rng(seed), num_objects=6, category_pool=["cup", "book"])
+        lay = build_layout(np.random.default_rng(seed), num_objects=6,
+                           category_pool=["cup", "book"])
         cats = [o.category for o in lay.objects]
         assert len(cats) == 6 and set(cats) <= {"cup", "book"}
     lay = build_layout(np.random.default_rng(0), categories=["shoe", "shoe", "bike"])
@@ -358,10 +359,23 @@ def test_lights_coloured_and_exposure_drifts(caps):
     for cap in caps:
         lights = cap.record["lights"]
         assert len(lights["lights"]) >= 2
-        for light in lights["lights"]:
+        t = cap.scene.scene_to_world
+        inv = np.linalg.inv(t)
+        room = cap.scene.room
+        for light, lit in zip(lights["lights"], cap.scene.lighting.lights):
             assert light["kind"] in ("directional", "point") and light["intensity"] > 0
             assert max(light["colour"]) == pytest.approx(1.0)
             colours.append(light["colour"])
+            # recorded in the clip's world frame: lamps inside the room, light from above
+            if light["kind"] == "point":
+                pos = np.array(light["position"])
+                np.testing.assert_allclose(pos, t[:3, :3] @ lit.vector + t[:3, 3], atol=1e-5)
+                ps = inv[:3, :3] @ pos + inv[:3, 3]
+                assert np.all(ps > room.lo) and np.all(ps < room.hi)
+            else:
+                d = np.array(light["direction"])
+                np.testing.assert_allclose(d, t[:3, :3] @ lit.vector, atol=1e-5)
+                assert d[1] > 0.3
         gains = np.array(lights["exposure_gains"])
         assert gains.shape == (N,)
         assert gains.max() > gains.min()                     # it drifts along the clip

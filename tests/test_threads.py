@@ -16,9 +16,10 @@ COMPUTE_COMMANDS = ["build", "fit", "train-model", "score", "ablate", "track", "
 
 @pytest.fixture
 def keep_torch_threads():
-    old = torch.get_num_threads()
+    old, applied = torch.get_num_threads(), th._applied
     yield
     torch.set_num_threads(old)
+    th._applied = applied          # what apply_threads recorded for the kernels
 
 
 # --------------------------------------------------------------------------------------------
@@ -152,3 +153,132 @@ def test_cli_invalid_threads_are_one_line(tmp_path):
     assert r.exit_code == 1
     assert r.output.strip() == ("Error: OMP_NUM_THREADS: expected a whole number of threads, "
                                 "got 'lots'")
+
+
+# --------------------------------------------------------------------------------------------
+# kernels called from Python (issue 28): one torch / BLAS thread a call, chunks on threads
+# --------------------------------------------------------------------------------------------
+def test_kernel_threads_precedence(monkeypatch):
+    monkeypatch.setattr(th, "_applied", None)
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: set(range(8)), raising=False)
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    assert th.kernel_threads() == 4                        # the default: half the CPUs
+    monkeypatch.setenv("OMP_NUM_THREADS", "3")
+    assert th.kernel_threads() == 3
+    monkeypatch.setattr(th, "_applied", 2)                 # a command's --threads
+    assert th.kernel_threads() == 2
+    assert th.kernel_threads(5) == 5
+    with pytest.raises(NerfLocBenchError, match="--threads"):
+        th.kernel_threads(0)
+
+
+def test_apply_threads_is_what_kernels_use(keep_torch_threads, monkeypatch):
+    monkeypatch.setattr(th, "_applied", None)
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    th.apply_threads(2)
+    assert th.kernel_threads() == 2
+
+
+def _blas_counts():
+    return [get() for get, _ in th._blas_controls()]
+
+
+def test_one_thread_kernels_sets_and_restores(keep_torch_threads):
+    import numpy  # noqa: F401 - its OpenBLAS is what the BLAS part controls
+    torch.set_num_threads(2)
+    blas_before = _blas_counts()
+    with th.one_thread_kernels():
+        assert torch.get_num_threads() == 1
+        assert all(n == 1 for n in _blas_counts())
+        with th.one_thread_kernels():                      # nested
+            assert torch.get_num_threads() == 1
+        assert torch.get_num_threads() == 1 and all(n == 1 for n in _blas_counts())
+    assert torch.get_num_threads() == 2 and _blas_counts() == blas_before
+    with pytest.raises(RuntimeError, match="boom"):
+        with th.one_thread_kernels():
+            raise RuntimeError("boom")
+    assert torch.get_num_threads() == 2 and _blas_counts() == blas_before
+
+
+def test_numpy_openblas_is_found_on_linux():
+    import sys
+
+    import numpy
+    if not sys.platform.startswith("linux") or "openblas" not in str(
+            numpy.show_config(mode="dicts")).lower():
+        pytest.skip("numpy without OpenBLAS, or no /proc/self/maps")
+    assert th._blas_controls()
+
+
+def test_kernel_wraps_with_the_policy(keep_torch_threads):
+    def f(x, y=1):
+        """doc"""
+        return torch.get_num_threads(), x + y
+
+    g = th.kernel(f, module="somewhere")
+    torch.set_num_threads(2)
+    assert g(1, y=2) == (1, 3) and torch.get_num_threads() == 2
+    assert g.__doc__ == "doc" and g.__wrapped__ is f and g.__module__ == "somewhere"
+
+
+def test_map_threads_order_errors_and_one_torch_thread_each(keep_torch_threads):
+    import time
+    torch.set_num_threads(2)
+
+    def slow_square(k):
+        time.sleep(0.002 * (k % 3))                      # finish out of order
+        return k * k, torch.get_num_threads()
+
+    for n in (1, 2, 3):
+        out = list(th.map_threads(slow_square, range(11), n))
+        assert [v for v, _ in out] == [k * k for k in range(11)]
+        if n > 1:
+            assert {t for _, t in out} == {1}            # workers: one torch thread each
+    assert torch.get_num_threads() == 2
+    assert list(th.map_threads(slow_square, [], 2)) == []
+    assert [v for v, _ in th.map_threads(slow_square, [4], 2)] == [16]
+
+    def fails(k):
+        if k == 5:
+            raise ValueError("item 5")
+        return k
+    with pytest.raises(ValueError, match="item 5"):
+        list(th.map_threads(fails, range(9), 2))
+    with pytest.raises(NerfLocBenchError):
+        list(th.map_threads(fails, range(3), 0))
+
+
+def test_map_threads_reads_ahead_a_bounded_window():
+    taken = []
+
+    def items():
+        k = 0
+        while True:                       # endless: materialising it would never return
+            taken.append(k)
+            yield k
+            k += 1
+
+    it = th.map_threads(lambda k: k + 1, items(), 2)
+    assert [next(it) for _ in range(3)] == [1, 2, 3]
+    it.close()
+    assert len(taken) <= 3 + 2 * 2 + 1
+
+
+def test_geometry_exports_run_under_the_policy(keep_torch_threads, monkeypatch):
+    import numpy as np
+
+    import nerflocbench.geometry as g
+    from nerflocbench.geometry import boxes
+
+    seen = []
+    real = boxes.box_axes
+    monkeypatch.setattr(boxes, "box_axes", lambda c: (seen.append(torch.get_num_threads()),
+                                                       real(c))[1])
+    torch.set_num_threads(2)
+    kp = g.corners_from_box(np.eye(3), np.zeros(3), np.ones(3))
+    assert abs(float(g.box_volume(kp)) - 1.0) < 1e-12
+    assert seen == [1] and torch.get_num_threads() == 2
+    for name in g.__all__:
+        f = getattr(g, name)
+        if callable(f) and name != "is_torch":
+            assert hasattr(f, "__wrapped__"), name

@@ -18,7 +18,14 @@ the format :func:`nerflocbench.training.detections.predict` returns views in.
   The raw ``corners`` are the submission: the scorer fits every set to its nearest true box
   itself (:func:`~nerflocbench.geometry.boxes.fit_box_corners`) and scores that; a file's
   ``fitted_corners`` are only checked against that fit (to 1e-6 m) and a disagreeing one is
-  refused naming the view and box, so a file cannot choose its own IoU;
+  refused naming the view and box, so a file cannot choose its own IoU. Nothing else a file
+  says steers its score (``docs/EVALUATION.md``, "What a submission cannot choose"): each
+  view keeps its :data:`MAX_BOXES_PER_VIEW` highest-scored boxes, as a checkpoint does (more
+  boxes ranked last can add recall to the ranked protocols' AP and never take any away, so
+  without a cap the number of boxes would be the submitter's choice); the fields the
+  refinement writes itself (:data:`REFINEMENT_FIELDS`: ``raw_score``, which ``score
+  --refine`` would otherwise take for the box's score, ...) are dropped from a submitted
+  box; other extra fields are carried to the written files and never read;
 * :func:`records_to_predictions` - the ``views`` of scored records, to be written back.
 """
 
@@ -37,8 +44,20 @@ from ..schemas import validate_against_schema
 from .ap import EvaluationError
 from .ground_truth import BenchIndex
 
-__all__ = ["PredictionsError", "write_predictions", "read_predictions", "read_predictions_file",
-           "check_predictions", "records_to_predictions"]
+__all__ = ["PredictionsError", "MAX_BOXES_PER_VIEW", "REFINEMENT_FIELDS", "write_predictions",
+           "read_predictions", "read_predictions_file", "check_predictions", "cap_boxes",
+           "records_to_predictions"]
+
+#: The per-view box cap of every scored predictions file (``docs/EVALUATION.md``): the number
+#: of boxes a checkpoint keeps per view (``TrainConfig.top_k``'s default, that of
+#: :func:`nerflocbench.training.detections.decode`), so that a file is cut as a model is.
+MAX_BOXES_PER_VIEW = 10
+
+#: The box fields :func:`nerflocbench.evaluation.refine.refine_predictions` writes: the
+#: unrefined score and corners of a refined box, its hidden faces, whether it moved. The
+#: refinement sets them itself (``raw_score`` from the submitted ``score``); a submitted file's
+#: are dropped, never read.
+REFINEMENT_FIELDS = ("raw_score", "raw_corners", "hidden_faces", "refined")
 
 
 class PredictionsError(EvaluationError):
@@ -88,19 +107,38 @@ class _ViewPreds:
     extra: list[dict] = field(default_factory=list)  # other keys of each box (raw_corners...)
 
 
+def cap_boxes(boxes: Sequence[Mapping], top_k: int) -> list:
+    """The boxes a view keeps under a cap of ``top_k``: its ``top_k`` boxes of highest
+    ``score``, equal scores taken in the file's order (a stable sort, as ``torch.topk``
+    breaks a checkpoint's ties by index). They stay in the file's order: the ranked walk is a
+    stable sort by score, so sorting them first would change nothing, and a view under the
+    cap is exactly as given."""
+    if len(boxes) <= top_k:
+        return list(boxes)
+    order = sorted(range(len(boxes)), key=lambda j: -float(boxes[j]["score"]))
+    return [boxes[j] for j in sorted(order[:top_k])]
+
+
 def check_predictions(doc, index: BenchIndex, where: str = "predictions.json",
-                      top_k: int | None = None) -> tuple[dict, dict]:
+                      top_k: int | None = None, *,
+                      refinement_output: bool = False) -> tuple[dict, dict]:
     """Validate a predictions document and normalise it.
 
     Args:
         doc: the parsed file (``{"views": [...]}``) or its ``views`` list.
         index: from :func:`~.ground_truth.load_ground_truth`.
-        top_k: keep each view's ``top_k`` highest-scoring boxes (stable; None = all).
+        top_k: keep each view's ``top_k`` highest-scoring boxes (:func:`cap_boxes`; None =
+            :data:`MAX_BOXES_PER_VIEW`, the cap of every scored run).
+        refinement_output: the views are the refinement's own output
+            (:func:`~nerflocbench.evaluation.refine.refine_predictions`): keep their
+            :data:`REFINEMENT_FIELDS`. False (a submitted file): drop them.
 
     Returns:
         ``(preds, stats)``: ``preds`` maps ``(clip id, view)`` of the split to
         :class:`_ViewPreds` (fitted corners filled in); ``stats`` has
-        ``num_views_outside_split``, ``unknown_categories`` {name: count}, ``meta``.
+        ``num_views_outside_split``, ``unknown_categories`` {name: count}, ``meta``,
+        ``top_k`` (the cap applied) and ``num_boxes_cut`` (boxes of the split's views left
+        out by it).
 
     Raises:
         PredictionsError: one line naming the entry - schema deviations (missing keys, wrong
@@ -108,6 +146,11 @@ def check_predictions(doc, index: BenchIndex, where: str = "predictions.json",
         a view listed twice, ``fitted_corners`` that are not the fit of the box's ``corners``.
     """
     fit_tol = 1e-6
+    top_k = MAX_BOXES_PER_VIEW if top_k is None else int(top_k)
+    if top_k < 1:
+        raise PredictionsError(f"{where}: the per-view box cap must be at least 1, got {top_k}")
+    dropped = () if refinement_output else REFINEMENT_FIELDS
+    num_cut = 0
     if isinstance(doc, list):
         doc = {"views": doc}
     validate_against_schema(doc, "predictions.schema.json", where, PredictionsError)
@@ -130,10 +173,8 @@ def check_predictions(doc, index: BenchIndex, where: str = "predictions.json",
         if (shard, view) not in index.in_split:
             outside += 1
             continue
-        boxes = v["boxes"]
-        if top_k is not None and len(boxes) > top_k:
-            order = sorted(range(len(boxes)), key=lambda j: -float(boxes[j]["score"]))
-            boxes = [boxes[j] for j in sorted(order[:top_k])]
+        boxes = cap_boxes(v["boxes"], top_k)
+        num_cut += len(v["boxes"]) - len(boxes)
         n = len(boxes)
         corners = np.asarray([b["corners"] for b in boxes], dtype=np.float64).reshape(n, 8, 3)
         given = np.full((n, 8, 3), np.nan)
@@ -145,7 +186,8 @@ def check_predictions(doc, index: BenchIndex, where: str = "predictions.json",
             if c not in index.classes:
                 unknown[c] = unknown.get(c, 0) + 1
         extra = [{k: b[k] for k in b if k not in ("corners", "fitted_corners", "category",
-                                                   "score")} for b in boxes]
+                                                   "score") and k not in dropped}
+                 for b in boxes]
         vp = _ViewPreds(corners, np.zeros((n, 8, 3)), given, cats,
                         np.asarray([b["score"] for b in boxes], dtype=np.float64).reshape(n),
                         extra)
@@ -171,7 +213,7 @@ def check_predictions(doc, index: BenchIndex, where: str = "predictions.json",
                     f"fitted_corners or give that fit")
     meta = doc.get("meta") if isinstance(doc.get("meta"), dict) else {}
     return preds, {"num_views_outside_split": outside, "unknown_categories": unknown,
-                   "meta": meta}
+                   "meta": meta, "top_k": top_k, "num_boxes_cut": num_cut}
 
 
 def records_to_predictions(records: Sequence[Mapping]) -> list[dict]:

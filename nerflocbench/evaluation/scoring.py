@@ -150,12 +150,21 @@ def _now() -> str:
     return _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat()
 
 
+def _duplicates_warning(count: int, which: str = "") -> str:
+    """The one line that says protocol ``objectron`` left ``count`` duplicate matches out."""
+    return (f"protocol objectron: {count} {which}predictions matched an object that another "
+            f"prediction of their view hits too; each object is counted once (its match of "
+            f"highest IoU), the others as misses, where the public evaluator counts every match "
+            f"(metrics 'duplicates'; docs/EVALUATION.md)")
+
+
 def score_predictions(predictions, bench_dir: str | os.PathLike, split: str = "test-scenes",
                       protocol: str = "ranked", *, symmetric: bool = False,
                       top_k: int | None = None, thresholds: Sequence[float] | None = None,
                       refine: bool = False, metadata: Mapping | None = None,
                       source: str = "predictions.json",
                       refine_fields: str | os.PathLike | None = None,
+                      refinement_output: bool = False,
                       ground_truth: tuple[list[GroundTruthView], dict] | None = None
                       ) -> ScoreResult:
     """Score predictions of any method against the ground truth of a split.
@@ -167,7 +176,9 @@ def score_predictions(predictions, bench_dir: str | os.PathLike, split: str = "t
         protocol: ``ranked`` (default), ``objectron`` or ``nerfloc-paper``.
         symmetric: also score with the symmetric IoU for cup and bottle (``metrics
             ["symmetric"]``).
-        top_k: keep each view's ``top_k`` best-scored boxes (None: all).
+        top_k: keep each view's ``top_k`` best-scored boxes (None: 10,
+            :data:`~.predictions.MAX_BOXES_PER_VIEW`, what a checkpoint keeps: the cap of
+            every scored run, docs/EVALUATION.md).
         thresholds: override the protocol's IoU thresholds.
         refine: also score the predictions after
             :func:`nerflocbench.evaluation.refine.refine_predictions` (default
@@ -178,6 +189,8 @@ def score_predictions(predictions, bench_dir: str | os.PathLike, split: str = "t
             ``metrics["refined"]["fields"]`` (None: the bench's).
         metadata: from :func:`~.metadata.run_metadata` (default: from the file's ``meta``).
         source: name used in error messages.
+        refinement_output: ``predictions`` are refine_predictions' own output (keep its
+            ``raw_score``...; a submission's are dropped: :func:`~.predictions.check_predictions`).
         ground_truth: ``load_ground_truth(bench_dir, split)`` when the caller has read it
             already (read here otherwise), so that one scoring reads it once.
 
@@ -190,7 +203,8 @@ def score_predictions(predictions, bench_dir: str | os.PathLike, split: str = "t
     else:
         doc = predictions
     gt, info = ground_truth if ground_truth is not None else load_ground_truth(bench_dir, split)
-    preds, stats = check_predictions(doc, info["index"], source, top_k)
+    preds, stats = check_predictions(doc, info["index"], source, top_k,
+                                     refinement_output=refinement_output)
     records = build_records(gt, preds)
     res, acc, sym_acc = _score_records(records, protocol, thresholds, symmetric)
     meta = dict(metadata) if metadata is not None else run_metadata(meta=stats["meta"])
@@ -202,6 +216,12 @@ def score_predictions(predictions, bench_dir: str | os.PathLike, split: str = "t
     if stats["num_views_outside_split"]:
         warnings.append(f"{stats['num_views_outside_split']} predicted views are not in split "
                         f"{split!r} and were skipped")
+    if stats["num_boxes_cut"]:
+        warnings.append(f"{stats['num_boxes_cut']} boxes beyond the {stats['top_k']} "
+                        f"highest-scored of their view were left out (the per-view cap of "
+                        f"every scored run, docs/EVALUATION.md)")
+    if res["duplicates"]:
+        warnings.append(_duplicates_warning(res["duplicates"]))
     missing = len(gt) - len(preds)
     if missing and len(preds):
         warnings.append(f"{missing} of the {len(gt)} views of the split have no entry in the "
@@ -211,7 +231,8 @@ def score_predictions(predictions, bench_dir: str | os.PathLike, split: str = "t
                "dataset_schema_version": info["schema_version"],
                "excluded_poor_fits": info["excluded_poor_fits"],
                "num_views_outside_split": stats["num_views_outside_split"],
-               "num_views_missing": missing, **meta, "toolkit_version": __version__,
+               "num_views_missing": missing, "top_k": stats["top_k"],
+               "num_boxes_cut": stats["num_boxes_cut"], **meta, "toolkit_version": __version__,
                "date": _now(), "git_commit": git_commit(), "refined": None,
                "warnings": warnings}
     if isinstance(predictions, (str, os.PathLike)):
@@ -225,13 +246,16 @@ def score_predictions(predictions, bench_dir: str | os.PathLike, split: str = "t
                                                       fields_dir=refine_fields)
         sub = score_predictions(refined_views, bench_dir, split, protocol, symmetric=symmetric,
                                 thresholds=thresholds, metadata=meta,
-                                source="refine_predictions output", ground_truth=(gt, info))
+                                source="refine_predictions output", ground_truth=(gt, info),
+                                top_k=stats["top_k"], refinement_output=True)
         result.refined = sub
         keep = ("protocol", "thresholds", "mAP", "average", "per_class", "recall",
                 "per_class_recall", "num_views", "num_gt", "num_gt_ignored", "num_predictions",
-                "per_class_num_gt", "classes_in_mean", "symmetric")
+                "per_class_num_gt", "classes_in_mean", "symmetric", "duplicates")
         metrics["refined"] = {k: sub.metrics[k] for k in keep}
         metrics["refined"]["fields"] = None if refine_fields is None else str(refine_fields)
+        if sub.metrics["duplicates"]:
+            warnings.append(_duplicates_warning(sub.metrics["duplicates"], "refined "))
         from .refine.predictions import field_presets
         presets = field_presets(bench_dir, sorted({v["shard"] for v in result.predictions}),
                                 refine_fields)
@@ -308,7 +332,8 @@ def score_checkpoint(checkpoint: str | os.PathLike, bench_dir: str | os.PathLike
     views, state = predict_split(checkpoint, bench_dir, split, method=method,
                                  batch_size=batch_size, device=device, top_k=top_k)
     meta = run_metadata(state, checkpoint)
-    return score_predictions(views, bench_dir, split, protocol, symmetric=symmetric,
+    top_k = int(top_k if top_k is not None else state["config"].get("top_k", 10))  # its cut
+    return score_predictions(views, bench_dir, split, protocol, symmetric=symmetric, top_k=top_k,
                              thresholds=thresholds, refine=refine, metadata=meta,
                              source=f"predictions of {checkpoint}", ground_truth=gt,
                              refine_fields=refine_fields)

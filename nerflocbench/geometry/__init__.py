@@ -29,3 +29,14 @@ __all__ = [
     "pixel_centers", "camera_rays", "look_at", "in_image", "outside_image", "corner_visibility",
     "is_torch", "rot_x", "rot_y", "rot_z", "nearest_rotation", "OBJECTRON_CLASSES",
 ]
+
+# Issue 28: every function exported here runs under the toolkit's thread policy (one torch and
+# one BLAS thread for the call, restored after: nerflocbench.threads.one_thread_kernels); the
+# IoUs already do so in iou.py. Inside the toolkit the submodules are called directly.
+from ..threads import kernel as _kernel  # noqa: E402
+
+for _name in __all__:
+    _f = globals()[_name]
+    if _name != "is_torch" and callable(_f) and not hasattr(_f, "__wrapped__"):
+        globals()[_name] = _kernel(_f, module=__name__)
+del _name, _f

@@ -26,6 +26,15 @@ Robustness:
 The inputs are taken to be true boxes (fit predictions with
 :func:`~nerflocbench.geometry.boxes.box_from_corners` first); their axes are re-orthonormalised
 so that rounded input still describes one consistent box.
+
+Threads (issue 28): every public function here runs under the toolkit's thread policy
+(:func:`nerflocbench.threads.one_thread_kernels`: one torch intra-op thread and one BLAS thread
+for the call, whatever torch was set to, restored after), because torch's spin-waiting OpenMP
+threads made the batched IoU several times slower as soon as another process held one of the
+CPUs. The chunks of ``chunk`` pairs go to ``threads`` Python threads instead
+(:func:`nerflocbench.threads.kernel_threads`: the ``threads`` argument, else the count a
+command applied, ``OMP_NUM_THREADS`` or the toolkit's default; each chunk computed by one
+thread), so the results are the same bit for bit whatever the count.
 """
 
 from __future__ import annotations
@@ -37,6 +46,7 @@ import torch
 
 from .boxes import (BOX_FACES, as_float_tensor, box_axes, box_axes_batch_last, box_volume,
                     corners8, promoted_float_dtype, restore_array_type)
+from ..threads import kernel, kernel_threads, map_threads
 from .cameras import is_torch
 
 __all__ = ["intersection_volume_3d", "iou_3d", "iou_3d_matrix", "symmetric_iou_3d",
@@ -317,12 +327,13 @@ def _pair_blocks(ta, tb, chunk):
         yield ta[i:i + rows].reshape(-1, 8, 3), tb[i:i + rows].reshape(-1, 8, 3)
 
 
-def _chunked(ta, tb, chunk):
+def _chunked(ta, tb, chunk, threads=1):
     """(inter, vol_a, vol_b), flat (P,), over the broadcast pairs of ``ta``, ``tb``
-    (*batch, 8, 3), computed ``chunk`` pairs at a time."""
-    parts = [_pair_volumes(xa[i:i + chunk], xb[i:i + chunk])
-             for xa, xb in _pair_blocks(ta, tb, chunk)
-             for i in range(0, xa.shape[0], chunk)]
+    (*batch, 8, 3), computed ``chunk`` pairs at a time, the chunks spread over ``threads``
+    Python threads (the same chunks, so the same values, for any count)."""
+    blocks = ((xa[i:i + chunk], xb[i:i + chunk]) for xa, xb in _pair_blocks(ta, tb, chunk)
+              for i in range(0, xa.shape[0], chunk))
+    parts = list(map_threads(lambda ab: _pair_volumes(*ab), blocks, threads))
     if not parts:
         empty = ta.new_zeros(0)
         return empty, empty, empty
@@ -338,13 +349,16 @@ def _iou_from_volumes(inter, vol_a, vol_b):
     return torch.where(torch.isnan(inter), inter, iou)
 
 
-def intersection_volume_3d(a, b, chunk: int = CHUNK_PAIRS):
+@kernel
+def intersection_volume_3d(a, b, chunk: int = CHUNK_PAIRS, threads: int | None = None):
     """Exact volume of the intersection of oriented boxes, elementwise.
 
     Args:
         a, b: box corners (..., 8|9, 3) in Objectron order, metres (with 9 keypoints the
             centre, index 0, is dropped); leading dimensions broadcast.
         chunk: pairs computed at a time (bounds memory: a few kB per pair).
+        threads: Python threads the chunks are spread over (None: the thread policy, see
+            the module's docstring); the result does not depend on it.
 
     Returns:
         (broadcast leading dims) intersection volumes in cubic metres (0 for disjoint,
@@ -352,17 +366,20 @@ def intersection_volume_3d(a, b, chunk: int = CHUNK_PAIRS):
         input is torch, else numpy, in the inputs' float dtype.
     """
     ta, tb, batch, like, out_dtype = _broadcast_pairs(a, b)
-    inter, _, _ = _chunked(ta, tb, chunk)
+    inter, _, _ = _chunked(ta, tb, chunk, kernel_threads(threads))
     return restore_array_type(inter.reshape(batch), like, out_dtype)
 
 
-def iou_3d(a, b, chunk: int = CHUNK_PAIRS):
+@kernel
+def iou_3d(a, b, chunk: int = CHUNK_PAIRS, threads: int | None = None):
     """Exact volume IoU of oriented boxes, elementwise over broadcast leading dimensions.
 
     Args:
         a, b: box corners (..., 8|9, 3) in Objectron order, metres (with 9 keypoints the
             centre, index 0, is dropped); taken to be true boxes.
         chunk: pairs computed at a time (bounds memory: a few kB per pair).
+        threads: Python threads the chunks are spread over (None: the thread policy, see
+            the module's docstring); the result does not depend on it.
 
     Returns:
         (broadcast leading dims) IoU in [0, 1]: 0 for disjoint, touching or degenerate
@@ -370,16 +387,17 @@ def iou_3d(a, b, chunk: int = CHUNK_PAIRS):
         torch, else numpy; the inputs' float dtype (computed in float64).
     """
     ta, tb, batch, like, out_dtype = _broadcast_pairs(a, b)
-    iou = _iou_from_volumes(*_chunked(ta, tb, chunk))
+    iou = _iou_from_volumes(*_chunked(ta, tb, chunk, kernel_threads(threads)))
     return restore_array_type(iou.reshape(batch), like, out_dtype)
 
 
-def iou_3d_matrix(a, b, chunk: int = CHUNK_PAIRS):
+@kernel
+def iou_3d_matrix(a, b, chunk: int = CHUNK_PAIRS, threads: int | None = None):
     """IoU of every box of ``a`` (N, 8|9, 3) with every box of ``b`` (M, 8|9, 3) -> (N, M).
 
     Only the pairs whose circumscribed spheres meet are clipped (the test is done on the
-    N x M centre distances first), so sparse scenes cost little. Same conventions as
-    :func:`iou_3d`.
+    N x M centre distances first), so sparse scenes cost little. Same conventions (and
+    ``threads``) as :func:`iou_3d`.
     """
     if a.shape[-1:] != (3,) or b.shape[-1:] != (3,) or len(a.shape) != 3 or len(b.shape) != 3:
         raise ValueError(f"iou_3d_matrix takes (N, 8|9, 3) and (M, 8|9, 3), got "
@@ -392,14 +410,16 @@ def iou_3d_matrix(a, b, chunk: int = CHUNK_PAIRS):
     i, j = torch.nonzero(near, as_tuple=True)
     out = ta.new_zeros(near.shape)
     if i.numel():
-        out[i, j] = _iou_from_volumes(*_chunked(ta[i], tb[j], chunk))
+        out[i, j] = _iou_from_volumes(*_chunked(ta[i], tb[j], chunk, kernel_threads(threads)))
     bad_a = ~torch.isfinite(ta).all(dim=(1, 2))
     bad_b = ~torch.isfinite(tb).all(dim=(1, 2))
     out[bad_a[:, None] | bad_b[None, :]] = float("nan")
     return restore_array_type(out, like, out_dtype)
 
 
-def symmetric_iou_3d(pred, gt, num_angles: int = 100, chunk: int = CHUNK_PAIRS):
+@kernel
+def symmetric_iou_3d(pred, gt, num_angles: int = 100, chunk: int = CHUNK_PAIRS,
+                     threads: int | None = None):
     """Best IoU over rotations of the prediction about its own +y axis (symmetric classes).
 
     The prediction is turned about the line through its centre along its local +y axis by
@@ -409,6 +429,7 @@ def symmetric_iou_3d(pred, gt, num_angles: int = 100, chunk: int = CHUNK_PAIRS):
     Args:
         pred, gt: box corners (..., 8|9, 3) in Objectron order, metres; leading dims broadcast.
         num_angles: number of evenly spaced angles in [0, 2 pi).
+        threads: as :func:`iou_3d` (the result does not depend on it).
 
     Returns:
         (broadcast leading dims) best IoU in [0, 1], the array type and float dtype of the
@@ -416,6 +437,7 @@ def symmetric_iou_3d(pred, gt, num_angles: int = 100, chunk: int = CHUNK_PAIRS):
     """
     if num_angles < 1:
         raise ValueError(f"num_angles must be >= 1, got {num_angles}")
+    n_threads = kernel_threads(threads)
     tp, tg, batch, like, out_dtype = _broadcast_pairs(pred, gt)
     tp, tg = tp.reshape(-1, 8, 3), tg.reshape(-1, 8, 3)
     theta = torch.arange(num_angles, dtype=tp.dtype, device=tp.device) * (2 * math.pi / num_angles)
@@ -435,7 +457,8 @@ def symmetric_iou_3d(pred, gt, num_angles: int = 100, chunk: int = CHUNK_PAIRS):
         rot = cos * eye + sin * cross + (1 - cos) * outer               # (P, A, 3, 3) Rodrigues
         local = (pb - centre[:, None, :])[:, None]                      # (P, 1, 8, 3)
         turned = local @ rot.transpose(-1, -2) + centre[:, None, None, :]   # (P, A, 8, 3)
-        iou = _iou_from_volumes(*_chunked(turned, gb[:, None].expand_as(turned), chunk))
+        iou = _iou_from_volumes(*_chunked(turned, gb[:, None].expand_as(turned), chunk,
+                                          n_threads))
         best.append(iou.reshape(pb.shape[0], num_angles).amax(dim=1))
     best = torch.cat(best) if best else tp.new_zeros(0)
     return restore_array_type(best.reshape(batch), like, out_dtype)

@@ -76,8 +76,12 @@ def refine_predictions(views: list[dict], bench_dir, split: str | None = None, *
 
     Args:
         views: ``[{"shard": clip id, "view": v, "boxes": [{"corners", "fitted_corners",
-            "category", "score"}, ...]}, ...]`` (e.g. from
-            :func:`~nerflocbench.evaluation.predictions.read_predictions`).
+            "category", "score"}, ...]}, ...]`` (e.g. ``score_predictions(...).predictions``:
+            a file checked by :func:`~nerflocbench.evaluation.predictions.check_predictions`,
+            which drops a submitted box's ``raw_score``, ``raw_corners``, ``hidden_faces``
+            and ``refined``). ``raw_score`` is read only from a box this function refined
+            before (``"refined": True``), so that refining again does not lower a score
+            twice; any other box's unrefined score is its ``score``.
         bench_dir: the benchmark folder (``manifest.json``, ``shards/``, ``fields/``).
         split: unused except for messages (views are refined whatever their split).
         source: which corners to start from (``fitted_corners`` or ``corners``).
@@ -139,8 +143,11 @@ def refine_predictions(views: list[dict], bench_dir, split: str | None = None, *
                 ref, info = refine_boxes(field, start, poses[int(v["view"])], cfg,
                                          cameras=cameras, return_info=True)
                 for j, r, hidden in zip(todo, ref, info["hidden_faces"]):
-                    # the unrefined score, also when these predictions were refined before
-                    score = float(boxes[j].get("raw_score", boxes[j].get("score", 1.0)))
+                    # the unrefined score, also when these predictions were refined before;
+                    # never a raw_score of a box not refined here (a submitted file's)
+                    b = boxes[j]
+                    score = float(b["raw_score"] if b.get("refined") is True and "raw_score" in b
+                                  else b.get("score", 1.0))
                     new["boxes"][j] = {**boxes[j], "corners": r.tolist(),
                                        "fitted_corners": r.tolist(), "refined": True,
                                        "raw_corners": boxes[j].get("raw_corners",

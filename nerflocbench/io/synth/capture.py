@@ -212,6 +212,8 @@ def build_synthetic_capture(seed: int, num_frames: int = 90, width: int = 360, h
         gains = scene.lighting.gains
     scene.scene_to_world = _arkit_world(poses_scene[0])
     t = scene.scene_to_world
+    if scene.lighting is not None:
+        record["lights"] = scene.lighting.to_json(t)     # in the clip's world frame
     c2w = _f32(t @ poses_scene)
     c2w[:, 3] = [0.0, 0.0, 0.0, 1.0]
     k = _intrinsics(r_cam, width, height)

@@ -33,8 +33,9 @@ def build_hard_scene(r_scene: np.random.Generator, r_cam: np.random.Generator,
     ``furniture`` (per piece: ``kind``, ``top_height`` m, ``top_size`` m, ``base``: ``floor``
     or the index of the table it stands on, ``holds``: the object ids on it), ``room``
     (``size_m``, ``ceiling_m``, ``wall_gap_m``: the smallest horizontal distance from a solid's
-    footprint to a wall), ``lights`` (:meth:`~.lights.Lighting.to_json`) and ``orbit``
-    (:meth:`~.orbit.Orbit.to_json`).
+    footprint to a wall) and ``orbit`` (:meth:`~.orbit.Orbit.to_json`). The capture adds
+    ``lights`` (:meth:`~.lights.Lighting.to_json` in the clip's world frame, known once the
+    first camera fixes it).
     """
     layout = build_layout(r_scene, num_objects=num_objects, categories=categories,
                           category_pool=category_pool)
@@ -59,5 +60,5 @@ def build_hard_scene(r_scene: np.random.Generator, r_cam: np.random.Generator,
     record = {"objects": objects, "furniture": furniture,
               "room": {"size_m": [round(float(v), 4) for v in room.hi - room.lo],
                        "ceiling_m": round(float(room.hi[1]), 4), "wall_gap_m": round(gap, 4)},
-              "lights": lighting.to_json(), "orbit": orbit.to_json()}
+              "orbit": orbit.to_json()}
     return scene, poses, record

@@ -33,7 +33,8 @@ def read_synth_info(folder) -> dict:
     except FileNotFoundError:
         raise NerfLocBenchError(f"{path} not found: not a synthetic clip folder") from None
     except json.JSONDecodeError as exc:
-        raise NerfLocBenchError(f"{path} is not valid JSON: {exc.msg} (line {exc.lineno})") from None
+        raise NerfLocBenchError(f"{path} is not valid JSON: {exc.msg} (line {exc.lineno})"
+                                ) from None
     if not isinstance(info, dict):
         raise NerfLocBenchError(f"{path} does not hold a JSON object")
     if info.get("suite", "easy") != "easy":

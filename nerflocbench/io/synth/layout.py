@@ -91,7 +91,8 @@ class Layout:
 # ------------------------------------------------------------------ footprints (xz)
 @dataclass
 class Rect:
-    """A horizontal rectangle: ``centre`` (2,) (x, z) m, ``axes`` (2, 2) unit rows, ``half`` (2,) m."""
+    """A horizontal rectangle: ``centre`` (2,) (x, z) m, ``axes`` (2, 2) unit rows (its own x
+    and z directions), ``half`` (2,) half sizes along them, m."""
 
     centre: np.ndarray
     axes: np.ndarray

@@ -47,9 +47,14 @@ class Light:
     intensity: float
     ref_distance: float = 1.0
 
-    def to_json(self) -> dict:
+    def to_json(self, to_world: np.ndarray | None = None) -> dict:
+        """The light as JSON; ``to_world`` (4, 4) maps its direction or position from the
+        scene frame into another (the clip's world)."""
         key = "direction" if self.kind == "directional" else "position"
-        out = {"kind": self.kind, key: [round(float(v), 6) for v in self.vector],
+        v = np.asarray(self.vector, float)
+        if to_world is not None:
+            v = to_world[:3, :3] @ v + (to_world[:3, 3] if self.kind == "point" else 0.0)
+        out = {"kind": self.kind, key: [round(float(x), 6) for x in v],
                "colour": [round(float(v), 6) for v in self.colour],
                "intensity": round(float(self.intensity), 6)}
         if self.kind == "point":
@@ -96,10 +101,12 @@ class Lighting:
                 out[c] = out[c] + np.float32(light.intensity * light.colour[c]) * lam
         return out
 
-    def to_json(self) -> dict:
+    def to_json(self, to_world: np.ndarray | None = None) -> dict:
+        """Ambient, lights (:meth:`Light.to_json`, mapped by ``to_world`` (4, 4) when given)
+        and the exposure gains, as JSON."""
         g = np.asarray(self.gains, float)
         return {"ambient": [round(float(v), 6) for v in self.ambient],
-                "lights": [light.to_json() for light in self.lights],
+                "lights": [light.to_json(to_world) for light in self.lights],
                 "exposure_gains": [round(float(v), 6) for v in g],
                 "exposure_range": [round(float(g.min()), 6), round(float(g.max()), 6)]
                 if len(g) else None}
