@@ -363,3 +363,104 @@ def test_iou_runs_on_one_torch_thread_and_restores_the_callers_count(monkeypatch
         assert torch.get_num_threads() == 2
     finally:
         torch.set_num_threads(old)
+
+
+# ------------------------------------------ symmetric IoU does not depend on corner labels
+_SIGNS = np.array([[(k >> 2) & 1, (k >> 1) & 1, k & 1] for k in range(8)]) * 2 - 1
+
+
+def proper_relabellings():
+    """The 24 signed axis permutations Q (det +1): new labelled axis i = sum_j Q_ij old axis j
+    (the same physical box, a right-handed frame, Objectron order)."""
+    import itertools
+    out = []
+    for perm in itertools.permutations(range(3)):
+        for signs in itertools.product((-1, 1), repeat=3):
+            q = np.zeros((3, 3))
+            q[range(3), perm] = signs
+            if np.linalg.det(q) > 0:
+                out.append(q)
+    assert len(out) == 24
+    return out
+
+
+def relabel(corners8, q):
+    """The same 8 corners (..., 8, 3) labelled with the axes of ``q``: new corner k (signs
+    sigma_k) is the old corner with signs Q^T sigma_k."""
+    index = (((_SIGNS @ q) > 0) * [4, 2, 1]).sum(1)
+    return corners8[..., index, :]
+
+
+def test_relabelled_box_is_the_same_box():
+    a, _ = _random_pairs(5, 8)
+    for q in proper_relabellings():
+        r = relabel(a[:, 1:], q)
+        assert sorted(map(tuple, r[0])) == sorted(map(tuple, a[0, 1:]))
+        np.testing.assert_allclose(iou_3d(r, a), 1.0, atol=1e-9)
+
+
+def test_symmetric_iou_does_not_depend_on_how_the_prediction_is_labelled():
+    r = rot([0.3, 1, 0.2], 0.4)
+    gt = box(r, (0.1, 0.0, 1.2), (0.3, 0.6, 0.4))[1:]
+    yaw = rot(r @ [0, 1, 0], 0.7)                       # the gt turned about its upright axis
+    pred = box(yaw @ r, (0.12, 0.01, 1.2), (0.32, 0.58, 0.41))[1:]
+    want = symmetric_iou_3d(pred, gt)
+    assert want > iou_3d(pred, gt) + 0.1
+    # e.g. with +y sideways: far off when the prediction turns about its own labelled +y
+    got = np.array([symmetric_iou_3d(relabel(pred, q), gt) for q in proper_relabellings()])
+    assert np.abs(got - want).max() < 1e-12
+    assert (got == want).all()                          # bit for bit
+    # batched, with random boxes and random relabellings, numpy and torch
+    a, b = _random_pairs(60, 9)
+    rng = np.random.default_rng(3)
+    qs = proper_relabellings()
+    relab = np.stack([relabel(a[i, 1:], qs[rng.integers(24)]) for i in range(60)])
+    base = symmetric_iou_3d(a, b, num_angles=12)
+    assert np.array_equal(symmetric_iou_3d(relab, b, num_angles=12), base)
+    st = symmetric_iou_3d(torch.from_numpy(relab), torch.from_numpy(b), num_angles=12)
+    assert np.array_equal(st.numpy(), base)
+
+
+def test_symmetric_iou_axis_comes_from_up_when_given():
+    r = rot([0.3, 1, 0.2], 0.4)
+    up = r @ [0, 1, 0]
+    gt = box(r, (0, 0, 1), (0.3, 0.6, 0.4))[1:]
+    pred = box(rot(up, 2 * math.pi * 14 / 100) @ r, (0, 0, 1), (0.3, 0.6, 0.4))[1:]
+    sideways = relabel(gt, proper_relabellings()[5])    # the gt's own +y no longer up
+    assert abs(np.dot(np.diff(sideways[[0, 2]], axis=0)[0], up)) < 0.9 * 0.6
+    # with the view's up, neither box's labels matter
+    want = symmetric_iou_3d(pred, gt, up=up)
+    assert abs(want - 1.0) < 1e-9
+    qs = proper_relabellings()
+    for i, q in enumerate(qs):
+        assert symmetric_iou_3d(relabel(pred, q), relabel(gt, qs[(i + 7) % 24]), up=up) == want
+    # without it the gt's labelled +y is the reference (here sideways: the turn is about
+    # another axis and does not undo the yaw); a non-finite up falls back to the same
+    no_up = symmetric_iou_3d(pred, sideways)
+    assert no_up < want - 0.05
+    assert symmetric_iou_3d(pred, sideways, up=np.full(3, np.nan)) == no_up
+    batch = symmetric_iou_3d(np.stack([pred, pred]), np.stack([sideways, sideways]),
+                             up=np.stack([np.full(3, np.nan), up]))
+    assert batch[0] == no_up and abs(batch[1] - want) < 1e-12
+    with pytest.raises(ValueError, match="up"):
+        symmetric_iou_3d(pred, gt, up=np.zeros(2))
+
+
+def test_upright_labelling_reorders_the_corners_only():
+    from nerflocbench.geometry.iou import upright_labelling
+    a, _ = _random_pairs(20, 5)
+    c = torch.from_numpy(a[:, 1:])
+    ref = torch.from_numpy(np.random.default_rng(1).normal(size=(20, 3)))
+    out = upright_labelling(c, ref)
+    for i in range(20):
+        assert sorted(map(tuple, out[i].numpy())) == sorted(map(tuple, a[i, 1:]))
+    # its +y is the axis closest to ref, pointing along it; the box stays right-handed
+    g = out.numpy().reshape(20, 2, 2, 2, 3)
+    ey = g[:, :, 1].sum((1, 2)) - g[:, :, 0].sum((1, 2))
+    ex = g[:, 1].sum((1, 2)) - g[:, 0].sum((1, 2))
+    ez = g[:, :, :, 1].sum((1, 2)) - g[:, :, :, 0].sum((1, 2))
+    unit = lambda v: v / np.linalg.norm(v, axis=-1, keepdims=True)       # noqa: E731
+    cos = lambda v: np.abs((unit(v) * unit(ref.numpy())).sum(-1))        # noqa: E731
+    assert ((unit(ey) * ref.numpy()).sum(-1) > 0).all()
+    assert (cos(ey) >= np.maximum(cos(ex), cos(ez)) - 1e-12).all()
+    assert (np.linalg.det(np.stack([ex, ey, ez], 1)) > 0).all()

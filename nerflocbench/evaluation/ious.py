@@ -29,10 +29,13 @@ def pair_ious(records: Sequence[Mapping], symmetric_classes: Sequence[str] = (),
     Args:
         records: per view, ``pred_corners`` (P, 8|9, 3) (fitted to true boxes), ``gt_corners``
             (G, 8|9, 3), same camera frame, metres; ``pred_categories`` (P,) and
-            ``gt_categories`` (G,) labels (compared as given).
+            ``gt_categories`` (G,) labels (compared as given); optionally ``up`` (3,) the
+            capture's up direction in that camera frame (a shard's ``views/up``), the
+            symmetry axis of the symmetric pairs.
         symmetric_classes: the pairs of these classes use
             :func:`~nerflocbench.geometry.iou.symmetric_iou_3d` (best over 100 turns of the
-            prediction about its own +y axis) instead of
+            prediction about its axis closest to the record's ``up``, or without one to the
+            gt box's labelled +y, whatever the labels of the predicted corners) instead of
             :func:`~nerflocbench.geometry.iou.iou_3d`.
         classes: only pairs whose gt box is of one of these classes are computed (None: all).
 
@@ -65,6 +68,8 @@ def pair_ious(records: Sequence[Mapping], symmetric_classes: Sequence[str] = (),
         if rows.size:
             is_sym = np.asarray([gc[c] in sym for c in cols], dtype=bool)
             jobs.append((k, rows, cols, is_sym, pred, gt))
+    ups = [None if r.get("up") is None else np.asarray(r["up"], np.float64).reshape(3)
+           for r in records]
     for want_sym in (False, True):
         sel = [(k, r[s == want_sym], c[s == want_sym], p, g) for k, r, c, s, p, g in jobs]
         sel = [j for j in sel if j[1].size]
@@ -72,8 +77,15 @@ def pair_ious(records: Sequence[Mapping], symmetric_classes: Sequence[str] = (),
             continue
         a = np.concatenate([p[r] for _, r, _, p, _ in sel])
         b = np.concatenate([g[c] for _, _, c, _, g in sel])
-        fn = symmetric_iou_3d if want_sym else iou_3d
-        values = np.clip(np.asarray(fn(a, b), dtype=np.float64), 0.0, 1.0)
+        if not want_sym:
+            values = iou_3d(a, b)
+        elif all(ups[k] is None for k, *_ in sel):
+            values = symmetric_iou_3d(a, b)
+        else:                                  # NaN: no up known, the gt's +y is used
+            up = np.concatenate([np.tile(np.full(3, np.nan) if ups[k] is None else ups[k],
+                                         (r.size, 1)) for k, r, *_ in sel])
+            values = symmetric_iou_3d(a, b, up=up)
+        values = np.clip(np.asarray(values, dtype=np.float64), 0.0, 1.0)
         values = np.nan_to_num(values, nan=0.0)
         start = 0
         for k, r, c, _, _ in sel:

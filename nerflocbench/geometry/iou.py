@@ -50,7 +50,7 @@ from ..threads import kernel, kernel_threads, map_threads
 from .cameras import is_torch
 
 __all__ = ["intersection_volume_3d", "iou_3d", "iou_3d_matrix", "symmetric_iou_3d",
-           "box_volume", "reference_iou_3d"]
+           "upright_labelling", "box_volume", "reference_iou_3d"]
 
 #: Pairs per chunk of the vectorised computation (bounds memory: a few kB per pair).
 CHUNK_PAIRS = 1024
@@ -417,18 +417,91 @@ def iou_3d_matrix(a, b, chunk: int = CHUNK_PAIRS, threads: int | None = None):
     return restore_array_type(out, like, out_dtype)
 
 
-@kernel
-def symmetric_iou_3d(pred, gt, num_angles: int = 100, chunk: int = CHUNK_PAIRS,
-                     threads: int | None = None):
-    """Best IoU over rotations of the prediction about its own +y axis (symmetric classes).
+#: The fixed direction that picks a box's canonical x among its two axes across the symmetry
+#: axis (any fixed direction works; a generic one makes exact ties unlikely).
+_SECOND_AXIS = (3.0 / math.sqrt(83.0), 5.0 / math.sqrt(83.0), 7.0 / math.sqrt(83.0))
+_BITS = (4, 2, 1)          # corner index = 4 [x +] + 2 [y +] + [z +] (Objectron order)
 
-    The prediction is turned about the line through its centre along its local +y axis by
-    ``2 pi k / num_angles``, k = 0 .. num_angles - 1 (k = 0 is the prediction itself, so the
-    result is never below :func:`iou_3d`), and the best IoU is kept.
+
+def _edge_vectors(c):
+    """(P, 3, 3) sums of the 4 edges along each labelled axis of boxes (P, 8, 3), Objectron
+    order: row i points from the corners with sign - to those with sign + along axis i."""
+    g = c.reshape(c.shape[0], 2, 2, 2, 3)
+    return torch.stack([g[:, 1].sum((1, 2)) - g[:, 0].sum((1, 2)),
+                        g[:, :, 1].sum((1, 2)) - g[:, :, 0].sum((1, 2)),
+                        g[:, :, :, 1].sum((1, 2)) - g[:, :, :, 0].sum((1, 2))], 1)
+
+
+def upright_labelling(corners, ref):
+    """The same corners in the one labelling whose +y is the box's axis closest to ``ref``.
+
+    Of a box's three edge directions, the one with the largest ``|cos|`` to ``ref`` becomes
+    +y (pointing along ``ref``); of the other two, the signed direction closest to a fixed
+    generic direction becomes +x; +z makes the frame right-handed. Every labelling of the same
+    8 corners (a permutation mapping the box onto itself and keeping Objectron order) gives
+    the same array, bit for bit (up to exact ties of those cosines), because only the order of
+    the given corners changes.
+
+    Args:
+        corners: torch (P, 8, 3) corners in Objectron order, metres.
+        ref: torch (P, 3) directions (any length).
+
+    Returns:
+        torch (P, 8, 3), the corners of ``corners`` reordered.
+    """
+    p = corners.shape[0]
+    e = _edge_vectors(corners)
+    u = e / torch.linalg.vector_norm(e, dim=-1, keepdim=True).clamp_min(
+        torch.finfo(e.dtype).tiny)
+    rows = torch.arange(p, device=corners.device)
+    cos_up = (u @ ref[:, :, None])[..., 0]                               # (P, 3)
+    jy = cos_up.abs().argmax(dim=1)
+    cos_x = u @ torch.tensor(_SECOND_AXIS, dtype=u.dtype, device=u.device)  # (P, 3)
+    jx = cos_x.abs().masked_fill(torch.nn.functional.one_hot(jy, 3).bool(), -1.0).argmax(dim=1)
+    jz = 3 - jx - jy
+    sign = lambda x: torch.where(x < 0, -1.0, 1.0).to(u.dtype)           # noqa: E731
+    sy, sx = sign(cos_up[rows, jy]), sign(cos_x[rows, jx])
+    xy = torch.linalg.cross(sx[:, None] * u[rows, jx], sy[:, None] * u[rows, jy], dim=-1)
+    sz = sign((xy * u[rows, jz]).sum(-1))
+    # Canonical corner k has signs sig[k] (x, y, z); it is the given corner whose sign along
+    # the given axis j[i] is s[i] * sig[k, i].
+    bits = torch.tensor(_BITS, device=corners.device)
+    sig = ((torch.arange(8, device=corners.device)[:, None] // bits) % 2) * 2 - 1  # (8, 3)
+    j = torch.stack([jx, jy, jz], 1)                                      # (P, 3)
+    s = torch.stack([sx, sy, sz], 1)
+    given = torch.zeros(p, 8, 3, dtype=u.dtype, device=u.device)
+    given.scatter_(2, j[:, None, :].expand(p, 8, 3), s[:, None, :] * sig.to(u.dtype))
+    index = ((given > 0).long() * bits).sum(-1)                           # (P, 8)
+    return corners.gather(1, index[:, :, None].expand(p, 8, 3))
+
+
+@kernel
+def symmetric_iou_3d(pred, gt, num_angles: int = 100, chunk: int = CHUNK_PAIRS, up=None,
+                     threads: int | None = None):
+    """Best IoU over turns of the prediction about its upright axis (symmetric classes).
+
+    A cup or a bottle looks the same turned about its vertical axis, so its yaw is not
+    scored. The symmetry axis is the capture's up: the reference direction is ``up`` where
+    given (the view's up vector, e.g. a shard's ``views/up``, in the boxes' frame), else the
+    ground-truth box's labelled +y (the dataset labels gt boxes with +y up: Objectron's are
+    gravity aligned). The prediction turns about the line through its centre along ITS OWN
+    axis closest to that direction (largest ``|cos|``), by ``2 pi k / num_angles``,
+    k = 0 .. num_angles - 1, and the best IoU is kept. Both boxes are first put in one
+    labelling (:func:`upright_labelling`, the axis closest to the reference as +y), so the
+    result does not depend on how the prediction's corners are labelled: any relabelling of
+    the same 8 corners (axis swaps and sign flips that keep a right-handed box in Objectron
+    order) gives the same IoU, bit for bit (up to exact ties). Without ``up``, relabelling the
+    ground truth changes its +y and so the axis: the gt's labels are the reference.
+
+    The turns include k = 0 (the prediction itself), so the result is never below
+    :func:`iou_3d` up to rounding, and the angle set is its own mirror (k and
+    num_angles - k), so the sign of the axis does not matter.
 
     Args:
         pred, gt: box corners (..., 8|9, 3) in Objectron order, metres; leading dims broadcast.
         num_angles: number of evenly spaced angles in [0, 2 pi).
+        up: optional (..., 3) up directions (any length), broadcast with the boxes' leading
+            dims; a row that is not finite falls back to the gt's +y.
         threads: as :func:`iou_3d` (the result does not depend on it).
 
     Returns:
@@ -440,6 +513,11 @@ def symmetric_iou_3d(pred, gt, num_angles: int = 100, chunk: int = CHUNK_PAIRS,
     n_threads = kernel_threads(threads)
     tp, tg, batch, like, out_dtype = _broadcast_pairs(pred, gt)
     tp, tg = tp.reshape(-1, 8, 3), tg.reshape(-1, 8, 3)
+    if up is not None:
+        tu = as_float_tensor(up, torch.float64).to(tp.device)
+        if tu.shape[-1:] != (3,):
+            raise ValueError(f"up must end in 3, got {tuple(tu.shape)}")
+        tu = tu.expand(*batch, 3).reshape(-1, 3)
     theta = torch.arange(num_angles, dtype=tp.dtype, device=tp.device) * (2 * math.pi / num_angles)
     cos, sin = torch.cos(theta)[None, :, None, None], torch.sin(theta)[None, :, None, None]
     eye = torch.eye(3, dtype=tp.dtype, device=tp.device)
@@ -447,8 +525,13 @@ def symmetric_iou_3d(pred, gt, num_angles: int = 100, chunk: int = CHUNK_PAIRS,
     step = max(1, 65536 // num_angles)                  # bounds the (pairs, angles) batch
     for i in range(0, tp.shape[0], step):
         pb, gb = tp[i:i + step], tg[i:i + step]
+        ref = _edge_vectors(gb)[:, 1]                                   # gt's labelled +y
+        if up is not None:
+            ub = tu[i:i + step]
+            ref = torch.where(torch.isfinite(ub).all(-1, keepdim=True), ub, ref)
+        pb, gb = upright_labelling(pb, ref), upright_labelling(gb, ref)
         centre, axes, _ = box_axes(pb)
-        axis = axes[:, 1, :]                                            # (P, 3) local +y
+        axis = axes[:, 1, :]                                            # (P, 3) upright axis
         x, y, z = axis.unbind(-1)
         zero = torch.zeros_like(x)
         cross = torch.stack([torch.stack([zero, -z, y], -1), torch.stack([z, zero, -x], -1),
