@@ -482,8 +482,9 @@ def test_feature_points_lie_on_visible_surfaces(caps):
 # ------------------------------------------------------------ the easy suite is frozen
 #: sha256 of every file (and of the raw in-memory frames) of small easy clips, recorded before
 #: the hard suite was added (issue 26): the easy suite's output must never change, so that the
-#: demo's clips, shards and leaderboard stay the same. (video.MOV's bytes depend on the
-#: OpenCV/FFmpeg build as well; the frames' digest does not.)
+#: demo's clips, shards and leaderboard stay the same (the last case names the suite, the others
+#: take the default). (video.MOV's bytes depend on the OpenCV/FFmpeg build as well; the frames'
+#: digest does not.)
 EASY_GOLDEN = [
     (dict(seed=3, num_frames=6, width=90, height=120), {
         "annotation.pbdata": "7ba213e5305288d20f92f6d5014d022d1400a1644684bcbea5d6123c657173e7",
@@ -498,7 +499,7 @@ EASY_GOLDEN = [
         "synth_info.json": "1609d04368492aeb7661db790a74ece68b8f8ca8624dceccd661f78ea375dc71",
         "video.MOV": "49007e03934bab3c9375b758d3f16a3c0b083f4993505f736ba43df39c5fcf86",
         "frames": "f61a8474f87a8abc1f28f55dfe5939a3ae630a51060d57072966bb90931e4f53"}),
-    (dict(seed=21, num_frames=3, width=45, height=60, num_objects=2), {
+    (dict(seed=21, num_frames=3, width=45, height=60, num_objects=2, suite="easy"), {
         "annotation.pbdata": "41d1827aa36fe7ac47bfa9e6835a487b4788910e00d2349c83098eea8a9d4227",
         "geometry.pbdata": "2c07d8f6790e20bb2ee7a6819b0d2265390873f3e2429874fe2f6b212704b563",
         "synth_info.json": "dc7c9dba1be12a284618cd0a2d30b075bf4478559a0cb062e4faa635fc884085",

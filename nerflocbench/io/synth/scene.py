@@ -9,13 +9,16 @@ pass world poses.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 
 from .objects import CATEGORIES, SceneObject, build_object
 from .primitives import Primitive
 from .textures import Texture, room_textures
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .lights import Lighting
 
 
 @dataclass
@@ -51,7 +54,7 @@ class Scene:
     objects: list[SceneObject]
     scene_to_world: np.ndarray = field(default_factory=lambda: np.eye(4))
     furniture: list[SceneObject] = field(default_factory=list)
-    lighting: object | None = None
+    lighting: Lighting | None = None
 
     @property
     def solids(self) -> list[SceneObject]:
