@@ -255,7 +255,7 @@ def test_ranked_rejects_bad_input():
 # ranked walk against a plain sequential reference on random inputs
 # --------------------------------------------------------------------------------------------
 def _reference_walk(scores, ious, ignored, t, strict):
-    """Straight transcription of EVALUATION.md's loop (one threshold), for comparison."""
+    """Straight transcription of docs/EVALUATION.md's loop (one threshold), for comparison."""
     preds = []
     for v, (s, m) in enumerate(zip(scores, ious)):
         for i in range(len(s)):

@@ -157,7 +157,7 @@ def test_objectron_dataset_order_and_view_with_ignored_centre():
     views = [
         # view 0: its only cup gt is marked ignored (centre outside the image or behind the
         # camera; no K / image size to tell otherwise), no prediction: the view does not take
-        # part in the cup sequence (EVALUATION.md, objectron rule 1)
+        # part in the cup sequence (docs/EVALUATION.md, objectron rule 1)
         {"gt_categories": ["cup"], "gt_ignore": [True], "pred_categories": [],
          "pred_scores": [], "ious": np.zeros((0, 1))},
         # view 1: only a book (no cup at all): adds nothing to the cup sequence

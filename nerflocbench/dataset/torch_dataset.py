@@ -268,7 +268,7 @@ def jitter_colour(item: dict, rng: np.random.Generator, strength: float = 0.15) 
 
 
 def _ignored(shard, v: int, corners: np.ndarray) -> np.ndarray:
-    """(O,) bool: the evaluation's ignore rule (EVALUATION.md) for view ``v``: the box centre
+    """(O,) bool: the evaluation's ignore rule (docs/EVALUATION.md) for view ``v``: the box centre
     (``corners`` (O, 9, 3), camera frame) is behind the camera or projects outside the
     full-size fine image (its stored K and H x W, whichever streams are read)."""
     kmat = np.asarray(shard["views/fine/K"][v], dtype=np.float64)

@@ -1,4 +1,4 @@
-"""Scoring: average precision and the protocols of ``EVALUATION.md``.
+"""Scoring: average precision and the protocols of ``docs/EVALUATION.md``.
 
 - :func:`compute_ap` - all-point (VOC 2010+) interpolation of one PR curve.
 - :func:`objectron_sequence_ap` - protocol ``objectron`` on per-image IoU lists.

@@ -3,7 +3,7 @@
 Grid (:func:`ablation_grid`), NeRF-Loc unless stated, defaults X (NeRF-Loc's; the baselines
 X+C+D, see ``trainer.default_modality``) / attention / both:
 
-* modality: X, C, D, X+C, X+D, C+D, X+C+D (EVALUATION.md, "Modality ablation");
+* modality: X, C, D, X+C, X+D, C+D, X+C+D (docs/EVALUATION.md, "Modality ablation");
 * fusion: attention, mlp;
 * streams: fine, coarse, both;
 * baselines ``3detr``, ``cdpn``, ``detr3d`` in single-view (``streams fine``) and multi-view

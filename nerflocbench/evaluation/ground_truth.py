@@ -4,7 +4,7 @@
 :mod:`nerflocbench.dataset.splits` through
 :class:`~nerflocbench.dataset.torch_dataset.NeRFLocDataset`, poor NeRF fits excluded as there),
 their gt keypoints (G, 9, 3) in the view's camera frame (metres), class names, and the ignore
-mask of ``EVALUATION.md`` (centre behind the camera or projecting outside the fine image),
+mask of ``docs/EVALUATION.md`` (centre behind the camera or projecting outside the fine image),
 computed by :func:`nerflocbench.training.detections.gt_ignore`, the rule the trainer's
 validation uses; plus the :class:`BenchIndex` that predictions files are checked against.
 """
@@ -29,7 +29,7 @@ SCORING_SPLITS = ("train", "val", "test-scenes", "test-views", "all")
 class GroundTruthView:
     """Ground truth of one view: ``gt_corners`` (G, 9, 3) keypoints (centre first, Objectron
     order) in the view's OpenCV camera frame, metres; ``gt_categories`` (G,) class names;
-    ``gt_ignore`` (G,) bool (EVALUATION.md); ``K`` (3, 3) fine-stream intrinsics, pixels;
+    ``gt_ignore`` (G,) bool (docs/EVALUATION.md); ``K`` (3, 3) fine-stream intrinsics, pixels;
     ``height``, ``width`` of the fine image, pixels; ``file`` the shard, relative to the bench."""
 
     shard: str

@@ -34,7 +34,7 @@ __all__ = ["HEADLINE", "format_table", "per_class_frame", "pr_curves", "plot_pr_
            "clip_segment", "box_segments_2d", "draw_qualitative", "write_qualitative",
            "write_reports", "pct"]
 
-#: Headline thresholds of the tables (EVALUATION.md).
+#: Headline thresholds of the tables (docs/EVALUATION.md).
 HEADLINE = ("0.1", "0.5", "0.9")
 NEAR_PLANE = 1e-3  # metres: box edges are cut at z = NEAR_PLANE before projecting
 
