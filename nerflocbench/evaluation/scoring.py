@@ -59,7 +59,7 @@ __all__ = [
     "predict_split", "score_checkpoint", "save_result", "check_output_folder",
 ]
 
-#: Classes whose symmetric IoU is reported (EVALUATION.md).
+#: Classes whose symmetric IoU is reported (docs/EVALUATION.md).
 SYMMETRIC_CLASSES = ("bottle", "cup")
 METRICS_FORMAT = "nerflocbench-metrics"
 METRICS_VERSION = 2   # 2: manifest_hash leaves the build timings out (1: the file's bytes)
