@@ -11,8 +11,11 @@ scored with ``--refine`` adds a second row, ``refined = yes``.
 
 Columns (:data:`COLUMNS`): method, modality, fusion, streams, refined, split, protocol,
 dataset_version (the benchmark's shard schema version), manifest_hash, mAP@0.1, mAP@0.5,
-mAP@0.9, Average, recall@0.5, views, objects, toolkit_version, git_commit, config_hash, date,
-run (the run's folder relative to the searched one). CSV keeps fractions and full hashes;
+mAP@0.9, Average, the 95 % intervals :data:`INTERVAL_COLUMNS` (``mAP@0.1_lo``,
+``mAP@0.1_hi``, ``mAP@0.5_lo``, ``mAP@0.5_hi``, ``Average_lo``, ``Average_hi``: a bootstrap
+over the split's clips, :mod:`.bootstrap`; empty for a run scored without them), recall@0.5,
+views, objects, toolkit_version, git_commit, config_hash, date, run (the run's folder
+relative to the searched one). CSV keeps fractions and full hashes;
 Markdown prints percentages with two decimals and 12-character hashes. Rows are sorted by
 split, protocol, then Average (best first).
 
@@ -35,14 +38,19 @@ from ..errors import NerfLocBenchError
 from ..schemas import first_problem
 from .scoring import METRICS_FORMAT
 
-__all__ = ["COLUMNS", "PERCENT_COLUMNS", "MARGIN_COLUMNS", "collect_runs", "leaderboard_frame",
+__all__ = ["COLUMNS", "PERCENT_COLUMNS", "INTERVAL_COLUMNS", "MARGIN_COLUMNS", "collect_runs", "leaderboard_frame",
            "to_markdown", "export_leaderboard"]
 
+#: The 95 % interval of a headline figure (a bootstrap over test clips, the run's
+#: ``metrics["intervals"]``): ``<column>_lo`` and ``<column>_hi`` follow ``Average``; empty for
+#: runs scored without intervals.
+INTERVAL_COLUMNS = ("mAP@0.1_lo", "mAP@0.1_hi", "mAP@0.5_lo", "mAP@0.5_hi", "Average_lo",
+                    "Average_hi")
 COLUMNS = ("method", "modality", "fusion", "streams", "refined", "split", "protocol",
            "dataset_version", "manifest_hash", "mAP@0.1", "mAP@0.5", "mAP@0.9", "Average",
-           "recall@0.5", "views", "objects", "toolkit_version", "git_commit", "config_hash",
-           "date", "run")
-PERCENT_COLUMNS = ("mAP@0.1", "mAP@0.5", "mAP@0.9", "Average", "recall@0.5")
+           *INTERVAL_COLUMNS, "recall@0.5", "views", "objects", "toolkit_version",
+           "git_commit", "config_hash", "date", "run")
+PERCENT_COLUMNS = ("mAP@0.1", "mAP@0.5", "mAP@0.9", "Average", "recall@0.5") + INTERVAL_COLUMNS
 _HASH_COLUMNS = ("manifest_hash", "git_commit", "config_hash")
 #: margin column -> the column it is the difference of (row minus the prior's row).
 MARGIN_COLUMNS = {"margin_mAP@0.1": "mAP@0.1", "margin_mAP@0.5": "mAP@0.5",
@@ -91,6 +99,18 @@ def _refined_label(block: dict) -> str:
     return "yes" if not fields else f"yes (fields: {os.path.basename(os.path.normpath(fields))})"
 
 
+def _interval_cells(intervals: dict | None) -> dict:
+    """:data:`INTERVAL_COLUMNS` of a block's ``intervals`` (None where absent)."""
+    iv = intervals or {}
+    pairs = {"mAP@0.1": (iv.get("mAP") or {}).get("0.1"),
+             "mAP@0.5": (iv.get("mAP") or {}).get("0.5"), "Average": iv.get("average")}
+    out = {}
+    for col, pair in pairs.items():
+        lo, hi = pair if isinstance(pair, (list, tuple)) and len(pair) == 2 else (None, None)
+        out[f"{col}_lo"], out[f"{col}_hi"] = lo, hi
+    return out
+
+
 def _row(m: dict, block: dict, refined: bool) -> dict:
     run = os.path.dirname(m["_path"]) or "."
     return {
@@ -101,6 +121,7 @@ def _row(m: dict, block: dict, refined: bool) -> dict:
         "manifest_hash": m.get("manifest_hash"),
         "mAP@0.1": block["mAP"].get("0.1"), "mAP@0.5": block["mAP"].get("0.5"),
         "mAP@0.9": block["mAP"].get("0.9"), "Average": block.get("average"),
+        **_interval_cells(block.get("intervals")),
         "recall@0.5": (block.get("recall") or {}).get("0.5"),
         "views": block.get("num_views"), "objects": block.get("num_gt"),
         "toolkit_version": m.get("toolkit_version"), "git_commit": m.get("git_commit"),

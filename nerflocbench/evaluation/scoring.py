@@ -41,6 +41,7 @@ from ..atomic import write_json_atomic
 from ..errors import NerfLocBenchError
 from ..schemas import validate_against_schema as _validate
 from .ap import EvaluationError
+from .bootstrap import bootstrap_intervals
 from .ground_truth import GroundTruthView, check_split, load_ground_truth
 from .ious import pair_ious
 from .metadata import git_commit, run_metadata, sha256_file
@@ -165,8 +166,8 @@ def score_predictions(predictions, bench_dir: str | os.PathLike, split: str = "t
                       source: str = "predictions.json",
                       refine_fields: str | os.PathLike | None = None,
                       refinement_output: bool = False,
-                      ground_truth: tuple[list[GroundTruthView], dict] | None = None
-                      ) -> ScoreResult:
+                      ground_truth: tuple[list[GroundTruthView], dict] | None = None,
+                      intervals: bool = True) -> ScoreResult:
     """Score predictions of any method against the ground truth of a split.
 
     Args:
@@ -193,6 +194,9 @@ def score_predictions(predictions, bench_dir: str | os.PathLike, split: str = "t
             ``raw_score``...; a submission's are dropped: :func:`~.predictions.check_predictions`).
         ground_truth: ``load_ground_truth(bench_dir, split)`` when the caller has read it
             already (read here otherwise), so that one scoring reads it once.
+        intervals: also the 95 % intervals of mAP and Average by a bootstrap over clips
+            (:func:`~.bootstrap.bootstrap_intervals`; ``metrics["intervals"]``, None when
+            False): searches that score many candidates leave them out.
 
     Returns:
         :class:`ScoreResult`.
@@ -235,6 +239,8 @@ def score_predictions(predictions, bench_dir: str | os.PathLike, split: str = "t
                "num_boxes_cut": stats["num_boxes_cut"], **meta, "toolkit_version": __version__,
                "date": _now(), "git_commit": git_commit(), "refined": None,
                "warnings": warnings}
+    metrics["intervals"] = (bootstrap_intervals(records, protocol, thresholds)
+                            if intervals else None)
     if isinstance(predictions, (str, os.PathLike)):
         metrics["predictions_hash"] = sha256_file(predictions)
     result = ScoreResult(metrics, records, records_to_predictions(records), str(bench_dir),
@@ -247,11 +253,12 @@ def score_predictions(predictions, bench_dir: str | os.PathLike, split: str = "t
         sub = score_predictions(refined_views, bench_dir, split, protocol, symmetric=symmetric,
                                 thresholds=thresholds, metadata=meta,
                                 source="refine_predictions output", ground_truth=(gt, info),
-                                top_k=stats["top_k"], refinement_output=True)
+                                top_k=stats["top_k"], refinement_output=True,
+                                intervals=intervals)
         result.refined = sub
         keep = ("protocol", "thresholds", "mAP", "average", "per_class", "recall",
                 "per_class_recall", "num_views", "num_gt", "num_gt_ignored", "num_predictions",
-                "per_class_num_gt", "classes_in_mean", "symmetric", "duplicates")
+                "per_class_num_gt", "classes_in_mean", "symmetric", "duplicates", "intervals")
         metrics["refined"] = {k: sub.metrics[k] for k in keep}
         metrics["refined"]["fields"] = None if refine_fields is None else str(refine_fields)
         if sub.metrics["duplicates"]:

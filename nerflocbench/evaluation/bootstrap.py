@@ -1,0 +1,156 @@
+"""95 % intervals of a score by a bootstrap over clips.
+
+The boxes of one clip are not independent (the same objects, seen from 20 views of one
+capture), so the unit resampled is the clip, never the box or the view: a replicate draws as
+many clips as the split holds, with replacement, and scores the views of the drawn clips (a
+clip drawn twice counts twice) with the same protocol, the same thresholds and the same IoUs
+as the score itself (``records[i]["ious"]``, computed once). The interval of a figure is the
+2.5th and 97.5th percentile of its replicates (the percentile bootstrap; numpy's linear
+interpolation between order statistics). The draws come from a fixed seed, so an interval
+depends on the records only, never on the machine or its load.
+
+Within a replicate, drawn clips keep the order they were drawn in and each clip its views'
+dataset order (the protocols break score ties by view order). A class without counted ground
+truth in a replicate is left out of that replicate's mean, as the protocols do for a split.
+"""
+
+from __future__ import annotations
+
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from .protocols import threshold_key
+
+__all__ = ["BOOTSTRAP_REPLICATES", "BOOTSTRAP_SEED", "BOOTSTRAP_LEVEL", "bootstrap_intervals"]
+
+#: Replicates of every interval: the percentiles' own sampling error is then about a
+#: percentage point or less for these figures.
+BOOTSTRAP_REPLICATES = 1000
+BOOTSTRAP_SEED = 0
+BOOTSTRAP_LEVEL = 0.95
+
+
+def _clip_tables(views: Sequence[Mapping], protocol: str, thresholds, classes: list[str]):
+    """Per class, what one clip's views contribute to the protocol's walk, so that a
+    replicate only concatenates: for the ranked protocols each prediction's score, IoU with
+    its best box, that box's index among the clip's boxes of the class (-1: none) and whether
+    it is dropped (best box ignored), with the clip's counted boxes; for ``objectron`` the
+    clip's steps (one per taking-part view) of its own walk. Both walks decide a prediction
+    within its view, so the concatenation is the walk over the drawn clips' views."""
+    from .ap import select_best_gt
+    from .protocols import (_class_iou, _fill_ious, _indices, _parse_view, evaluate_matches,
+                            get_protocol)
+
+    proto = get_protocol(protocol)
+    if not proto.ranked:
+        ev = evaluate_matches(views, protocol, thresholds, classes)
+        return {cls: ("steps", m.tp, m.step_predictions, m.num_gt)
+                for cls, m in ev.matches.items()}
+    parsed = [_parse_view(rec, i, proto) for i, rec in enumerate(views)]
+    _fill_ious(parsed, classes)
+    out = {}
+    for cls in classes:
+        scores, best_iou, best_gt, dropped = [], [], [], []
+        offset = n_gt = 0
+        for v in parsed:
+            pi, gi = _indices(v.pred_cat, cls), _indices(v.gt_cat, cls)
+            ign = v.gt_ign[gi] if proto.uses_ignore else np.zeros(gi.size, bool)
+            n_gt += int(gi.size - ign.sum())
+            if pi.size:
+                best, b_iou, b_ign = select_best_gt(_class_iou(v, pi, gi), ign)
+                scores.append(v.scores[pi])
+                best_iou.append(b_iou)
+                best_gt.append(np.where(best >= 0, best + offset, -1))
+                dropped.append(b_ign)
+            offset += gi.size
+        cat = (lambda xs, dt: np.concatenate(xs).astype(dt) if xs else np.zeros(0, dt))
+        out[cls] = ("predictions", cat(scores, np.float64), cat(best_iou, np.float64),
+                    cat(best_gt, np.int64), cat(dropped, bool), n_gt, offset)
+    return out
+
+
+def _replicate_matches(tables: list[dict], cls: str, thr, proto):
+    """The :class:`~.ap.ClassMatches` of class ``cls`` over the drawn clips' ``tables``."""
+    from .ap import ClassMatches, ranked_matches
+
+    rows = [t[cls] for t in tables]
+    if rows[0][0] == "steps":
+        n_thr = len(thr)
+        tp = np.concatenate([np.asarray(r[1]).reshape(-1, n_thr) for r in rows])
+        steps = np.concatenate([np.asarray(r[2]).reshape(-1) for r in rows])
+        return ClassMatches(tp.astype(np.int64), steps.astype(np.int64),
+                            int(sum(r[3] for r in rows)))
+    offsets = np.cumsum([0] + [r[6] for r in rows[:-1]])
+    best = np.concatenate([np.where(r[3] >= 0, r[3] + o, -1) for r, o in zip(rows, offsets)])
+    return ranked_matches(np.concatenate([r[1] for r in rows]),
+                          np.concatenate([r[2] for r in rows]), best,
+                          int(sum(r[5] for r in rows)), thr,
+                          dropped=np.concatenate([r[4] for r in rows]), strict=proto.strict)
+
+
+def bootstrap_intervals(records: Sequence[Mapping], protocol: str,
+                        thresholds: Sequence[float] | None = None, *,
+                        replicates: int = BOOTSTRAP_REPLICATES, seed: int = BOOTSTRAP_SEED,
+                        level: float = BOOTSTRAP_LEVEL, ious_key: str = "ious") -> dict:
+    """Percentile intervals of mAP at every threshold and of the Average.
+
+    Args:
+        records: the per-view records of a split (:func:`~.scoring.build_records`, in dataset
+            order), each with ``shard`` (its clip id) and ``ious_key`` (P, G) IoUs.
+        protocol, thresholds: those of the score.
+        replicates: bootstrap replicates; seed: of their draws; level: the interval's
+            coverage (0.95: the 2.5th and 97.5th percentiles).
+
+    Returns:
+        ``{"method": "bootstrap over clips, percentile", "unit": "clip", "level",
+        "replicates", "seed", "num_clips", "mAP": {threshold key: [lo, hi]}, "average":
+        [lo, hi]}``; fractions; ``None`` for a figure some replicate leaves undefined (no
+        counted ground truth at all).
+    """
+    from .ap import accumulate_matches, summarise_curve
+    from .protocols import _thresholds, get_protocol
+
+    if not 0.0 < level < 1.0:
+        raise ValueError(f"level must be in (0, 1), got {level}")
+    proto = get_protocol(protocol)
+    thr = _thresholds(proto, thresholds)
+    keys = [threshold_key(t) for t in thr]
+    groups: dict[str, list[dict]] = {}
+    for r in records:
+        rec = {k: v for k, v in r.items() if k not in ("ious", "ious_symmetric")}
+        rec["ious"] = r[ious_key]
+        groups.setdefault(str(r["shard"]), []).append(rec)
+    clips = list(groups)
+    out = {"method": "bootstrap over clips, percentile", "unit": "clip", "level": level,
+           "replicates": int(replicates), "seed": int(seed), "num_clips": len(clips),
+           "mAP": {}, "average": None}
+    if not clips:
+        return out
+    classes = sorted({str(c) for r in records for c in list(r["gt_categories"])
+                      + list(r["pred_categories"])})
+    tables = [_clip_tables(groups[c], protocol, thr, classes) for c in clips]
+    rng = np.random.default_rng(seed)
+    draws = rng.integers(0, len(clips), size=(int(replicates), len(clips)))
+    maps = np.full((int(replicates), len(keys)), np.nan)
+    for b, row in enumerate(draws):
+        drawn = [tables[i] for i in row]
+        aps = []
+        for cls in classes:
+            curve = accumulate_matches(_replicate_matches(drawn, cls, thr, proto))
+            if curve.num_gt > 0:
+                aps.append(summarise_curve(curve).ap)
+        if aps:            # the classes with counted ground truth in the replicate
+            maps[b] = np.mean(np.stack(aps), axis=0)
+    averages = maps.mean(axis=1)
+    lo_q, hi_q = 50.0 * (1.0 - level), 100.0 - 50.0 * (1.0 - level)
+
+    def interval(values: np.ndarray) -> list[float] | None:
+        if not np.all(np.isfinite(values)):
+            return None
+        lo, hi = np.percentile(values, [lo_q, hi_q])
+        return [float(lo), float(hi)]
+
+    out["mAP"] = {k: interval(maps[:, j]) for j, k in enumerate(keys)}
+    out["average"] = interval(averages)
+    return out
