@@ -1,5 +1,6 @@
 """Reference rows (nerflocbench.evaluation.reference): the input-blind prior and the
-grid-snapped oracle, their scoring through the harness, and ``score --method prior|oracle``."""
+ground truth snapped to the grid (``gt-snapped``, formerly ``oracle``), their scoring through
+the harness, and ``score --method prior|gt-snapped``."""
 
 import json
 import shutil
@@ -104,21 +105,24 @@ def test_oracle_is_exact_on_the_grid(bench, tmp_path):
         with h5py.File(path, "r+") as f:
             f["views/gt_corners"][...] = gt.astype(np.float32)
     gts, _ = load_ground_truth(b, "test-scenes")
-    views = reference_predictions(b, "test-scenes", "oracle")
+    views = reference_predictions(b, "test-scenes", "gt-snapped")
     assert [(v["shard"], v["view"]) for v in views] == [(g.shard, g.view) for g in gts]
     for v, g in zip(views, gts):
         np.testing.assert_allclose([x["fitted_corners"] for x in v["boxes"]],
                                    g.gt_corners[:, 1:], atol=1e-5)
         assert [x["category"] for x in v["boxes"]] == g.gt_categories
         assert all(x["score"] == 1.0 for x in v["boxes"])
-    m = score_reference(b, "test-scenes", "oracle").metrics
-    assert m["method"] == "oracle" and m["num_gt"] > 0
+    m = score_reference(b, "test-scenes", "gt-snapped").metrics
+    assert m["method"] == "gt-snapped" and m["num_gt"] > 0
+    # the former name still scores the same row, under its new name
+    old = score_reference(b, "test-scenes", "oracle").metrics
+    assert old["method"] == "gt-snapped" and old["mAP"] == m["mAP"]
     assert all(m["mAP"][k] == 1.0 for k in ("0.1", "0.2", "0.3", "0.4", "0.5", "0.9"))
 
 
 def test_oracle_off_the_grid(bench):
     gts, _ = load_ground_truth(bench, "test-scenes")
-    res = score_reference(bench, "test-scenes", "oracle")
+    res = score_reference(bench, "test-scenes", "gt-snapped")
     paths = {clip: path for clip, path, _ in _shards(bench)}
     for g, v, r in zip(gts, res.predictions, res.records):
         t = _fine_t(paths[g.shard], g.view)
@@ -250,7 +254,7 @@ def test_unknown_kind_and_empty_train_split(bench, tmp_path):
 # --------------------------------------------------------------------------------------------
 # CLI
 # --------------------------------------------------------------------------------------------
-def test_cli_score_prior_and_oracle(bench, tmp_path):
+def test_cli_score_prior_and_gt_snapped(bench, tmp_path):
     runner = CliRunner()
     out = tmp_path / "prior"
     res = runner.invoke(main, ["score", "--method", "prior", "--bench", str(bench),
@@ -268,9 +272,9 @@ def test_cli_score_prior_and_oracle(bench, tmp_path):
     res = runner.invoke(main, ["score", "--method", "oracle", "--bench", str(b),
                                "--protocol", "objectron", "--no-figures"])
     assert res.exit_code == 0, res.output
-    default = tmp_path / "x" / "reference" / "oracle" / "score-test-scenes-objectron"
+    default = tmp_path / "x" / "reference" / "gt-snapped" / "score-test-scenes-objectron"
     m = json.loads((default / "metrics.json").read_text())
-    assert m["method"] == "oracle" and m["protocol"] == "objectron"
+    assert m["method"] == "gt-snapped" and m["protocol"] == "objectron"
     pred = tmp_path / "p.json"
     pred.write_text(json.dumps({"views": []}))
     res = runner.invoke(main, ["score", "--method", "prior", "--predictions", str(pred),

@@ -1,4 +1,4 @@
-"""Reference rows: two trivial "methods" scored beside every learned one.
+"""Reference rows: trivial "methods" scored beside every learned one.
 
 - ``prior`` looks at no input. From the benchmark's ``train`` split it takes, per class, the
   mean box in the normalised frame of each training view
@@ -7,12 +7,18 @@
   :func:`prior_boxes`. For a scored view it predicts one box per training class, denormalised
   with that view's ``t``, scored by the class's frequency among the training boxes. Two views
   with equal ``t`` get identical boxes.
-- ``oracle`` is the upper bound of what the input's resolution allows: each ground-truth box of
-  a scored view moved onto the view's sample grid (:func:`snap_to_grid`), correct class,
-  score 1.
+- ``gt-snapped`` (called ``oracle`` before; that name is still accepted) is the ground truth
+  moved onto the sample grid: each ground-truth box of a scored view translated onto the
+  view's sample grid (:func:`snap_to_grid`), correct class, score 1. It is *not* a ceiling:
+  snapping moves a box's centre by up to half a sample spacing in depth and half a pixel's
+  footprint sideways, which costs small objects their IoU at high thresholds, while a method
+  that regresses a box off the grid can do better (a method's AP of a class may exceed this
+  row's). It shows what the grid's resolution alone costs a perfect detector that may only
+  place boxes on samples.
+- ``geometric`` (:mod:`.geometric`) is a classical, non-learned detector over the same samples.
 
-Both go through the ordinary harness (:func:`~.scoring.score_predictions`) exactly like a
-``predictions.json``; ``metrics["method"]`` is ``"prior"`` or ``"oracle"``.
+All go through the ordinary harness (:func:`~.scoring.score_predictions`) exactly like a
+``predictions.json``; ``metrics["method"]`` is the row's name.
 
 ``t`` is always read per view (``t`` of each
 :class:`~nerflocbench.dataset.torch_dataset.NeRFLocDataset` item, fine stream), never per clip.
@@ -28,11 +34,16 @@ import numpy as np
 from ..errors import NerfLocBenchError
 from ..training.symmetry import HALF_TURNS
 
-__all__ = ["REFERENCE_KINDS", "BOX_SYMMETRIES", "view_data", "mean_rotation", "prior_boxes",
+__all__ = ["REFERENCE_KINDS", "REFERENCE_ALIASES", "REFERENCE_READS", "BOX_SYMMETRIES", "view_data", "mean_rotation", "prior_boxes",
            "prior_predictions", "snap_to_grid", "oracle_predictions", "reference_predictions",
            "score_reference"]
 
-REFERENCE_KINDS = ("prior", "oracle")
+REFERENCE_KINDS = ("prior", "gt-snapped", "geometric")
+#: The splits each reference row reads besides the scored one (the prior's and the geometric
+#: detector's class statistics come from ``train``; the detector's thresholds from ``val``).
+REFERENCE_READS = {"prior": ("train",), "gt-snapped": (), "geometric": ("train", "val")}
+#: Earlier names of reference rows, still accepted (their rows carry the new name).
+REFERENCE_ALIASES = {"oracle": "gt-snapped"}
 
 #: (4, 3, 3) the rotations that map a box onto itself with its sizes on the same axes
 #: (identity, 180 degrees about local x, y, z): the training's :data:`HALF_TURNS`, one home.
@@ -151,7 +162,7 @@ def prior_predictions(bench_dir: str | os.PathLike, split: str,
 
 def snap_to_grid(corners: np.ndarray, K: np.ndarray, height: int, width: int,
                  t: np.ndarray) -> np.ndarray:
-    """Boxes translated onto a view's sample grid (the ``oracle``'s rule).
+    """Boxes translated onto a view's sample grid (the ``gt-snapped`` row's rule).
 
     The centre ``(x, y, z)`` (camera frame; the mean of the 8 corners, the centre of the
     scored box, keypoint 0 up to rounding) moves to the sample depth ``t_k`` nearest ``z``
@@ -187,8 +198,8 @@ def snap_to_grid(corners: np.ndarray, K: np.ndarray, height: int, width: int,
 
 def oracle_predictions(bench_dir: str | os.PathLike, split: str,
                        ground_truth=None) -> list[dict]:
-    """Views of ``split`` in the shared predictions format: every gt box of the view (also
-    ignored ones) through :func:`snap_to_grid` with the view's ``t``, fine ``K`` and H x W,
+    """Views of ``split`` in the shared predictions format (the ``gt-snapped`` row): every gt
+    box of the view (also ignored ones) through :func:`snap_to_grid` with the view's ``t``, fine ``K`` and H x W,
     its own class, score 1.0; ``corners`` = ``fitted_corners`` = the 8 moved corners."""
     from .ground_truth import load_ground_truth
 
@@ -204,10 +215,14 @@ def oracle_predictions(bench_dir: str | os.PathLike, split: str,
     return views
 
 
-def _check_kind(kind: str) -> None:
+def _check_kind(kind: str) -> str:
+    """``kind`` under its current name (:data:`REFERENCE_ALIASES`); an unknown one is a
+    one-line error."""
+    kind = REFERENCE_ALIASES.get(kind, kind)
     if kind not in REFERENCE_KINDS:
         raise NerfLocBenchError(f"unknown reference {kind!r}; choose one of "
                                 f"{', '.join(REFERENCE_KINDS)}")
+    return kind
 
 
 def reference_predictions(bench_dir: str | os.PathLike, split: str, kind: str,
@@ -215,10 +230,14 @@ def reference_predictions(bench_dir: str | os.PathLike, split: str, kind: str,
     """Predictions (``[{"shard", "view", "boxes": [{"corners", "fitted_corners",
     "category", "score"}]}]``, the format of
     :func:`~nerflocbench.evaluation.predictions.write_predictions`) of reference ``kind``
-    (``prior`` or ``oracle``) for every view of ``split``."""
-    _check_kind(kind)
+    (:data:`REFERENCE_KINDS`; ``geometric`` with its thresholds chosen on ``val``) for every
+    view of ``split``."""
+    kind = _check_kind(kind)
     if kind == "prior":
         return prior_predictions(bench_dir, split)
+    if kind == "geometric":
+        from .geometric import choose_geometric, geometric_predictions
+        return geometric_predictions(bench_dir, split, choose_geometric(bench_dir, "val")[0])
     return oracle_predictions(bench_dir, split, ground_truth)
 
 
@@ -234,8 +253,15 @@ def score_reference(bench_dir: str | os.PathLike, split: str = "test-scenes", ki
     from .metadata import run_metadata
     from .scoring import score_predictions
 
-    _check_kind(kind)
+    kind = _check_kind(kind)
     get_protocol(protocol)
+    if kind == "geometric":
+        from .geometric import score_geometric
+        if top_k is not None or thresholds is not None:
+            raise NerfLocBenchError("the geometric row keeps its own top boxes and the "
+                                    "protocol's thresholds; give neither top_k nor thresholds")
+        return score_geometric(bench_dir, split, protocol=protocol, symmetric=symmetric,
+                               refine=refine)
     gt = load_ground_truth(bench_dir, split)
     views = reference_predictions(bench_dir, split, kind, ground_truth=gt)
     meta = run_metadata()
