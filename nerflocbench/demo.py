@@ -1,19 +1,24 @@
-"""The one-command demo: synthetic clips -> benchmark -> four trained methods -> leaderboard.
+"""The one-command demo: synthetic clips -> benchmark -> trained methods -> leaderboard.
 
-``nerflocbench demo [--out DIR]`` runs, on an embedded default (procedural clips, tiny
-presets), every stage a real study runs:
+``nerflocbench demo [--out DIR] [--suite easy|hard] [--data-seed S]`` runs, on an embedded
+default (procedural clips, tiny presets), every stage a real study runs:
 
-1. ``synth``: ``num_clips`` clips in the Objectron format under ``DIR/clips/``;
+1. ``synth``: clips in the Objectron format under ``DIR/clips/``: the first seeds from
+   ``data_seed`` on whose clip ids the split hash puts in train, val and test-scenes until
+   each split holds its quota (``split_clips``: 9 train, 4 val, 7 test-scenes clips by
+   default), so that val can choose and test-scenes is not tiny, whatever the data seed;
 2. ``build``: their NeRFs and shards under ``DIR/bench/`` (tiny build preset);
-3. ``train-model``: NeRF-Loc and the 3DETR-, CDPN- and DETR3D-style baselines (tiny presets,
-   ``epochs`` each), each under ``DIR/runs/<method>/``;
-4. ``score``: each (its ``best.pt``, the best validation checkpoint) on ``test-scenes``
-   (ranked protocol) into the same run folder (predictions.json, metrics.json,
-   per_class.csv, plots), and the reference rows ``prior`` (the training split's mean box
-   per class, looks at no input) and ``oracle`` (the ground truth snapped to the sample
-   grid) under ``DIR/runs/prior/`` and ``DIR/runs/oracle/``;
-5. ``leaderboard``: ``DIR/leaderboard.csv`` and ``DIR/leaderboard.md``, every learned row
-   with its margin over ``prior``.
+3. ``train-model``: NeRF-Loc, the paper's NeRF-Loc design (``nerfloc-paper``) and the
+   3DETR-, CDPN- and DETR3D-style baselines (tiny presets, ``epochs`` each), each under
+   ``DIR/runs/<method>/``;
+4. ``score``: each (its ``best.pt``, the checkpoint of the best ``val`` Average: chosen on
+   val) once on ``test-scenes`` (ranked protocol, with 95 % intervals from a bootstrap over
+   clips) into the same run folder, and the reference rows ``prior`` (the training split's
+   mean box per class, looks at no input), ``gt-snapped`` (the ground truth snapped to the
+   sample grid; not a ceiling) and ``geometric`` (a classical occupancy detector, its
+   thresholds chosen on val) under ``DIR/runs/<row>/``;
+5. ``leaderboard``: ``DIR/leaderboard.csv`` and ``DIR/leaderboard.md``, every row with its
+   interval and every learned row with its margin over ``prior``.
 
 Every stage is resumable: rerunning the demo skips what is finished (in a folder holding a
 demo of another configuration it stops with an error instead of mixing the two).
@@ -29,12 +34,15 @@ from typing import Callable
 
 from .errors import NerfLocBenchError
 
-DEMO_METHODS = ("nerfloc", "3detr", "cdpn", "detr3d")
+DEMO_METHODS = ("nerfloc", "nerfloc-paper", "3detr", "cdpn", "detr3d")
+#: The demo's reference rows (:mod:`nerflocbench.evaluation.reference`).
+DEMO_REFERENCES = ("prior", "gt-snapped", "geometric")
 #: Seconds each method's tiny training and scoring took in a demo lane (7d83b5e, one thread;
 #: 3DETR's were 153 s before its farthest-point sampling ran in numpy): the lanes take the
 #: longest first, so that the last to finish is a short one (3DETR then CDPN beside NeRF-Loc
 #: then DETR3D ended 32 s apart at 8960fcb; longest first 20 s, and now 7 s).
-LANE_SECONDS = {"cdpn": 222.0, "nerfloc": 219.0, "3detr": 127.0, "detr3d": 117.0}
+LANE_SECONDS = {"cdpn": 222.0, "nerfloc": 219.0, "nerfloc-paper": 150.0, "3detr": 127.0,
+                "detr3d": 117.0}
 
 
 #: The demo's classes: every test-scenes class must be seen in training (per-class AP of a
@@ -44,13 +52,20 @@ DEMO_CATEGORIES = ("cereal_box", "cup", "laptop")
 
 @dataclass(frozen=True)
 class DemoConfig:
-    """The embedded default. Seeds 0..15 split (clip-id hash, 70/10/20) into 9 train, 3 val
-    and 4 test-scenes clips, each holding ``objects`` objects (all three classes: balanced);
-    ``views`` observation views and ``novel_views`` novel poses rendered from its NeRF per
-    clip (tiny build preset: 48 x 36 rays, 32 samples); ``epochs`` per method (None: the tiny
-    presets' 200), scored with the best validation checkpoint."""
+    """The embedded default. Clip seeds from ``data_seed`` on, split by the clip-id hash with
+    ``fractions`` (55/20/25), the first to fill ``split_clips`` (9 train, 4 val, 7
+    test-scenes; :func:`demo_clip_seeds`; ``num_clips`` instead takes seeds ``data_seed`` ..
+    ``data_seed + num_clips - 1`` as they fall), each holding ``objects`` objects (easy
+    suite: all three classes, balanced); ``views`` observation views and ``novel_views`` novel
+    poses rendered from its NeRF per clip (tiny build preset: 48 x 36 rays, 32 samples);
+    ``epochs`` per method (None: the tiny presets' 200), scored with the best validation
+    checkpoint. ``seed`` seeds the build and the trainings."""
 
-    num_clips: int = 16
+    num_clips: int | None = None
+    split_clips: tuple[int, int, int] = (9, 4, 7)
+    fractions: tuple[float, float, float] = (0.55, 0.20, 0.25)
+    data_seed: int = 0
+    suite: str = "easy"
     num_frames: int = 30
     width: int = 180
     height: int = 240
@@ -61,7 +76,45 @@ class DemoConfig:
     views: int | None = 12
     novel_views: int | None = 8
     objects: int | None = 3
-    references: tuple[str, ...] = ("prior", "oracle")
+    references: tuple[str, ...] = DEMO_REFERENCES
+
+
+#: The suites' own defaults (the rest as :class:`DemoConfig`): easy holds the three demo
+#: classes, one of each, in every clip; hard draws 1-6 objects of all nine classes per clip
+#: (:mod:`nerflocbench.io.synth`'s hard suite).
+SUITE_DEFAULTS = {"easy": {}, "hard": {"categories": None, "objects": None}}
+
+
+def demo_config(suite: str = "easy", **overrides) -> DemoConfig:
+    """The demo's configuration of ``suite`` (:data:`SUITE_DEFAULTS`) with ``overrides``."""
+    if suite not in SUITE_DEFAULTS:
+        raise NerfLocBenchError(f"unknown suite {suite!r}; choose {', '.join(SUITE_DEFAULTS)}")
+    return DemoConfig(**{"suite": suite, **SUITE_DEFAULTS[suite], **overrides})
+
+
+#: Candidate seeds :func:`demo_clip_seeds` looks through before it gives up.
+MAX_SEED_SEARCH = 1000
+
+
+def demo_clip_seeds(config: DemoConfig) -> list[int]:
+    """The clip seeds of a demo, in increasing order: ``data_seed .. data_seed + num_clips -
+    1`` with ``num_clips``, else the first seeds from ``data_seed`` on whose clip id
+    (``synth_{seed:05d}``) the split hash (``fractions``) puts in a split that still has room
+    in ``split_clips`` (train, val, test-scenes), until every split is full."""
+    from .dataset.splits import split_of_clip
+    if config.num_clips is not None:
+        return list(range(config.data_seed, config.data_seed + config.num_clips))
+    room = dict(zip(("train", "val", "test-scenes"), config.split_clips))
+    seeds = []
+    for seed in range(config.data_seed, config.data_seed + MAX_SEED_SEARCH):
+        split = split_of_clip(f"synth_{seed:05d}", config.fractions)
+        if room[split] > 0:
+            room[split] -= 1
+            seeds.append(seed)
+        if not any(room.values()):
+            return seeds
+    raise NerfLocBenchError(f"no {config.split_clips} clips of fractions {config.fractions} "
+                            f"among {MAX_SEED_SEARCH} seeds from {config.data_seed}")
 
 
 def run_demo(out_dir: str | os.PathLike = "demo_out", config: DemoConfig = DemoConfig(), *,
@@ -97,7 +150,8 @@ def run_demo(out_dir: str | os.PathLike = "demo_out", config: DemoConfig = DemoC
     log(f"{stamp()} 2/5 build (NeRF fits and shards) -> {bench.root}")
     result = build([str(c) for c in clips], bench.root, preset="tiny", seed=config.seed,
                    device=device, threads=threads, progress=progress, views=config.views,
-                   novel_views=config.novel_views, workers=max(1, lanes))
+                   novel_views=config.novel_views, workers=max(1, lanes),
+                   fractions=tuple(config.fractions))
     if result["failed"]:
         raise NerfLocBenchError(f"demo build failed for {', '.join(result['failed'])}")
 
@@ -192,8 +246,9 @@ def _synth_resumable(root: Path, config: DemoConfig, progress: bool, lanes: int 
                      ) -> list[Path]:
     """Generate the demo clips, skipping the ones already on disk (complete folders), in
     ``lanes`` processes (each clip depends on its seed only: the same files either way)."""
-    folders = [root / f"synth_{config.seed + i:05d}" for i in range(config.num_clips)]
-    missing = [config.seed + i for i, folder in enumerate(folders)
+    seeds = demo_clip_seeds(config)
+    folders = [root / f"synth_{seed:05d}" for seed in seeds]
+    missing = [seed for seed, folder in zip(seeds, folders)
                if not all((folder / f).is_file() for f in ("video.MOV", "geometry.pbdata",
                                                              "annotation.pbdata"))]
     if lanes > 1 and len(missing) > 1:
@@ -211,8 +266,9 @@ def _synth_resumable(root: Path, config: DemoConfig, progress: bool, lanes: int 
 
 def _synth_one(root: Path, seed: int, config: DemoConfig, progress: bool) -> None:
     from .io.synth import generate_clips
+    suite = {} if config.suite == "easy" else {"suite": config.suite}   # easy: as before
     generate_clips(root, num_clips=1, seed=seed, num_frames=config.num_frames,
-                   width=config.width, height=config.height, progress=progress,
+                   width=config.width, height=config.height, progress=progress, **suite,
                    category_pool=config.categories, num_objects=config.objects)
 
 

@@ -12,7 +12,7 @@ from nerflocbench.demo import DemoConfig, run_demo
 def test_demo_writes_every_output(tmp_path):
     out = tmp_path / "demo"
     logs = []
-    cfg = DemoConfig(num_clips=4, num_frames=24, epochs=2)   # seed 3 is in test-scenes
+    cfg = DemoConfig(split_clips=(1, 1, 1), num_frames=24, epochs=2)   # seeds 0, 2, 5
     # two lanes (processes) of one thread: the path the demo takes on a 2-core machine
     result = run_demo(out, cfg, threads=1, lanes=2, log=logs.append, progress=False)
     rows = list(csv.DictReader(open(out / "leaderboard.csv")))
@@ -52,20 +52,36 @@ def test_demo_refuses_a_folder_of_another_configuration(tmp_path):
         _check_config(other, DemoConfig())
     # the embedded default: every test-scenes clip's classes are trained on
     from nerflocbench.dataset.splits import split_of_clip
+    from nerflocbench.demo import demo_clip_seeds
     cfg = DemoConfig()
-    splits = [split_of_clip(f"synth_{cfg.seed + i:05d}") for i in range(cfg.num_clips)]
-    assert splits.count("train") >= 8 and splits.count("val") >= 2
-    assert splits.count("test-scenes") >= 2
+    seeds = demo_clip_seeds(cfg)
+    splits = [split_of_clip(f"synth_{s:05d}", cfg.fractions) for s in seeds]
+    counts = tuple(splits.count(s) for s in ("train", "val", "test-scenes"))
+    assert counts == cfg.split_clips and cfg.split_clips[1] >= 4 and cfg.split_clips[2] >= 6
+    assert seeds == list(range(20))      # the default demo's clips: seeds 0..19
     import numpy as np
 
     from nerflocbench.io.synth.scene import build_scene
     cats = {}
-    for i, sp in enumerate(splits):   # the scene draw of build_synthetic_capture, no rendering
-        rng = np.random.default_rng(np.random.SeedSequence(cfg.seed + i).spawn(3)[0])
+    for seed, sp in zip(seeds, splits):   # the scene draw of build_synthetic_capture, no rendering
+        rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(3)[0])
         scene = build_scene(rng, num_objects=cfg.objects, category_pool=cfg.categories)
         assert sorted(o.category for o in scene.objects) == sorted(cfg.categories)  # balanced
         cats.setdefault(sp, set()).update(o.category for o in scene.objects)
     assert cats["test-scenes"] <= cats["train"] and cats["train"] == set(cfg.categories)
+
+
+@pytest.mark.parametrize("data_seed", [7, 100, 1234])
+def test_every_data_seed_fills_the_split_quotas(data_seed):
+    from nerflocbench.dataset.splits import split_of_clip
+    from nerflocbench.demo import demo_clip_seeds, demo_config
+    cfg = demo_config("easy", data_seed=data_seed)
+    seeds = demo_clip_seeds(cfg)
+    assert seeds[0] == data_seed and seeds == sorted(set(seeds))
+    splits = [split_of_clip(f"synth_{s:05d}", cfg.fractions) for s in seeds]
+    assert tuple(splits.count(s) for s in ("train", "val", "test-scenes")) == cfg.split_clips
+    fixed = demo_config("easy", data_seed=data_seed, num_clips=5)
+    assert demo_clip_seeds(fixed) == list(range(data_seed, data_seed + 5))
 
 
 def test_demo_clips_are_the_same_from_two_processes_and_resume(tmp_path):

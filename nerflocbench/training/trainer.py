@@ -96,7 +96,7 @@ CHECKPOINT_FORMAT = "nerflocbench-checkpoint"
 CHECKPOINT_VERSION = 1
 #: A method's modality when none is asked: NeRF-Loc's headline row uses the samples X alone
 #: (the paper's Table 1 equals the X row of its modality table); the baselines all three.
-DEFAULT_MODALITY = {"nerfloc": "X"}
+DEFAULT_MODALITY = {"nerfloc": "X", "nerfloc-paper": "X"}
 FALLBACK_MODALITY = "X+C+D"
 
 
@@ -132,6 +132,20 @@ def _build_nerfloc(options: dict, info: dict) -> nn.Module:
 
 
 register_method("nerfloc", _build_nerfloc, options=NeRFLocConfig.option_names())
+# The paper's own design (RA-L 2023) on the same network code: depth-slice tokens, J learned
+# queries matched by the Hungarian matcher, the corner head, no crop cascade, no class sizes,
+# no upright head; at the preset's size (:data:`METHOD_PRESETS`).
+register_method("nerfloc-paper", _build_nerfloc, options=NeRFLocConfig.option_names())
+
+#: Model options a method sets on top of every preset's (then a run's overrides on top of
+#: those): ``nerfloc-paper`` is NeRF-Loc with the paper's design choices whatever the
+#: preset's size, where the toolkit's ``nerfloc`` row takes the tiny preset's measured ones.
+METHOD_PRESETS: dict[str, dict] = {
+    "nerfloc-paper": {"tokens": "slice", "decoder": "queries", "head": "corners",
+                      "class_sizes": False, "metric_sizes": False, "upright": False,
+                      "crop_refine": 0, "crop_steps": 1, "crop_min_next": None,
+                      "crop_classify": False, "depth_group": 8},
+}
 
 
 def load_plugins() -> None:
@@ -369,9 +383,10 @@ class TrainConfig:
             raise NerfLocBenchError(f"streams must be both, fine or coarse, got {self.streams!r}")
         modality = "+".join(parse_modality(self.modality or default_modality(self.method)))
         check_model_overrides(self.method, self.model_overrides)
-        model = {**PRESETS[self.preset]["model"], **self.model_overrides,
+        base = {**PRESETS[self.preset]["model"], **METHOD_PRESETS.get(self.method, {})}
+        model = {**base, **self.model_overrides,
                  "modality": modality, "fusion": self.fusion, "streams": self.streams,
-                 "head": self.head or PRESETS[self.preset]["model"].get("head", "corners")}
+                 "head": self.head or base.get("head", "corners")}
         train = {**PRESETS[self.preset]["train"].to_dict(), **self.train_overrides}
         if self.epochs is not None:
             train["epochs"] = int(self.epochs)

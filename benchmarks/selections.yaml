@@ -1,0 +1,40 @@
+# Named selections for benchmarks/selection.py: each trains its variants on one bench (the
+# tiny preset unless said, `epochs` epochs, training seed `seed`), scores each variant's
+# best.pt (the best val Average) on val and on test-scenes, and CHOOSES THE VARIANT BY ITS
+# VAL AVERAGE; test-scenes is printed beside it for the record, never used to choose.
+# A variant is a name and the overrides that make it: `model` (options the method reads,
+# TrainConfig.model_overrides), `train` (TrainOptions fields, TrainConfig.train_overrides).
+# The first variant of a selection is the current default.
+
+nerfloc-crop:
+  about: NeRF-Loc's crop cascade (the tiny preset's crop_steps and crop_min_next)
+  method: nerfloc
+  epochs: 60
+  seed: 0
+  variants:
+    - {name: "4 steps, cubes >= 0.10 m after the first (the tiny default)"}
+    - {name: "3 steps", model: {crop_steps: 3}}
+    - {name: "2 steps", model: {crop_steps: 2}}
+    - {name: "4 steps, cubes >= 0.15 m throughout", model: {crop_min_next: 0.15}}
+
+nerfloc-paper:
+  about: the paper's design at the tiny size (learned queries, Hungarian matching, corner
+    head, depth slices, no crop cascade), its loss and its number of queries
+  method: nerfloc-paper
+  epochs: 60
+  seed: 0
+  variants:
+    - {name: "12 queries, the tiny preset's criterion (rotation and size terms)"}
+    - {name: "12 queries, the paper's criterion (IoU + L1 + CE only)",
+       train: {weight_rot: 0.0, weight_size: 0.0}}
+    - {name: "24 queries", model: {num_queries: 24}}
+    - {name: "12 queries, lr 5e-4", train: {lr: 0.0005}}
+
+baselines-crop:
+  about: the shared crop stage for the baselines (on, the default, or off)
+  method: detr3d
+  epochs: 60
+  seed: 0
+  variants:
+    - {name: "DETR3D-style with the crop stage (the default)"}
+    - {name: "DETR3D-style without it", model: {crop_refine: 0}}
