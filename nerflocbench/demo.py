@@ -154,6 +154,8 @@ def run_demo(out_dir: str | os.PathLike = "demo_out", config: DemoConfig = DemoC
                    fractions=tuple(config.fractions))
     if result["failed"]:
         raise NerfLocBenchError(f"demo build failed for {', '.join(result['failed'])}")
+    from .dataset.verify import verify_bench
+    verify_bench(bench.root)  # the one verification, before any method reads the bench
 
     runs = out / "runs"
     jobs = [dict(bench=str(bench.root), run_dir=str(runs / m), method=m, seed=config.seed,

@@ -145,6 +145,8 @@ def run_ablation(bench: str | os.PathLike, preset: str = "tiny",
     from ..training.trainer import METHODS, TrainConfig, load_plugins, load_checkpoint, train
 
     load_plugins()
+    from ..dataset.verify import verify_bench
+    verify_bench(bench, ["train", "val", split])  # the one verification, before any run
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     bench_hash = manifest_hash(bench)

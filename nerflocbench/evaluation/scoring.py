@@ -298,6 +298,8 @@ def predict_split(checkpoint: str | os.PathLike, bench_dir: str | os.PathLike,
     from ..training.trainer import METHODS, load_plugins, check_bench_config, load_model
 
     check_split(split)
+    from ..dataset.verify import verify_bench
+    verify_bench(bench_dir, [split], checksums=False)  # values and manifest (score: checksums)
     load_plugins()
     if method is not None and method not in METHODS:
         raise NerfLocBenchError(f"unknown method {method!r}; registered: "

@@ -672,6 +672,8 @@ def setup_run(cfg: TrainConfig, log: Callable[[str], None] = print) -> TrainRun:
     is_main = rank == 0
     say = log if is_main else (lambda *_: None)
     out = Path(cfg.out)
+    from ..dataset.verify import verify_bench
+    verify_bench(cfg.bench, ["train", "val"])  # the one verification, before anything is read
     bench_hash = manifest_hash(cfg.bench)
     bench_config = bench_config_hash(cfg.bench)
     state, config = _resumed_or_new(cfg, out / "last.pt", bench_hash, say)
