@@ -3,8 +3,9 @@
 Shading is Lambertian (view independent): in the easy suite one fixed directional light plus
 ambient, with soft blob shadows of the objects on the floor; in the hard suite the scene's
 :class:`~.lights.Lighting` (coloured lights, an exposure gain per frame), with soft contact
-shadows under every object and piece of furniture on whatever it stands on. The supersampled
-image is box filtered.
+shadows under every object and piece of furniture on whatever it stands on. Distractors (the
+hard suite's objects outside ``targets``) are rendered and shaded exactly as objects; only
+``object_index`` tells them apart. The supersampled image is box filtered.
 """
 
 from __future__ import annotations
@@ -23,6 +24,9 @@ from .scene import Scene
 LIGHT_DIR = np.array([0.35, 1.0, 0.25]) / np.linalg.norm([0.35, 1.0, 0.25])
 AMBIENT = 0.5
 DIFFUSE = 0.5
+#: ``RenderResult.object_index`` of distractor 0; distractor d is ``DISTRACTOR_CODE - d``
+#: (furniture j is ``-2 - j``, far above: a scene holds a handful of pieces).
+DISTRACTOR_CODE = -1000
 
 
 @dataclass
@@ -33,8 +37,9 @@ class RenderResult:
         rgb: (H, W, 3) uint8 RGB, the frame (box-filtered from the supersampled render).
         depth: (Hs, Ws) float32, camera z-depth (metres) of the supersampled rays.
         primitive: (Hs, Ws) int32, index into ``scene.flat_primitives()`` hit, -1 = room.
-        object_index: (Hs, Ws) int32, index of the (annotated) object hit, -1 = room, and
-            ``-2 - j`` for furniture piece j (so ``< 0``: not an annotated object).
+        object_index: (Hs, Ws) int32, index of the (annotated) object hit, -1 = room,
+            ``-2 - j`` for furniture piece j and ``DISTRACTOR_CODE - d`` (-1000 - d) for
+            distractor d (so ``< 0``: not an annotated object); see the ``*_mask`` properties.
         supersample: the integer supersampling factor s (Hs = s H, Ws = s W); with s = 1 every
             ray goes through a pixel centre; ray (row i, col j) passes through the continuous
             pixel point ((j + 0.5) / s, (i + 0.5) / s).
@@ -49,6 +54,21 @@ class RenderResult:
     supersample: int
     cam_to_world: np.ndarray
     k_super: np.ndarray
+
+    @property
+    def object_mask(self) -> np.ndarray:
+        """(Hs, Ws) bool: rays that hit an annotated object."""
+        return self.object_index >= 0
+
+    @property
+    def distractor_mask(self) -> np.ndarray:
+        """(Hs, Ws) bool: rays that hit a distractor (rendered, never annotated)."""
+        return self.object_index <= DISTRACTOR_CODE
+
+    @property
+    def furniture_mask(self) -> np.ndarray:
+        """(Hs, Ws) bool: rays that hit a table or a box."""
+        return (self.object_index <= -2) & (self.object_index > DISTRACTOR_CODE)
 
     def world_points(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
         """(M, 3) float64 world hit points (metres) of supersampled rays (rows, cols) (M,)."""
@@ -187,7 +207,7 @@ def render_view(scene: Scene, k: np.ndarray, cam_to_world: np.ndarray, width: in
         fx, fz = hit(floor_idx, 0), hit(floor_idx, 2)
         alb = room.floor.planes(fx, None, fz)
         shade = np.full(len(fx), np.float32(AMBIENT + DIFFUSE * light[1]), np.float32)
-        for obj in scene.objects:
+        for obj in scene.objects + scene.distractors:     # the easy suite has none
             c = obj.to_scene(obj.box_center)
             rad = max(obj.footprint_radius(), 0.05)
             dd = (fx - np.float32(c[0])) ** 2 + (fz - np.float32(c[2])) ** 2
@@ -228,7 +248,7 @@ def render_view(scene: Scene, k: np.ndarray, cam_to_world: np.ndarray, width: in
 
     # --- objects
     obj_buf = np.full(n, -1, dtype=np.int32)
-    n_obj = len(scene.objects)
+    codes = [_solid_code(scene, oi) for oi in range(len(scene.solids))]
     hit_idx = np.nonzero(~is_room)[0]
     if len(hit_idx):
         hp = prim_buf[hit_idx]
@@ -239,7 +259,8 @@ def render_view(scene: Scene, k: np.ndarray, cam_to_world: np.ndarray, width: in
             sel = hit_idx[starts[pi]:starts[pi + 1]]
             if not len(sel):
                 continue
-            obj_buf[sel] = oi if oi < n_obj else -2 - (oi - n_obj)
+            obj_buf[sel] = codes[oi]
+            is_furniture = -2 >= codes[oi] > DISTRACTOR_CODE
             p_s = np.stack([hit(sel, a) for a in range(3)], axis=1)
             p_l = (p_s - c_p.astype(np.float32)) @ r_p.astype(np.float32)
             n_s = surface_normals(prim, p_l) @ r_p.T.astype(np.float32)
@@ -247,7 +268,7 @@ def render_view(scene: Scene, k: np.ndarray, cam_to_world: np.ndarray, width: in
             if lighting is not None:
                 irr = lighting.irradiance(p_s[:, 0].copy(), p_s[:, 1].copy(), p_s[:, 2].copy(),
                                           n_s[:, 0], n_s[:, 1], n_s[:, 2])
-                if oi >= n_obj:     # furniture: contact shadows on its tops
+                if is_furniture:    # furniture: contact shadows on its tops
                     up = n_s[:, 1] > 0.99
                     dark = np.ones(len(sel), np.float32)
                     dark[up] = _contact_shadow(casters, p_s[up, 0].copy(), p_s[up, 1].copy(),
@@ -280,20 +301,26 @@ def _box_corners(center: np.ndarray, scale: np.ndarray) -> np.ndarray:
     return center + UNIT_BOX_KEYPOINTS[1:] * scale
 
 
+def _solid_code(scene: Scene, i: int) -> int:
+    """``object_index`` code of ``scene.solids[i]`` (see :class:`RenderResult`)."""
+    kind, j = scene.solid_kind(i)
+    return {"object": j, "furniture": -2 - j, "distractor": DISTRACTOR_CODE - j}[kind]
+
+
 def _contact_casters(scene: Scene) -> np.ndarray:
     """(M, 5) float32 rows (x, z, bottom height, 1 / (0.8 r^2), strength) of every solid.
 
     r is the solid's footprint radius (at least 5 cm); objects darken what they stand on by up
-    to 45 %, furniture by up to 30 % (its footprint is large and mostly open, as under a table).
+    to 45 %, furniture by up to 30 % (its footprint is large and mostly open, as under a table);
+    distractors are objects here.
     """
     rows = []
-    n_obj = len(scene.objects)
     for i, solid in enumerate(scene.solids):
         c = solid.to_scene(solid.box_center)
         half = solid.scene_half_extents()
         rad = max(solid.footprint_radius(), 0.05)
         rows.append((c[0], c[2], c[1] - half[1], 1.0 / (0.8 * rad * rad),
-                     0.45 if i < n_obj else 0.3))
+                     0.3 if scene.solid_kind(i)[0] == "furniture" else 0.45))
     return np.asarray(rows, np.float32).reshape(-1, 5)
 
 

@@ -48,6 +48,8 @@ class Scene:
             suite's; empty in the easy suite).
         lighting: the hard suite's :class:`~.lights.Lighting`; ``None``: the easy suite's one
             fixed light.
+        distractors: objects of classes outside the hard suite's ``targets``: rendered and
+            shaded exactly like ``objects`` but never annotated (empty unless ``targets``).
     """
 
     room: Room
@@ -55,17 +57,29 @@ class Scene:
     scene_to_world: np.ndarray = field(default_factory=lambda: np.eye(4))
     furniture: list[SceneObject] = field(default_factory=list)
     lighting: Lighting | None = None
+    distractors: list[SceneObject] = field(default_factory=list)
 
     @property
     def solids(self) -> list[SceneObject]:
-        """The objects, then the furniture: what :meth:`flat_primitives` indexes."""
-        return list(self.objects) + list(self.furniture)
+        """The objects, then the furniture, then the distractors: what :meth:`flat_primitives`
+        indexes (distractors last, so furniture keeps the indices it had without them)."""
+        return list(self.objects) + list(self.furniture) + list(self.distractors)
+
+    def solid_kind(self, i: int) -> tuple[str, int]:
+        """(``"object"`` / ``"furniture"`` / ``"distractor"``, index in that list) of
+        :attr:`solids` entry ``i``."""
+        n_obj, n_furn = len(self.objects), len(self.furniture)
+        if i < n_obj:
+            return "object", i
+        if i < n_obj + n_furn:
+            return "furniture", i - n_obj
+        return "distractor", i - n_obj - n_furn
 
     def flat_primitives(self) -> list[tuple[int, Primitive, np.ndarray, np.ndarray]]:
         """(solid index, primitive, (3, 3) local -> scene rotation, (3,) scene centre) list.
 
-        The solid index indexes :attr:`solids`: ``i < len(objects)`` is object i, larger ones
-        are furniture ``i - len(objects)``.
+        The solid index indexes :attr:`solids` (:meth:`solid_kind`): ``i < len(objects)`` is
+        object i, then furniture ``i - len(objects)``, then the distractors.
         """
         out = []
         for oi, obj in enumerate(self.solids):
