@@ -444,7 +444,11 @@ def test_generate_hard_clips_record_and_round_trip(tmp_path):
     for j, f in enumerate(info["furniture"]):
         assert f["kind"] in ("table", "box")
         assert f["holds"] == [o["object_id"] for o in info["objects"] if o["support_index"] == j]
-    assert read_synth_info(paths[0]) == info
+    # the file has no distractor keys (made without targets); the reader fills them in
+    assert "targets" not in info and all("distractor" not in o for o in info["objects"])
+    assert read_synth_info(paths[0]) == {
+        **info, "targets": None, "min_targets": None,
+        "objects": [{**o, "distractor": False} for o in info["objects"]]}
     got = read_clip(paths[0], video=False)
     assert [o.category for o in got.objects] == info["categories"]
     for a, b in zip(got.objects, cap.clip.objects):

@@ -21,6 +21,10 @@ gain drifting along the clip; a partial orbit of 60-360 degrees at varied height
 (0.35-1.9 m) and distances, always looking at the objects. The up direction still comes from
 the capture (the floor's plane anchor), never from the boxes, which follow the objects (a
 lying object's box y axis is horizontal). Furniture and walls are never annotated.
+With ``targets`` (``--targets``) only objects of those classes are annotated; the others are
+*distractors*, drawn, placed and rendered exactly alike but never annotated (so a method that
+reports them scores false positives), recorded in ``synth_info.json`` with ``distractor:
+true``; every clip holds at least ``min_targets`` (default 1) target objects.
 
 The **easy** suite (the default, the demo's; its output is frozen):
 
@@ -58,9 +62,11 @@ from .capture import (FPS, GENERATOR_VERSION, SUITES, SyntheticCapture,
                       make_synthetic_clip)
 from .info import read_synth_info
 from .layout import MAX_OBJECTS as HARD_MAX_OBJECTS
+from .layout import check_targets
 from .objects import CATEGORIES
 from .scene import check_category_pool
 
 __all__ = ["make_synthetic_clip", "make_synthetic_capture", "build_synthetic_capture",
            "generate_clips", "SyntheticCapture", "CATEGORIES", "GENERATOR_VERSION", "FPS",
-           "check_category_pool", "SUITES", "HARD_MAX_OBJECTS", "read_synth_info"]
+           "check_category_pool", "SUITES", "HARD_MAX_OBJECTS", "read_synth_info",
+           "check_targets"]

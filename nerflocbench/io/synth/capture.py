@@ -172,7 +172,8 @@ def build_synthetic_capture(seed: int, num_frames: int = 90, width: int = 360, h
                             categories: list[str] | None = None,
                             progress: Progress | None = None,
                             category_pool: Sequence[str] | None = None,
-                            num_objects: int | None = None, suite: str = "easy"
+                            num_objects: int | None = None, suite: str = "easy",
+                            targets: Sequence[str] | None = None, min_targets: int = 1
                             ) -> SyntheticCapture:
     """Build and render one synthetic capture (see the module docstring).
 
@@ -190,11 +191,21 @@ def build_synthetic_capture(seed: int, num_frames: int = 90, width: int = 360, h
         progress: an open :class:`Progress` to advance once per rendered frame.
         suite: ``"easy"`` (the default; its output never changes) or ``"hard"`` (see
             :mod:`~.hard`).
+        targets: hard suite only: the annotated classes (default ``None``: every object, the
+            output exactly what it always was). Objects are drawn from the pool as without
+            it; those of other classes are rendered as distractors (``scene.distractors``,
+            never in ``clip.objects`` nor its annotations; the record lists them with
+            ``distractor: true`` and their world ``box``).
+        min_targets: with ``targets``: at least this many target objects per scene (1-6;
+            the drawn count is raised to it, non-target classes redrawn from ``targets``).
+
+    Raises:
+        NerfLocBenchError: an unknown suite, ``targets`` with the easy suite, ``min_targets``
+            without ``targets``, or a bad ``targets`` (:func:`~.layout.check_targets`).
     """
     if num_frames < 1:
         raise ValueError(f"num_frames must be >= 1, got {num_frames}")
-    if suite not in SUITES:
-        raise NerfLocBenchError(f"unknown suite {suite!r}; choose from {', '.join(SUITES)}")
+    check_suite_options(suite, targets, min_targets)
     ss = np.random.SeedSequence(int(seed))
     record: dict = {}
     gains = None
@@ -208,7 +219,8 @@ def build_synthetic_capture(seed: int, num_frames: int = 90, width: int = 360, h
         r_scene, r_cam, r_pts, r_light = (np.random.default_rng(s) for s in ss.spawn(4))
         scene, poses_scene, record = build_hard_scene(
             r_scene, r_cam, r_light, num_frames, num_objects=num_objects,
-            categories=categories, category_pool=category_pool)
+            categories=categories, category_pool=category_pool, targets=targets,
+            min_targets=min_targets)
         gains = scene.lighting.gains
     scene.scene_to_world = _arkit_world(poses_scene[0])
     t = scene.scene_to_world
@@ -228,6 +240,10 @@ def build_synthetic_capture(seed: int, num_frames: int = 90, width: int = 360, h
         objects.append(ClipObject(object_id=i + 1, category=obj.category, rotation=_f32(rot),
                                   translation=_f32(trans), scale=_f32(obj.box_scale)))
     kp_world = [corners_from_box(o.rotation, o.translation, o.scale) for o in objects]
+    if scene.distractors:       # their boxes, for reports of false positives on them
+        rec = [o for o in record["objects"] if o.get("distractor")]
+        for entry, obj in zip(rec, scene.distractors):
+            entry["box"] = _world_box(obj, t)
 
     tracker = _PointTracker(r_pts)
     frames, annotations, ppf, pids = [], [], [], []
@@ -261,6 +277,32 @@ def build_synthetic_capture(seed: int, num_frames: int = 90, width: int = 360, h
     return SyntheticCapture(clip, frames, ppf, pids, scene, int(seed), suite, record)
 
 
+def _world_box(obj, scene_to_world: np.ndarray) -> dict:
+    """A solid's tight box in the world as JSON: ``rotation`` (3, 3) object -> world rows,
+    ``translation`` (3,) m, ``scale`` (3,) m (the Objectron box, as :class:`ClipObject`)."""
+    t = scene_to_world
+    rot = _f32(t[:3, :3] @ obj.rotation)
+    trans = _f32(t[:3, :3] @ obj.to_scene(obj.box_center) + t[:3, 3])
+    return {"rotation": [[round(float(v), 6) for v in row] for row in rot],
+            "translation": [round(float(v), 6) for v in trans],
+            "scale": [round(float(v), 6) for v in _f32(obj.box_scale)]}
+
+
+def check_suite_options(suite: str, targets: Sequence[str] | None = None,
+                        min_targets: int = 1) -> None:
+    """One-line NerfLocBenchError for an unknown ``suite``, ``targets`` with the easy suite
+    (it annotates every object and its output is frozen) or ``min_targets`` other than 1
+    without ``targets`` (every object is then a target)."""
+    if suite not in SUITES:
+        raise NerfLocBenchError(f"unknown suite {suite!r}; choose from {', '.join(SUITES)}")
+    if targets is not None and suite == "easy":
+        raise NerfLocBenchError("targets (annotated classes, the rest distractors) needs the "
+                                "hard suite: the easy suite annotates every object")
+    if targets is None and int(min_targets) != 1:
+        raise NerfLocBenchError(f"min_targets {min_targets} needs targets (without them "
+                                f"every object is annotated)")
+
+
 def make_synthetic_capture(seed: int, num_frames: int = 90, width: int = 360, height: int = 480,
                            clip_id: str | None = None
                            ) -> tuple[Clip, list[np.ndarray], list[np.ndarray]]:
@@ -288,7 +330,8 @@ def make_synthetic_clip(seed: int, num_frames: int = 90, width: int = 360, heigh
 def generate_clips(out_dir, num_clips: int = 1, seed: int = 0, num_frames: int = 90,
                    width: int = 360, height: int = 480, progress: bool = True,
                    category_pool: Sequence[str] | None = None,
-                   num_objects: int | None = None, suite: str = "easy") -> list[Path]:
+                   num_objects: int | None = None, suite: str = "easy",
+                   targets: Sequence[str] | None = None, min_targets: int = 1) -> list[Path]:
     """Write ``num_clips`` synthetic clips in the Objectron format; clip i uses ``seed + i``.
 
     ``category_pool`` restricts the objects' random categories (default: all nine);
@@ -299,6 +342,11 @@ def generate_clips(out_dir, num_clips: int = 1, seed: int = 0, num_frames: int =
     scene's record (per object its class, pose, support and support height; the furniture,
     room, lights with the exposure gains, and the orbit's arc: see
     :func:`~.hard.build_hard_scene`); :func:`~.info.read_synth_info` reads either suite's.
+    ``targets`` (hard suite only; default ``None``: every object annotated, the files what
+    they always were): only objects of these classes go to annotation.pbdata (and
+    ``categories``); the others are rendered distractors, recorded in ``objects`` with
+    ``distractor: true`` and their world ``box``; ``synth_info.json`` adds ``targets`` and
+    ``min_targets`` (every clip holds at least that many target objects).
 
     Each goes to ``out_dir/synth_<seed+i:05d>/`` (video.MOV, geometry.pbdata,
     annotation.pbdata, plus ``synth_info.json``); the clip id is the folder name.
@@ -306,8 +354,13 @@ def generate_clips(out_dir, num_clips: int = 1, seed: int = 0, num_frames: int =
     """
     from ..objectron import write_objectron_clip
 
-    if suite not in SUITES:
-        raise NerfLocBenchError(f"unknown suite {suite!r}; choose from {', '.join(SUITES)}")
+    check_suite_options(suite, targets, min_targets)
+    if targets is not None:
+        from .layout import check_targets
+        try:
+            targets = check_targets(targets, category_pool, min_targets, num_objects)
+        except ValueError as exc:
+            raise NerfLocBenchError(str(exc)) from None
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
@@ -317,7 +370,8 @@ def generate_clips(out_dir, num_clips: int = 1, seed: int = 0, num_frames: int =
             name = f"synth_{s:05d}"
             cap = build_synthetic_capture(s, num_frames, width, height, clip_id=name, progress=bar,
                                           category_pool=category_pool, num_objects=num_objects,
-                                          suite=suite)
+                                          suite=suite, targets=targets,
+                                          min_targets=min_targets)
             folder = out_dir / name
             folder.mkdir(parents=True, exist_ok=True)
             write_objectron_clip(folder, cap.clip, frames=cap.frames, fps=FPS,
@@ -329,6 +383,8 @@ def generate_clips(out_dir, num_clips: int = 1, seed: int = 0, num_frames: int =
                     "category_pool": None if category_pool is None else list(category_pool),
                     "num_objects": num_objects,
                     "categories": [o.category for o in cap.clip.objects]}
+            if targets is not None:
+                info = {**info, "targets": list(targets), "min_targets": int(min_targets)}
             if suite != "easy":     # the easy suite's record stays exactly what it was
                 info = {**info, "suite": suite, **cap.record}
             (folder / "synth_info.json").write_text(json.dumps(info, indent=2) + "\n")

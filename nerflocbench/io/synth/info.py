@@ -22,7 +22,10 @@ def read_synth_info(folder) -> dict:
     object ``object_id``, ``category``, ``pose`` ``"upright"``, ``support`` ``"floor"``,
     ``support_height`` 0.0 and the other placement keys ``None``); ``furniture`` ``[]``;
     ``lights`` ``None`` and ``orbit`` ``None`` (the fixed light and the orbit's arc are not
-    recorded in easy clips).
+    recorded in easy clips). For either suite, ``targets`` (``None`` when the clip was made
+    without: every object annotated), ``min_targets`` (``None`` likewise) and per object
+    ``distractor`` (``True``: rendered, never annotated; ``False`` where the file has no such
+    key, as in clips made without ``targets``) are always there.
 
     Raises:
         NerfLocBenchError: no ``synth_info.json`` in ``folder``, or not a JSON object.
@@ -37,10 +40,13 @@ def read_synth_info(folder) -> dict:
                                 ) from None
     if not isinstance(info, dict):
         raise NerfLocBenchError(f"{path} does not hold a JSON object")
-    if info.get("suite", "easy") != "easy":
-        return info
-    objects = [{"object_id": i + 1, "category": c, "pose": "upright", "lying_axis": None,
-                "support": "floor", "support_index": None, "support_height": 0.0,
-                "support_base": None} for i, c in enumerate(info.get("categories", []))]
-    return {**info, "suite": "easy", "objects": objects, "furniture": [], "lights": None,
-            "orbit": None}
+    if info.get("suite", "easy") == "easy":
+        objects = [{"object_id": i + 1, "category": c, "pose": "upright", "lying_axis": None,
+                    "support": "floor", "support_index": None, "support_height": 0.0,
+                    "support_base": None} for i, c in enumerate(info.get("categories", []))]
+        info = {**info, "suite": "easy", "objects": objects, "furniture": [], "lights": None,
+                "orbit": None}
+    objects = [{**o, "distractor": bool(o.get("distractor", False))}
+               for o in info.get("objects", [])]
+    return {**info, "objects": objects, "targets": info.get("targets"),
+            "min_targets": info.get("min_targets")}

@@ -46,7 +46,7 @@ GAP = 0.03
 
 @dataclass
 class Placement:
-    """How one annotated object stands (what ``synth_info.json`` records per object).
+    """How one object stands (what ``synth_info.json`` records per object).
 
     Attributes:
         pose: ``"upright"`` or ``"lying"``.
@@ -76,7 +76,8 @@ class Layout:
     """Objects and furniture posed in the scene frame (the room comes later).
 
     Attributes:
-        objects: the annotated objects.
+        objects: the objects drawn (all annotated, or with ``targets`` those of a target
+            class; :func:`~.hard.build_hard_scene` splits off the distractors).
         placements: one :class:`Placement` per object.
         furniture: the tables and boxes (supports and empty ones).
         furniture_base: per piece, ``"floor"`` or the index of the table it stands on.
@@ -209,28 +210,95 @@ def _quarter_turn(rng: np.random.Generator) -> tuple[str, np.ndarray]:
     return axis, np.round(r)
 
 
+def check_targets(targets: Sequence[str], category_pool: Sequence[str] | None = None,
+                  min_targets: int = 1, num_objects: int | None = None,
+                  categories: Sequence[str] | None = None) -> list[str]:
+    """``targets`` (the annotated classes of a hard scene) as a list, checked against the rest.
+
+    Raises ValueError (one line) when ``targets`` is empty or names an unknown class, names a
+    class outside ``category_pool`` (default: all nine; objects are drawn from the pool, so
+    such a target could never be drawn), when ``min_targets`` is not 1 to
+    :data:`MAX_OBJECTS`, or larger than ``num_objects``, or when the forced ``categories``
+    hold fewer than ``min_targets`` targets.
+    """
+    try:
+        targets = check_category_pool(targets)
+    except ValueError as exc:
+        raise ValueError(f"targets: {exc}") from None
+    pool = CATEGORIES if category_pool is None else check_category_pool(category_pool)
+    outside = sorted(set(targets) - set(pool))
+    if outside and categories is None:
+        raise ValueError(f"targets {outside} are not in the category pool "
+                         f"({', '.join(pool)}): objects are drawn from the pool")
+    if not 1 <= int(min_targets) <= MAX_OBJECTS:
+        raise ValueError(f"min_targets must be 1 to {MAX_OBJECTS}, got {min_targets}")
+    if num_objects is not None and int(min_targets) > int(num_objects):
+        raise ValueError(f"min_targets {min_targets} is more than the {num_objects} objects "
+                         f"per scene")
+    if categories is not None:
+        have = sum(c in targets for c in categories)
+        if have < int(min_targets):
+            raise ValueError(f"the categories given hold {have} target objects, fewer than "
+                             f"min_targets {min_targets}")
+    return targets
+
+
 def draw_categories(rng: np.random.Generator, num_objects: int | None,
-                    category_pool: Sequence[str] | None) -> list[str]:
-    """1-:data:`MAX_OBJECTS` classes (or ``num_objects``) drawn from the pool with replacement."""
+                    category_pool: Sequence[str] | None, targets: Sequence[str] | None = None,
+                    min_targets: int = 1) -> list[str]:
+    """1-:data:`MAX_OBJECTS` classes (or ``num_objects``) drawn from the pool with replacement.
+
+    With ``targets`` (the annotated classes; the others become distractors) the count is drawn
+    as without them, raised to ``min_targets`` if it falls below, the classes drawn from the
+    pool as without them, and then, while fewer than ``min_targets`` of them are targets, the
+    first non-target object's class is redrawn uniformly from ``targets`` (from this ``rng``,
+    so the scene stays deterministic per seed). ``targets=None`` draws exactly what it always
+    drew (the same random numbers).
+    """
     pool = CATEGORIES if category_pool is None else check_category_pool(category_pool)
     n = int(rng.integers(1, MAX_OBJECTS + 1)) if num_objects is None else int(num_objects)
     if not 1 <= n <= MAX_OBJECTS:
         raise NerfLocBenchError(f"a hard scene holds 1 to {MAX_OBJECTS} objects, got {n}")
-    return [str(c) for c in rng.choice(list(pool), size=n, replace=True)]
+    if targets is None:
+        return [str(c) for c in rng.choice(list(pool), size=n, replace=True)]
+    targets = check_targets(targets, pool, min_targets, num_objects)
+    n = max(n, int(min_targets))
+    cats = [str(c) for c in rng.choice(list(pool), size=n, replace=True)]
+    for i in range(n):
+        if sum(c in targets for c in cats) >= int(min_targets):
+            break
+        if cats[i] not in targets:
+            cats[i] = str(rng.choice(targets))
+    return cats
 
 
 def build_layout(rng: np.random.Generator, num_objects: int | None = None,
                  categories: Sequence[str] | None = None,
-                 category_pool: Sequence[str] | None = None) -> Layout:
+                 category_pool: Sequence[str] | None = None,
+                 targets: Sequence[str] | None = None, min_targets: int = 1) -> Layout:
     """A random hard-suite layout (see the module docstring), centred on the scene origin.
 
     Args:
         num_objects: how many objects (default 1-6 at random).
         categories: exactly these classes, repeats allowed (overrides the other two).
         category_pool: draw the classes from these (default: all nine), with replacement.
+        targets: the classes that will be annotated (:func:`draw_categories` makes sure that
+            at least ``min_targets`` objects are of them); the layout itself treats every
+            object alike (distractors are placed, lie and stand on supports as targets do).
+            ``None``: the layout is exactly what it always was.
+        min_targets: see ``targets`` (1 to :data:`MAX_OBJECTS`).
+
+    Raises:
+        NerfLocBenchError: a count outside 1-:data:`MAX_OBJECTS`, or a bad ``targets`` /
+            ``min_targets`` (:func:`check_targets`'s reasons).
     """
+    if targets is not None:
+        try:
+            check_targets(targets, category_pool, min_targets, num_objects, categories)
+        except ValueError as exc:
+            raise NerfLocBenchError(str(exc)) from None
     if categories is None:
-        categories = draw_categories(rng, num_objects, category_pool)
+        categories = draw_categories(rng, num_objects, category_pool, targets, min_targets)
     else:
         categories = check_category_pool(categories)
         if len(categories) > MAX_OBJECTS:

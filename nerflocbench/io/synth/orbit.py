@@ -1,11 +1,12 @@
 """The hard suite's camera path: a partial orbit of 60-360 degrees at varied heights and distances.
 
-Scene frame (+y up, metres). The camera always looks at the annotated objects: its target is
-the centre of their boxes' common bounding box (a few cm of hand jitter around it). Its
-horizontal distance from the target stays 0.3 m beyond the farthest footprint corner of any
-object or piece of furniture (so it never enters a table or a box), varying smoothly between
-two radii drawn up to 0.2-1 m farther than that; its height varies smoothly
-between two heights drawn in 0.35-1.9 m (at least 0.15 m above the highest top holding an
+Scene frame (+y up, metres). The camera always looks at the objects (every object drawn:
+with ``targets``, the distractors too, so the framing does not point at the targets): its
+target is the centre of their boxes' common bounding box (a few cm of hand jitter around
+it). Its horizontal distance from the target stays 0.3 m beyond the farthest footprint corner
+of any object or piece of furniture (so it never enters a table or a box), varying smoothly
+between two radii drawn up to 0.2-1 m farther than that; its height varies smoothly between
+two heights drawn in 0.35-1.9 m (at least 0.15 m above the highest top holding an
 object, so objects on a table are never seen only from under its top). As in the easy suite:
 uneven but monotone speed, hand shake of a few mm, a little roll. The arc is centred on the
 target's +x side (the layout's yaws are random, so this fixes no view of the objects), which
@@ -55,7 +56,7 @@ def orbit_path(rng: np.random.Generator, objects: Sequence[SceneObject],
     """(n, 4, 4) OpenCV camera -> scene poses and the :class:`Orbit` drawn.
 
     Args:
-        objects: the annotated objects (the target).
+        objects: the objects drawn, targets and distractors (the target).
         solids: everything the camera must stay clear of (objects and furniture).
         support_tops: heights (m) of the surfaces the objects rest on (0 = the floor).
     """
