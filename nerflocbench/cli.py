@@ -190,13 +190,27 @@ def main(debug: bool) -> None:
 @click.option("--suite", type=click.Choice(["easy", "hard"]), default="easy", show_default=True,
               help="easy: objects upright on the floor, one light (the demo's); hard: lying "
                    "objects, tables and boxes, near walls, coloured lights, partial orbits.")
+@click.option("--targets", default=None, metavar="A,B,...",
+              help="Hard suite: annotate only objects of these classes; objects of the other "
+                   "classes drawn (--categories) are rendered as unannotated distractors "
+                   "(default: annotate every object).")
+@click.option("--min-targets", "min_targets", type=click.IntRange(min=1, max=6), default=1,
+              show_default=True, help="With --targets: at least this many target objects in "
+                                      "every clip.")
 def synth(out: Path, num_clips: int, seed: int, frames: int, size: str,
-          categories: str | None, num_objects: int | None, suite: str) -> None:
+          categories: str | None, num_objects: int | None, suite: str,
+          targets: str | None, min_targets: int) -> None:
     """Write synthetic clips in the exact Objectron format to OUT/<clip>/."""
-    from .io.synth import check_category_pool, generate_clips
+    from .io.synth import check_category_pool, check_targets, generate_clips
     if suite == "easy" and num_objects is not None and num_objects > 3:
         raise click.BadParameter(f"{num_objects} is more than the easy suite's 3 (the hard "
                                  f"suite holds up to 6)", param_hint="--objects")
+    if suite == "easy" and targets is not None:
+        raise click.BadParameter("needs --suite hard (the easy suite annotates every object)",
+                                 param_hint="--targets")
+    if targets is None and min_targets != 1:
+        raise click.BadParameter("needs --targets (without it every object is annotated)",
+                                 param_hint="--min-targets")
     width, height = _parse_size(size)
     pool = None
     if categories is not None:
@@ -204,9 +218,17 @@ def synth(out: Path, num_clips: int, seed: int, frames: int, size: str,
             pool = check_category_pool(c.strip() for c in categories.split(",") if c.strip())
         except ValueError as exc:
             raise click.BadParameter(str(exc), param_hint="--categories")
+    target_list = None
+    if targets is not None:
+        try:
+            target_list = check_targets([c.strip() for c in targets.split(",") if c.strip()],
+                                        pool, min_targets, num_objects)
+        except ValueError as exc:
+            raise click.BadParameter(str(exc), param_hint="--targets")
     paths = generate_clips(out, num_clips=num_clips, seed=seed, num_frames=frames,
                            width=width, height=height, progress=True, category_pool=pool,
-                           num_objects=num_objects)
+                           num_objects=num_objects, suite=suite, targets=target_list,
+                           min_targets=min_targets)
     for p in paths:
         click.echo(str(p))
 

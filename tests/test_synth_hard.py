@@ -499,3 +499,35 @@ def test_cli_synth_suite_hard(tmp_path):
     res = CliRunner().invoke(main, ["synth", str(tmp_path / "e"), "--suite", "medium"])
     assert res.exit_code == 2 and "medium" in res.output
     assert not (tmp_path / "e").exists()
+
+
+def test_cli_synth_targets(tmp_path):
+    from click.testing import CliRunner
+
+    from nerflocbench.cli import main
+    from nerflocbench.io import read_clip
+    from nerflocbench.io.synth import read_synth_info as _read_info
+
+    out = tmp_path / "hard"
+    res = CliRunner().invoke(main, ["synth", str(out), "--clips", "2", "--seed", "0",
+                                    "--frames", "2", "--size", "24x32", "--suite", "hard",
+                                    "--targets", "bike, cup", "--min-targets", "2"])
+    assert res.exit_code == 0, res.output
+    for name in ("synth_00000", "synth_00001"):
+        info = _read_info(out / name)
+        assert info["targets"] == ["bike", "cup"] and info["min_targets"] == 2
+        clip = read_clip(out / name, video=False)
+        assert len(clip.objects) >= 2 and {o.category for o in clip.objects} <= {"bike", "cup"}
+        assert all(o["distractor"] == (o["category"] not in ("bike", "cup"))
+                   for o in info["objects"])
+    assert any(o["distractor"] for o in _read_info(out / "synth_00000")["objects"])
+    bad = [(["--targets", "cup"], "--suite hard"),
+           (["--suite", "hard", "--min-targets", "2"], "needs --targets"),
+           (["--suite", "hard", "--targets", "sofa"], "unknown categories"),
+           (["--suite", "hard", "--targets", "cup", "--categories", "book"], "category pool"),
+           (["--suite", "hard", "--targets", "cup", "--objects", "2", "--min-targets", "3"],
+            "more than the 2 objects")]
+    for args, match in bad:
+        res = CliRunner().invoke(main, ["synth", str(tmp_path / "e"), *args])
+        assert res.exit_code == 2 and match in res.output, (args, res.output)
+    assert not (tmp_path / "e").exists()
