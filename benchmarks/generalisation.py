@@ -275,8 +275,19 @@ def ensure_trained(bench: Path, run_dir: Path, method: str, seed: int, epochs: i
 # ------------------------------------------------------------------------------ sub-bench
 def _link(src: Path, dst: Path) -> None:
     """``dst`` -> ``src`` (symlink, a copy where links are not possible); kept if it already
-    points there."""
+    points there. A shard is hard-linked instead: the verification refuses a shard file
+    that is a symbolic link out of its benchmark."""
     src = src.resolve()
+    if src.is_file():
+        if dst.exists() and not dst.is_symlink() and dst.samefile(src):
+            return
+        dst.unlink(missing_ok=True)
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            os.link(src, dst)
+        except OSError:
+            shutil.copy2(src, dst)
+        return
     if dst.is_symlink() or dst.exists():
         if dst.is_symlink() and Path(os.readlink(dst)) == src:
             return
