@@ -381,3 +381,18 @@ def test_the_library_readers_verify_values_and_manifest(b):
     _edit(path, "views/fine/K", _set_fx)      # not re-signed: the values are what is refused
     with pytest.raises(ShardError, match="field of view"):
         load_ground_truth(b, "test-scenes")
+
+
+def test_the_dataset_never_opens_a_shard_outside_the_bench(b, tmp_path, monkeypatch):
+    from nerflocbench.dataset import torch_dataset
+    man = _manifest(b)
+    entry = next(e for e in man["shards"] if e["split"] == "train")
+    shutil.copy(b / entry["file"], tmp_path / "x.h5")
+    entry["file"] = "../x.h5"
+    _write_manifest(b, man)
+    opened = []
+    monkeypatch.setattr(torch_dataset, "open_shard", lambda p: opened.append(p))
+    with pytest.raises(ShardError, match=r"'\.\./x\.h5'.*not a relative path inside the "
+                                         r"benchmark: a path climbing out with '\.\.'"):
+        torch_dataset.NeRFLocDataset(b, "train")
+    assert opened == []

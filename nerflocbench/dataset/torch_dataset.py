@@ -18,6 +18,7 @@ from ..errors import NerfLocBenchError
 from ..geometry.cameras import outside_image
 from .shards import BenchLayout, open_shard
 from .splits import view_in_split
+from .verify import check_entry_file
 
 STREAMS = ("fine", "coarse")
 #: A method's ``streams`` option (``both``, ``fine`` or ``coarse``) -> the streams of
@@ -101,6 +102,7 @@ class NeRFLocDataset(Dataset):
         self.items: list[tuple[str, str, int]] = []  # (file, clip_id, view)
         self.classes: list[str] | None = None
         for entry in self.manifest["shards"]:
+            check_entry_file(self.bench_dir, entry)  # never a shard outside the bench
             if exclude_poor_fits and entry.get("poor_fit"):
                 continue
             for v in range(entry["views"]):

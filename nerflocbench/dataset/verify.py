@@ -46,7 +46,7 @@ from .shards import BenchLayout, ShardError, load_schema, open_shard, shard_prob
 from .splits import view_in_split
 
 __all__ = ["MANIFEST_SPLITS", "CACHE_ENV", "CACHE_NAME", "LEGACY_CACHE_NAME", "cache_dir",
-           "entry_path_problem", "bench_problems", "verify_bench"]
+           "entry_path_problem", "check_entry_file", "bench_problems", "verify_bench"]
 
 #: The clip splits a manifest's ``splits`` and entries name (``test-views`` are views of
 #: ``train`` clips, never a clip's split).
@@ -165,6 +165,24 @@ def entry_path_problem(root: str | os.PathLike, file) -> str | None:
     if target != base and base not in target.parents:
         return f"a symbolic link out of the benchmark (to {target})"
     return None
+
+
+def _outside_message(manifest_path: Path, entry: dict, why: str) -> str:
+    return (f"{manifest_path}: the file {entry.get('file')!r} of clip {entry.get('clip_id')!r} "
+            f"is not a relative path inside the benchmark: {why}")
+
+
+def check_entry_file(root: str | os.PathLike, entry: dict) -> None:
+    """Refuse a manifest entry whose ``file`` is not a relative path inside the benchmark at
+    ``root`` (:func:`entry_path_problem`): a reader's last guard, so that no shard outside a
+    benchmark is ever opened, verified or not.
+
+    Raises:
+        ShardError: one line naming the manifest, the entry's file and why.
+    """
+    why = entry_path_problem(root, entry.get("file") if isinstance(entry, dict) else None)
+    if why is not None:
+        raise ShardError(_outside_message(BenchLayout(root).manifest, dict(entry or {}), why))
 
 
 def _manifest_problems(layout: BenchLayout, manifest: dict) -> list[str]:
@@ -359,8 +377,7 @@ def _consistency(layout: BenchLayout, manifest: dict, unsafe: dict, missing: set
                 yield (f"{man}: {file} is the shard of both {seen_files[file]!r} and {cid!r}")
             seen_files.setdefault(file, cid)
         if i in unsafe:
-            yield (f"{man}: the file {file!r} of clip {cid!r} is not a relative path inside "
-                   f"the benchmark: {unsafe[i]}")
+            yield _outside_message(man, entry, unsafe[i])
         elif i in missing:
             yield f"{layout.root / file}: missing (listed in {man} for clip {cid!r})"
         views = entry.get("views")
