@@ -12,7 +12,9 @@ validation Average, else ``last.pt``) is scored (``ranked`` protocol, on the CPU
 
 The gap train -> test-views -> test-scenes is the generalisation gap. Beside the methods, the
 seed-independent reference rows: ``prior`` (per-class mean training box, looks at no input)
-and ``oracle`` (ground truth snapped to the sample grid, the ceiling the input allows).
+``gt-snapped`` (ground truth snapped to the sample grid: what the grid alone costs a perfect
+detector, not a ceiling) and ``geometric`` (the classical occupancy detector, thresholds
+chosen on val).
 Printed: per method and split, mAP@0.1, mAP@0.5 and Average (mean mAP over the IoU
 thresholds 0.1..0.9) in percent, as mean +- sample std [min-max] over the seeds; the wall
 seconds of every training and scoring; and, with ``--curve K1,K2,...``, a learning curve:
@@ -22,10 +24,19 @@ test-scenes clip, its shards symlinked), scored on test-scenes (with the prior o
 clips beside it). With a fixed number of epochs a smaller K also means fewer optimiser
 steps; ``--curve-match-steps`` scales the curve's epochs by (train clips / K) instead.
 
+Over data seeds (new clips) instead, ``--data-seeds S1,S2,...`` runs (or resumes) the whole
+demo once per data seed (``nerflocbench demo --suite SUITE --data-seed S`` into
+``OUT/data<S>``: other clips, the same training seed 0) and prints each method's test-scenes
+mAP@0.1, mAP@0.5 and Average per data seed and as mean +- sample std [min-max] over them; with
+``--reference DEMO_DIR`` also whether each lies inside that demo's 95 % interval (its
+``leaderboard.csv``, a bootstrap over its test clips).
+
 Usage::
 
     python benchmarks/generalisation.py --bench demo_out/bench --seeds 0,1,2 --epochs 60 \\
         --curve 3,6,9
+    python benchmarks/generalisation.py --data-seeds 100,200 --out gen_data \\
+        --reference demo_out
     python benchmarks/generalisation.py --clips 16 --build-out gen_out --out gen_out/runs
 
 The second synthesises 16 clips (30 frames, 180 x 240, three objects each from cereal box,
@@ -49,9 +60,9 @@ from pathlib import Path
 
 import numpy as np
 
-METHODS = ("nerfloc", "3detr", "cdpn", "detr3d")
+METHODS = ("nerfloc", "nerfloc-paper", "3detr", "cdpn", "detr3d")
 SPLITS = ("train", "test-views", "test-scenes")
-REFERENCES = ("prior", "oracle")
+REFERENCES = ("prior", "gt-snapped", "geometric")
 SYNTH_CATEGORIES = ("cereal_box", "cup", "laptop")
 TIME_FILE = "generalisation_time.json"
 
@@ -103,7 +114,18 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--device", default="auto",
                     help="training device (default auto); scoring always runs on the CPU")
     ap.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    ap.add_argument("--data-seeds", type=_int_list, default=None,
+                    help="run the demo once per data seed (new clips) into OUT/data<S> and "
+                         "report mean +- std over them")
+    ap.add_argument("--suite", default="easy", help="the demo's suite with --data-seeds")
+    ap.add_argument("--reference", default=None,
+                    help="with --data-seeds: a demo folder whose leaderboard intervals each "
+                         "data seed is checked against")
     args = ap.parse_args(argv)
+    if args.data_seeds is not None:
+        if args.bench is not None or args.clips is not None:
+            ap.error("--data-seeds runs its own demos; give neither --bench nor --clips")
+        return args
     if (args.bench is None) == (args.clips is None):
         ap.error("give either --bench DIR or --clips N --build-out DIR")
     if args.clips is not None:
@@ -536,8 +558,68 @@ def learning_curve(args, bench: Path, out: Path, res: dict) -> int:
     return failed
 
 
+def _leaderboard_rows(demo_dir: Path) -> dict[str, dict]:
+    """``{method: row}`` of a demo's ``leaderboard.csv`` (unrefined rows, test-scenes)."""
+    import csv
+    rows = {}
+    with open(demo_dir / "leaderboard.csv", newline="") as f:
+        for r in csv.DictReader(f):
+            if r["refined"] == "no" and r["split"] == "test-scenes":
+                rows.setdefault(r["method"], r)
+    return rows
+
+
+def over_data_seeds(args: argparse.Namespace) -> int:
+    """The ``--data-seeds`` mode (see the module docstring)."""
+    from nerflocbench.demo import demo_config, run_demo
+
+    out = Path(args.out)
+    per_seed = {}
+    for s in args.data_seeds:
+        folder = out / f"data{s}"
+        t0 = time.perf_counter()
+        run_demo(folder, demo_config(args.suite, data_seed=s), device=args.device,
+                 threads=args.threads, log=lambda line: print(line, flush=True),
+                 progress=False)
+        per_seed[s] = _leaderboard_rows(folder)
+        print(f"data seed {s}: {time.perf_counter() - t0:.0f} s", flush=True)
+    ref = _leaderboard_rows(Path(args.reference)) if args.reference else {}
+    cols = ("mAP@0.1", "mAP@0.5", "Average")
+    methods = sorted({m for rows in per_seed.values() for m in rows})
+    print()
+    print(f"== test-scenes over data seeds {','.join(map(str, args.data_seeds))} "
+          f"(suite {args.suite}, training seed 0), ranked, percent ==")
+    header = ["method"] + [f"{c} seed {s}" for s in args.data_seeds for c in cols[:2]] + \
+        [f"{c} mean +- std [min-max]" for c in cols]
+    if ref:
+        header.append("inside the reference's 95 % interval (@0.1, @0.5)")
+    rows = []
+    for m in methods:
+        vals = {c: [float(per_seed[s][m][c]) for s in args.data_seeds if m in per_seed[s]
+                    and per_seed[s][m][c] not in ("", None)] for c in cols}
+        row = [m] + [fmt_pct(float(per_seed[s][m][c])) if m in per_seed[s] else "-"
+                     for s in args.data_seeds for c in cols[:2]]
+        row += [fmt_stats(vals[c]) for c in cols]
+        if ref:
+            r = ref.get(m)
+            marks = []
+            for s in args.data_seeds:
+                if r is None or m not in per_seed[s] or not r.get("mAP@0.1_lo"):
+                    marks.append("-")
+                    continue
+                inside = [float(r[f"{c}_lo"]) <= float(per_seed[s][m][c]) <= float(r[f"{c}_hi"])
+                          for c in ("mAP@0.1", "mAP@0.5")]
+                marks.append("/".join("yes" if i else "no" for i in inside))
+            row.append(", ".join(marks))
+        rows.append(row)
+    print_table(header, rows)
+    return 0
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
+    if args.data_seeds is not None:
+        return over_data_seeds(args)
     from nerflocbench.errors import NerfLocBenchError
     try:
         return run(args)

@@ -77,12 +77,20 @@ class DemoConfig:
     novel_views: int | None = 8
     objects: int | None = 3
     references: tuple[str, ...] = DEMO_REFERENCES
+    #: hard suite only: the annotated classes (the others drawn are unannotated distractors)
+    #: and the fewest of them a clip holds.
+    targets: tuple[str, ...] | None = None
+    min_targets: int = 1
 
 
 #: The suites' own defaults (the rest as :class:`DemoConfig`): easy holds the three demo
 #: classes, one of each, in every clip; hard draws 1-6 objects of all nine classes per clip
-#: (:mod:`nerflocbench.io.synth`'s hard suite).
-SUITE_DEFAULTS = {"easy": {}, "hard": {"categories": None, "objects": None}}
+#: (:mod:`nerflocbench.io.synth`'s hard suite: several of a class, lying ones, tables and
+#: boxes, walls, coloured lights, partial orbits), of which the three demo classes are the
+#: annotated targets (at least two a clip) and the other six unannotated distractors.
+SUITE_DEFAULTS = {"easy": {},
+                  "hard": {"categories": None, "objects": None, "targets": DEMO_CATEGORIES,
+                           "min_targets": 2}}
 
 
 def demo_config(suite: str = "easy", **overrides) -> DemoConfig:
@@ -268,7 +276,8 @@ def _synth_resumable(root: Path, config: DemoConfig, progress: bool, lanes: int 
 
 def _synth_one(root: Path, seed: int, config: DemoConfig, progress: bool) -> None:
     from .io.synth import generate_clips
-    suite = {} if config.suite == "easy" else {"suite": config.suite}   # easy: as before
+    suite = {} if config.suite == "easy" else {          # easy: the call as before
+        "suite": config.suite, "targets": config.targets, "min_targets": config.min_targets}
     generate_clips(root, num_clips=1, seed=seed, num_frames=config.num_frames,
                    width=config.width, height=config.height, progress=progress, **suite,
                    category_pool=config.categories, num_objects=config.objects)

@@ -38,7 +38,7 @@ def _clip_tables(views: Sequence[Mapping], protocol: str, thresholds, classes: l
     it is dropped (best box ignored), with the clip's counted boxes; for ``objectron`` the
     clip's steps (one per taking-part view) of its own walk. Both walks decide a prediction
     within its view, so the concatenation is the walk over the drawn clips' views."""
-    from .ap import select_best_gt
+    from .ap import ranked_matches, select_best_gt
     from .protocols import (_class_iou, _fill_ious, _indices, _parse_view, evaluate_matches,
                             get_protocol)
 
@@ -65,28 +65,45 @@ def _clip_tables(views: Sequence[Mapping], protocol: str, thresholds, classes: l
                 dropped.append(b_ign)
             offset += gi.size
         cat = (lambda xs, dt: np.concatenate(xs).astype(dt) if xs else np.zeros(0, dt))
-        out[cls] = ("predictions", cat(scores, np.float64), cat(best_iou, np.float64),
-                    cat(best_gt, np.int64), cat(dropped, bool), n_gt, offset)
+        sc, drop = cat(scores, np.float64), cat(dropped, bool)
+        m = ranked_matches(sc, cat(best_iou, np.float64), cat(best_gt, np.int64), n_gt,
+                           thresholds, dropped=drop, strict=proto.strict)
+        kept = sc[~drop]
+        walk = kept[np.argsort(-kept, kind="stable")]      # ranked_matches' walk order
+        out[cls] = ("walk", walk, np.asarray(m.tp, np.int64), n_gt)
     return out
 
 
-def _replicate_matches(tables: list[dict], cls: str, thr, proto):
-    """The :class:`~.ap.ClassMatches` of class ``cls`` over the drawn clips' ``tables``."""
-    from .ap import ClassMatches, ranked_matches
+def _replicate_ap(tables: list[dict], cls: str, n_thr: int) -> np.ndarray | None:
+    """(T,) AP of class ``cls`` over the drawn clips' ``tables`` (None: no counted ground
+    truth in the replicate).
+
+    Ranked protocols: a prediction's hit or miss is decided within its view, so each clip's
+    walk (scores and hits in its own order) is merged by a stable sort on the scores (the
+    drawn order, then each clip's walk order, breaks ties, as the protocol's view order
+    does), and the all-point AP of :func:`~.ap.compute_ap` is taken at every threshold at
+    once. ``objectron``: the clips' steps (one per taking-part view) are concatenated in the
+    drawn order, the protocol's own accumulation."""
+    from .ap import ClassMatches, accumulate_matches, summarise_curve
 
     rows = [t[cls] for t in tables]
+    n_gt = int(sum(r[3] for r in rows))
+    if n_gt <= 0:
+        return None
     if rows[0][0] == "steps":
-        n_thr = len(thr)
         tp = np.concatenate([np.asarray(r[1]).reshape(-1, n_thr) for r in rows])
         steps = np.concatenate([np.asarray(r[2]).reshape(-1) for r in rows])
-        return ClassMatches(tp.astype(np.int64), steps.astype(np.int64),
-                            int(sum(r[3] for r in rows)))
-    offsets = np.cumsum([0] + [r[6] for r in rows[:-1]])
-    best = np.concatenate([np.where(r[3] >= 0, r[3] + o, -1) for r, o in zip(rows, offsets)])
-    return ranked_matches(np.concatenate([r[1] for r in rows]),
-                          np.concatenate([r[2] for r in rows]), best,
-                          int(sum(r[5] for r in rows)), thr,
-                          dropped=np.concatenate([r[4] for r in rows]), strict=proto.strict)
+        return summarise_curve(accumulate_matches(
+            ClassMatches(tp.astype(np.int64), steps.astype(np.int64), n_gt))).ap
+    scores = np.concatenate([r[1] for r in rows])
+    tp = np.concatenate([r[2].reshape(-1, n_thr) for r in rows])[
+        np.argsort(-scores, kind="stable")]
+    cum = np.cumsum(tp, axis=0).astype(np.float64)                  # (K, T)
+    count = np.arange(1, len(tp) + 1, dtype=np.float64)[:, None]
+    mrec = np.concatenate([np.zeros((1, n_thr)), cum / n_gt, np.ones((1, n_thr))])
+    mpre = np.concatenate([np.zeros((1, n_thr)), cum / count, np.zeros((1, n_thr))])
+    mpre = np.maximum.accumulate(mpre[::-1], axis=0)[::-1]
+    return np.sum(np.diff(mrec, axis=0) * mpre[1:], axis=0)
 
 
 def bootstrap_intervals(records: Sequence[Mapping], protocol: str,
@@ -108,7 +125,6 @@ def bootstrap_intervals(records: Sequence[Mapping], protocol: str,
         [lo, hi]}``; fractions; ``None`` for a figure some replicate leaves undefined (no
         counted ground truth at all).
     """
-    from .ap import accumulate_matches, summarise_curve
     from .protocols import _thresholds, get_protocol
 
     if not 0.0 < level < 1.0:
@@ -135,11 +151,8 @@ def bootstrap_intervals(records: Sequence[Mapping], protocol: str,
     maps = np.full((int(replicates), len(keys)), np.nan)
     for b, row in enumerate(draws):
         drawn = [tables[i] for i in row]
-        aps = []
-        for cls in classes:
-            curve = accumulate_matches(_replicate_matches(drawn, cls, thr, proto))
-            if curve.num_gt > 0:
-                aps.append(summarise_curve(curve).ap)
+        aps = [ap for ap in (_replicate_ap(drawn, cls, len(thr)) for cls in classes)
+               if ap is not None]
         if aps:            # the classes with counted ground truth in the replicate
             maps[b] = np.mean(np.stack(aps), axis=0)
     averages = maps.mean(axis=1)
