@@ -60,6 +60,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from nerflocbench.dataset.torch_dataset import parse_modality
+from nerflocbench.limits import check_dimensions
 from nerflocbench.model.crop import CROP_OPTIONS, crop_cascade
 from nerflocbench.training.detections import normalise, reference_frame
 from nerflocbench.training.losses import SetCriterion, targets_from_batch
@@ -299,6 +300,7 @@ class CDPN(nn.Module):
 
     def __init__(self, options: dict, info: dict):
         super().__init__()
+        check_dimensions({**options, **info}, "cdpn model options")  # before any allocation
         self.modality = parse_modality(options.get("modality", "X+C+D"))
         if "D" not in self.modality:
             raise ValueError("cdpn needs the rendered depth (modality with D)")

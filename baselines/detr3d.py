@@ -44,6 +44,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from nerflocbench.dataset.torch_dataset import parse_modality
+from nerflocbench.limits import check_dimensions
 from nerflocbench.model.crop import CROP_OPTIONS, crop_cascade
 from nerflocbench.model.heads import BoxHead
 from nerflocbench.model.tokens import mlp
@@ -173,6 +174,7 @@ class DETR3D(nn.Module):
 
     def __init__(self, options: dict, info: dict):
         super().__init__()
+        check_dimensions({**options, **info}, "detr3d model options")  # before any allocation
         self.modality = parse_modality(options.get("modality", "X+C+D"))
         if not {"C", "D"} & set(self.modality):
             raise ValueError("detr3d needs rendered images (modality with C and / or D)")

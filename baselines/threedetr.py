@@ -36,6 +36,7 @@ import torch
 from torch import nn
 
 from nerflocbench.dataset.torch_dataset import parse_modality
+from nerflocbench.limits import check_dimensions
 from nerflocbench.model.crop import CROP_OPTIONS, crop_cascade
 from nerflocbench.model.heads import BoxHead
 from nerflocbench.model.tokens import mlp
@@ -70,6 +71,7 @@ class ThreeDETR(nn.Module):
 
     def __init__(self, options: dict, info: dict):
         super().__init__()
+        check_dimensions({**options, **info}, "3detr model options")  # before any allocation
         if "X" not in parse_modality(options.get("modality", "X+C+D")):
             raise ValueError("3detr needs the samples (modality with X)")
         self.streams = streams_of(options)

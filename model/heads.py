@@ -76,7 +76,7 @@ class BoxHead(nn.Module):
         super().__init__()
         self.upright = bool(upright)
         self.net = mlp([d_model, d_model, d_model, 3 + 3 + (2 if self.upright else 6)])
-        self.log_init = float(torch.log(torch.tensor(init_size)))
+        self.log_init = float(torch.log(torch.tensor(init_size, device="cpu")))
         self.register_buffer("unit", torch.tensor(UNIT_BOX_KEYPOINTS[1:], dtype=torch.float32),
                              persistent=False)
         with torch.no_grad():  # start near the identity rotation (upright: yaw 0)

@@ -40,6 +40,7 @@ from torch import nn
 
 from nerflocbench.dataset.torch_dataset import STREAM_CHOICES, parse_modality
 from nerflocbench.errors import NerfLocBenchError
+from nerflocbench.limits import check_dimensions
 
 #: The fields of :class:`NeRFLocConfig` that the benchmark sets (the trainer's ``info``: the
 #: views' N samples per ray, H x W rays, and the class count), not a method option.
@@ -185,6 +186,7 @@ class NeRFLoc(nn.Module):
 
     def __init__(self, cfg: NeRFLocConfig):
         super().__init__()
+        check_dimensions(cfg.to_dict(), "nerfloc model options")   # before any allocation
         self.cfg = cfg
         self.modality = parse_modality(cfg.modality)
         if cfg.streams not in STREAM_CHOICES:

@@ -485,11 +485,17 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
     ``config["train"]`` is read through :class:`TrainOptions` (an unknown key is a one-line
     error; the options a checkpoint predates get their defaults) and its ``config["model"]``
     checked by :func:`method_options` (kept as stored: a resume compares it with the asked
-    configuration)."""
+    configuration); the dimensions of ``config["model"]`` and ``info`` are bounded
+    (:func:`nerflocbench.limits.check_dimensions`) before any network is built."""
+    from ..limits import check_dimensions
     state = torch.load(path, map_location="cpu", weights_only=True)
     if state.get("format") != CHECKPOINT_FORMAT:
         raise NerfLocBenchError(f"{path}: not a nerflocbench checkpoint")
     config = state.get("config")
+    for part, values in (("config.model", config.get("model") if isinstance(config, dict)
+                          else None), ("info", state.get("info"))):
+        if isinstance(values, dict):
+            check_dimensions(values, f"{path} ({part})")
     if isinstance(config, dict) and isinstance(config.get("train"), dict):
         config["train"] = TrainOptions.from_dict(config["train"], str(path)).to_dict()
     if isinstance(config, dict) and isinstance(config.get("model"), dict):
@@ -501,8 +507,16 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
 
 
 def load_model(path: str | os.PathLike) -> tuple[nn.Module, dict]:
-    """(network in eval mode with the checkpoint's weights, checkpoint dict)."""
+    """(network in eval mode with the checkpoint's weights, checkpoint dict). The network
+    its configuration describes is sized on the meta device first
+    (:func:`nerflocbench.limits.check_network_size`): too large a one, or one whose tensors
+    the stored weights do not fit, is refused before anything is allocated."""
+    from ..limits import check_network_size
     state = load_checkpoint(path)
+    weights = state.get("model")
+    check_network_size(lambda: build_model(state["config"], state["info"], str(path)),
+                       str(path), weights if isinstance(weights, dict) else None,
+                       network=str(state["config"].get("method", "?")))
     model = build_model(state["config"], state["info"], str(path))
     try:
         model.load_state_dict(state["model"])
