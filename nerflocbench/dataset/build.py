@@ -606,6 +606,8 @@ def build(inputs: Sequence[str], out_dir: str | os.PathLike, *, preset: str = "d
     jobs = collect_jobs(inputs, out, config, input_format, clip_ids, index_file)
     if not jobs:
         raise NerfLocBenchError("no clips to build")
+    from ..names import check_clip_names  # ids whose file names cannot be written: refused now
+    check_clip_names([(index_file or j.source, job_clip_id(j)) for j in jobs], out)
     _check_bench_config(out, config)
     for job in jobs:  # finished shards of another configuration: refused before any work
         shard_path = clip_shard_path(out, job_clip_id(job))
