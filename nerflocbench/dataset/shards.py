@@ -595,7 +595,7 @@ class BenchLayout:
                                     f"first")
         try:
             doc = json.loads(path.read_text())
-        except (OSError, ValueError) as exc:
+        except (OSError, ValueError, RecursionError) as exc:  # (RecursionError: nested deeply)
             raise NerfLocBenchError(f"{path}: not valid JSON ({exc})") from None
         if not isinstance(doc, dict):
             raise NerfLocBenchError(f"{path}: not a benchmark manifest (not a JSON object)")

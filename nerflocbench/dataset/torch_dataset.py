@@ -174,6 +174,11 @@ class NeRFLocDataset(Dataset):
             shard["objects/category_id"][()].astype(np.int64))
         item["gt_visibility"] = torch.from_numpy(shard["views/gt_visibility"][v].astype(np.float32))
         item["gt_ignore"] = torch.from_numpy(_ignored(shard, v, item["gt_corners"].numpy()))
+        bad = [key for key, x in item.items() if torch.is_tensor(x) and x.is_floating_point()
+               and not bool(torch.isfinite(x).all())]   # built shards never hold NaN or inf
+        if bad:
+            raise NerfLocBenchError(f"{self.bench_dir / file}: view {v}: {', '.join(bad)} hold "
+                                    f"NaN or infinity (damaged: a build never writes them)")
         return item
 
     def close(self) -> None:

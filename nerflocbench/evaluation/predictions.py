@@ -53,6 +53,11 @@ __all__ = ["PredictionsError", "MAX_BOXES_PER_VIEW", "REFINEMENT_FIELDS", "write
 #: :func:`nerflocbench.training.detections.decode`), so that a file is cut as a model is.
 MAX_BOXES_PER_VIEW = 10
 
+#: Largest magnitude of a submitted corner coordinate, metres: a thousand times any scene,
+#: so that every honest (or merely wrong) box is scored, while the fit of 1e308 would
+#: overflow to a failed SVD instead of a one-line error naming the box.
+MAX_CORNER_METRES = 1e6
+
 #: The box fields :func:`nerflocbench.evaluation.refine.refine_predictions` writes: the
 #: unrefined score and corners of a refined box, its hidden faces, whether it moved. The
 #: refinement sets them itself (``raw_score`` from the submitted ``score``); a submitted file's
@@ -82,13 +87,16 @@ def read_predictions_file(path: str | os.PathLike) -> dict:
     """Parse a ``predictions.json`` (not yet validated); one-line errors for unreadable files."""
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_bytes()
     except OSError as exc:
         raise PredictionsError(f"{path}: cannot read ({exc.strerror or exc})") from None
     try:
         return json.loads(text)
     except json.JSONDecodeError as exc:
         raise PredictionsError(f"{path}: not valid JSON ({exc})") from None
+    except (UnicodeDecodeError, RecursionError) as exc:  # not text, or nested past reading
+        from ..reporting import reason
+        raise PredictionsError(f"{path}: {reason(exc)}") from None
 
 
 def read_predictions(path: str | os.PathLike) -> list[dict]:
@@ -177,6 +185,11 @@ def check_predictions(doc, index: BenchIndex, where: str = "predictions.json",
         num_cut += len(v["boxes"]) - len(boxes)
         n = len(boxes)
         corners = np.asarray([b["corners"] for b in boxes], dtype=np.float64).reshape(n, 8, 3)
+        if n and np.abs(corners).max() > MAX_CORNER_METRES:  # its fit would overflow
+            j = int(np.abs(corners).reshape(n, -1).max(axis=1).argmax())
+            raise PredictionsError(f"{label}: boxes[{j}].corners hold "
+                                   f"{np.abs(corners[j]).max():.3g} m, beyond the limit of "
+                                   f"{MAX_CORNER_METRES:g} m")
         given = np.full((n, 8, 3), np.nan)
         for j, b in enumerate(boxes):
             if "fitted_corners" in b:

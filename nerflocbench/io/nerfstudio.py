@@ -81,13 +81,34 @@ OBJECTS_NAME = "objects.json"
 SCHEMA_NAME = "nerfstudio_objects.schema.json"
 
 
+#: Largest magnitude of a position or size in a scene (poses' translations, boxes' centres
+#: and sizes, points), in the scene's units (metres for a metric capture; COLMAP's are
+#: arbitrary, of the order of the scene): far beyond any capture, and small enough that
+#: squares and float32 casts downstream stay finite (1e308 would overflow to inf there).
+MAX_COORDINATE = 1e6
+#: Largest magnitude of a camera number or time (focal lengths and sizes in pixels,
+#: distortion coefficients, seconds: a Unix time is about 2e9).
+MAX_NUMBER = 1e12
+
+
 def _load_json(path: Path, name: str) -> Any:
     try:
-        return json.loads(path.read_text())
+        return json.loads(path.read_bytes())
     except OSError as exc:
         raise ClipFormatError(f"clip {name}: cannot read {path}: {exc}") from None
-    except (ValueError, UnicodeDecodeError) as exc:
+    except (UnicodeDecodeError, RecursionError) as exc:  # not text, or nested past reading
+        from ..reporting import reason
+        raise ClipFormatError(f"clip {name}: {path}: {reason(exc)}") from None
+    except ValueError as exc:
         raise ClipFormatError(f"clip {name}: {path} is not valid JSON: {exc}") from None
+
+
+def _check_range(values, limit: float, what: str) -> None:
+    """Refuse (one line, ``what`` naming the file and entry) values beyond ``limit``."""
+    v = np.asarray(values, dtype=np.float64)
+    if v.size and np.abs(v).max() > limit:
+        raise ClipFormatError(f"{what} holds {np.abs(v).max():.3g}, beyond the limit of "
+                              f"{limit:g} (no capture is that large)")
 
 
 def read_objects_json(path: Path | str, clip_name: str = "?") -> list[ClipObject]:
@@ -106,6 +127,9 @@ def read_objects_json(path: Path | str, clip_name: str = "?") -> list[ClipObject
                               f"{problem}")
     objects: list[ClipObject] = []
     for j, o in enumerate(data["objects"]):
+        for key in ("rotation", "translation", "scale"):
+            _check_range(o[key], MAX_COORDINATE,
+                         f"clip {clip_name}: {path} objects[{j}] {key}")
         rot = np.asarray(o["rotation"], dtype=np.float64)
         if np.linalg.svd(rot, compute_uv=False).min() < 1e-6:
             raise ClipFormatError(f"clip {clip_name}: {path.name} objects[{j}] has a singular "
@@ -145,6 +169,9 @@ def _number(d: dict, key: str, fallback: dict, where: str, name: str) -> float:
         raise ClipFormatError(f"clip {name}: {where} has no {key!r} (nor does the file)")
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
         raise ClipFormatError(f"clip {name}: {where} {key!r} is {v!r}, not a finite number")
+    if abs(v) > MAX_NUMBER:
+        raise ClipFormatError(f"clip {name}: {where} {key!r} is {v:.3g}, beyond the limit "
+                              f"of {MAX_NUMBER:g}")
     return float(v)
 
 
@@ -293,9 +320,10 @@ def read_nerfstudio(folder: Path | str, *, strict: bool = False,
         raise
     except NerfLocBenchError as exc:
         raise ClipFormatError(f"clip {name}: {exc}") from None
-    except Exception as exc:
-        raise ClipFormatError(f"clip {name}: unreadable nerfstudio scene "
-                              f"({type(exc).__name__}: {exc})") from None
+    except Exception as exc:  # unforeseen: still one line naming the scene and the reason
+        from ..reporting import reason
+        raise ClipFormatError(f"clip {name}: {folder}: unreadable nerfstudio scene "
+                              f"({reason(exc)})") from None
 
 
 def _load_transforms(folder: Path, name: str, json_path: Path | None) -> tuple[dict, list[Path]]:
@@ -429,6 +457,7 @@ def _read_nerfstudio(folder: Path, name: str, json_path: Path | None, strict: bo
         if not np.allclose(m[3], [0, 0, 0, 1], atol=1e-6):
             raise ClipFormatError(f"clip {name}: {where} transform_matrix's last row is "
                                   f"{m[3].tolist()}, not [0, 0, 0, 1]")
+        _check_range(m, MAX_COORDINATE, f"clip {name}: {where} transform_matrix")
         c2w[j] = opengl_to_opencv_pose(m)
         if "time" in fr:
             timestamps[j] = _number(fr, "time", {}, where, name)
@@ -505,6 +534,7 @@ def _read_ply(path: Path, name: str) -> np.ndarray:
         raise ClipFormatError(f"clip {name}: cannot read points from {path}: {exc}") from None
     if not np.all(np.isfinite(pts)):
         raise ClipFormatError(f"clip {name}: {path} has non-finite points")
+    _check_range(pts, MAX_COORDINATE, f"clip {name}: {path}'s points")
     return pts
 
 

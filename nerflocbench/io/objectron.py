@@ -203,11 +203,15 @@ def _read_bytes(p: Path, what: str, name: str) -> bytes:
         raise ClipFormatError(f"clip {name}: cannot read {what} {p}: {exc}") from None
 
 
+#: The hint of a missing video's error, in the API's words (the command line says its own
+#: option instead: ``nerflocbench.cli.cli_message``).
+NO_VIDEO_HINT = " (pass video=False to read annotation and geometry alone)"
+
+
 def _read(folder: Path, vpath: Path, gpath: Path, apath: Path, name: str, fixed: str | None,
           video: bool) -> Clip:
     if video and not vpath.is_file():
-        raise ClipFormatError(f"clip {name}: missing video {vpath} (pass video=False to read "
-                              f"annotation and geometry alone)")
+        raise ClipFormatError(f"clip {name}: missing video {vpath}{NO_VIDEO_HINT}")
     arframes = parse_geometry(_read_bytes(gpath, "geometry", name), name)
     seq = parse_annotation(_read_bytes(apath, "annotation", name), name)
     n = len(arframes)

@@ -17,6 +17,7 @@ Memory: nothing holds more than ``cache_size`` decoded frames (default 4, about 
 
 from __future__ import annotations
 
+import os
 from collections import OrderedDict
 from pathlib import Path
 from typing import Iterator
@@ -41,12 +42,59 @@ _FORWARD_WINDOW = 16
 VIDEO_CODECS = (("png ", "PNG (lossless)"), ("FFV1", "FFV1 (lossless)"))
 
 
+#: OpenCV's FFmpeg backend prints FFmpeg's own log lines (``[mov,mp4,...] moov atom not
+#: found``) straight onto stderr when it opens a broken file; the toolkit says what is wrong
+#: in its own one-line error instead (:func:`container_problem`). The backend reads this
+#: variable once, when it first opens a file, and -8 is FFmpeg's ``AV_LOG_QUIET``; a value
+#: the user set is kept (e.g. 32, ``AV_LOG_INFO``, to see FFmpeg's messages).
+FFMPEG_LOG_ENV = "OPENCV_FFMPEG_LOGLEVEL"
+
+
 def _cv2():
+    os.environ.setdefault(FFMPEG_LOG_ENV, "-8")   # before the first capture or writer
     try:
         import cv2
     except ImportError as exc:  # pragma: no cover - opencv is a core dependency
         raise NerfLocBenchError(f"OpenCV (cv2) is needed to read or write video: {exc}") from exc
     return cv2
+
+
+#: The top-level atoms (boxes) a QuickTime / MP4 file may start with.
+_FIRST_ATOMS = {b"ftyp", b"moov", b"mdat", b"wide", b"free", b"skip", b"pnot", b"uuid"}
+
+
+def container_problem(path: Path | str) -> str | None:
+    """Why ``path`` cannot be a QuickTime / MP4 video, from its top-level atoms (each a
+    4-byte big-endian size, then a 4-byte type): ``"empty file"``, ``"not a QuickTime / MP4
+    file"``, ``"no 'moov' atom (the file is truncated?)"``, or None when the container looks
+    whole (a decoder may still fail on its frames). Reads 8 bytes per atom, never the data."""
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+        if size == 0:
+            return "empty file"
+        with open(path, "rb") as fh:
+            offset, first = 0, True
+            while offset + 8 <= size:
+                fh.seek(offset)
+                head = fh.read(16)
+                n, kind = int.from_bytes(head[:4], "big"), head[4:8]
+                if first and kind not in _FIRST_ATOMS:
+                    return "not a QuickTime / MP4 file"
+                first = False
+                if kind == b"moov":
+                    return None
+                if n == 1 and len(head) >= 16:    # a 64-bit size follows the type
+                    n = int.from_bytes(head[8:16], "big")
+                elif n == 0:                      # the last atom, to the end of the file
+                    n = size - offset
+                if n < 8:
+                    return "not a QuickTime / MP4 file (an atom with a bad size)"
+                offset += n
+    except OSError as exc:
+        return f"cannot be read ({exc.strerror or exc})"
+    return "no 'moov' atom (the file is truncated?)" if not first else \
+        "not a QuickTime / MP4 file"
 
 
 def probe_video(path: Path | str, clip_name: str) -> tuple[int, int, int]:
@@ -66,7 +114,9 @@ def probe_video(path: Path | str, clip_name: str) -> tuple[int, int, int]:
         raise ClipFormatError(f"clip {clip_name}: cannot open video {path}: {exc}") from None
     try:
         if not cap.isOpened():
-            raise ClipFormatError(f"clip {clip_name}: cannot open video {path}")
+            why = container_problem(path)
+            raise ClipFormatError(f"clip {clip_name}: cannot open video {path}"
+                                  + (f": {why}" if why else ""))
         ok, frame = cap.read()
         if not ok or frame is None or frame.ndim != 3:
             raise ClipFormatError(f"clip {clip_name}: video {path} has no decodable frame")

@@ -365,17 +365,18 @@ def load_field(path, device="cpu") -> RadianceField:
     path = Path(path)
     if path.is_dir():
         path = path / "field.pt"
-    try:
+    try:  # whatever the bytes are (a foreign pickle, a list, a wrong config): one line
         blob = torch.load(path, map_location=device, weights_only=True)
         meta = json.loads(blob["type_config"])
         cls = FIELD_TYPES[meta["type"]]
-    except (OSError, KeyError, ValueError, RuntimeError) as exc:
-        raise NerfLocBenchError(f"{path}: not a saved field ({exc})") from None
-    field = cls(**meta["config"])
-    state = blob["state_dict"]
-    if isinstance(field, GridField):
-        field.occupancy = state["occupancy"].clone()
-    field.load_state_dict(state)
+        field = cls(**meta["config"])
+        state = blob["state_dict"]
+        if isinstance(field, GridField):
+            field.occupancy = state["occupancy"].clone()
+        field.load_state_dict(state)
+    except Exception as exc:  # noqa: BLE001
+        from ..errors import one_line
+        raise NerfLocBenchError(f"{path}: not a saved field ({one_line(exc, 160)})") from None
     return field.to(device)
 
 
