@@ -15,6 +15,7 @@ import json
 import sys
 import traceback
 import warnings
+from contextlib import nullcontext
 from pathlib import Path
 
 import click
@@ -22,15 +23,78 @@ import click
 from . import __version__
 from .devices import DEVICE_CHOICES as DEVICES  # the choices of every command's --device
 from .errors import NerfLocBenchError, one_line
+from .locking import FolderLock
+from .reporting import one_line_warnings, processing, unexpected_line
+
+
+def _cli_hints() -> dict[str, dict]:
+    """Hints of the Python API's messages -> what the command line says instead, per command
+    (``None``: every other command; an empty text drops the hint). The API's messages keep
+    naming its arguments; a user of the command line is told its options."""
+    from .io.objectron import NO_VIDEO_HINT
+    return {NO_VIDEO_HINT: {"inspect": " (inspect --no-video reads the annotation and "
+                                       "geometry alone)",
+                            None: ""}}
+
+
+def cli_message(text: str, command: str | None = None) -> str:
+    """``text`` (an error or failure line of the API) as the command line says it: the API's
+    hints replaced by ``command``'s options (:func:`_cli_hints`); a multi-line message (a
+    DataLoader worker's wrapped error: "Caught X in DataLoader worker ... Original
+    Traceback ...") cut to the original error's own line."""
+    lines = [line.strip() for line in str(text).splitlines() if line.strip()]
+    if len(lines) > 1 and lines[0].startswith("Caught ") and "Original Traceback" in text:
+        last = lines[-1]
+        text = last.split(": ", 1)[1] if last.split(": ", 1)[0].endswith("Error") and \
+            ": " in last else last
+    elif lines:
+        text = lines[0] if len(lines) == 1 else " ".join(lines)
+    for api, per_command in _cli_hints().items():
+        if api in text:
+            text = text.replace(api, per_command.get(command, per_command[None]))
+    return text
+
+
+def _command_name(ctx: click.Context) -> str:
+    """The command's names below the root (``score``, ``leaderboard-export``): its program
+    name depends on how it was started."""
+    names, c = [], ctx
+    while c.parent is not None:
+        names.append(c.info_name)
+        c = c.parent
+    return "-".join(reversed(names)) or ctx.info_name
+
+
+class _Command(click.Command):
+    """A command whose failures nobody foresaw still name its input: the block runs in
+    :func:`~nerflocbench.reporting.processing` of the path arguments and options it reads
+    (click paths that must exist), so the one error line names them and the command."""
+
+    def invoke(self, ctx):
+        inputs = []
+        for param in self.params:
+            if isinstance(param.type, click.Path) and param.type.exists:
+                value = ctx.params.get(param.name)
+                values = value if isinstance(value, (tuple, list)) else [value]
+                inputs += [str(v) for v in values if v is not None]
+        block = (processing(", ".join(inputs), _command_name(ctx)) if inputs else
+                 nullcontext())
+        with block:
+            return super().invoke(ctx)
 
 
 class _Group(click.Group):
     """A click group that turns every error of a command into one line and exit status 1
-    (Ctrl-C: "interrupted", exit status 130); with the root's ``--debug``, the traceback."""
+    (Ctrl-C: "interrupted", exit status 130); with the root's ``--debug``, the traceback.
+    While a command runs, warnings print as one line each
+    (:func:`~nerflocbench.reporting.one_line_warnings`)."""
+
+    command_class = _Command
 
     def invoke(self, ctx):
         try:
-            return super().invoke(ctx)
+            with one_line_warnings():
+                return super().invoke(ctx)
         except (click.ClickException, click.exceptions.Exit, click.exceptions.Abort):
             raise
         except KeyboardInterrupt:
@@ -42,10 +106,11 @@ class _Group(click.Group):
             if ctx.find_root().params.get("debug"):
                 traceback.print_exc()
                 raise click.exceptions.Exit(1) from None
+            command = ctx.invoked_subcommand
             if isinstance(exc, NerfLocBenchError):
-                raise click.ClickException(str(exc)) from None
-            raise click.ClickException(f"{one_line(exc)} (nerflocbench --debug ... shows the "
-                                       f"traceback)") from None
+                raise click.ClickException(cli_message(str(exc), command)) from None
+            raise click.ClickException(f"{cli_message(unexpected_line(exc), command)} "
+                                       f"(nerflocbench --debug ... shows the traceback)") from None
 
 
 def _load_model(checkpoint: Path):
@@ -119,11 +184,7 @@ def write_config(folder: Path, ctx: click.Context, **resolved) -> Path:
     ``score --out`` reuses, another command's) keeps it, and this command's goes to
     ``config.<command>.json`` beside it."""
     from .atomic import write_json_atomic
-    names, c = [], ctx
-    while c.parent is not None:          # the command's names below the root (its program
-        names.append(c.info_name)        # name depends on how it was started)
-        c = c.parent
-    command = "-".join(reversed(names))
+    command = _command_name(ctx)
     doc = {"format": "nerflocbench-config", "command": command, "toolkit_version": __version__,
            "options": _jsonable({**ctx.params, **resolved})}
     folder = Path(folder)
@@ -302,7 +363,7 @@ def build(ctx, clips, out_dir, preset, workers, keep_going, input_format, clip_i
     write_config(out_dir, ctx, threads=threads)
     if result["failed"]:
         for cid, reason in result["failed"].items():
-            click.echo(f"failed: {cid}: {reason}", err=True)
+            click.echo(f"failed: {cid}: {cli_message(reason, 'build')}", err=True)
         from .dataset.shards import BenchLayout
         click.echo(f"{len(result['failed'])} clip(s) failed; see {BenchLayout(out_dir).failures}",
                    err=True)
@@ -315,16 +376,35 @@ def validate(path: Path) -> None:
     """Check a shard (.h5) or a built benchmark folder (manifest + shards) against the schema."""
     from .dataset.manifest import validate_bench
     from .dataset.shards import bench_entry_problems, validate_shard
-    if path.is_dir():
-        problems = validate_bench(path)
-        problems += [p for p in bench_entry_problems(path) if p not in problems]
-    else:
-        problems = validate_shard(path)
+    import numpy as np
+    with np.errstate(all="ignore"):  # NaN / inf values are reported as problems, not warned
+        if path.is_dir():
+            problems = validate_bench(path)
+            problems += [p for p in bench_entry_problems(path) if p not in problems]
+        else:
+            problems = validate_shard(path)
     if problems:
         for line in problems:
             click.echo(line, err=True)
         raise click.ClickException(f"{len(problems)} problem(s) in {path}")
     click.echo(f"{path}: valid")
+
+
+def _bench_summary(bench) -> str:
+    """``inspect``'s summary of a built benchmark (a :class:`~.dataset.shards.BenchLayout`);
+    a manifest whose structure the summary cannot read is one line naming it: the first
+    problem the validator finds in it, else what failed."""
+    from .dataset.inspect import bench_summary
+    from .reporting import reason
+    manifest = bench.read_manifest()
+    try:
+        return bench_summary(manifest)
+    except (TypeError, KeyError, AttributeError, ValueError, IndexError) as exc:
+        from .dataset.verify import bench_problems
+        problems = bench_problems(bench.root, values=False, checksums=False)
+        raise NerfLocBenchError(problems[0] if problems else
+                                f"{bench.manifest}: cannot be summarised ({reason(exc)})") \
+            from None
 
 
 @main.command()
@@ -337,11 +417,10 @@ def inspect(path: Path, no_video: bool, draw: Path | None) -> None:
     from .dataset.shards import BenchLayout
     bench = BenchLayout(path)
     if path.suffix == ".h5" or bench.is_bench():
-        from .dataset.inspect import bench_summary, shard_summary
+        from .dataset.inspect import shard_summary
         if draw is not None:
             raise click.UsageError("--draw applies to clips only")
-        click.echo(shard_summary(path) if path.suffix == ".h5" else
-                   bench_summary(bench.read_manifest()))
+        click.echo(shard_summary(path) if path.suffix == ".h5" else _bench_summary(bench))
         return
     from .io import read_clip
     from .io.inspect import clip_summary, draw_clip
@@ -458,6 +537,31 @@ def train_model(method, bench, modality, fusion, streams, head, tokens, decoder,
 
 
 
+def _fitted_already(out: Path, preset: str, seed: int) -> bool:
+    """Whether the fit folder ``out`` holds a finished fit of ``preset`` and ``seed``; a
+    fit of another preset or seed is a one-line error (never overwritten), and so is a
+    ``metrics.json`` that cannot be read."""
+    if not ((out / "field.pt").is_file() and (out / "metrics.json").is_file()):
+        return False
+    from .reporting import reason
+    try:
+        done = json.loads((out / "metrics.json").read_bytes())
+    except (OSError, ValueError, RecursionError) as exc:
+        raise NerfLocBenchError(f"{out / 'metrics.json'}: not a fit's metrics.json "
+                                f"({reason(exc)}); remove {out} or use another --fields-dir") \
+            from None
+    if not isinstance(done, dict):
+        raise NerfLocBenchError(f"{out / 'metrics.json'}: not a fit's metrics.json (a JSON "
+                                f"{type(done).__name__}, not an object); remove {out} or use "
+                                f"another --fields-dir")
+    if done.get("preset") != preset or done.get("seed", seed) != seed:
+        raise NerfLocBenchError(
+            f"{out} holds a fit of preset {done.get('preset')!r}, seed "
+            f"{done.get('seed')!r}, not {preset!r}, seed {seed}: remove it or use "
+            f"another --fields-dir")
+    return True
+
+
 @main.command()
 @click.argument("clip_paths", metavar="CLIP...", nargs=-1, required=True,
                 type=click.Path(exists=True, path_type=Path))
@@ -502,25 +606,24 @@ def fit(ctx, clip_paths: tuple[Path, ...], preset: str, out_dir: Path | None,
     if background is not None:
         opts["background"] = (background if background in ("white", "black") else
                               _parse_rgb(background))
-    for clip_path in clip_paths:
-        clip = read_clip(clip_path, **opts)
+    # every clip is read, and its folder name checked, before the first fit starts
+    clips = [(clip_path, read_clip(clip_path, **opts)) for clip_path in clip_paths]
+    if fields_dir is not None:
+        from .names import check_clip_names
+        check_clip_names([(p, c.clip_id) for p, c in clips], fields_dir, shards=False)
+    for clip_path, clip in clips:
         out = out_dir
         if fields_dir is not None:   # where score --refine-fields DIR looks for the clip
             out = field_path(fields_dir, clip.clip_id, fields_dir=fields_dir).parent
-            if (out / "field.pt").is_file() and (out / "metrics.json").is_file():
-                done = json.loads((out / "metrics.json").read_text())
-                if done.get("preset") != preset or done.get("seed", seed) != seed:
-                    raise NerfLocBenchError(
-                        f"{out} holds a fit of preset {done.get('preset')!r}, seed "
-                        f"{done.get('seed')!r}, not {preset!r}, seed {seed}: remove it or use "
-                        f"another --fields-dir")
+        with FolderLock(out, "fit"):  # one writer per fit folder, from its check to the end
+            if fields_dir is not None and _fitted_already(out, preset, seed):
                 click.echo(f"{clip.clip_id}: fitted already in {out}, skipped")
                 continue
-        result = fit_clip(clip, preset, seed=seed, device=device, threads=threads,
-                          time_budget=time_budget, progress=True)
-        save_field(result, out)
-        write_fit_report(result, clip, out)
-        write_config(out, ctx, threads=threads)
+            result = fit_clip(clip, preset, seed=seed, device=device, threads=threads,
+                              time_budget=time_budget, progress=True)
+            save_field(result, out)
+            write_fit_report(result, clip, out)
+            write_config(out, ctx, threads=threads)
         m = result.metrics
         click.echo(f"{clip.clip_id}: psnr_heldout {m['psnr_heldout']:.2f} dB, "
                    f"{m['train_seconds']:.1f} s, {m['num_train_frames']} train / "
@@ -557,6 +660,7 @@ def track(ctx, checkpoint, clip_path, bench_dir, field_path, out_dir, every, as_
     from .devices import resolve_device
     from .evaluation.track import resolve_field, track_clip, write_overlay, write_track
     from .io import read_clip
+    ctx.with_resource(FolderLock(out_dir, "track"))  # one writer per folder, until the end
     model, state = _load_model(checkpoint)
     threads = _threads(threads)
     dev = resolve_device(device)
@@ -642,6 +746,7 @@ def score(ctx, method, checkpoint, predictions_file, bench, split, protocol, sym
         base = (checkpoint if checkpoint is not None else predictions_file).parent
     out_dir = out_dir or base / f"score-{split}-{protocol}"
     check_output_folder(out_dir, {"--predictions": predictions_file})
+    ctx.with_resource(FolderLock(out_dir, "score"))  # one writer per folder, until the end
     if checkpoint is not None:
         _, state = _load_model(checkpoint)  # a broken checkpoint: one line naming it
         from .training.trainer import METHODS  # filled by loading the model
@@ -697,9 +802,12 @@ def leaderboard() -> None:
               show_default=True)
 @click.option("--out", "out_file", type=click.Path(dir_okay=False, path_type=Path),
               default=None, help="Write here instead of stdout.")
-def leaderboard_export(runs_dir, fmt, out_file) -> None:
+@click.pass_context
+def leaderboard_export(ctx, runs_dir, fmt, out_file) -> None:
     """One row per scored run: CSV (fractions) or a Markdown table (percentages)."""
     from .evaluation.leaderboard import export_leaderboard
+    if out_file is not None:  # the folder written into: one writer at a time
+        ctx.with_resource(FolderLock(out_file.parent, "leaderboard export"))
     text, skipped = export_leaderboard(runs_dir, fmt, out_file)
     if skipped:
         click.echo(f"skipped {len(skipped)} metrics.json not written by `score`: "
@@ -733,6 +841,7 @@ def ablate(ctx, bench, preset, out_dir, split, protocol, epochs, batch_size, see
            figures, threads) -> None:
     """Train and score the modality, fusion, stream and baseline ablations (resumable)."""
     from .evaluation.ablate import run_ablation
+    ctx.with_resource(FolderLock(out_dir, "ablate"))  # one writer per folder, until the end
     threads = _threads(threads)
     res = run_ablation(bench, preset, out_dir, split, protocol, epochs=epochs,
                        batch_size=batch_size, seed=seed, device=device, figures=figures,

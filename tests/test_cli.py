@@ -168,7 +168,7 @@ def test_every_output_folder_holds_its_config(bench, tmp_path):
     doc = json.loads((out / "config.json").read_text())
     assert doc["format"] == "nerflocbench-config" and doc["command"] == "score"
     opts = doc["options"]
-    assert opts["method"] == "oracle" and opts["bench"] == str(bench)
+    assert opts["method"] == "gt-snapped" and opts["bench"] == str(bench)  # the alias resolved
     assert opts["split"] == "test-scenes" and opts["threads"] == 1 and opts["device"] == "auto"
     assert opts["out_dir"] == str(out)
     # a folder whose config.json another writer made (a training run's) keeps it
