@@ -377,5 +377,5 @@ def test_cli_model_option_of_another_method_is_a_one_line_error(bench, tmp_path)
     assert res.exit_code == 1, res.output
     lines = [line for line in res.output.splitlines() if line.strip()]
     assert len(lines) == 1 and "model_overrides: 3detr does not read model option(s) " \
-        "'tokens' (read by nerfloc); its options: crop_classify" in lines[0], res.output
+        "'tokens' (read by nerfloc, nerfloc-paper); its options: crop_classify" in lines[0], res.output
     assert not (tmp_path / "r" / "last.pt").exists()
