@@ -20,8 +20,11 @@
   validation hook: mAP, ``best.pt``, ``predictions_val.json``).
 - :mod:`.reports` - printed table, ``per_class.csv``, PR-curve and qualitative PNGs.
 - :mod:`.leaderboard` - :func:`export_leaderboard` (one row per scored run).
-- :mod:`.reference` - :func:`score_reference`, :func:`reference_predictions` (the ``prior``
-  and ``oracle`` reference rows).
+- :mod:`.reference` - :func:`score_reference`, :func:`reference_predictions` (the ``prior``,
+  ``gt-snapped`` and ``geometric`` reference rows).
+- :mod:`.geometric` - the classical occupancy detector of the ``geometric`` row
+  (:func:`choose_geometric` on val, :func:`score_geometric`).
+- :mod:`.bootstrap` - :func:`bootstrap_intervals` (95 % intervals over clips).
 - :mod:`.ablate` - :func:`run_ablation` (modality / fusion / streams / baselines grid).
 - :mod:`.refine` - :func:`refine_boxes`, :func:`refine_predictions`, :class:`RefineConfig`
   (test-time refinement of boxes against the NeRF density).
