@@ -1,6 +1,7 @@
 """Rerun a named selection of variants and print val and test-scenes side by side.
 
-A *selection* (``benchmarks/selections.yaml``; ``--selection geometric`` is the geometric
+A *selection* (``benchmarks/selections.yaml``, each variant's ``model`` and ``train`` overrides
+and optionally its own ``epochs``; ``--selection geometric`` is the geometric
 reference row's own threshold search) is a list of variants of one method, each given by its
 overrides as data. Every variant is trained on the bench (``train(TrainConfig(bench,
 method=..., preset=..., epochs=..., seed=..., model_overrides=..., train_overrides=...))``,
@@ -45,10 +46,10 @@ def load_selections(path: Path = SELECTIONS) -> dict:
         if not isinstance(sel, dict) or "method" not in sel or not sel.get("variants"):
             raise SystemExit(f"{path}: selection {name!r} needs a method and variants")
         for v in sel["variants"]:
-            bad = set(v) - {"name", "model", "train"}
+            bad = set(v) - {"name", "model", "train", "epochs"}
             if "name" not in v or bad:
                 raise SystemExit(f"{path}: {name}: a variant needs a name and only model / "
-                                 f"train overrides (got {sorted(v)})")
+                                 f"train overrides or epochs (got {sorted(v)})")
     return doc
 
 
@@ -80,14 +81,16 @@ def run_variant(bench: str, run_dir: str, sel: dict, variant: dict, device: str)
     if not done:
         train(TrainConfig(bench=bench, out=run_dir, method=sel["method"],
                           preset=sel.get("preset", "tiny"), seed=int(sel.get("seed", 0)),
-                          device=device, epochs=sel.get("epochs"), resume=last.is_file(),
+                          device=device, epochs=variant.get("epochs", sel.get("epochs")),
+                          resume=last.is_file(),
                           model_overrides=dict(variant.get("model") or {}),
                           train_overrides=dict(variant.get("train") or {}), progress=False),
               log=lambda s: None, score_val=validation_callback())
     seconds = time.perf_counter() - t0
     ckpt = run / "best.pt" if (run / "best.pt").is_file() else last
     out = {"name": variant["name"], "run": run_dir, "train_seconds": seconds,
-           "model": variant.get("model") or {}, "train": variant.get("train") or {}}
+           "model": variant.get("model") or {}, "train": variant.get("train") or {},
+           "epochs": variant.get("epochs", sel.get("epochs"))}
     for split in ("val", "test-scenes"):
         out[split] = figures(score_checkpoint(ckpt, bench, split, "ranked",
                                               device=device).metrics)

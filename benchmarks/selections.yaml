@@ -3,7 +3,8 @@
 # best.pt (the best val Average) on val and on test-scenes, and CHOOSES THE VARIANT BY ITS
 # VAL AVERAGE; test-scenes is printed beside it for the record, never used to choose.
 # A variant is a name and the overrides that make it: `model` (options the method reads,
-# TrainConfig.model_overrides), `train` (TrainOptions fields, TrainConfig.train_overrides).
+# TrainConfig.model_overrides), `train` (TrainOptions fields, TrainConfig.train_overrides),
+# and optionally its own `epochs`.
 # The first variant of a selection is the current default.
 
 nerfloc-crop:
@@ -29,6 +30,7 @@ nerfloc-paper:
        train: {weight_rot: 0.0, weight_size: 0.0}}
     - {name: "24 queries", model: {num_queries: 24}}
     - {name: "12 queries, lr 5e-4", train: {lr: 0.0005}}
+    - {name: "12 queries, 200 epochs (the tiny preset's own count)", epochs: 200}
 
 baselines-crop:
   about: the shared crop stage for the baselines (on, the default, or off)
