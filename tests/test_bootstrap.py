@@ -95,3 +95,11 @@ def test_each_replicate_is_the_protocol_over_the_drawn_clips(protocol):
         slow.append(evaluate(views, protocol)["mAP"]["0.5"])
     lo, hi = np.percentile(slow, [2.5, 97.5])
     assert iv["mAP"]["0.5"] == pytest.approx([lo, hi], abs=1e-12)
+
+
+def test_per_class_intervals():
+    recs = _records({"A": [True] * 4, "B": [False] * 4, "C": [True, False] * 2})
+    iv = bootstrap_intervals(recs, "ranked", replicates=200)
+    assert set(iv["per_class"]) == {"cup"}
+    # one class: its AP is the mAP in every replicate
+    assert iv["per_class"]["cup"]["0.5"] == iv["mAP"]["0.5"]

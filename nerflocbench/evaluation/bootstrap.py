@@ -140,7 +140,7 @@ def bootstrap_intervals(records: Sequence[Mapping], protocol: str,
     clips = list(groups)
     out = {"method": "bootstrap over clips, percentile", "unit": "clip", "level": level,
            "replicates": int(replicates), "seed": int(seed), "num_clips": len(clips),
-           "mAP": {}, "average": None}
+           "mAP": {}, "average": None, "per_class": {}}
     if not clips:
         return out
     classes = sorted({str(c) for r in records for c in list(r["gt_categories"])
@@ -149,11 +149,16 @@ def bootstrap_intervals(records: Sequence[Mapping], protocol: str,
     rng = np.random.default_rng(seed)
     draws = rng.integers(0, len(clips), size=(int(replicates), len(clips)))
     maps = np.full((int(replicates), len(keys)), np.nan)
+    class_aps = np.full((len(classes), int(replicates), len(keys)), np.nan)
     for b, row in enumerate(draws):
         drawn = [tables[i] for i in row]
-        aps = [ap for ap in (_replicate_ap(drawn, cls, len(thr)) for cls in classes)
-               if ap is not None]
-        if aps:            # the classes with counted ground truth in the replicate
+        aps = []
+        for c, cls in enumerate(classes):
+            ap = _replicate_ap(drawn, cls, len(thr))
+            if ap is not None:          # the classes with counted ground truth in the replicate
+                class_aps[c, b] = ap
+                aps.append(ap)
+        if aps:
             maps[b] = np.mean(np.stack(aps), axis=0)
     averages = maps.mean(axis=1)
     lo_q, hi_q = 50.0 * (1.0 - level), 100.0 - 50.0 * (1.0 - level)
@@ -166,4 +171,10 @@ def bootstrap_intervals(records: Sequence[Mapping], protocol: str,
 
     out["mAP"] = {k: interval(maps[:, j]) for j, k in enumerate(keys)}
     out["average"] = interval(averages)
+    # a class no drawn clip holds is left out of a replicate: its interval is over the
+    # replicates that hold it (None if none does)
+    out["per_class"] = {cls: {k: interval(v[np.isfinite(v)]) if np.isfinite(v).any() else None
+                              for k, v in zip(keys, class_aps[c].T)}
+                        for c, cls in enumerate(classes)
+                        if any(t[cls][3] > 0 for t in tables)}
     return out
