@@ -33,7 +33,14 @@ def test_it_trains_and_its_checkpoint_names_it(tmp_path):
     bench = make_fake_bench(tmp_path / "b", clips=2, views=3, splits=["train", "val"], seed=5)
     out = tmp_path / "run"
     train(TrainConfig(bench=str(bench), out=str(out), method="nerfloc-paper", preset="tiny",
-                      epochs=1, progress=False), log=lambda s: None)
+                      epochs=1, progress=False, model_overrides={"num_queries": 6},
+                      train_overrides={"lr": 2e-3}), log=lambda s: None)
     state = load_checkpoint(out / "last.pt")
     assert state["config"]["method"] == "nerfloc-paper"
     assert state["config"]["model"]["decoder"] == "queries"
+    # the run's config.json records what it changed from its preset, as asked
+    import json
+    doc = json.loads((out / "config.json").read_text())
+    assert doc["overrides"] == {"model": {"num_queries": 6}, "train": {"lr": 2e-3},
+                                "epochs": 1, "batch_size": None}
+    assert doc["config"]["model"]["num_queries"] == 6

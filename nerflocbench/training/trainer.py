@@ -742,7 +742,12 @@ def setup_run(cfg: TrainConfig, log: Callable[[str], None] = print) -> TrainRun:
         out.mkdir(parents=True, exist_ok=True)
         (out / "config.json").write_text(json.dumps(
             {"config": config, "info": info, "manifest_hash": bench_hash,
-             "bench": str(cfg.bench)}, indent=2))
+             "bench": str(cfg.bench),
+             # what the run changed from its preset, as asked (the resolved values are in
+             # "config"): a table of variants can be rebuilt from these
+             "overrides": {"model": dict(cfg.model_overrides),
+                           "train": dict(cfg.train_overrides), "epochs": cfg.epochs,
+                           "batch_size": cfg.batch_size}}, indent=2))
         nparam = sum(p.numel() for p in model.parameters())
         say(f"{config['method']} ({config['preset']}, {mo['modality']}, streams {mo['streams']}, "
             f"fusion {mo['fusion']}, head {mo['head']}): {nparam / 1e6:.2f} M parameters, "
