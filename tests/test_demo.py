@@ -14,7 +14,7 @@ def test_demo_writes_every_output(tmp_path):
     logs = []
     cfg = DemoConfig(split_clips=(1, 1, 1), num_frames=24, epochs=2)   # seeds 0, 2, 5
     # two lanes (processes) of one thread: the path the demo takes on a 2-core machine
-    result = run_demo(out, cfg, threads=1, lanes=2, log=logs.append, progress=False)
+    run_demo(out, cfg, threads=1, lanes=2, log=logs.append, progress=False)
     rows = list(csv.DictReader(open(out / "leaderboard.csv")))
     assert sorted(r["method"] for r in rows) == sorted(cfg.methods + cfg.references)
     prior = next(r for r in rows if r["method"] == "prior")
@@ -30,9 +30,10 @@ def test_demo_writes_every_output(tmp_path):
         assert metrics["split"] == "test-scenes" and metrics["num_views"] > 0
     assert (out / "bench" / "manifest.json").is_file()
     assert any("done." in line for line in logs)
-    # a rerun (in one process) skips what is finished
-    again = run_demo(out, cfg, threads=1, lanes=1, log=lambda s: None, progress=False)
-    assert again["seconds"] < result["seconds"]
+    # a rerun (in one process) skips what is finished: no checkpoint is written again
+    stamps = {p: p.stat().st_mtime_ns for p in (out / "runs").rglob("last.pt")}
+    run_demo(out, cfg, threads=1, lanes=1, log=lambda s: None, progress=False)
+    assert {p: p.stat().st_mtime_ns for p in (out / "runs").rglob("last.pt")} == stamps
 
 
 def test_demo_refuses_a_folder_of_another_configuration(tmp_path):

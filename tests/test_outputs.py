@@ -85,7 +85,14 @@ def test_shard_names_are_unique_per_clip_id():
         na, nb = clip_shard_name(a), clip_shard_name(b)
         assert na != nb, (a, b, na)
         assert na.endswith(".h5") and na.isascii() and "/" not in na
-    assert clip_shard_name(NAMES[0]) == clip_shard_name(NAMES[0])   # deterministic
+    # the same name in another interpreter (another hash seed): never from hash()
+    import subprocess
+    import sys
+    code = ("import sys; from nerflocbench.dataset.shards import clip_shard_name; "
+            "print(clip_shard_name(sys.argv[1]))")
+    other = subprocess.run([sys.executable, "-c", code, NAMES[0]], capture_output=True,
+                           text=True, check=True, env={**os.environ, "PYTHONHASHSEED": "123"})
+    assert other.stdout.strip() == clip_shard_name(NAMES[0])
 
 
 def test_non_ascii_clip_folders_get_their_own_shards(bench):
