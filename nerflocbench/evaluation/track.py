@@ -158,7 +158,7 @@ def track_clip(model, checkpoint: dict, field, clip, *, every: int = 1, frames=N
     """
     from ..dataset.torch_dataset import STREAM_CHOICES, STREAMS, collate_views
     from ..progress import Progress
-    from ..training.detections import decode, to_device
+    from ..training.detections import decode, model_inputs, to_device
     config, info = checkpoint["config"], checkpoint["info"]
     mo, tr = config["model"], config["train"]
     streams = STREAM_CHOICES.get(mo.get("streams", "both"), STREAMS)
@@ -186,7 +186,7 @@ def track_clip(model, checkpoint: dict, field, clip, *, every: int = 1, frames=N
                                   np.linspace(*nf[i], preset.num_samples, endpoint=False),
                                   float(nf[i, 1]), streams, modality, ds) for i in chunk]
             batch = to_device(collate_views(items), device)
-            views = decode(model(batch), batch["t"], top_k)
+            views = decode(model(model_inputs(batch)), batch["t"], top_k)
             for i, boxes in zip(chunk, views):
                 pose = np.asarray(clip.cam_to_world[i], np.float64)
                 recs = []

@@ -188,7 +188,7 @@ def predict(model: torch.nn.Module, loader, device: str | torch.device = "cpu",
     try:
         for batch in loader:
             dev_batch = to_device(batch, device)
-            outputs = model(dev_batch)
+            outputs = model(model_inputs(dev_batch))
             per_view = decode(outputs, dev_batch["t"], top_k, classes)
             ign = gt_ignore(batch) if include_gt else None
             for b, boxes in enumerate(per_view):
@@ -199,6 +199,17 @@ def predict(model: torch.nn.Module, loader, device: str | torch.device = "cpu",
     finally:
         model.train(was_training)
     return out
+
+
+#: The keys of a batch that hold the answer (ground truth): a method's ``forward`` never sees
+#: them (:func:`model_inputs`); only the losses and the scorer read them.
+TARGET_PREFIX = "gt_"
+
+
+def model_inputs(batch: dict) -> dict:
+    """The batch a network's ``forward`` gets: every key but the ground truth (those starting
+    with :data:`TARGET_PREFIX`), so no method can read the answer, in training or scoring."""
+    return {k: v for k, v in batch.items() if not str(k).startswith(TARGET_PREFIX)}
 
 
 def to_device(batch: dict, device) -> dict:

@@ -89,7 +89,7 @@ from ..errors import NerfLocBenchError, one_line
 from ..locking import holds_folder_lock
 from ..model.nerfloc import NeRFLocConfig
 from ..progress import Progress
-from .detections import decode, gt_ignore, gt_record, to_device
+from .detections import decode, gt_ignore, gt_record, model_inputs, to_device
 from .losses import SetCriterion, targets_from_batch
 
 CHECKPOINT_FORMAT = "nerflocbench-checkpoint"
@@ -548,7 +548,7 @@ def validate(model: nn.Module, loader, criterion: SetCriterion, device, top_k: i
     views = []
     for batch in loader:
         dev = to_device(batch, device)
-        out = model(dev)
+        out = model(model_inputs(dev))
         losses = criterion(out, targets_from_batch(dev, min_visibility))
         nb = dev["t"].shape[0]
         for k in ("loss", "loss_ce", "loss_l1", "loss_iou"):
@@ -778,7 +778,7 @@ def train_one_epoch(run: TrainRun, epoch: int, bar: Progress) -> dict:
         for g in run.opt.param_groups:
             g["lr"] = lr
         dev = to_device(batch, run.device)
-        outputs = run.net(dev)
+        outputs = run.net(model_inputs(dev))
         targets = targets_from_batch(dev, run.config["min_visibility"], run.info["num_classes"])
         losses = (run.method_loss(dev, outputs, targets) if run.method_loss is not None
                   else run.criterion(outputs, targets))
