@@ -125,8 +125,8 @@ def check_network_size(build: Callable[[], Any], where: str = "model options",
             net = build()
     except NerfLocBenchError:
         raise
-    except RuntimeError as exc:
-        if "meta" in str(exc):   # e.g. Tensor.item() on a meta tensor: cannot count
+    except RuntimeError as exc:   # (NotImplementedError too: an operator without meta kernel)
+        if "meta" in str(exc).lower():   # e.g. Tensor.item() on a meta tensor: cannot count
             return
         raise
     count = sum(t.numel() for t in net.parameters()) + sum(t.numel() for t in net.buffers())

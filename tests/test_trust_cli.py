@@ -456,3 +456,20 @@ def test_the_limits_admit_every_preset_and_the_papers_sizes():
             cfg = TrainConfig(bench="b", method=method, preset=preset).resolve()
             check_dimensions({**cfg["model"], **paper}, f"{method} {preset}")
             check_network_size(lambda: build_model(cfg, paper), f"{method} {preset}")
+
+
+def test_network_size_is_counted_on_the_meta_device():
+    from nerflocbench.limits import MAX_ELEMENTS, check_network_size
+    with pytest.raises(NerfLocBenchError, match=r"^x\.pt: its configuration asks for a network "
+                                                r"of 2,000,020,000 parameter"):
+        check_network_size(lambda: torch.nn.Linear(100_000, 20_000), "x.pt")  # 8 GB if real
+    assert MAX_ELEMENTS < 2_000_020_000
+
+    def reads_a_value():   # a constructor that reads a tensor's value cannot run on meta
+        return torch.nn.Linear(int(torch.tensor(3.0).item()), 2)
+    check_network_size(reads_a_value, "x.pt")          # not counted, not an error
+
+    def fails():
+        raise RuntimeError("something else")
+    with pytest.raises(RuntimeError, match="something else"):
+        check_network_size(fails, "x.pt")
