@@ -688,9 +688,11 @@ _PROTOCOLS = ["ranked", "objectron", "nerfloc-paper"]
 @click.option("--method", default=None,
               help="With --checkpoint, a check only: the method is read from the checkpoint "
                    "and another one is an error; with --predictions, the leaderboard's label. "
-                   "Alone (no --checkpoint, no --predictions), 'prior' or 'oracle' scores "
-                   "that reference row: per-class mean training box / gt snapped to the "
-                   "sample grid (nerflocbench.evaluation.reference).")
+                   "Alone (no --checkpoint, no --predictions), 'prior', 'gt-snapped' (formerly "
+                   "'oracle') or 'geometric' scores that reference row: per-class mean "
+                   "training box / gt snapped to the sample grid (not a ceiling) / a "
+                   "classical occupancy detector with thresholds chosen on val "
+                   "(nerflocbench.evaluation.reference).")
 @click.option("--checkpoint", type=click.Path(exists=True, dir_okay=False, path_type=Path),
               default=None, help="Trained checkpoint (last.pt) to run over the split.")
 @click.option("--predictions", "predictions_file",
@@ -712,7 +714,7 @@ _PROTOCOLS = ["ranked", "objectron", "nerfloc-paper"]
                    "--fields-dir DIR') instead of the bench's own; implies --refine.")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Output folder (default: score-SPLIT-PROTOCOL beside the checkpoint or "
-                   "the predictions file; for prior / oracle "
+                   "the predictions file; for a reference row "
                    "BENCH/../reference/KIND/score-SPLIT-PROTOCOL).")
 @click.option("--batch-size", type=click.IntRange(min=1), default=8, show_default=True,
               help="Views per forward pass (speed only).")
@@ -727,13 +729,16 @@ _PROTOCOLS = ["ranked", "objectron", "nerfloc-paper"]
 def score(ctx, method, checkpoint, predictions_file, bench, split, protocol, symmetric, refine,
           refine_fields, out_dir, batch_size, device, top_k, no_figures, qualitative,
           threads) -> None:
-    """Score a checkpoint, a predictions.json or a reference row (--method prior|oracle alone)
-    on a benchmark split; print the table."""
+    """Score a checkpoint, a predictions.json or a reference row (--method
+    prior|gt-snapped|geometric alone) on a benchmark split; print the table."""
     from .dataset.shards import verify_bench
-    from .evaluation.reference import REFERENCE_KINDS, score_reference
+    from .evaluation.reference import (REFERENCE_ALIASES, REFERENCE_KINDS, REFERENCE_READS,
+                                       score_reference)
     from .evaluation.reports import format_table
     from .evaluation.scoring import (check_output_folder, save_result, score_checkpoint,
                                      score_predictions)
+    if checkpoint is None and predictions_file is None:
+        method = REFERENCE_ALIASES.get(method, method)
     if method in REFERENCE_KINDS:
         if checkpoint is not None or predictions_file is not None:
             raise click.UsageError(f"--method {method} is a reference row computed from the "
@@ -760,7 +765,7 @@ def score(ctx, method, checkpoint, predictions_file, bench, split, protocol, sym
                                     f"--method or name {trained!r})")
         method = trained
     # what is read is checked first: the prior also reads the train split
-    verify_bench(bench, [split] + (["train"] if method == "prior" else []))
+    verify_bench(bench, [split] + [s for s in REFERENCE_READS.get(method, ()) if s != split])
     threads = _threads(threads)
     refine = refine or refine_fields is not None
     if method in REFERENCE_KINDS:
@@ -858,7 +863,14 @@ def ablate(ctx, bench, preset, out_dir, split, protocol, epochs, batch_size, see
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
               default=Path("demo_out"), show_default=True, help="Folder for everything the demo writes.")
 @click.option("--clips", "num_clips", type=click.IntRange(min=3), default=None,
-              help="Synthetic clips to generate, seeds 0..N-1 (default 16).")
+              help="Synthetic clips to generate, seeds DATA_SEED..DATA_SEED+N-1, split as "
+                   "their ids fall (default: the first seeds that give 9 train, 4 val and 7 "
+                   "test-scenes clips).")
+@click.option("--suite", type=click.Choice(["easy", "hard"]), default="easy", show_default=True,
+              help="Synthetic scene suite (nerflocbench synth --suite).")
+@click.option("--data-seed", type=click.IntRange(min=0), default=0, show_default=True,
+              help="First clip seed: another data seed draws other clips (the training seed "
+                   "stays 0).")
 @click.option("--epochs", type=click.IntRange(min=1), default=None,
               help="Epochs of every method (default 60).")
 @device_option
@@ -867,14 +879,16 @@ def ablate(ctx, bench, preset, out_dir, split, protocol, epochs, batch_size, see
               help="Processes building clips and training methods side by side (default: the "
                    "usable CPUs / threads). Results depend on --threads, never on --lanes.")
 @click.pass_context
-def demo(ctx, out_dir: Path, num_clips: int | None, epochs: int | None, device: str,
-         threads: int | None, lanes: int | None) -> None:
-    """Synth, build, train NeRF-Loc and the three baselines, score on test-scenes, leaderboard."""
-    from .demo import DemoConfig, run_demo
+def demo(ctx, out_dir: Path, num_clips: int | None, suite: str, data_seed: int,
+         epochs: int | None, device: str, threads: int | None, lanes: int | None) -> None:
+    """Synth, build, train NeRF-Loc (the toolkit's and the paper's design) and the three
+    baselines, score on test-scenes beside the reference rows, leaderboard."""
+    from .demo import demo_config, run_demo
     given = {k: v for k, v in (("num_clips", num_clips), ("epochs", epochs)) if v is not None}
+    given["data_seed"] = data_seed
     threads = _threads(threads)
-    run_demo(out_dir, DemoConfig(**given), device=device, threads=threads, lanes=lanes,
-             log=click.echo)
+    run_demo(out_dir, demo_config(suite, **given), device=device, threads=threads,
+             lanes=lanes, log=click.echo)
     write_config(out_dir, ctx, threads=threads)
 
 
