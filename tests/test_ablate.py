@@ -37,8 +37,10 @@ def methods(monkeypatch):
     calls = []
 
     def cdpn(options, info):
-        calls.append(options["streams"])
-        return trainer.METHODS["nerfloc"](options, info)
+        net = trainer.METHODS["nerfloc"](options, info)
+        if next(net.parameters()).device.type != "meta":   # load_model sizes it on meta first
+            calls.append(options["streams"])
+        return net
 
     reg = {"nerfloc": trainer.METHODS["nerfloc"], "cdpn": cdpn}
     monkeypatch.setattr(trainer, "METHODS", reg)
