@@ -30,7 +30,9 @@ class GroundTruthView:
     """Ground truth of one view: ``gt_corners`` (G, 9, 3) keypoints (centre first, Objectron
     order) in the view's OpenCV camera frame, metres; ``gt_categories`` (G,) class names;
     ``gt_ignore`` (G,) bool (docs/EVALUATION.md); ``K`` (3, 3) fine-stream intrinsics, pixels;
-    ``height``, ``width`` of the fine image, pixels; ``file`` the shard, relative to the bench."""
+    ``height``, ``width`` of the fine image, pixels; ``file`` the shard, relative to the bench;
+    ``up`` (3,) the capture's up direction in the view's camera frame (the symmetric IoU's
+    axis for upright classes)."""
 
     shard: str
     view: int
@@ -42,6 +44,7 @@ class GroundTruthView:
     height: int
     width: int
     gt_visibility: np.ndarray | None = None   # (G,) fraction of corners in the fine image
+    up: np.ndarray | None = None              # (3,) the capture's up, camera frame, unit
 
 
 @dataclass
@@ -99,6 +102,7 @@ def load_ground_truth(bench_dir: str | os.PathLike, split: str = "test-scenes",
             kmats = np.asarray(sh["views/fine/K"][()], dtype=np.float64)  # (V, 3, 3)
             h, w = sh["views/fine/rgb"].shape[1:3]
             vis = np.asarray(sh["views/gt_visibility"][()], dtype=np.float64)  # (V, O)
+            ups = np.asarray(sh["views/up"][()], dtype=np.float64)  # (V, 3)
             names = list(sh.classes) if "classes" in sh.attrs else list(OBJECTRON_CLASSES)
             ids = np.asarray(sh["objects/category_id"][()], dtype=np.int64)
         if ids.size and (ids.min() < 0 or ids.max() >= len(names)):   # verified above
@@ -113,12 +117,13 @@ def load_ground_truth(bench_dir: str | os.PathLike, split: str = "test-scenes",
         else:
             ign = np.zeros(corners.shape[:2], bool)
         cache[file] = {"corners": corners, "K": kmats, "hw": (int(h), int(w)), "cats": cats,
-                       "ignore": ign, "vis": vis}
+                       "ignore": ign, "vis": vis, "up": ups}
     views = []
     for file, clip_id, v in ds.items:
         c = cache[file]
         views.append(GroundTruthView(clip_id, int(v), file, c["corners"][v], list(c["cats"]),
-                                     c["ignore"][v], c["K"][v], *c["hw"], c["vis"][v]))
+                                     c["ignore"][v], c["K"][v], *c["hw"], c["vis"][v],
+                                     c["up"][v]))
     index = BenchIndex({e["clip_id"]: int(e["views"]) for e in manifest["shards"]},
                        {(g.shard, g.view) for g in views}, classes)
     excluded = [e["clip_id"] for e in manifest["shards"]

@@ -74,7 +74,8 @@ def build_records(gt: Sequence[GroundTruthView], preds: Mapping) -> list[dict]:
     ``shard``, ``view``, ``gt_corners`` (G, 9, 3), ``gt_categories``, ``gt_ignore``,
     ``pred_corners`` (P, 8, 3) fitted, ``raw_corners`` (P, 8, 3), ``pred_categories``,
     ``pred_scores`` (P,), ``K`` (3, 3), ``height``, ``width``, ``gt_visibility`` (G,) (None
-    when unknown: every box visible), ``file``. A view without an
+    when unknown: every box visible), ``up`` (3,) the capture's up in the camera frame (the
+    symmetric IoU's axis), ``file``. A view without an
     entry in ``preds`` gets P = 0."""
     records = []
     empty = np.zeros((0, 8, 3))
@@ -84,7 +85,7 @@ def build_records(gt: Sequence[GroundTruthView], preds: Mapping) -> list[dict]:
             "shard": g.shard, "view": g.view, "file": g.file,
             "gt_corners": g.gt_corners, "gt_categories": g.gt_categories,
             "gt_ignore": g.gt_ignore, "K": g.K, "height": g.height, "width": g.width,
-            "gt_visibility": g.gt_visibility,
+            "gt_visibility": g.gt_visibility, "up": g.up,
             "pred_corners": p.fitted if p is not None else empty,
             "raw_corners": p.corners if p is not None else empty,
             "pred_categories": p.categories if p is not None else [],
