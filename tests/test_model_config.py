@@ -61,9 +61,10 @@ def test_presets_hold_options_some_method_reads():
         NeRFLocConfig.from_dict(preset["model"])   # all NeRF-Loc options
 
 
-@pytest.mark.parametrize("method,key,reader", [("3detr", "tokens", "nerfloc"),
+@pytest.mark.parametrize("method,key,reader", [("3detr", "tokens", "nerfloc, nerfloc-paper"),
                                                ("nerfloc", "num_points", "3detr"),
-                                               ("cdpn", "dec_layers", "3detr, detr3d, nerfloc"),
+                                               ("cdpn", "dec_layers",
+                                                "3detr, detr3d, nerfloc, nerfloc-paper"),
                                                ("detr3d", "nope", None)])
 def test_unknown_override_is_a_one_line_error(method, key, reader):
     with pytest.raises(NerfLocBenchError, match=f"model_overrides: {method} does not read "
