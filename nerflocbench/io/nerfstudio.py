@@ -506,6 +506,7 @@ def _read_nerfstudio(folder: Path, name: str, json_path: Path | None, strict: bo
                 annotations=annotations, points_world=points, source_format="nerfstudio",
                 path=str(folder), frame_reader=reader, up_world=mean_camera_up(c2w))
     clip.source_info = info
+    clip.valid_mask = reader.valid_mask   # (H, W) bool of frame i, or None: every pixel valid
     return clip
 
 
@@ -636,6 +637,19 @@ class _ImageFrames:
             while len(self._maps) > self._CACHE:
                 self._maps.pop(next(iter(self._maps)))
         return tables
+
+    def valid_mask(self, i: int) -> np.ndarray | None:
+        """(H, W) bool: the pixels of undistorted frame ``i`` whose bilinear source lies wholly
+        inside the distorted image (the black border's pixels are False), or None for a frame
+        not undistorted (every pixel valid). A fit never trains on nor scores the others."""
+        import cv2
+        u = self.undistort[int(i)]
+        if u is None:
+            return None
+        m1, m2 = self._remap_tables(u)
+        ones = np.full((self.size[1], self.size[0]), 255, np.uint8)
+        return cv2.remap(ones, m1, m2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                         borderValue=0) == 255
 
     def __call__(self, i: int) -> np.ndarray:
         import cv2
