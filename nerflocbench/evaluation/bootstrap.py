@@ -33,14 +33,14 @@ BOOTSTRAP_LEVEL = 0.95
 
 def _clip_tables(views: Sequence[Mapping], protocol: str, thresholds, classes: list[str]):
     """Per class, what one clip's views contribute to the protocol's walk, so that a
-    replicate only concatenates: for the ranked protocols each prediction's score, IoU with
-    its best box, that box's index among the clip's boxes of the class (-1: none) and whether
-    it is dropped (best box ignored), with the clip's counted boxes; for ``objectron`` the
-    clip's steps (one per taking-part view) of its own walk. Both walks decide a prediction
-    within its view, so the concatenation is the walk over the drawn clips' views."""
-    from .ap import ranked_matches, select_best_gt
-    from .protocols import (_class_iou, _fill_ious, _indices, _parse_view, evaluate_matches,
-                            get_protocol)
+    replicate only merges: for the ranked protocols the clip's own walk (the kept
+    predictions' scores in walk order and their hits at each threshold,
+    :func:`~.protocols.ranked_predictions` then :func:`~.ap.ranked_matches`) with its counted
+    boxes; for ``objectron`` the clip's steps (one per taking-part view). Both walks decide a
+    prediction within its view, so merging the clips' parts is the walk over their views."""
+    from .ap import ranked_matches
+    from .protocols import (_fill_ious, _parse_view, evaluate_matches, get_protocol,
+                            ranked_predictions)
 
     proto = get_protocol(protocol)
     if not proto.ranked:
@@ -51,26 +51,12 @@ def _clip_tables(views: Sequence[Mapping], protocol: str, thresholds, classes: l
     _fill_ious(parsed, classes)
     out = {}
     for cls in classes:
-        scores, best_iou, best_gt, dropped = [], [], [], []
-        offset = n_gt = 0
-        for v in parsed:
-            pi, gi = _indices(v.pred_cat, cls), _indices(v.gt_cat, cls)
-            ign = v.gt_ign[gi] if proto.uses_ignore else np.zeros(gi.size, bool)
-            n_gt += int(gi.size - ign.sum())
-            if pi.size:
-                best, b_iou, b_ign = select_best_gt(_class_iou(v, pi, gi), ign)
-                scores.append(v.scores[pi])
-                best_iou.append(b_iou)
-                best_gt.append(np.where(best >= 0, best + offset, -1))
-                dropped.append(b_ign)
-            offset += gi.size
-        cat = (lambda xs, dt: np.concatenate(xs).astype(dt) if xs else np.zeros(0, dt))
-        sc, drop = cat(scores, np.float64), cat(dropped, bool)
-        m = ranked_matches(sc, cat(best_iou, np.float64), cat(best_gt, np.int64), n_gt,
-                           thresholds, dropped=drop, strict=proto.strict)
-        kept = sc[~drop]
+        p = ranked_predictions(parsed, cls, proto)
+        m = ranked_matches(p["scores"], p["best_iou"], p["best_gt"], p["num_gt"], thresholds,
+                           dropped=p["dropped"], strict=proto.strict)
+        kept = p["scores"][~p["dropped"]]
         walk = kept[np.argsort(-kept, kind="stable")]      # ranked_matches' walk order
-        out[cls] = ("walk", walk, np.asarray(m.tp, np.int64), n_gt)
+        out[cls] = ("walk", walk, np.asarray(m.tp, np.int64), p["num_gt"])
     return out
 
 

@@ -477,9 +477,13 @@ def _indices(labels: list[str], cls: str) -> np.ndarray:
     return np.asarray([i for i, c in enumerate(labels) if c == cls], dtype=np.int64)
 
 
-def _ranked_class(parsed: list[_View], cls: str, thr, proto: Protocol) -> ClassMatches:
-    """The ranked walk of one class over the split (:func:`~.ap.ranked_matches`), with its
-    counts: counted gt, ignored gt, predictions (also the dropped ones)."""
+def ranked_predictions(parsed: list[_View], cls: str, proto: Protocol) -> dict:
+    """What the ranked walk of class ``cls`` reads of the views, in view order: each
+    prediction's ``scores`` (K,), ``best_iou`` (K,) with its best box, that box's ``best_gt``
+    index among the views' boxes of the class (-1: none) and whether it is ``dropped`` (its
+    best box ignored), with the counted boxes ``num_gt``, the ignored ``num_ignored`` and all
+    the class's boxes ``num_boxes``. Every prediction is decided within its view, so the
+    bootstrap (:mod:`.bootstrap`) takes these per clip and merges them."""
     scores, best_iou, best_gt, dropped = [], [], [], []
     offset = n_gt = n_ign = 0
     for v in parsed:
@@ -495,10 +499,18 @@ def _ranked_class(parsed: list[_View], cls: str, thr, proto: Protocol) -> ClassM
             dropped.append(b_ign)
         offset += gi.size
     cat = (lambda xs, dt: np.concatenate(xs).astype(dt) if xs else np.zeros(0, dt))
-    s = cat(scores, np.float64)
-    m = ranked_matches(s, cat(best_iou, np.float64), cat(best_gt, np.int64), n_gt, thr,
-                       dropped=cat(dropped, bool), strict=proto.strict)
-    return m._replace(num_ignored=n_ign, num_predictions=int(s.size))
+    return {"scores": cat(scores, np.float64), "best_iou": cat(best_iou, np.float64),
+            "best_gt": cat(best_gt, np.int64), "dropped": cat(dropped, bool),
+            "num_gt": n_gt, "num_ignored": n_ign, "num_boxes": offset}
+
+
+def _ranked_class(parsed: list[_View], cls: str, thr, proto: Protocol) -> ClassMatches:
+    """The ranked walk of one class over the split (:func:`~.ap.ranked_matches`), with its
+    counts: counted gt, ignored gt, predictions (also the dropped ones)."""
+    p = ranked_predictions(parsed, cls, proto)
+    m = ranked_matches(p["scores"], p["best_iou"], p["best_gt"], p["num_gt"], thr,
+                       dropped=p["dropped"], strict=proto.strict)
+    return m._replace(num_ignored=p["num_ignored"], num_predictions=int(p["scores"].size))
 
 
 def _frobenius_nearest(p2: np.ndarray, g2: np.ndarray) -> np.ndarray:
