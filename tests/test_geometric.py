@@ -106,3 +106,19 @@ def test_thresholds_are_chosen_on_val_and_test_scored_once(tmp_path):
     assert GeometricConfig.from_dict(cfg.to_dict()) == cfg
     with pytest.raises(NerfLocBenchError, match="unknown option"):
         GeometricConfig.from_dict({"sigma": 3})
+
+
+def test_cli_score_method_geometric(tmp_path):
+    import json
+    from click.testing import CliRunner
+
+    from nerflocbench.cli import main
+    bench = make_fake_bench(tmp_path / "b", clips=3, views=2,
+                            splits=["train", "val", "test-scenes"], seed=2)
+    out = tmp_path / "geo"
+    res = CliRunner().invoke(main, ["score", "--method", "geometric", "--bench", str(bench),
+                                    "--no-figures", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["method"] == "geometric" and m["geometric"]["chosen_on"] == "val"
+    assert m["intervals"]["num_clips"] == 1
