@@ -121,25 +121,40 @@ def _pair_view(x: torch.Tensor) -> torch.Tensor:
 
 
 class _Gather(torch.autograd.Function):
-    """out (P, C) = sum_c w[:, c] * grid[idx[:, c]]; backward scatters with index_add_."""
+    """out (P, C) = sum_c w[:, c] * grid[idx[:, c]]; backward scatters with index_add_.
+
+    The weights' gradient (``sum_ch grad_out * grid[idx]``, (P, K)) is computed only when the
+    weights require it (the points move: pose refinement, test-time alignment); the grid's
+    only when the grid requires it (not when a frozen field is aligned to a frame)."""
 
     @staticmethod
     def forward(ctx, grid, idx, w):
-        ctx.save_for_backward(idx, w)
         ctx.num_rows = grid.shape[0]
         if grid.shape[1] == 1:
-            return (grid[:, 0][idx] * w).sum(dim=1, keepdim=True)
-        return (gather_rows(grid, idx) * w.unsqueeze(-1)).sum(dim=1)
+            rows = grid[:, 0][idx].unsqueeze(-1)
+            out = (rows[..., 0] * w).sum(dim=1, keepdim=True)
+        else:
+            rows = gather_rows(grid, idx)
+            out = (rows * w.unsqueeze(-1)).sum(dim=1)
+        # the gathered rows (P, K, C) are what the weights' gradient reads: kept rather than
+        # gathered again (the gather is the step's most expensive operation)
+        ctx.save_for_backward(idx, w, rows if ctx.needs_input_grad[2] else None)
+        return out
 
     @staticmethod
     def backward(ctx, grad_out):
-        idx, w = ctx.saved_tensors
+        idx, w, rows = ctx.saved_tensors
+        grad = grad_w = None
         c = grad_out.shape[1]
-        grad = torch.zeros(ctx.num_rows, c, dtype=grad_out.dtype, device=grad_out.device)
-        contrib = (w.unsqueeze(-1) * grad_out.unsqueeze(1)).reshape(-1, c)
-        # the same additions in the same order, two channels at a time (fewer, wider elements)
-        _pair_view(grad).index_add_(0, idx.reshape(-1), _pair_view(contrib))
-        return grad, None, None
+        if ctx.needs_input_grad[0]:
+            grad = torch.zeros(ctx.num_rows, c, dtype=grad_out.dtype, device=grad_out.device)
+            contrib = (w.unsqueeze(-1) * grad_out.unsqueeze(1)).reshape(-1, c)
+            # the same additions in the same order, two channels at a time (fewer, wider
+            # elements)
+            _pair_view(grad).index_add_(0, idx.reshape(-1), _pair_view(contrib))
+        if ctx.needs_input_grad[2]:
+            grad_w = (rows * grad_out.unsqueeze(1)).sum(dim=-1)
+        return grad, None, grad_w
 
 
 def trilinear_corners(g: torch.Tensor, res: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -397,16 +412,25 @@ class GridField(RadianceField):
         the transmittance falls below ``cull_transmittance``. ``far`` is ignored (the outer shell reaches
         infinity; the background map lies beyond). Returns ``color`` (R, 3), ``depth`` (R,)
         metres along the ray (not divided by opacity), ``opacity`` (R,).
+
+        Rays that require gradients (``origins`` or ``dirs``, e.g. corrected by
+        :class:`~nerflocbench.nerf.pose_refine.PoseCorrections`) get them through the kept
+        samples' positions (trilinear weights) and the background's direction; the samples'
+        depths and which are kept are decided on the detached rays.
         """
         r = origins.shape[0]
         near_v = self.near if near is None else near
         near_t = torch.as_tensor(near_v, dtype=origins.dtype, device=origins.device).expand(r)
         near_t = near_t.contiguous()
-        t, t_far = self.sample_t(origins, dirs, near_t)
+        # rays that require gradients (pose refinement): the samples' depths and which samples
+        # are kept come from the rays as they are; the points then move with the rays
+        ray_grad = torch.is_grad_enabled() and (origins.requires_grad or dirs.requires_grad)
+        o_fix, d_fix = (origins.detach(), dirs.detach()) if ray_grad else (origins, dirs)
+        t, t_far = self.sample_t(o_fix, d_fix, near_t)
         n = t.shape[1]
         delta = torch.cat([t[:, 1:] - t[:, :-1], (t_far - t[:, -1])[:, None]], dim=1)
         with torch.no_grad():
-            pts = origins[:, None, :] + t[..., None] * dirs[:, None, :]
+            pts = o_fix[:, None, :] + t[..., None] * d_fix[:, None, :]
             g = self.grid_coords(pts.reshape(-1, 3))
             mask = self.occupied(g) & (delta.reshape(-1) > 0)
             if self.cull_transmittance > 0:
@@ -420,7 +444,12 @@ class GridField(RadianceField):
                 before = torch.cumsum(sd0.reshape(r, n), dim=1) - sd0.reshape(r, n)
                 mask &= (before.reshape(-1) < -math.log(self.cull_transmittance))
             sel = mask.nonzero()[:, 0]
-            idx, w = trilinear_corners(g[sel], self.res)
+            if not ray_grad:
+                idx, w = trilinear_corners(g[sel], self.res)
+        if ray_grad:
+            ray = sel // n
+            p_sel = origins[ray] + t.reshape(-1)[sel, None] * dirs[ray]
+            idx, w = trilinear_corners(self.grid_coords(p_sel), self.res)
         rgb, sigma = self._both_from(idx, w)
         out = composite_selected(sigma, rgb, sel, delta, t, self.background(dirs))
         weights = out.pop("weights")
