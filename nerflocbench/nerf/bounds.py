@@ -127,3 +127,34 @@ def scene_bounds(clip, margin: float = 0.15, percentile: float = 5.0) -> tuple[n
         lo, hi = p - 0.6 * r, p + 0.6 * r
     size = hi - lo
     return lo - margin * size, hi + margin * size
+
+
+#: instant-ngp's defaults of ``scale`` and ``offset`` (file units -> its unit cube), which
+#: colmap2nerf.py leaves out of transforms.json
+NGP_SCALE = 0.33
+NGP_OFFSET = 0.5
+
+
+def aabb_far(source_info: dict | None, center, half_extent) -> float | None:
+    """How far beyond the inner box instant-ngp's scene box reaches, in units of the inner
+    box's mean half extent (a :class:`~nerflocbench.nerf.field.GridField`'s ``far``), or None
+    when the scene has no ``aabb_scale``.
+
+    instant-ngp maps file points ``p`` to ``p * scale + offset`` and models the cube of side
+    ``aabb_scale`` centred on (0.5, 0.5, 0.5) of its space (``scale`` 0.33 and ``offset`` 0.5
+    when the file has none): in the file's frame a cube of half side
+    ``aabb_scale / (2 scale)`` about ``(0.5 - offset) / scale``. The far value returned is the
+    largest distance from the inner box's faces to that cube's corners along an axis (at
+    least 1). ``center`` and ``half_extent`` (3,) are the inner box, world (file) units."""
+    info = source_info or {}
+    aabb = info.get("aabb_scale")
+    if not isinstance(aabb, (int, float)) or isinstance(aabb, bool) or not aabb > 0:
+        return None
+    scale = info.get("scale") or NGP_SCALE
+    offset = info.get("offset")
+    offset = np.full(3, NGP_OFFSET) if offset is None else np.asarray(offset, np.float64)
+    centre = (0.5 - offset) / scale
+    half = aabb / (2.0 * scale)
+    c, h = np.asarray(center, np.float64), np.asarray(half_extent, np.float64)
+    reach = np.maximum(np.abs(centre + half - c), np.abs(centre - half - c)) - h
+    return max(1.0, float(reach.max()) / float(h.mean()))
