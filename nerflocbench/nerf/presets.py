@@ -37,6 +37,25 @@ class FitPreset:
     init_sigma: float = 1e-2         # initial opacity per cell
     tv_weight: float = 0.0
     bg_res: int = 16
+    # --- the real-capture recipe (issue 28; nerflocbench.nerf.fit's docstring): each part
+    # an option, off unless a preset turns it on, so that the tiny preset's fits (the demo's
+    # shards) stay bit for bit what they were; valid_mask is on everywhere, and changes
+    # nothing on a clip that marks no pixel invalid (every clip but undistorted scenes)
+    valid_mask: bool = True          # never train on pixels a clip marks invalid (never scored)
+    appearance: bool = False         # per-frame affine colour transforms (nerf.appearance)
+    lr_appearance: float = 5e-3
+    appearance_weight: float = 1e-2  # times AffineAppearance.regulariser() in the loss
+    pose_refine: bool | str = False  # per-frame SE(3) corrections (nerf.pose_refine); "auto":
+                                     # except where the poses are exact (poses_known_exact)
+    lr_pose: float = 1e-3            # radians (rotation) and camera distances (translation)
+    pose_start: int = 100            # corrections learnt from this iteration on
+    pose_weight: float = 1.0         # times PoseCorrections.regulariser() in the loss
+    far_from_aabb: bool = False      # the outer shell sampled only as far as instant-ngp's
+                                     # aabb_scale box reaches (nerf.bounds.aabb_far)
+    heldout: str = "raw"             # psnr_heldout's protocol: "raw" or "aligned" (nerf.heldout);
+                                     # "auto": raw where the poses are exact, else aligned
+    align_steps: int = 30            # "aligned": pose steps per held-out frame
+    align_rays: int = 1024           # "aligned": pixels of its left half they are fitted on
 
     def to_dict(self) -> dict:
         return asdict(self)
