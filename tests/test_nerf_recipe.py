@@ -277,3 +277,15 @@ def test_pose_refine_auto_leaves_exact_poses_alone(tmp_path):
     toy = make_toy_clip(1, num_frames=10, width=24, height=32)      # in memory: exact
     res = fit_clip(toy, "tiny", iterations=3, pose_refine="auto", **FAST)
     assert res.poses is None and res.metrics["pose_refine"] is False
+
+
+def test_tiny_preset_keeps_the_recipe_off_and_default_turns_it_on():
+    """The demo's fits (tiny) must not change: every part of the recipe off there."""
+    from nerflocbench.nerf.presets import PRESETS, FitPreset
+    tiny, default, base = PRESETS["tiny"], PRESETS["default"], FitPreset(name="x")
+    assert not tiny.appearance and tiny.pose_refine is False and tiny.heldout == "raw"
+    assert not tiny.far_from_aabb
+    for key in ("samples_per_voxel", "cull_transmittance", "occ_threshold", "inner_fraction"):
+        assert getattr(tiny, key) == getattr(base, key), key
+    assert default.appearance and default.pose_refine == "auto" and default.heldout == "auto"
+    assert default.valid_mask and tiny.valid_mask

@@ -67,8 +67,14 @@ PRESETS: dict[str, FitPreset] = {
     "tiny": FitPreset(name="tiny", width=90, height=120, iterations=200,
                       batch_rays=2048, res_schedule=((0, 48), (80, 64), (160, 80)),
                       lr_decay_iters=1000),
-    # 600 iterations: about 90 s on 2 quiet cores (what the old 90 s budget reached there).
-    "default": FitPreset(name="default"),
+    # The real-capture recipe of issue 28 on: per-frame appearance, valid pixels, and where
+    # the poses are estimates (not the toolkit's synthetic clips) pose refinement and the
+    # "aligned" held-out protocol. Fewer samples (one per cell, pruning at 1 % opacity, rays
+    # ended at 1 % transmittance) pay for 720 iterations instead of 600 in less time
+    # (docs/REAL_CAPTURES.md; benchmarks/real_capture.py measures each choice).
+    "default": FitPreset(name="default", iterations=720, samples_per_voxel=1.0,
+                         cull_transmittance=1e-2, occ_threshold=1e-2, appearance=True,
+                         pose_refine="auto", heldout="auto"),
     # For test-time refinement (``score --refine-fields``): 1500 iterations on a grid grown to
     # 192^3, about 8 min a demo clip on one shared thread. On a demo test clip it gave 27.2 dB
     # held out (default: 26.4) and lifted the refined ground-truth boxes' median IoU from 0.84
