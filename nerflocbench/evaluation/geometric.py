@@ -116,26 +116,15 @@ def upright_size(corners: np.ndarray, up: np.ndarray) -> np.ndarray:
 def class_sizes(bench_dir: str | os.PathLike, split: str = "train") -> dict[str, np.ndarray]:
     """``{class: (3,) mean upright size, metres}`` over the counted boxes (not ignored,
     visibility > 0) of ``split`` (:func:`upright_size`; one box per object and view)."""
-    from .reference import view_data
     from .ground_truth import load_ground_truth
-    from ..dataset.torch_dataset import NeRFLocDataset
 
     gt, _ = load_ground_truth(bench_dir, split)
-    vis = view_data(bench_dir, split)
-    ups = {}
-    ds = NeRFLocDataset(bench_dir, split, streams=("fine",), modality="D")
-    try:
-        for i in range(len(ds)):
-            file, clip, v = ds.items[i]
-            ups[(clip, v)] = ds._shard(file)["views/up"][v].astype(np.float64)
-    finally:
-        ds.close()
     per: dict[str, list[np.ndarray]] = {}
     for g in gt:
-        keep = ~np.asarray(g.gt_ignore, bool) & (vis[(g.shard, g.view)]["visibility"] > 0)
+        keep = ~np.asarray(g.gt_ignore, bool) & (np.asarray(g.gt_visibility) > 0)
         for c, cat, k in zip(g.gt_corners, g.gt_categories, keep):
             if k:
-                per.setdefault(cat, []).append(upright_size(c, ups[(g.shard, g.view)]))
+                per.setdefault(cat, []).append(upright_size(c, g.up))
     if not per:
         raise NerfLocBenchError(f"{bench_dir}: the geometric detector needs counted boxes in "
                                 f"split {split!r} and there are none")
