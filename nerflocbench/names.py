@@ -11,21 +11,46 @@ before anything starts. Names are never changed here: an ordinary id's shard kee
 
 from __future__ import annotations
 
+import hashlib
 import os
+import re
 from pathlib import Path
 from typing import Iterable
 
 from .atomic import temporary_path
 from .errors import NerfLocBenchError
 
-__all__ = ["NAME_MAX_FALLBACK", "PID_DIGITS", "name_max", "longest_temporary_name",
-           "check_clip_names"]
+__all__ = ["NAME_MAX_FALLBACK", "PID_DIGITS", "shard_filename", "clip_shard_name", "name_max",
+           "longest_temporary_name", "check_clip_names"]
 
 #: Bytes of one name where the file system does not say (POSIX systems' common NAME_MAX).
 NAME_MAX_FALLBACK = 255
 #: Digits of the largest pid a temporary name can hold: Linux's PID_MAX_LIMIT is 2**22
 #: (4194304, 7 digits), the most ``/proc/sys/kernel/pid_max`` may be set to.
 PID_DIGITS = 7
+
+_SAFE = re.compile(r"[^A-Za-z0-9._-]+")
+
+
+def shard_filename(clip_id: str) -> str:
+    """File name of a clip's shard: the clip id with path separators as ``__`` (``chair__batch-24__33.h5``)."""
+    return _SAFE.sub("_", clip_id.replace("/", "__")) + ".h5"
+
+
+def clip_shard_name(clip_id: str) -> str:
+    """File name of a clip's shard, unique per exact clip id (the one home of the name; the
+    clip's NeRF goes to ``fields/<name without .h5>``).
+
+    A readable id (ASCII letters, digits, ``._-``, ``/`` separators, no ``__``) keeps
+    :func:`shard_filename`'s name (``chair/batch-24/33`` -> ``chair__batch-24__33.h5``); any
+    other id, whose slug loses information (``cam ü 1`` and ``cam é 1`` both slug to
+    ``cam_1``), gets the slug plus the first 10 hex digits of the sha256 of its exact UTF-8
+    text (``cam_1-<hash>.h5``)."""
+    slug = shard_filename(clip_id)
+    if "__" not in clip_id and slug == clip_id.replace("/", "__") + ".h5":
+        return slug
+    digest = hashlib.sha256(clip_id.encode("utf-8", "surrogatepass")).hexdigest()[:10]
+    return f"{slug[:-3]}-{digest}.h5"
 
 
 def name_max(folder: str | os.PathLike) -> int:
@@ -70,7 +95,6 @@ def check_clip_names(clips: Iterable[tuple[str, str]], out_dir: str | os.PathLik
         NerfLocBenchError: ``<source>: clip id '...' (N characters) is too long for a file
         name: ...``.
     """
-    from .dataset.shards import clip_shard_name
     limit = name_max(out_dir)
     for source, clip_id in clips:
         shard = clip_shard_name(clip_id)

@@ -77,7 +77,7 @@ def _assert_refused_by(res, folder, proc):
 
 # --------------------------------------------------------------------------- shard names
 def test_shard_names_are_unique_per_clip_id():
-    from nerflocbench.dataset.shards import clip_shard_name
+    from nerflocbench.names import clip_shard_name
     # readable ids keep their readable names (benches built before stay valid)
     assert clip_shard_name("chair/batch-24/33") == "chair__batch-24__33.h5"
     assert clip_shard_name("synth_00011") == "synth_00011.h5"
@@ -88,7 +88,7 @@ def test_shard_names_are_unique_per_clip_id():
     # the same name in another interpreter (another hash seed): never from hash()
     import subprocess
     import sys
-    code = ("import sys; from nerflocbench.dataset.shards import clip_shard_name; "
+    code = ("import sys; from nerflocbench.names import clip_shard_name; "
             "print(clip_shard_name(sys.argv[1]))")
     other = subprocess.run([sys.executable, "-c", code, NAMES[0]], capture_output=True,
                            text=True, check=True, env={**os.environ, "PYTHONHASHSEED": "123"})

@@ -199,7 +199,7 @@ def test_build_refuses_a_clip_id_too_long_for_its_shard_before_fitting(clip, tmp
 
 
 def test_the_longest_clip_id_that_fits_is_accepted_and_one_more_refused(tmp_path):
-    from nerflocbench.dataset.shards import clip_shard_name
+    from nerflocbench.names import clip_shard_name
     from nerflocbench.names import check_clip_names, name_max
     most = name_max(tmp_path) - SHARD_SUFFIX
     ok = "a" * most

@@ -43,8 +43,7 @@ from ..atomic import remove_temporaries, write_json_atomic
 from ..errors import NerfLocBenchError
 from ..locking import holds_folder_lock
 from ..geometry.cameras import corner_visibility
-from .shards import (OBJECTRON_CLASSES, BenchLayout, load_schema, open_shard, shard_filename,
-                     write_shard)
+from .shards import OBJECTRON_CLASSES, BenchLayout, load_schema, open_shard, write_shard
 from .manifest import MANIFEST_NAME, file_sha256, merge_into_manifest, write_manifest
 from .splits import split_of_clip
 
@@ -381,8 +380,9 @@ def job_clip_id(job: ClipJob) -> str:
 
 def clip_shard_path(out_dir: str | os.PathLike, clip_id: str) -> Path:
     """The shard of ``clip_id`` under ``out_dir/shards``: :func:`clip_shard_name`, or the
-    name of toolkits before it (:func:`~nerflocbench.dataset.shards.shard_filename`) when
+    name of toolkits before it (:func:`~nerflocbench.names.shard_filename`) when
     that file exists and holds exactly this clip (benches built before stay reusable)."""
+    from ..names import shard_filename
     layout = BenchLayout(out_dir)
     path = layout.shard_path(clip_id)
     legacy = layout.shards_dir / shard_filename(clip_id)

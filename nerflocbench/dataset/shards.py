@@ -19,10 +19,8 @@ Storage choices (measured with ``benchmarks/shard_storage.py`` and ``benchmarks/
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
-import re
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -35,6 +33,7 @@ import yaml
 from .. import __version__
 from ..atomic import atomic_path
 from ..errors import NerfLocBenchError
+from ..names import clip_shard_name
 #: Classes every shard's ``classes`` attribute starts with (alphabetical); defined once in
 #: :mod:`nerflocbench.geometry.conventions`.
 from ..geometry.conventions import OBJECTRON_CLASSES
@@ -600,30 +599,6 @@ class BenchLayout:
         if not isinstance(doc, dict):
             raise NerfLocBenchError(f"{path}: not a benchmark manifest (not a JSON object)")
         return doc
-
-
-_SAFE = re.compile(r"[^A-Za-z0-9._-]+")
-
-
-def shard_filename(clip_id: str) -> str:
-    """File name of a clip's shard: the clip id with path separators as ``__`` (``chair__batch-24__33.h5``)."""
-    return _SAFE.sub("_", clip_id.replace("/", "__")) + ".h5"
-
-
-def clip_shard_name(clip_id: str) -> str:
-    """File name of a clip's shard, unique per exact clip id (the one home of the name; the
-    clip's NeRF goes to ``fields/<name without .h5>``).
-
-    A readable id (ASCII letters, digits, ``._-``, ``/`` separators, no ``__``) keeps
-    :func:`shard_filename`'s name (``chair/batch-24/33`` -> ``chair__batch-24__33.h5``); any
-    other id, whose slug loses information (``cam ü 1`` and ``cam é 1`` both slug to
-    ``cam_1``), gets the slug plus the first 10 hex digits of the sha256 of its exact UTF-8
-    text (``cam_1-<hash>.h5``)."""
-    slug = shard_filename(clip_id)
-    if "__" not in clip_id and slug == clip_id.replace("/", "__") + ".h5":
-        return slug
-    digest = hashlib.sha256(clip_id.encode("utf-8", "surrogatepass")).hexdigest()[:10]
-    return f"{slug[:-3]}-{digest}.h5"
 
 
 def entry_problems(shard: Shard, entry: Mapping[str, Any]) -> list[str]:
