@@ -120,7 +120,7 @@ def farthest_point_sample(xyz: torch.Tensor, m: int) -> torch.Tensor:
 
     Starts at point 0; each step adds the point whose squared distance to the chosen set,
     ``(dx^2 + dy^2) + dz^2``, is largest (ties to the lowest index). Deterministic. On the
-    CPU the loop runs in numpy (:func:`_fps_numpy`, about 2x faster: its m steps are a few
+    CPU the loop runs in numpy (:func:`_fps_numpy`, faster there: its m steps are a few
     small operations each, where a torch call costs more than the work); elsewhere in torch
     (:func:`_fps_torch`). Both give the same indices bit for bit."""
     if xyz.device.type == "cpu" and m > 0 and xyz.dtype in (torch.float32, torch.float64):

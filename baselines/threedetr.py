@@ -52,8 +52,9 @@ from .common import (TRANSFORMER_OPTIONS, VIEW_OPTIONS, FourierPositions, SetAbs
 #: radius (normalised units), ``sa_samples`` neighbours per centre, ``fourier_sigma`` the
 #: standard deviation of the random Fourier features of positions. The tiny cloud is the 256
 #: samples of largest weight per stream (``top_k_factor`` 1: no spreading FPS before the
-#: merge): on the demo's bench, seeds 0-2, test-scenes mAP@0.1 / @0.5 68.0 / 38.0 on the mean
-#: against 62.0 / 31.9 with 4 x 256 candidates spread by FPS, and 12 % less time in the demo.
+#: merge): on the demo's small scenes the heaviest samples already cover every object, and
+#: skipping the FPS pass saves its time (the comparison: docs/MEASUREMENTS.md, "3DETR's
+#: tiny point cloud").
 TINY = {"num_points": 256, "top_k_factor": 1, "sa_points": 64, "sa_radius": 0.15,
         "sa_samples": 16, "fourier_sigma": 1.0}
 FULL = {"num_points": 2048, "top_k_factor": 4, "sa_points": 512, "sa_radius": 0.1,

@@ -5,12 +5,11 @@ of rays, their 8 grid corners, the gradients), a training step a few of 1-4 MB. 
 blocks above its mmap threshold with fresh ``mmap`` pages and gives freed memory at the top
 of the heap back to the kernel (its trim threshold), so every such tensor is zero-filled page
 by page anew. With a fixed mmap threshold of :data:`MMAP_THRESHOLD` (glibc's largest) and a
-trim threshold of :data:`TRIM_THRESHOLD`, freed blocks are reused instead. Measured on a demo
-clip's tiny fit, one thread: 11.5 s -> 10.4 s quiet, 12.6 s -> 10.6 s beside one busy process
-(``benchmarks/fit_speed.py``). Where memory comes from changes no number a fit or a training
-computes (the benchmark checks the fitted fields' hashes). The price: a process keeps the
-memory of its peak instead of giving what it freed back (the demo's peak RSS: 795 MB, 809 MB
-before).
+trim threshold of :data:`TRIM_THRESHOLD`, freed blocks are reused instead, which saves the
+zero-filling (``benchmarks/fit_speed.py`` times a fit with and without; its figures:
+docs/MEASUREMENTS.md, "Measurements behind the defaults"). Where memory comes from changes no
+number a fit or a training computes (the benchmark checks the fitted fields' hashes). The
+price: a process keeps the memory of its peak instead of giving what it freed back.
 
 Only glibc has these settings; elsewhere (macOS, musl) nothing is done. A process that set
 ``MALLOC_MMAP_THRESHOLD_``, ``MALLOC_TRIM_THRESHOLD_`` or ``MALLOC_TOP_PAD_`` itself keeps its

@@ -37,10 +37,10 @@ from .errors import NerfLocBenchError
 DEMO_METHODS = ("nerfloc", "nerfloc-paper", "3detr", "cdpn", "detr3d")
 #: The demo's reference rows (:mod:`nerflocbench.evaluation.reference`).
 DEMO_REFERENCES = ("prior", "gt-snapped", "geometric")
-#: Seconds each method's tiny training and scoring took in a demo lane (7d83b5e, one thread;
-#: 3DETR's were 153 s before its farthest-point sampling ran in numpy): the lanes take the
-#: longest first, so that the last to finish is a short one (3DETR then CDPN beside NeRF-Loc
-#: then DETR3D ended 32 s apart at 8960fcb; longest first 20 s, and now 7 s).
+#: Relative cost of each method's tiny training and scoring in a demo lane, in seconds of one
+#: thread as last timed (docs/MEASUREMENTS.md, "Demo lanes", says how): only their order is
+#: used. The lanes start the longest first, so that the last lane to finish is a short one
+#: and the lanes end close together; a method missing here counts as 0 and starts last.
 LANE_SECONDS = {"cdpn": 222.0, "nerfloc": 219.0, "nerfloc-paper": 150.0, "3detr": 127.0,
                 "detr3d": 117.0}
 

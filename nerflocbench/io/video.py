@@ -34,11 +34,9 @@ _FORWARD_WINDOW = 16
 #: Codecs tried by :func:`write_video`, best first: FourCC, human name. PNG-in-MOV is lossless
 #: (decoded frames equal the written ones bit for bit: PSNR infinite) and OpenCV's bundled
 #: FFmpeg both writes and reads it, seeking included; FFV1 (also lossless) is the fallback.
-#: Measured on 20 frames of 360x480 (OpenCV 5.1, FFmpeg backend), decoded vs written PSNR:
-#: PNG inf / inf (textured / smooth frames), FFV1 inf / inf, MJPG 31.8 / 38.0 dB min,
-#: MPEG-4 part 2 30.9 / 35.5 dB min; so the lossy codecs miss the > 40 dB needed for frames
-#: that feed NeRF fitting with a 28 dB target. Cost: PNG ~30-60 ms and 80-320 kB per 360x480
-#: frame (about 0.2 s per 1440x1920 frame on 2 busy cores).
+#: Lossy codecs (MJPG, MPEG-4 part 2) are not offered: their decoding error would be of the
+#: order of the error a NeRF fit is judged by, since the frames feed the fit (their PSNR and
+#: the PNG codec's cost: docs/MEASUREMENTS.md, "Clip video codecs").
 VIDEO_CODECS = (("png ", "PNG (lossless)"), ("FFV1", "FFV1 (lossless)"))
 
 

@@ -53,9 +53,9 @@ from .render import FAST_RAYS_PER_CHUNK, grid_tables, render_rays
 HOLDOUT_EVERY = 8
 #: Pixels of each held-out frame that :func:`fit_clip`'s reported PSNR is measured on (a fixed,
 #: seeded subset, :func:`heldout_pixels`; every pixel of smaller frames): a fifth of the
-#: rendering of a default-preset frame (240 x 180 = 43200 pixels). On a default-preset fit of
-#: a synthetic 90-frame clip (12 held-out frames), 50 subset seeds moved its PSNR by 0.026 dB
-#: rms and 0.071 dB at most against every pixel; HELDOUT_SEED's subset by +0.003 dB.
+#: rendering of a default-preset frame (240 x 180 = 43200 pixels), enough pixels that the
+#: subset's PSNR stays close to that of every pixel (how close: docs/MEASUREMENTS.md, "What a
+#: default-preset build costs").
 HELDOUT_PIXELS = 8192
 HELDOUT_SEED = 15
 

@@ -200,9 +200,9 @@ def render_view_reference(field, k, cam_to_world, height: int, width: int, t, fa
 
 
 # ----------------------------------------------------------------------------- fast path
-#: Rays per chunk of the fast path: with the grid field's ~250 samples a ray, tensors of a few
-#: MB, which the allocator reuses (larger ones are mapped and page-faulted afresh each chunk:
-#: 4096-ray chunks measured 1.4x slower than 1024 on the same rays, 16384 1.7x slower).
+#: Rays per chunk of the fast path: with the grid field's few hundred samples a ray, tensors
+#: of a few MB, which the allocator reuses (larger ones are mapped and page-faulted afresh
+#: each chunk, which makes larger chunks slower: docs/MEASUREMENTS.md, "Render chunk size").
 FAST_RAYS_PER_CHUNK = 1024
 #: Cell indices below this are computed in float32 (exact: integers below 2^24).
 FLOAT_INDEX_LIMIT = 2 ** 24

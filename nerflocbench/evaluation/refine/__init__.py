@@ -84,36 +84,9 @@ density sampling, point grids), :mod:`.search` (steps 2-6 on a sampled grid), :m
 :mod:`.unseen` (step 8), :mod:`.boxes` (:func:`refine_boxes`, one view's boxes), :mod:`.predictions`
 (:func:`refine_predictions`, views of a benchmark against their clips' fields).
 
-Measured (``python benchmarks/refine.py --clips 8 --seed 3 --time-budget 90 --perturb 6
---difficulty easy|hard``: a simulated detector perturbs gt boxes, ``easy`` by 5-15 % of their
-size in centre and size and 5-10 degrees of yaw, ``hard`` by 10-25 %, 10-30 % (biased small)
-and 5-15 degrees; NeRFs fitted with the ``default`` preset on CPU, 90 s; seeds 3-10 were used
-to tune, 11-14 held out): analytic field mean IoU 0.56 -> 0.99 (hard 0.36 -> 0.99). Fitted
-fields, seeds 3-10 (78 boxes, 7 classes): easy 0.57 -> 0.69, ranked mAP@0.5 90.9 -> 91.5,
-mAP@0.9 0 -> 14.3 % (the paper's NeRF-Loc: 1.70 %), all of it from cereal boxes (0.55 ->
-0.95); hard 0.35 -> 0.57, mAP@0.5 0 -> 62.8 %. Held out (54 boxes, 4 classes): easy 0.57 ->
-0.68, mAP@0.9 0 -> 4.4 % (chairs); hard 0.35 -> 0.59. The ``occupied`` rule: 0.57 -> 0.58
-(easy, seeds 3-10), never IoU >= 0.9. Cups (thin handle) end slightly worse (0.60 -> 0.58);
-thin objects and curved faces are bounded by the fields' ~1 cm blur, not by the search.
-(That benchmark passes no cameras: step 8 is off there.)
-
-The figures above and of step 8 below were measured with the defaults before
-``keep_inside``, the 45-degree coarse search, ``unseen_min`` 0.9 and step 9. The same
-benchmark on the held-out seeds with fixed-iteration fits (``python benchmarks/refine.py
---clips 4 --seed 11 --preset default --variants profile,before [--difficulty hard]``; 72
-boxes: camera, chair, cup, laptop; ``before`` is the earlier defaults): easy 0.574 -> 0.670
-(before 0.668), mAP@0.5 / @0.7 / @0.9 84.8 / 44.0 / 4.5 (before 90.0 / 32.5 / 2.4), laptops
-0.77 (0.69), chairs 0.82 (0.82), cups 0.48 (0.51), cameras 0.58 (0.61); hard 0.358 -> 0.583
-(before 0.550), mAP@0.5 / @0.7 50.5 / 24.1 (41.1 / 19.7), laptops 0.62 (0.49). On the demo's
-NeRF-Loc boxes refined against ``refine``-preset fields the new defaults reach mAP@0.5 / @0.7
-/ @0.9 76.3 / 56.5 / 15.6 on the validation clips and 74.9 / 47.8 / 16.2 on test-scenes
-(README, "Choices, measured").
-
-Step 8, measured on the demo's NeRF-Loc boxes (``score --refine --refine-fields`` with each
-clip fitted again at the ``default`` preset; ranked mAP@0.5 / @0.7 / @0.9, percent): the 3
-validation clips 52.2 / 36.2 / 17.5 without it, 52.3 / 44.3 / 17.4 with it (``unseen_min``
-1.0, chosen there over 0.7-0.9 on the Average); the 4 test-scenes clips 48.2 / 27.2 / 0
-without, 71.9 / 36.6 / 0.4 with it.
+What the refinement gains on perturbed and predicted boxes, and how each default was
+chosen, is measured by ``benchmarks/refine.py`` and ``score --refine``: docs/MEASUREMENTS.md,
+"Test-time refinement", gives the commands and their figures.
 """
 
 from .boxes import refine_boxes

@@ -86,7 +86,7 @@ def refine_predictions(views: list[dict], bench_dir, split: str | None = None, *
         split: unused except for messages (views are refined whatever their split).
         source: which corners to start from (``fitted_corners`` or ``corners``).
         min_score: boxes scoring below this are copied unchanged with ``"refined": False``
-            (refinement costs about 0.3-0.5 s per box on one CPU core).
+            (refinement is the costly step: a few density queries of whole grids per box).
         config: the options of :func:`~.boxes.refine_boxes` (default: :class:`RefineConfig`).
         fields_dir: refine against the fields in this folder instead of the bench's own
             (``fields_dir/<shard stem>/field.pt``, the layout of ``BENCH/fields/``: e.g. each
