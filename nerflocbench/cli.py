@@ -163,18 +163,6 @@ CONFIG_NAME = "config.json"
 FIT_PRESET_NAMES = ["tiny", "default", "refine"]
 
 
-def _jsonable(value):
-    if isinstance(value, Path):
-        return str(value)
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if value is None or isinstance(value, (bool, int, float, str)):
-        return value
-    return str(value)
-
-
 def write_config(folder: Path, ctx: click.Context, **resolved) -> Path:
     """Record in ``folder`` the command and options that made it: ``config.json``
     (``{"format": "nerflocbench-config", "command", "toolkit_version", "options"}``; the
@@ -184,9 +172,10 @@ def write_config(folder: Path, ctx: click.Context, **resolved) -> Path:
     ``score --out`` reuses, another command's) keeps it, and this command's goes to
     ``config.<command>.json`` beside it."""
     from .atomic import write_json_atomic
+    from .jsonsafe import to_jsonable
     command = _command_name(ctx)
     doc = {"format": "nerflocbench-config", "command": command, "toolkit_version": __version__,
-           "options": _jsonable({**ctx.params, **resolved})}
+           "options": to_jsonable({**ctx.params, **resolved}, fallback=str)}
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / CONFIG_NAME

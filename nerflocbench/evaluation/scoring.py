@@ -349,17 +349,11 @@ def score_checkpoint(checkpoint: str | os.PathLike, bench_dir: str | os.PathLike
                              refine_fields=refine_fields)
 
 
-def _json_default(x):
-    if isinstance(x, np.generic):
-        return x.item()
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    raise TypeError(f"not JSON serialisable: {type(x).__name__}")
-
-
 def _write_json(path: Path, doc) -> None:
-    """``doc`` (numpy values allowed, no NaN) as JSON onto ``path``, atomically."""
-    write_json_atomic(path, doc, indent=1, default=_json_default, allow_nan=False)
+    """``doc`` (numpy values allowed, :func:`nerflocbench.jsonsafe.json_value`; no NaN) as JSON
+    onto ``path``, atomically."""
+    from ..jsonsafe import json_value
+    write_json_atomic(path, doc, indent=1, default=json_value, allow_nan=False)
 
 
 #: The files :func:`save_result` writes that an input could be (JSON documents).
