@@ -834,7 +834,7 @@ def leaderboard_export(ctx, runs_dir, fmt, out_file) -> None:
 def ablate(ctx, bench, preset, out_dir, split, protocol, epochs, batch_size, seed, device,
            figures, threads) -> None:
     """Train and score the modality, fusion, stream and baseline ablations (resumable)."""
-    from .evaluation.ablate import run_ablation
+    from .apps.ablate import run_ablation
     ctx.with_resource(FolderLock(out_dir, "ablate"))  # one writer per folder, until the end
     threads = _threads(threads)
     res = run_ablation(bench, preset, out_dir, split, protocol, epochs=epochs,

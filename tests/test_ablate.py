@@ -8,7 +8,7 @@ from click.testing import CliRunner
 
 import nerflocbench.training.trainer as trainer
 from nerflocbench.cli import main
-from nerflocbench.evaluation.ablate import BASELINES, MODALITIES, ablation_grid, run_ablation
+from nerflocbench.apps.ablate import BASELINES, MODALITIES, ablation_grid, run_ablation
 from fixtures.fake_bench import make_fake_bench
 
 torch.set_num_threads(1)
@@ -120,9 +120,9 @@ def test_a_failing_run_is_reported_not_fatal(tmp_path, monkeypatch):
 
     monkeypatch.setattr(trainer, "METHODS", {"nerfloc": trainer.METHODS["nerfloc"],
                                              "3detr": broken})
-    monkeypatch.setattr("nerflocbench.evaluation.ablate.MODALITIES", ("X",))
-    monkeypatch.setattr("nerflocbench.evaluation.ablate.FUSIONS", ("attention",))
-    monkeypatch.setattr("nerflocbench.evaluation.ablate.STREAMS", ("both",))
+    monkeypatch.setattr("nerflocbench.apps.ablate.MODALITIES", ("X",))
+    monkeypatch.setattr("nerflocbench.apps.ablate.FUSIONS", ("attention",))
+    monkeypatch.setattr("nerflocbench.apps.ablate.STREAMS", ("both",))
     bench = make_fake_bench(tmp_path / "b", clips=2, views=5, splits=["train", "test-scenes"])
     res = run_ablation(bench, "tiny", tmp_path / "a", epochs=1, log=lambda *_: None)
     assert res["failed"] == ["3detr single-view", "3detr multi-view"]
@@ -138,7 +138,7 @@ def test_scores_of_the_old_manifest_hash_are_reused(tmp_path):
     """A metrics.json of format_version 1 (manifest_hash: the manifest file's sha256) counts
     as scored on this bench; another bench's hash does not."""
     from nerflocbench.dataset.manifest import file_sha256, manifest_hash
-    from nerflocbench.evaluation.ablate import _finished_scores
+    from nerflocbench.apps.ablate import _finished_scores
     bench = make_fake_bench(tmp_path / "b", clips=2, views=3, splits=["train", "test-scenes"])
     path = tmp_path / "metrics.json"
     doc = {"format_version": 1, "config_hash": "c", "split": "test-scenes",

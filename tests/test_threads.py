@@ -124,7 +124,7 @@ def test_every_compute_command_has_threads(command):
 
 
 def test_cli_applies_threads_before_work(keep_torch_threads, monkeypatch, tmp_path):
-    import nerflocbench.evaluation.ablate as ablate_mod
+    import nerflocbench.apps.ablate as ablate_mod
     seen = []
 
     def fake_run_ablation(*args, **kwargs):

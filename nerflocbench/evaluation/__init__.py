@@ -25,7 +25,6 @@
 - :mod:`.geometric` - the classical occupancy detector of the ``geometric`` row
   (:func:`choose_geometric` on val, :func:`score_geometric`).
 - :mod:`.bootstrap` - :func:`bootstrap_intervals` (95 % intervals over clips).
-- :mod:`.ablate` - :func:`run_ablation` (modality / fusion / streams / baselines grid).
 - :mod:`.refine` - :func:`refine_boxes`, :func:`refine_predictions`, :class:`RefineConfig`
   (test-time refinement of boxes against the NeRF density).
 - :mod:`.track` - :func:`track_clip` (a model along a clip's trajectory), :func:`write_track`,
@@ -90,7 +89,6 @@ __all__ = [
     "export_leaderboard",
     "reference_predictions",
     "score_reference",
-    "run_ablation",
     "read_predictions",
     "write_predictions",
     "check_predictions",
@@ -110,7 +108,7 @@ _LAZY = {
     "write_predictions": "predictions", "check_predictions": "predictions",
     "score_predictions": "scoring", "score_checkpoint": "scoring", "save_result": "scoring",
     "score_views": "validation", "validation_callback": "validation",
-    "format_table": "reports", "export_leaderboard": "leaderboard", "run_ablation": "ablate",
+    "format_table": "reports", "export_leaderboard": "leaderboard",
     "reference_predictions": "reference", "score_reference": "reference",
     "RefineConfig": "refine", "refine_boxes": "refine", "refine_predictions": "refine",
     "track_clip": "track", "write_track": "track", "write_overlay": "track",

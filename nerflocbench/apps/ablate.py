@@ -13,14 +13,16 @@ X+C+D, see ``trainer.default_modality``) / attention / both:
 Rows that describe the same configuration (X / attention / both appears in all three
 NeRF-Loc groups) share one trained run. Each run lives in
 ``OUT/<method>_<modality>_<fusion>_<streams>-<config hash[:10]>/`` (trainer files) with its
-scores in ``score-<split>-<protocol>/`` (``metrics.json`` etc., see :mod:`.scoring`).
+scores in ``score-<split>-<protocol>/`` (``metrics.json`` etc., see
+:mod:`nerflocbench.evaluation.scoring`).
 
 Resumable: a run whose scores exist with the same ``config_hash`` (sha256 of the resolved
 training config), split, protocol and benchmark manifest is reused without training or
 scoring; an interrupted training continues from its ``last.pt`` (the folder name carries the
 config hash, so a changed config never resumes another's checkpoint); a finished training
 without scores is only scored. Training goes through
-:func:`nerflocbench.training.trainer.train` (no subprocesses).
+:func:`nerflocbench.training.trainer.train` (no subprocesses). Because it trains, it sits
+above evaluation (layer 8 of ``docs/ARCHITECTURE.md``), beside the demo.
 """
 
 from __future__ import annotations
@@ -33,10 +35,10 @@ from typing import Callable, Collection, Mapping
 
 from ..dataset.manifest import is_manifest_hash
 from ..errors import NerfLocBenchError
-from .metadata import config_hash
-from .reports import pct
-from .scoring import save_result, score_checkpoint
-from .validation import validation_callback
+from ..evaluation.metadata import config_hash
+from ..evaluation.reports import pct
+from ..evaluation.scoring import save_result, score_checkpoint
+from ..evaluation.validation import validation_callback
 
 __all__ = ["BASELINES", "MODALITIES", "AblationRun", "ablation_grid", "run_ablation",
            "format_ablation_table"]
