@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import asdict, dataclass, replace
 
 
@@ -82,6 +83,50 @@ PRESETS: dict[str, FitPreset] = {
     "refine": FitPreset(name="refine", iterations=1500,
                         res_schedule=((0, 64), (100, 96), (250, 128), (450, 160), (800, 192))),
 }
+
+
+#: The settings each fit preset name stood for while a build's configuration hash named the
+#: preset only (before the real-capture recipe, issue 28): every field (but ``name``) that
+#: :func:`hash_fields` leaves out at this value. A name not listed stands for these
+#: ``"default"`` values. Frozen literals, never read from :data:`PRESETS` or the class's
+#: defaults, so that changing a preset or a default changes the hash; a field added to
+#: :class:`FitPreset` gets the value that reproduces the behaviour before it here (or every
+#: build's hash changes).
+HASH_REFERENCE: dict[str, dict] = {
+    "default": {
+        "width": 180, "height": 240, "iterations": 600, "time_budget": None, "batch_rays": 2048,
+        "res_schedule": [[0, 64], [100, 96], [250, 128], [450, 160]], "inner_fraction": 0.75,
+        "samples_per_voxel": 1.5, "samples_front": 8, "cull_transmittance": 1e-3,
+        "lr_grid": 0.1, "lr_background": 0.05, "lr_decay_iters": 4000, "occ_warmup": 40,
+        "occ_every": 16, "occ_threshold": 5e-3, "init_sigma": 1e-2, "tv_weight": 0.0,
+        "bg_res": 16,
+        # the recipe's options off (valid_mask: never training on invalid pixels, the only
+        # behaviour of the clips that mark some)
+        "valid_mask": True, "appearance": False, "lr_appearance": 5e-3,
+        "appearance_weight": 1e-2, "pose_refine": False, "lr_pose": 1e-3, "pose_start": 100,
+        "pose_weight": 1.0, "far_from_aabb": False, "heldout": "raw", "align_steps": 30,
+        "align_rays": 1024,
+    },
+}
+HASH_REFERENCE["tiny"] = {**HASH_REFERENCE["default"], "width": 90, "height": 120,
+                          "iterations": 200, "res_schedule": [[0, 48], [80, 64], [160, 80]],
+                          "lr_decay_iters": 1000}
+HASH_REFERENCE["refine"] = {**HASH_REFERENCE["default"], "iterations": 1500,
+                            "res_schedule": [[0, 64], [100, 96], [250, 128], [450, 160],
+                                             [800, 192]]}
+
+
+def hash_fields(preset) -> dict:
+    """The fields of a fit preset (a name or a :class:`FitPreset`) that a build's
+    configuration hash records beside the preset's name: every field whose value (as JSON)
+    differs from the one :data:`HASH_REFERENCE` gives the name, as protobuf leaves out a
+    field at its default. Empty for a preset that fits as the name did before the recipe
+    options (the tiny preset), so that its builds keep their hash."""
+    p = get_preset(preset)
+    ref = HASH_REFERENCE.get(p.name, HASH_REFERENCE["default"])
+    doc = json.loads(json.dumps(asdict(p)))
+    doc.pop("name")
+    return {k: v for k, v in sorted(doc.items()) if k not in ref or ref[k] != v}
 
 
 def get_preset(preset, **overrides) -> FitPreset:
