@@ -165,8 +165,9 @@ def make_scene(out: str, frames: int, width: int, height: int, seed: int) -> dic
                           "cx": float(k[0, 2]), "cy": float(k[1, 2])})
         entries.append(entry)
     # as ns-process-data (COLMAP) writes it: the camera at the top level, then the frames;
-    # applied_transform is reported by the reader and never applied (identity here)
-    transforms = {**camera, "frames": entries,
+    # applied_transform is reported by the reader and never applied (identity here);
+    # poses_exact (the toolkit's key): the generator's cameras, so fits leave them alone
+    transforms = {**camera, "frames": entries, "poses_exact": True,
                   "applied_transform": [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0],
                                         [0.0, 0.0, 1.0, 0.0]]}
     (scene / "transforms.json").write_text(json.dumps(transforms, indent=2) + "\n")

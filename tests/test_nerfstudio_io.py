@@ -506,3 +506,27 @@ def test_fit_cli_strict_background_and_report(tmp_path, monkeypatch):
     doc = json.loads((tmp_path / "rep" / "metrics.json").read_text())
     assert doc["source"]["background_rgb"] == [0, 0, 0]
     assert doc["source"]["skipped_missing"] == [3]
+
+
+def test_a_scene_says_whether_its_poses_are_exact(tmp_path):
+    """transforms.json's poses_exact (the toolkit's key) turns pose refinement off under
+    pose_refine "auto" (and the held-out protocol to raw); absent, the poses are estimates."""
+    from nerflocbench.errors import NerfLocBenchError
+    from nerflocbench.io.clip import ClipFormatError
+    from nerflocbench.nerf.pose_refine import poses_known_exact, refines_poses
+    img = np.zeros((H, W, 3), np.uint8)
+    images = {f"images/f{i:03d}.png": img for i in range(2)}
+    base = {"fl_x": FX, "fl_y": FY, "w": W, "h": H, "frames": _frames(2)}
+    estimated = read_nerfstudio(_write(tmp_path / "colmap", base, images))
+    assert estimated.source_info["poses_exact"] is False
+    assert not poses_known_exact(estimated) and refines_poses("auto", estimated)
+    exact = read_nerfstudio(_write(tmp_path / "rendered", {**base, "poses_exact": True},
+                                   images))
+    assert exact.source_info["poses_exact"] is True
+    assert poses_known_exact(exact) and not refines_poses("auto", exact)
+    assert refines_poses(True, exact)                   # asked for explicitly: refined
+    said_no = read_nerfstudio(_write(tmp_path / "no", {**base, "poses_exact": False}, images))
+    assert not poses_known_exact(said_no)
+    with pytest.raises(ClipFormatError, match="poses_exact"):
+        read_nerfstudio(_write(tmp_path / "bad", {**base, "poses_exact": "yes"}, images))
+    assert issubclass(ClipFormatError, NerfLocBenchError)

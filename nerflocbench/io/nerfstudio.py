@@ -28,6 +28,11 @@ top level's):
   ``round((c a + b (255 - a)) / 255)``.
 - ``frames[].transform_matrix``: 4x4 camera-to-world in OpenGL axes (x right, y up, z
   backwards), converted with :func:`~nerflocbench.geometry.cameras.opengl_to_opencv_pose`.
+- ``poses_exact`` (this toolkit's key, ignored by nerfstudio and instant-ngp): ``true`` where
+  the poses are exact by construction (a scene rendered from its own cameras, as
+  ``benchmarks/phone_capture.py`` writes the toolkit's synthetic clips), so that fits leave
+  them alone (:func:`~nerflocbench.nerf.pose_refine.poses_known_exact`); absent or ``false``:
+  estimates (COLMAP, a phone's tracking), refined where the fit preset says ``"auto"``.
 - ``ply_file_path`` (points -> ``Clip.points_world``, read with trimesh); without it the scene
   bounds come from the cameras alone (:func:`~nerflocbench.nerf.bounds.scene_bounds`).
 - ``aabb_scale`` (instant-ngp), ``scale``/``offset`` (instant-ngp) and ``applied_transform``
@@ -49,7 +54,8 @@ distortion, ``OPENCV``, ``OPENCV_FISHEYE``), ``undistorted_frames``,
 ``new_intrinsics`` (``"original"`` or ``"given"``), ``intrinsics_from`` (``"fl"``,
 ``"camera_angle"``), ``size_from`` (``"file"`` or ``"image"``), ``alpha`` (the first image has
 an alpha channel), ``background_rgb``, ``bounds_from`` (``"points"`` or ``"cameras"``),
-``aabb_scale``, ``scale``, ``offset``, ``applied_transform`` (``None`` when absent).
+``aabb_scale``, ``scale``, ``offset``, ``applied_transform`` (``None`` when absent),
+``poses_exact`` (bool, False when absent).
 
 ``objects.json`` (optional; schema ``data_specs/nerfstudio_objects.schema.json``):
 ``{"objects": [{"id", "category", "rotation" (3x3 row-major object->world), "translation" (3,),
@@ -157,6 +163,8 @@ CAMERA_KEYS = ("camera_model", "is_fisheye", "fl_x", "fl_y", "camera_angle_x", "
                "cx", "cy", "w", "h", "k1", "k2", "k3", "k4", "k5", "k6", "p1", "p2")
 #: Top-level keys reported in ``Clip.source_info`` and never applied.
 REPORTED_KEYS = ("aabb_scale", "scale", "offset", "applied_transform")
+#: Top-level key (this toolkit's): the poses are exact by construction (module docstring).
+POSES_EXACT_KEY = "poses_exact"
 PERSPECTIVE_MODELS = ("OPENCV", "PINHOLE", "SIMPLE_PINHOLE")
 FISHEYE_MODELS = ("OPENCV_FISHEYE",)
 _IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".PNG", ".JPG", ".JPEG")
@@ -499,6 +507,11 @@ def _read_nerfstudio(folder: Path, name: str, json_path: Path | None, strict: bo
         "bounds_from": "points" if len(points) else "cameras",
     }
     info.update({k: meta.get(k) for k in REPORTED_KEYS})
+    exact = meta.get(POSES_EXACT_KEY, False)
+    if not isinstance(exact, bool):
+        raise ClipFormatError(f"clip {name}: {TRANSFORMS_NAME} {POSES_EXACT_KEY} is "
+                              f"{exact!r}, not true or false")
+    info[POSES_EXACT_KEY] = exact
     reader = _ImageFrames(files, (width, height), name, background=background,
                           undistort=undistort)
     clip = Clip(clip_id=name, width=width, height=height, intrinsics=intrinsics,

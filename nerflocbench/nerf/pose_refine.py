@@ -104,14 +104,19 @@ def poses_known_exact(clip) -> bool:
     """Whether a clip's poses are exact by construction, so that refining them can only fit
     noise: the toolkit's own synthetic clips, in memory (``source_format`` ``"memory"``) or
     written by ``nerflocbench synth`` (a ``synth_info.json`` in the clip's folder, the
-    generator's record). A capture's poses (ARKit in Objectron clips, COLMAP or a phone's
-    tracking in nerfstudio scenes) are estimates.
+    generator's record), and nerfstudio scenes whose ``transforms.json`` says
+    ``"poses_exact": true`` (``source_info["poses_exact"]``, :mod:`nerflocbench.io.nerfstudio`:
+    a scene rendered from its own cameras). A capture's poses (ARKit in Objectron clips,
+    COLMAP or a phone's tracking in nerfstudio scenes) are estimates.
 
     On exact poses, refinement still moves each frame by a few hundredths of a degree (the
     corrections absorb what the field cannot yet represent) and costs held-out PSNR; a prior
     strong enough to stop that also stops the corrections a COLMAP capture needs
     (``benchmarks/real_capture.py``, README "Real captures")."""
     if getattr(clip, "source_format", None) == "memory":
+        return True
+    info = getattr(clip, "source_info", None)
+    if isinstance(info, dict) and info.get("poses_exact") is True:
         return True
     path = getattr(clip, "path", None)
     return path is not None and (Path(path) / "synth_info.json").is_file()
