@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import ast
 import collections
+import fnmatch
+import math
 import re
 import sys
 from pathlib import Path
@@ -148,57 +150,108 @@ def test_every_named_dotted_module_exists():
 
 # ------------------------------------------------------------------- the import report
 
-#: layer of each part of the package, bottom (0) to top, as in section 1 of the page
-LAYERS = {"geometry": 1, "io": 2, "nerf": 3, "dataset": 4, "model": 5, "baselines": 5,
-          "training": 6, "evaluation": 7, "demo": 8, "cli": 9}
+def doc_layers(text: str | None = None) -> list[tuple[str, float]]:
+    """(path, layer) for every repository path the table of the page's section 1 names in its
+    "Where" column: a file, a folder (ending in ``/``) or a glob; the row ``-`` (scripts) is
+    ``math.inf``, above every layer. The table is the one statement of the layers: this
+    report and ``tests/test_layers.py`` read it from here."""
+    text = DOC.read_text(encoding="utf-8") if text is None else text
+    section = text.split("\n## 1. Layers", 1)[1].split("\n## ", 1)[0]
+    out = []
+    for line in section.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) < 3 or not (cells[0].isdigit() or cells[0] == "-"):
+            continue
+        layer = int(cells[0]) if cells[0].isdigit() else math.inf
+        for span in _CODE.findall(cells[2]):
+            if span.split("/", 1)[0] in REPO_ROOTS:
+                out.append((span, layer))
+    return out
 
 
-def layer_of(name: str) -> int:
-    parts = name.split(".")
-    return LAYERS.get(parts[1], 0) if len(parts) > 1 else 0
+def _glob_match(rel: str, pattern: str) -> bool:
+    """``rel`` matches the glob ``pattern`` segment by segment (``*`` never crosses a ``/``)."""
+    parts, pats = rel.split("/"), pattern.split("/")
+    return len(parts) == len(pats) and all(map(fnmatch.fnmatchcase, parts, pats))
+
+
+def layer_of_path(rel: str, layers: list[tuple[str, float]] | None = None) -> float | None:
+    """Layer of the repository-relative file ``rel``: the row naming that very file, else the
+    longest folder or glob of the table that holds it; None when no row does."""
+    layers = doc_layers() if layers is None else layers
+    exact = [layer for pattern, layer in layers if pattern == rel]
+    if exact:
+        return exact[0]
+    held = [(len(pattern), layer) for pattern, layer in layers
+            if (pattern.endswith("/") and rel.startswith(pattern))
+            or (any(c in pattern for c in "*?[") and _glob_match(rel, pattern))]
+    return max(held)[1] if held else None
+
+
+def module_layers() -> dict[str, float | None]:
+    """Installed dotted name -> layer (see :func:`layer_of_path`), for every module."""
+    layers = doc_layers()
+    return {name: layer_of_path(path.relative_to(ROOT).as_posix(), layers)
+            for name, path in module_paths().items()}
+
+
+def file_imports(name: str, path: Path, mods) -> list[tuple[str, int, bool]]:
+    """(imported module, line, at module level?) of every import statement of the module
+    ``name`` read from ``path``, resolved to the modules of ``mods`` (dotted names): relative
+    or absolute, at module level or inside a function (lazy), ``from pkg import sub`` as an
+    import of ``pkg.sub`` when ``sub`` is a module, and ``importlib.import_module`` /
+    ``__import__`` calls with a literal name. Names outside ``mods`` (the standard library,
+    torch) and imports of ``name`` itself are left out."""
+    is_pkg = path.name == "__init__.py"
+    tree = ast.parse(path.read_text(encoding="utf-8"), str(path))
+    lazy = {id(n) for f in ast.walk(tree)
+            if isinstance(f, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda))
+            for n in ast.walk(f) if n is not f}
+    out = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            targets = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = name.split(".")
+                base = base if is_pkg else base[:-1]
+                base = base[:len(base) - node.level + 1]
+                mod = ".".join(base + ([node.module] if node.module else []))
+            else:
+                mod = node.module or ""
+            subs = [f"{mod}.{a.name}" for a in node.names if f"{mod}.{a.name}" in mods]
+            targets = subs + ([mod] if len(subs) < len(node.names) else [])
+        elif isinstance(node, ast.Call) and node.args and \
+                isinstance(node.args[0], ast.Constant) and isinstance(node.args[0].value, str):
+            fn = node.func
+            called = fn.attr if isinstance(fn, ast.Attribute) else getattr(fn, "id", "")
+            if called not in ("import_module", "__import__"):
+                continue
+            targets = [node.args[0].value]
+        else:
+            continue
+        for target in targets:
+            parts = target.split(".")
+            while parts and ".".join(parts) not in mods:
+                parts.pop()
+            dst = ".".join(parts)
+            if dst and dst != name:
+                out.append((dst, node.lineno, id(node) not in lazy))
+    return out
 
 
 def import_edges() -> dict[str, dict[str, tuple[int, bool]]]:
-    """module -> imported module -> (first line, at module level?), inside the package.
-
-    Imports inside functions count (flagged lazy); ``from pkg import sub`` counts as an import
-    of ``pkg.sub`` when ``sub`` is a module."""
+    """module -> imported module -> (first line, at module level?), inside the package
+    (:func:`file_imports`; a module-level import of a pair wins over a lazy one)."""
     mods = module_paths()
     edges: dict[str, dict[str, tuple[int, bool]]] = collections.defaultdict(dict)
     for name, path in mods.items():
         if _is_generated(path):
             continue
-        is_pkg = path.name == "__init__.py"
-        tree = ast.parse(path.read_text(encoding="utf-8"), str(path))
-        lazy = {id(n) for f in ast.walk(tree)
-                if isinstance(f, (ast.FunctionDef, ast.AsyncFunctionDef))
-                for n in ast.walk(f) if isinstance(n, (ast.Import, ast.ImportFrom))}
-        for node in ast.walk(tree):
-            if isinstance(node, ast.Import):
-                targets = [a.name for a in node.names]
-            elif isinstance(node, ast.ImportFrom):
-                if node.level:
-                    base = name.split(".")
-                    base = base if is_pkg else base[:-1]
-                    base = base[:len(base) - node.level + 1]
-                    mod = ".".join(base + ([node.module] if node.module else []))
-                else:
-                    mod = node.module or ""
-                subs = [f"{mod}.{a.name}" for a in node.names if f"{mod}.{a.name}" in mods]
-                targets = subs + ([mod] if len(subs) < len(node.names) else [])
-            else:
-                continue
-            for target in targets:
-                parts = target.split(".")
-                while parts and ".".join(parts) not in mods:
-                    parts.pop()
-                dst = ".".join(parts)
-                if not dst or dst == name:
-                    continue
-                top = id(node) not in lazy
-                old = edges[name].get(dst)
-                if old is None or (top and not old[1]) or (top == old[1] and node.lineno < old[0]):
-                    edges[name][dst] = (node.lineno, top)
+        for dst, line, top in file_imports(name, path, mods):
+            old = edges[name].get(dst)
+            if old is None or (top and not old[1]) or (top == old[1] and line < old[0]):
+                edges[name][dst] = (line, top)
     return edges
 
 
@@ -238,9 +291,31 @@ def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
     return out
 
 
+def import_graph(edges, mods, skip=(), module_level_only: bool = False) -> dict[str, set[str]]:
+    """module -> the modules importing it runs: each imported module of ``edges``
+    (:func:`import_edges`) and the package ``__init__`` files above it, which Python runs
+    first (importing ``a.b.c`` runs ``a/b/__init__.py``; the packages the importer itself
+    sits in are already running and left out). ``skip``: (importer, imported) pairs of
+    ``edges`` left out with the package edges that only they bring; ``module_level_only``:
+    lazy imports left out (what runs when the module itself is imported)."""
+    skip = set(skip)
+    graph: dict[str, set[str]] = collections.defaultdict(set)
+    for src, e in edges.items():
+        for dst, (_, top) in e.items():
+            if (src, dst) in skip or (module_level_only and not top):
+                continue
+            parts = dst.split(".")
+            for k in range(2, len(parts) + 1):
+                pkg = ".".join(parts[:k])
+                if pkg in mods and pkg != src and not src.startswith(pkg + "."):
+                    graph[src].add(pkg)
+    return graph
+
+
 def report() -> str:
     mods = module_paths()
     edges = import_edges()
+    layer = module_layers()
 
     def where(name: str, line: int) -> str:
         return f"{mods[name].relative_to(ROOT).as_posix()}:{line}"
@@ -248,9 +323,9 @@ def report() -> str:
     lines = ["Imports that point up the layers:"]
     for src in sorted(edges):
         for dst, (line, top) in sorted(edges[src].items()):
-            if layer_of(dst) > layer_of(src):
+            if (layer[dst] or 0) > (layer[src] or 0):
                 lines.append(f"  {where(src, line)} -> {dst} "
-                             f"[{layer_of(src)} -> {layer_of(dst)}, "
+                             f"[{layer[src]} -> {layer[dst]}, "
                              f"{'module level' if top else 'lazy'}]")
     lines.append("Import cycles (every import):")
     for comp in cycles({s: set(e) for s, e in edges.items()}):
@@ -260,18 +335,8 @@ def report() -> str:
                 if dst in comp:
                     lines.append(f"    {where(src, line)} -> {dst} "
                                  f"({'module level' if top else 'lazy'})")
-    # at import time, importing a.b.c first runs a/__init__.py and a/b/__init__.py
-    implicit: dict[str, set[str]] = collections.defaultdict(set)
-    for src, e in edges.items():
-        for dst, (_, top) in e.items():
-            if top:
-                parts = dst.split(".")
-                for k in range(2, len(parts) + 1):
-                    pkg = ".".join(parts[:k])
-                    if pkg in mods and pkg != src and not src.startswith(pkg + "."):
-                        implicit[src].add(pkg)
     lines.append("Import-time cycles (module-level imports, package __init__ files included):")
-    for comp in cycles(implicit):
+    for comp in cycles(import_graph(edges, mods, module_level_only=True)):
         lines.append("  " + ", ".join(comp))
     return "\n".join(lines)
 
