@@ -62,8 +62,8 @@ from torch import nn
 from nerflocbench.dataset.torch_dataset import parse_modality
 from nerflocbench.limits import check_dimensions
 from nerflocbench.model.crop import CROP_OPTIONS, crop_cascade
-from nerflocbench.training.detections import normalise, reference_frame
-from nerflocbench.training.losses import SetCriterion, targets_from_batch
+from nerflocbench.detection.frame import normalise, reference_frame
+from nerflocbench.detection.losses import SetCriterion, targets_from_batch
 from nerflocbench.geometry.boxes import box_axes
 
 from .common import (VIEW_OPTIONS, backproject_depth, box_corners, cam_to_ref, pixel_rays,
@@ -398,7 +398,7 @@ class CDPN(nn.Module):
     def loss(self, batch: dict, outputs: dict, targets=None) -> dict:
         """CDPN's dense losses summed over the streams (see the module docstring), plus with
         the crop stage the set criterion on its boxes (``targets``: of
-        :func:`~nerflocbench.training.losses.targets_from_batch`, made here when None)."""
+        :func:`~nerflocbench.detection.losses.targets_from_batch`, made here when None)."""
         total = {"loss_heat": 0.0, "loss_offset": 0.0, "loss_depth": 0.0, "loss_coords": 0.0,
                  "loss_mask": 0.0, "loss_vote": 0.0}
         for s, d in outputs["dense"].items():

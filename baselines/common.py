@@ -7,7 +7,7 @@ down, z forward); pixel (row i, column j) has its centre at ``(u, v) = (j + 0.5,
 pixel (u, v) is ``t_k d`` with ``d = K^{-1} [u, v, 1]^T`` (unit z, ``|d| >= 1``).
 
 Views and the reference camera. Every method predicts boxes in the camera frame of the fine
-view (the reference camera, whose normalised frame :mod:`nerflocbench.training.detections`
+view (the reference camera, whose normalised frame :mod:`nerflocbench.detection.frame`
 defines). A stream ``s`` may carry ``{s}_cam_to_ref`` (B, 4, 4), the rigid transform from its
 camera frame to the reference camera frame; without it the identity is used (the coarse view
 of a benchmark shares the fine view's pose, with focal f / 1.5).

@@ -13,7 +13,7 @@ transform; any number of cameras works.
               r in logit space: the normalised-frame point is ``lo + (hi - lo) sigmoid(r)``
               with lo = (-1, -1, -0.5), hi = (1, 1, 0.5) (x, y over the frustum's width, z over
               the sampled depth range), mapped to metres with the view's t range
-              (:func:`nerflocbench.training.detections.denormalise`).
+              (:func:`nerflocbench.detection.frame.denormalise`).
     layer     self-attention over the queries (query position = MLP of the reference point),
               then feature sampling: the reference point is projected into every camera
               (:func:`.common.project`), features are bilinearly sampled (``grid_sample``) at
@@ -48,8 +48,8 @@ from nerflocbench.limits import check_dimensions
 from nerflocbench.model.crop import CROP_OPTIONS, crop_cascade
 from nerflocbench.model.heads import BoxHead
 from nerflocbench.model.tokens import mlp
-from nerflocbench.training.detections import denormalise
-from nerflocbench.training.losses import SetCriterion
+from nerflocbench.detection.frame import denormalise
+from nerflocbench.detection.losses import SetCriterion
 
 from .common import (TRANSFORMER_OPTIONS, VIEW_OPTIONS, box_corners, cam_to_ref, project,
                      size_defaults, streams_of)

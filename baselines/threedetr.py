@@ -7,7 +7,7 @@ Method ``3detr``. Input: modality X (``{s}_samples``), ``{s}_K``, ``t``.
               :func:`.common.render_weights`) and colour; the ``top_k_factor * num_points``
               samples of largest weight, FPS to ``num_points``; streams are moved into the
               reference (fine) camera frame and concatenated, then FPS to ``num_points``;
-              coordinates normalised with :func:`nerflocbench.training.detections.normalise`.
+              coordinates normalised with :func:`nerflocbench.detection.frame.normalise`.
               Point features: rgb and w (4).
     pre-enc   one PointNet++ set abstraction (FPS to ``sa_points`` centres, ball query radius
               ``sa_radius`` (normalised units), ``sa_samples`` neighbours, shared MLP, max-pool).
@@ -40,7 +40,7 @@ from nerflocbench.limits import check_dimensions
 from nerflocbench.model.crop import CROP_OPTIONS, crop_cascade
 from nerflocbench.model.heads import BoxHead
 from nerflocbench.model.tokens import mlp
-from nerflocbench.training.detections import normalise
+from nerflocbench.detection.frame import normalise
 
 from .common import (TRANSFORMER_OPTIONS, VIEW_OPTIONS, FourierPositions, SetAbstraction,
                      box_corners, cam_to_ref, farthest_point_sample, gather_points,

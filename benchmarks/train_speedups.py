@@ -44,7 +44,7 @@ from nerflocbench.allocator import keep_freed_memory
 from nerflocbench.dataset.torch_dataset import (STREAM_CHOICES, NeRFLocDataset, collate_views,
                                                 jitter_colour)
 from nerflocbench.model.crop import refine_top
-from nerflocbench.training.detections import normalise
+from nerflocbench.detection.frame import normalise
 from nerflocbench.training.trainer import TrainConfig, build_model, dataset_info
 
 BATCH = 4

@@ -24,8 +24,8 @@ import torch
 
 from nerflocbench.dataset.build import PRESETS as BUILD_PRESETS
 from nerflocbench.dataset.torch_dataset import parse_modality
-from nerflocbench.training.detections import normalise
-from nerflocbench.training.losses import SetCriterion
+from nerflocbench.detection.frame import normalise
+from nerflocbench.detection.losses import SetCriterion
 from nerflocbench.training.trainer import PRESETS
 
 SHAPES = {k: (BUILD_PRESETS[k].height, BUILD_PRESETS[k].width, BUILD_PRESETS[k].num_samples)

@@ -24,7 +24,7 @@ wherever it is in the view. ``steps`` > 1 repeats the stage with its own weights
 box (a cascade). The criterion trains every stage (``aux_corners``).
 
 Shapes: corners (B, J, 8, 3) in the normalised frame of
-:func:`nerflocbench.training.detections.reference_frame`, Objectron order; ``{s}_samples``
+:func:`nerflocbench.detection.frame.reference_frame`, Objectron order; ``{s}_samples``
 (B, H, W, N, 4) (rgb, sigma 1/m), ``{s}_K`` (B, 3, 3) pixels, ``t`` (B, N) metres (camera
 depths, equally spaced), ``up`` (B, 3).
 """
@@ -35,8 +35,8 @@ import torch
 from torch import nn
 
 from nerflocbench.dataset.torch_dataset import parse_modality
+from nerflocbench.detection.frame import denormalise, reference_frame
 from nerflocbench.geometry.boxes import box_axes, corners_from_axes
-from nerflocbench.training.detections import denormalise, reference_frame
 
 from .heads import upright_rotation
 from .tokens import mlp, view_up

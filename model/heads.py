@@ -1,6 +1,6 @@
 """Box heads: decoder query features (B, J, d) -> corners (B, J, 8, 3) in the normalised frame.
 
-The normalised frame is :func:`nerflocbench.training.detections.reference_frame`: metres minus
+The normalised frame is :func:`nerflocbench.detection.frame.reference_frame`: metres minus
 (0, 0, t_mid), divided by the sampled depth range ``t_{N-1} - t_0``.
 
 * ``CornerHead`` (the paper's): a centre c (3) and 8 offsets o_k (8 x 3) -> corners c + o_k.

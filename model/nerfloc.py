@@ -16,10 +16,10 @@
             dense (spatial or patch tokens): every fused token is a prediction (J = L) whose
             box is relative to its cell centre (a patch's: its centre ray at the middle of
             the range), the "anchors" of the output; trained one-to-many
-            by location (training.matcher.anchor_match) and de-duplicated at decoding
+            by location (detection.matcher.anchor_match) and de-duplicated at decoding
             (training.detections.suppress_duplicates), as CenterNet / FCOS do.
     heads   class logits (B, J, C + 1), index C = no object; corners (B, J, 8, 3) normalised
-            (see .heads and nerflocbench.training.detections.reference_frame).
+            (see .heads and nerflocbench.detection.frame.reference_frame).
     refine  (``crop_refine`` > 0, with X) the likeliest boxes are measured again from an
             opacity grid around each, gravity aligned, ``crop_steps`` times (.crop); the
             earlier stages' boxes are returned as ``aux_corners`` and trained too.
@@ -40,7 +40,12 @@ from torch import nn
 
 from nerflocbench.dataset.torch_dataset import STREAM_CHOICES, parse_modality
 from nerflocbench.errors import NerfLocBenchError
+from nerflocbench.detection.frame import reference_frame
 from nerflocbench.limits import check_dimensions
+
+from .crop import crop_cascade
+from .heads import BoxHead, CornerHead
+from .tokens import PatchTokenizer, SliceTokenizer, SpatialTokenizer, mlp
 
 #: The fields of :class:`NeRFLocConfig` that the benchmark sets (the trainer's ``info``: the
 #: views' N samples per ray, H x W rays, and the class count), not a method option.
@@ -159,14 +164,6 @@ class NeRFLocConfig:
     def options(self) -> dict:
         """The method options of this config (:meth:`option_names`), as a JSON dict."""
         return {k: getattr(self, k) for k in self.option_names()}
-
-
-# The network's pieces come after the config: .crop imports nerflocbench.training, whose
-# trainer derives its presets from NeRFLocConfig, so the class must exist by then whichever
-# package is imported first.
-from .crop import crop_cascade  # noqa: E402
-from .heads import BoxHead, CornerHead  # noqa: E402
-from .tokens import PatchTokenizer, SliceTokenizer, SpatialTokenizer, mlp  # noqa: E402
 
 
 def _encoder(cfg: NeRFLocConfig) -> nn.TransformerEncoder:
@@ -289,7 +286,6 @@ class NeRFLoc(nn.Module):
             probs = logits.detach()[..., :-1].softmax(-1)              # (B, J, C)
             prior = probs @ self.class_log_size                        # (B, J, 3)
             if self.cfg.metric_sizes:   # learned sizes in metres; the frame's unit is the range
-                from nerflocbench.training.detections import reference_frame
                 prior = prior - torch.log(reference_frame(batch["t"])[1])[:, None, None]
             corners = self.box_head(h, prior, batch.get("up") if self.cfg.upright else None)
         elif self.cfg.head == "box":

@@ -51,6 +51,8 @@ import math
 import torch
 from torch import nn
 
+from nerflocbench.detection.frame import normalise
+
 MODALITIES = ("X", "C", "D")
 
 
@@ -167,7 +169,6 @@ class PatchTokenizer(nn.Module):
             pe_in.append(view_up(batch)[:, None, :].expand(-1, rows * cols, -1))
         # anchors of a dense decoder: the patch's centre ray at the middle of the sampled range
         # (a patch has no depth of its own), normalised frame
-        from nerflocbench.training.detections import normalise
         zmid = 0.5 * (t[:, 0] + t[:, -1])                                   # (B,)
         xy = dirs.reshape(b, rows * cols, 2) * zmid[:, None, None]
         self.positions = normalise(torch.cat([xy, zmid[:, None, None].expand(-1, rows * cols, 1)],
@@ -231,7 +232,7 @@ class SpatialTokenizer(nn.Module):
     :func:`pixel_features`; with C / D the cell's rays' rendered colour / depth are appended),
     so the same content makes the same feature wherever it is: translation equivariant. Its
     positional encoding is that of the cell centre in the normalised camera frame of
-    :func:`nerflocbench.training.detections.reference_frame` (x = z (u - cx) / fx, y likewise,
+    :func:`nerflocbench.detection.frame.reference_frame` (x = z (u - cx) / fx, y likewise,
     z = the mean depth of the cell's samples; minus (0, 0, t_mid), divided by the range), plus
     the up direction with ``use_up``. ``forward`` returns tokens (B, L, d) and stores the
     centres (B, L, 3) in ``self.positions`` for the decoder's reference points.
@@ -256,7 +257,6 @@ class SpatialTokenizer(nn.Module):
         self.positions: torch.Tensor | None = None
 
     def forward(self, batch: dict) -> torch.Tensor:
-        from nerflocbench.training.detections import normalise
         f = pixel_features(batch, self.stream, self.modality)    # (B, H, W, F)
         t = batch["t"].float()
         b, h, w, _ = f.shape

@@ -22,7 +22,7 @@ from nerflocbench.training import (METHODS, TrainConfig, load_model, predict, re
 from nerflocbench.training.detections import to_device
 from fixtures.fake_bench import make_fake_bench
 from nerflocbench.geometry.boxes import box_axes
-from nerflocbench.training.losses import SetCriterion, targets_from_batch
+from nerflocbench.detection.losses import SetCriterion, targets_from_batch
 from nerflocbench.training import trainer
 from nerflocbench.training.trainer import load_plugins, build_model
 

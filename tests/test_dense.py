@@ -10,8 +10,8 @@ from nerflocbench.geometry.boxes import UNIT_BOX_KEYPOINTS
 from nerflocbench.model import NeRFLoc
 from nerflocbench.model.heads import BoxHead, upright_rotation
 from nerflocbench.training.detections import decode, suppress_duplicates
-from nerflocbench.training.losses import SetCriterion
-from nerflocbench.training.matcher import anchor_match
+from nerflocbench.detection.losses import SetCriterion
+from nerflocbench.detection.matcher import anchor_match
 
 from test_model import fake_batch, small_cfg
 
@@ -283,7 +283,7 @@ def test_crop_cascade_reads_each_streams_volume_once_with_the_same_result():
 
 def test_crop_refiner_reads_a_gravity_aligned_cube_and_returns_upright_boxes():
     from nerflocbench.model.crop import CropRefiner
-    from nerflocbench.training.detections import denormalise
+    from nerflocbench.detection.frame import denormalise
     from nerflocbench.geometry.boxes import box_axes
     torch.manual_seed(0)
     batch = _volume_batch()

@@ -31,15 +31,6 @@ from test_architecture_doc import (ROOT, cycles, file_imports, import_edges, imp
 #: removes each: issue 27's helpers (H1: networks and training, nerf; H2: dataset; H3: the
 #: method registry).
 KNOWN = {
-    # H1: the normalised frame and the set loss live in training (layer 6), above the networks
-    ("nerflocbench.baselines.cdpn", "nerflocbench.training.detections"),
-    ("nerflocbench.baselines.cdpn", "nerflocbench.training.losses"),
-    ("nerflocbench.baselines.detr3d", "nerflocbench.training.detections"),
-    ("nerflocbench.baselines.detr3d", "nerflocbench.training.losses"),
-    ("nerflocbench.baselines.threedetr", "nerflocbench.training.detections"),
-    ("nerflocbench.model.crop", "nerflocbench.training.detections"),
-    ("nerflocbench.model.nerfloc", "nerflocbench.training.detections"),
-    ("nerflocbench.model.tokens", "nerflocbench.training.detections"),
     # H1: the nerf cycles field <-> render and fit <-> heldout, fit <-> vanilla (lazy back edges)
     ("nerflocbench.nerf.render", "nerflocbench.nerf.field"),
     ("nerflocbench.nerf.heldout", "nerflocbench.nerf.fit"),
@@ -52,10 +43,9 @@ KNOWN = {
     ("nerflocbench.baselines", "nerflocbench.training.trainer"),
 }
 
-#: modules tolerated for now with module-level imports after a function or class (H1:
-#: ``model/nerfloc.py`` imports its pieces after ``NeRFLocConfig``, for the model-training
-#: circle); delete a line when its module has none
-KNOWN_LATE = {"model/nerfloc.py"}
+#: modules tolerated for now with module-level imports after a function or class; delete a
+#: line when its module has none
+KNOWN_LATE: set[str] = set()
 
 #: folders whose modules may not import late (the package; scripts and tests may)
 PACKAGE_ROOTS = ("nerflocbench", "model", "baselines", "data_specs")

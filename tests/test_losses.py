@@ -11,8 +11,8 @@ from nerflocbench.geometry.boxes import box_from_corners, corners_from_box
 from nerflocbench.geometry.iou import iou_3d
 from nerflocbench.model.heads import BoxHead, rotation_6d
 from nerflocbench.geometry.giou import aligned_iou_giou, pairwise_giou
-from nerflocbench.training.losses import SetCriterion
-from nerflocbench.training.matcher import cost_matrix, hungarian_match
+from nerflocbench.detection.losses import SetCriterion
+from nerflocbench.detection.matcher import cost_matrix, hungarian_match
 
 torch.set_num_threads(1)
 
@@ -205,15 +205,15 @@ def _yaw(deg):
 
 
 def test_cube_rotation_group():
-    from nerflocbench.training.symmetry import CUBE_PERMS
+    from nerflocbench.detection.symmetry import CUBE_PERMS
     assert CUBE_PERMS.shape == (24, 8) and (CUBE_PERMS[0] == np.arange(8)).all()
     assert len({tuple(p) for p in CUBE_PERMS}) == 24
     assert all(sorted(p) == list(range(8)) for p in CUBE_PERMS)
 
 
 def test_a_box_and_its_180_degree_twin_cost_the_same():
-    from nerflocbench.training.matcher import cost_matrix
-    from nerflocbench.training.symmetry import symmetric_l1, valid_symmetries
+    from nerflocbench.detection.matcher import cost_matrix
+    from nerflocbench.detection.symmetry import symmetric_l1, valid_symmetries
     rot, c, s = _yaw(20), np.array([0.1, 0.0, 0.3]), np.array([0.3, 0.2, 0.1])
     box = _box(rot, c, s)
     twin = _box(rot @ _yaw(180), c, s)           # the same points, another corner order
@@ -246,7 +246,7 @@ def test_a_box_and_its_180_degree_twin_cost_the_same():
 def test_the_symmetric_loss_never_rewards_a_shrunk_blend():
     """Half the targets in one order, half in the twin's: the plain L1 is minimised by the
     blend (a shrunk box; L1 ties it with the box), the symmetric one by the box only."""
-    from nerflocbench.training.symmetry import nearest_orders
+    from nerflocbench.detection.symmetry import nearest_orders
     rot, c, s = _yaw(0), np.zeros(3), np.array([0.4, 0.2, 0.2])
     box, twin = _box(rot, c, s), _box(rot @ _yaw(180), c, s)
     gts = torch.stack([box, twin])
@@ -260,7 +260,7 @@ def test_the_symmetric_loss_never_rewards_a_shrunk_blend():
 
 
 def test_half_turns_are_the_rotations_that_exchange_no_axes():
-    from nerflocbench.training.symmetry import CUBE_AXES, CUBE_PERMS, HALF_TURNS, SIGNS
+    from nerflocbench.detection.symmetry import CUBE_AXES, CUBE_PERMS, HALF_TURNS, SIGNS
     keep = [i for i, a in enumerate(CUBE_AXES) if list(a) == [0, 1, 2]]
     assert len(keep) == 4 == len(HALF_TURNS)
     # the corner permutation of each half turn D: corner k sits where D^T s_k was
@@ -274,8 +274,8 @@ def test_quarter_turns_let_a_box_be_described_with_its_sides_exchanged():
     same point set (IoU 1): with ``box_orders="quarter_turns"`` the loss charges nothing for
     it, and the Hungarian cost agrees; with the default it is charged as a wrong box."""
     from nerflocbench.geometry.iou import iou_3d
-    from nerflocbench.training.matcher import cost_matrix
-    from nerflocbench.training.symmetry import admissible_orders, symmetric_l1
+    from nerflocbench.detection.matcher import cost_matrix
+    from nerflocbench.detection.symmetry import admissible_orders, symmetric_l1
     rot, c = _yaw(25), np.array([0.1, 0.0, 0.3])
     box = _box(rot, c, np.array([0.3, 0.2, 0.1]))
     turned = _box(rot @ _yaw(90), c, np.array([0.1, 0.2, 0.3]))   # the same eight points

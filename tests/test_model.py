@@ -189,7 +189,7 @@ def test_spatial_cell_centres_and_equivariant_features():
     """A cell's position is its centre ray at the mean depth of its samples (normalised
     frame); the same content in another cell gives the same content feature."""
     from nerflocbench.model.tokens import SpatialTokenizer
-    from nerflocbench.training.detections import normalise
+    from nerflocbench.detection.frame import normalise
     torch.manual_seed(0)
     tok = SpatialTokenizer("fine", ("X",), N, 3, 4, 16, 16)
     batch = fake_batch(b=1)

@@ -2,7 +2,7 @@
 
 - ``prior`` looks at no input. From the benchmark's ``train`` split it takes, per class, the
   mean box in the normalised frame of each training view
-  (:func:`nerflocbench.training.detections.reference_frame`: origin ``(0, 0, (t_0 +
+  (:func:`nerflocbench.detection.frame.reference_frame`: origin ``(0, 0, (t_0 +
   t_{N-1}) / 2)``, scale ``t_{N-1} - t_0``, from that view's own sample depths ``t``), see
   :func:`prior_boxes`. For a scored view it predicts one box per training class, denormalised
   with that view's ``t``, scored by the class's frequency among the training boxes. Two views
@@ -32,7 +32,7 @@ from typing import Sequence
 import numpy as np
 
 from ..errors import NerfLocBenchError
-from ..training.symmetry import HALF_TURNS
+from ..detection.symmetry import HALF_TURNS
 
 __all__ = ["REFERENCE_KINDS", "REFERENCE_ALIASES", "REFERENCE_READS", "BOX_SYMMETRIES", "view_data", "mean_rotation", "prior_boxes",
            "prior_predictions", "snap_to_grid", "oracle_predictions", "reference_predictions",
@@ -71,10 +71,10 @@ def view_data(bench_dir: str | os.PathLike, split: str) -> dict[tuple[str, int],
 
 def _frame(t: np.ndarray) -> tuple[np.ndarray, float]:
     """Origin (3,) and scale (float) of the normalised frame of one view's ``t`` (N,), metres
-    (:func:`~nerflocbench.training.detections.reference_frame`, the trainer's rule)."""
+    (:func:`~nerflocbench.detection.frame.reference_frame`, the trainer's rule)."""
     import torch
 
-    from ..training.detections import reference_frame
+    from ..detection.frame import reference_frame
     origin, scale = reference_frame(torch.as_tensor(np.asarray(t, np.float64))[None])
     return origin[0].double().numpy(), float(scale[0])
 

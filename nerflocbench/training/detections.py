@@ -1,14 +1,12 @@
-"""The shared detection format, the normalised target frame, and ``predict``.
+"""The shared detection format, decoding, and ``predict``.
 
 Every method's network returns, for a batch of B views (see :mod:`.trainer`)::
 
     {"logits": (B, J, C + 1)  class scores, index C = no object,
      "corners": (B, J, 8, 3)  corners in the NORMALISED camera frame of each view}
 
-Normalised frame (:func:`reference_frame`): ``x_norm = (x - o) / s`` with the origin
-``o = (0, 0, (t_0 + t_{N-1}) / 2)`` (the middle of the sampled depth range on the optical axis)
-and the scale ``s = t_{N-1} - t_0`` (metres), from the view's own sample depths ``t``. Objects
-inside the sampled volume therefore have coordinates of order 1 whatever the scene's size.
+The normalised frame is :mod:`nerflocbench.detection.frame`'s (``reference_frame``): metres
+minus (0, 0, the middle of ``t``), divided by the sampled depth range ``t[-1] - t[0]``.
 
 Each view of :func:`predict` is an entry of ``predictions.json`` (read and written by the
 scorer, ``nerflocbench.evaluation.predictions``)::
@@ -30,29 +28,7 @@ import numpy as np
 import torch
 
 from ..dataset.shards import OBJECTRON_CLASSES
-
-
-def reference_frame(t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Origin (B, 3) and scale (B,) of the normalised frame, metres, from ``t`` (B, N) metres."""
-    t = t.float()
-    origin = torch.zeros(t.shape[0], 3, dtype=t.dtype, device=t.device)
-    origin[:, 2] = 0.5 * (t[:, 0] + t[:, -1])
-    scale = (t[:, -1] - t[:, 0]).clamp_min(1e-3)
-    return origin, scale
-
-
-def normalise(corners: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-    """Metric corners (B, ..., 3) -> normalised, with the frame of each view's ``t`` (B, N)."""
-    origin, scale = reference_frame(t)
-    shape = (corners.shape[0],) + (1,) * (corners.dim() - 2)
-    return (corners - origin.view(*shape, 3)) / scale.view(*shape, 1)
-
-
-def denormalise(corners: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-    """Inverse of :func:`normalise`: normalised (B, ..., 3) -> metres, camera frame."""
-    origin, scale = reference_frame(t)
-    shape = (corners.shape[0],) + (1,) * (corners.dim() - 2)
-    return corners * scale.view(*shape, 1) + origin.view(*shape, 3)
+from ..detection.frame import denormalise
 
 
 def gt_ignore(batch: dict) -> torch.Tensor:

@@ -10,7 +10,8 @@ on the device (float16 samples cast to float32) and returns ``{"logits": (B, J, 
 "corners": (B, J, 8, 3)}`` in the normalised frame of :mod:`.detections`; the input adapter
 (how samples become tokens or features) is the network's own business. ``nerfloc`` is
 registered here. A network may define ``loss(batch, outputs, targets) -> dict`` (``targets`` from
-:func:`~.losses.targets_from_batch`; the dict holds the scalar ``loss`` to minimise and
+:func:`~nerflocbench.detection.losses.targets_from_batch`; the dict holds the scalar
+``loss`` to minimise and
 optionally ``loss_ce``, ``loss_l1``, ``loss_iou``, logged as 0 when absent): training then uses it
 instead of the shared set criterion (validation always reports the set criterion on the eval-mode
 outputs ``{"logits", "corners"}``).
@@ -90,7 +91,7 @@ from ..locking import holds_folder_lock
 from ..model.nerfloc import NeRFLocConfig
 from ..progress import Progress
 from .detections import decode, gt_ignore, gt_record, model_inputs, to_device
-from .losses import SetCriterion, targets_from_batch
+from ..detection.losses import SetCriterion, targets_from_batch
 
 CHECKPOINT_FORMAT = "nerflocbench-checkpoint"
 CHECKPOINT_VERSION = 1
@@ -165,7 +166,7 @@ class TrainOptions:
     Stored in checkpoints and ``config.json`` as the JSON dict :meth:`to_dict` (these field
     names are its keys); :meth:`from_dict` reads one back and refuses keys it does not know.
     The fields without a default are set by every preset; the loss options default to
-    :class:`~.losses.SetCriterion`'s own.
+    :class:`~nerflocbench.detection.losses.SetCriterion`'s own.
     """
 
     #: Epochs of the run (passes over the train split); the cosine reaches ``min_lr`` at the
@@ -213,10 +214,10 @@ class TrainOptions:
     #: Positives per box of a dense decoder: the anchors nearest its centre.
     anchor_k: int = SetCriterion.anchor_k
     #: Corner orders a prediction is compared in: ``symmetries`` or ``quarter_turns``
-    #: (:func:`~.symmetry.admissible_orders`).
+    #: (:func:`~nerflocbench.detection.symmetry.admissible_orders`).
     box_orders: str = SetCriterion.box_orders
     #: The class term's target of a matched prediction: its box's IoU on its class, the rest
-    #: on no-object (IoU-aware scores; :class:`~.losses.SetCriterion`); False: one-hot.
+    #: on no-object (IoU-aware scores; :class:`~nerflocbench.detection.losses.SetCriterion`); False: one-hot.
     iou_class_target: bool = SetCriterion.iou_class_target
 
     @classmethod

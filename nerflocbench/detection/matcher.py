@@ -1,6 +1,6 @@
 """Hungarian matching of J predictions to the G ground-truth boxes of each view.
 
-Cost of assigning query j to gt box g (all in the normalised frame of :mod:`.detections`)::
+Cost of assigning query j to gt box g (all in the normalised frame of :mod:`.frame`)::
 
     C[j, g] = w_cls * (-p_j(class_g)) + w_l1 * L1_jg + w_iou * (-GIoU_jg)
 

@@ -4,7 +4,7 @@ The IoU term is the differentiable aligned 3D GIoU of
 :func:`nerflocbench.geometry.giou.aligned_iou_giou` (its definition is stated there); it is NOT
 the evaluation IoU (:func:`nerflocbench.geometry.iou.iou_3d`).
 
-All losses work in the normalised frame of :mod:`.detections` (metres minus (0, 0, t_mid),
+All losses work in the normalised frame of :mod:`.frame` (metres minus (0, 0, t_mid),
 divided by the sampled depth range), so L1 is unitless and IoU is scale-free.
 """
 
@@ -17,6 +17,7 @@ import torch.nn.functional as F
 
 from ..geometry.boxes import box_axes
 from ..geometry.giou import aligned_iou_giou
+from .frame import normalise
 from .matcher import anchor_match, hungarian_match
 from .symmetry import nearest_orders
 
@@ -25,7 +26,6 @@ def targets_from_batch(batch: dict, min_visibility: float = 0.0,
     """Per view, the gt boxes trained on: ``labels`` (G,) int64, ``corners`` (G, 8, 3)
     normalised. Kept: real (``gt_mask``), class in [0, num_classes), and
     ``gt_visibility > min_visibility`` (a box with no corner in the view is not in its rays)."""
-    from .detections import normalise
     corners = normalise(batch["gt_corners"][..., 1:, :].float(), batch["t"])
     keep = batch["gt_mask"] & (batch["gt_visibility"] > min_visibility) & \
         (batch["gt_category_id"] >= 0) & (batch["gt_category_id"] < num_classes)
