@@ -66,7 +66,7 @@ def reference_evaluate(field, clip, images, ks, indices, height, width):
 
 def reference_streams(field, pose, kf, kc, preset, t, far) -> dict:
     """``render_streams`` as it was before issue 15 (the reference renderer, numpy storage)."""
-    from nerflocbench.dataset.shards import store_samples
+    from nerflocbench.dataset.writer import store_samples
     from nerflocbench.nerf.render import render_view_reference
     out = {}
     for stream, k in (("fine", kf), ("coarse", kc)):
@@ -101,7 +101,7 @@ def array_differences(new: dict, old: dict) -> dict:
 def bench_clip(clip_dir: Path, out: Path, preset, args) -> dict:
     from nerflocbench.dataset.build import (BuildConfig, build_clip_arrays, clip_shard_path,
                                             manifest_entry)
-    from nerflocbench.dataset.shards import write_shard
+    from nerflocbench.dataset.writer import write_shard
     from nerflocbench.io import read_clip
     from nerflocbench.nerf import fit_clip, load_field, save_field, scene_bounds
     from nerflocbench.nerf.fit import evaluate, heldout_split, load_views

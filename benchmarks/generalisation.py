@@ -172,13 +172,9 @@ def synth_and_build(n: int, out: Path, seed: int, device: str, threads: int | No
     return out / "bench"
 
 
-def load_manifest(bench: Path) -> dict:
-    from nerflocbench.dataset.torch_dataset import load_manifest as _load
-    return _load(bench)
-
-
-def split_summary(bench: Path) -> dict[str, tuple[int, int]]:
-    """(clips, views) per split (views as the dataset counts them, poor fits excluded)."""
+def split_summary(bench) -> dict[str, tuple[int, int]]:
+    """(clips, views) per split (views as the dataset counts them, poor fits excluded) of a
+    :class:`~nerflocbench.dataset.bench.Bench` (or its folder)."""
     from nerflocbench.dataset.torch_dataset import NeRFLocDataset
     out = {}
     for split in ("train", "val", "test-views", "test-scenes"):
@@ -330,10 +326,11 @@ def make_subbench(bench: Path, k: int, dest: Path) -> tuple[Path, list[str]]:
     ``fields/<stem>`` where present) symlinked. The manifest is the source's, filtered, and
     rewritten only when it changes (so its hash, which the runs record, is stable)."""
     from nerflocbench.atomic import write_text_atomic
-    from nerflocbench.dataset.manifest import file_sha256
-    from nerflocbench.dataset.shards import BenchLayout
+    from nerflocbench.dataset.layout import BenchLayout
+    from nerflocbench.dataset.manifest import read_manifest
+    from nerflocbench.hashing import file_sha256
 
-    man = load_manifest(bench)
+    man = read_manifest(bench)
     by_id = {e["clip_id"]: e for e in man["shards"]}
     usable = [c for c in man["splits"].get("train", []) if c in by_id
               and not by_id[c].get("poor_fit")]
@@ -368,7 +365,7 @@ def make_subbench(bench: Path, k: int, dest: Path) -> tuple[Path, list[str]]:
 def check_subbench(sub: Path, expect_clips: int) -> int:
     """``NeRFLocDataset(sub, "train")`` opens, holds views of exactly the expected clips, and
     the manifest's sizes / checksums match the linked shards. Returns the train views."""
-    from nerflocbench.dataset.manifest import validate_bench
+    from nerflocbench.dataset.verify import validate_bench
     from nerflocbench.dataset.torch_dataset import NeRFLocDataset
     from nerflocbench.errors import NerfLocBenchError
 
@@ -391,6 +388,7 @@ def check_subbench(sub: Path, expect_clips: int) -> int:
 def run(args: argparse.Namespace) -> int:
     import torch
 
+    from nerflocbench.dataset.bench import Bench
     from nerflocbench.evaluation.reference import score_reference
     from nerflocbench.evaluation.scoring import score_checkpoint
 
@@ -402,9 +400,9 @@ def run(args: argparse.Namespace) -> int:
     else:
         bench = synth_and_build(args.clips, Path(args.build_out), args.clip_seed, args.device,
                                 args.threads)
-    load_manifest(bench)  # one-line error for a missing / broken manifest
+    opened = Bench.read(bench)  # read once; one-line error for a missing / broken manifest
     out = Path(args.out)
-    summary = split_summary(bench)
+    summary = split_summary(opened)
     print(f"bench {bench}: " + ", ".join(f"{s} {c} clips / {v} views"
                                          for s, (c, v) in summary.items()))
     print(f"methods {','.join(args.methods)}; seeds {','.join(map(str, args.seeds))}; "
@@ -417,7 +415,7 @@ def run(args: argparse.Namespace) -> int:
     ref: dict[tuple[str, str], tuple] = {}
     for kind in REFERENCES:
         for split in SPLITS:
-            ref[kind, split] = score_one(lambda k=kind, s=split: score_reference(bench, s, k))
+            ref[kind, split] = score_one(lambda k=kind, s=split: score_reference(opened, s, k))
 
     # the methods
     res: dict[tuple[str, int, str], tuple] = {}
@@ -437,7 +435,7 @@ def run(args: argparse.Namespace) -> int:
             t_score = 0.0
             for split in SPLITS:
                 res[method, seed, split] = score_one(
-                    lambda s=split: score_checkpoint(ckpt, bench, s, "ranked", device="cpu"))
+                    lambda s=split: score_checkpoint(ckpt, opened, s, "ranked", device="cpu"))
                 t_score += res[method, seed, split][2]
             print(f"{method} seed {seed}: {status}, {ckpt.name}, train {t_train:.1f} s, "
                   f"score {t_score:.1f} s")
@@ -494,18 +492,20 @@ def run(args: argparse.Namespace) -> int:
     print(f"references scored in {sum(v[2] for v in ref.values()):.1f} s")
 
     if args.curve:
-        failed += learning_curve(args, bench, out, res)
+        failed += learning_curve(args, opened, out, res)
     print()
     print(f"total {time.perf_counter() - t_all:.0f} s")
     return 1 if failed else 0
 
 
-def learning_curve(args, bench: Path, out: Path, res: dict) -> int:
+def learning_curve(args, bench, out: Path, res: dict) -> int:
+    """The learning curve on sub-benchmarks of ``bench`` (a
+    :class:`~nerflocbench.dataset.bench.Bench`); returns the count of failed points."""
     from nerflocbench.dataset.manifest import manifest_hash
     from nerflocbench.evaluation.reference import score_reference
     from nerflocbench.evaluation.scoring import score_checkpoint
 
-    man = load_manifest(bench)
+    man = bench.manifest
     by_id = {e["clip_id"]: e for e in man["shards"]}
     n_train = len([c for c in man["splits"].get("train", []) if c in by_id
                    and not by_id[c].get("poor_fit")])
@@ -519,12 +519,12 @@ def learning_curve(args, bench: Path, out: Path, res: dict) -> int:
                   else args.epochs)
         base = out / "curve" / f"k{k}"
         try:
-            sub, ids = make_subbench(bench, k, base / "bench")
+            sub, ids = make_subbench(bench.root, k, base / "bench")
             views = check_subbench(sub, k)
             run_dir = base / f"nerfloc-seed0-e{epochs}"
             main_run = out / "runs" / "nerfloc" / f"seed0-e{epochs}"
             if (k == n_train and (main_run / "last.pt").is_file()
-                    and manifest_hash(sub) == manifest_hash(bench)):
+                    and manifest_hash(sub) == bench.manifest_hash):
                 run_dir = main_run  # the same data as the main seed-0 run: reuse it
             ckpt, status, t_train = ensure_trained(sub, run_dir, "nerfloc", 0, epochs,
                                                    args.device)

@@ -52,7 +52,7 @@ def _kinds(clips_dir: Path) -> dict[str, dict]:
 
 def _world_ok(bench: Path, clips_dir: Path, entry: dict) -> bool:
     """Whether the clip's world frame (its annotation) is the shards' (centres within 1 cm)."""
-    from nerflocbench.dataset.shards import open_shard
+    from nerflocbench.dataset.reader import open_shard
     from nerflocbench.io import read_clip
 
     clip = read_clip(clips_dir / entry["clip_id"], video=False)
@@ -69,7 +69,7 @@ def _world_ok(bench: Path, clips_dir: Path, entry: dict) -> bool:
 
 
 def main(argv=None) -> int:
-    from nerflocbench.dataset.shards import open_shard
+    from nerflocbench.dataset.reader import open_shard
     from nerflocbench.evaluation.ground_truth import load_ground_truth
     from nerflocbench.evaluation.predictions import read_predictions
     from nerflocbench.geometry.boxes import corners_from_box, fit_box_corners

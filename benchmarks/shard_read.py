@@ -22,7 +22,8 @@ import numpy as np
 def synthetic_bench(root: Path, views: int) -> Path:
     from nerflocbench.dataset.build import BuildConfig, PRESETS
     from nerflocbench.dataset.manifest import write_manifest
-    from nerflocbench.dataset.shards import OBJECTRON_CLASSES, write_shard
+    from nerflocbench.dataset.schema import OBJECTRON_CLASSES
+    from nerflocbench.dataset.writer import write_shard
     rng = np.random.default_rng(0)
     h, w, n = 240, 180, 64
     arrays = {"views/frame_index": np.arange(views), "views/cam_to_world": np.tile(np.eye(4), (views, 1, 1)),

@@ -353,7 +353,7 @@ def build(ctx, clips, out_dir, preset, workers, keep_going, input_format, clip_i
     if result["failed"]:
         for cid, reason in result["failed"].items():
             click.echo(f"failed: {cid}: {cli_message(reason, 'build')}", err=True)
-        from .dataset.shards import BenchLayout
+        from .dataset.layout import BenchLayout
         click.echo(f"{len(result['failed'])} clip(s) failed; see {BenchLayout(out_dir).failures}",
                    err=True)
         sys.exit(3)
@@ -363,13 +363,14 @@ def build(ctx, clips, out_dir, preset, workers, keep_going, input_format, clip_i
 @click.argument("path", type=click.Path(exists=True, path_type=Path))
 def validate(path: Path) -> None:
     """Check a shard (.h5) or a built benchmark folder (manifest + shards) against the schema."""
-    from .dataset.manifest import validate_bench
-    from .dataset.shards import bench_entry_problems, validate_shard
+    from .dataset.shard_checks import validate_shard
+    from .dataset.verify import bench_problems, validate_bench
     import numpy as np
     with np.errstate(all="ignore"):  # NaN / inf values are reported as problems, not warned
         if path.is_dir():
             problems = validate_bench(path)
-            problems += [p for p in bench_entry_problems(path) if p not in problems]
+            problems += [p for p in bench_problems(path, values=False, checksums=False)
+                         if p not in problems]
         else:
             problems = validate_shard(path)
     if problems:
@@ -380,12 +381,13 @@ def validate(path: Path) -> None:
 
 
 def _bench_summary(bench) -> str:
-    """``inspect``'s summary of a built benchmark (a :class:`~.dataset.shards.BenchLayout`);
+    """``inspect``'s summary of a built benchmark (a :class:`~.dataset.layout.BenchLayout`);
     a manifest whose structure the summary cannot read is one line naming it: the first
     problem the validator finds in it, else what failed."""
     from .dataset.inspect import bench_summary
+    from .dataset.manifest import read_manifest
     from .reporting import reason
-    manifest = bench.read_manifest()
+    manifest = read_manifest(bench.root)
     try:
         return bench_summary(manifest)
     except (TypeError, KeyError, AttributeError, ValueError, IndexError) as exc:
@@ -403,7 +405,7 @@ def _bench_summary(bench) -> str:
               help="Draw the annotated boxes over a few frames into this PNG.")
 def inspect(path: Path, no_video: bool, draw: Path | None) -> None:
     """Print a summary of a clip (folder, nerfstudio scene), a shard (.h5) or a benchmark folder."""
-    from .dataset.shards import BenchLayout
+    from .dataset.layout import BenchLayout
     bench = BenchLayout(path)
     if path.suffix == ".h5" or bench.is_bench():
         from .dataset.inspect import shard_summary
@@ -499,7 +501,7 @@ def train_model(method, bench, modality, fusion, streams, head, tokens, decoder,
                 preset, out_dir, resume, seed, device, epochs, batch_size, stop_after,
                 threads) -> None:
     """Train a localization network on a benchmark (under torchrun: one process per GPU)."""
-    from .dataset.shards import verify_bench
+    from .dataset.verify import verify_bench
     from .dataset.torch_dataset import parse_modality
     from .evaluation.validation import validation_callback
     from .training.trainer import TrainConfig, train
@@ -580,7 +582,7 @@ def fit(ctx, clip_paths: tuple[Path, ...], preset: str, out_dir: Path | None,
         time_budget: float | None, strict: bool, background: str | None) -> None:
     """Fit a radiance field to CLIP; write field.pt, metrics.json and heldout.png to --out
     (or each CLIP's to --fields-dir DIR/<its shard name>/)."""
-    from .evaluation.refine.predictions import field_path
+    from .dataset.layout import BenchLayout
     from .io import read_clip
     from .nerf.fit import fit_clip, save_field, write_fit_report
     if (out_dir is None) == (fields_dir is None):
@@ -603,7 +605,7 @@ def fit(ctx, clip_paths: tuple[Path, ...], preset: str, out_dir: Path | None,
     for clip_path, clip in clips:
         out = out_dir
         if fields_dir is not None:   # where score --refine-fields DIR looks for the clip
-            out = field_path(fields_dir, clip.clip_id, fields_dir=fields_dir).parent
+            out = BenchLayout(fields_dir).clip_field_path(clip.clip_id, fields_dir).parent
         with FolderLock(out, "fit"):  # one writer per fit folder, from its check to the end
             if fields_dir is not None and _fitted_already(out, preset, seed):
                 click.echo(f"{clip.clip_id}: fitted already in {out}, skipped")
@@ -720,7 +722,7 @@ def score(ctx, method, checkpoint, predictions_file, bench, split, protocol, sym
           threads) -> None:
     """Score a checkpoint, a predictions.json or a reference row (--method
     prior|gt-snapped|geometric alone) on a benchmark split; print the table."""
-    from .dataset.shards import verify_bench
+    from .dataset.verify import verify_bench
     from .evaluation.reference import (REFERENCE_ALIASES, REFERENCE_KINDS, REFERENCE_READS,
                                        score_reference)
     from .evaluation.reports import format_table

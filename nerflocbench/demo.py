@@ -137,7 +137,7 @@ def run_demo(out_dir: str | os.PathLike = "demo_out", config: DemoConfig = DemoC
     import torch
 
     from .dataset.build import build
-    from .dataset.shards import BenchLayout
+    from .dataset.layout import BenchLayout
     from .evaluation.leaderboard import export_leaderboard
     from .evaluation.scoring import save_result
     from .threads import resolve_threads, usable_cpus

@@ -137,7 +137,8 @@ def test_a_failing_run_is_reported_not_fatal(tmp_path, monkeypatch):
 def test_scores_of_the_old_manifest_hash_are_reused(tmp_path):
     """A metrics.json of format_version 1 (manifest_hash: the manifest file's sha256) counts
     as scored on this bench; another bench's hash does not."""
-    from nerflocbench.dataset.manifest import file_sha256, manifest_hash
+    from nerflocbench.dataset.manifest import manifest_hash
+    from nerflocbench.hashing import file_sha256
     from nerflocbench.apps.ablate import _finished_scores
     bench = make_fake_bench(tmp_path / "b", clips=2, views=3, splits=["train", "test-scenes"])
     path = tmp_path / "metrics.json"

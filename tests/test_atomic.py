@@ -10,7 +10,7 @@ import h5py
 import pytest
 
 from nerflocbench.atomic import atomic_path, temporary_path, write_json_atomic
-from nerflocbench.dataset import shards as sh
+from nerflocbench.dataset import shard_checks, writer
 from test_shards import ATTRS, fake_arrays
 
 
@@ -92,11 +92,11 @@ def test_a_shard_write_that_fails_midway_leaves_nothing(tmp_path, monkeypatch):
 
     monkeypatch.setattr(h5py.Group, "create_dataset", failing)
     with pytest.raises(OSError, match="disk full"):
-        sh.write_shard(tmp_path / "a.h5", fake_arrays(), ATTRS)
+        writer.write_shard(tmp_path / "a.h5", fake_arrays(), ATTRS)
     assert len(calls) == 3 and _names(tmp_path) == []
     monkeypatch.setattr(h5py.Group, "create_dataset", real)
-    path = sh.write_shard(tmp_path / "a.h5", fake_arrays(), ATTRS)
-    assert _names(tmp_path) == ["a.h5"] and sh.validate_shard(path) == []
+    path = writer.write_shard(tmp_path / "a.h5", fake_arrays(), ATTRS)
+    assert _names(tmp_path) == ["a.h5"] and shard_checks.validate_shard(path) == []
 
 
 def test_metrics_predictions_and_track_writers_go_through_a_unique_temporary(tmp_path,

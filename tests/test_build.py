@@ -18,8 +18,8 @@ from click.testing import CliRunner
 from nerflocbench.cli import main
 from nerflocbench.dataset.build import build
 from nerflocbench.errors import NerfLocBenchError
-from nerflocbench.dataset.manifest import validate_bench
-from nerflocbench.dataset.shards import open_shard
+from nerflocbench.dataset.reader import open_shard
+from nerflocbench.dataset.verify import validate_bench
 from nerflocbench.geometry.cameras import project
 
 NUM_CLIPS = 2
@@ -99,7 +99,7 @@ def test_shard_contents_follow_the_preset(bench, clips):
 
 
 def test_views_option_overrides_the_preset(clips, tmp_path):
-    from nerflocbench.dataset.shards import open_shard
+    from nerflocbench.dataset.reader import open_shard
     out = tmp_path / "b3"
     res = CliRunner().invoke(main, ["build", str(clips[0]), "--out", str(out), "--preset", "tiny",
                                     "--views", "3", "--nerf-preset", "tiny", "--threads", "2"])
@@ -274,7 +274,7 @@ def test_novel_poses_stay_inside_the_capture():
 
 
 def test_old_schema_shards_are_refused(bench, tmp_path):
-    from nerflocbench.dataset.shards import ShardError
+    from nerflocbench.dataset.schema import ShardError
     entry = json.loads((bench / "manifest.json").read_text())["shards"][0]
     old = tmp_path / "old.h5"
     shutil.copy(bench / entry["file"], old)

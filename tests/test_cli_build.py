@@ -10,7 +10,8 @@ import pytest
 from click.testing import CliRunner
 
 from nerflocbench.cli import main
-from nerflocbench.dataset.shards import BenchLayout, open_shard
+from nerflocbench.dataset.layout import BenchLayout
+from nerflocbench.dataset.reader import open_shard
 from nerflocbench.geometry.cameras import OPENGL_TO_OPENCV
 
 #: A build of one clip as small and quick as the tiny preset allows.

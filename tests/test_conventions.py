@@ -14,13 +14,13 @@ H, W = 60, 80
 
 
 def test_the_class_list_has_one_definition():
-    from nerflocbench.dataset import shards
+    from nerflocbench.dataset import schema
     from nerflocbench.io import OBJECTRON_CLASSES as from_io
     from nerflocbench.io import objectron
     from nerflocbench.io.synth import CATEGORIES
     assert OBJECTRON_CLASSES == ("bike", "book", "bottle", "camera", "cereal_box", "chair", "cup",
                                  "laptop", "shoe")
-    for other in (from_io, objectron.OBJECTRON_CLASSES, shards.OBJECTRON_CLASSES, CATEGORIES):
+    for other in (from_io, objectron.OBJECTRON_CLASSES, schema.OBJECTRON_CLASSES, CATEGORIES):
         assert other is OBJECTRON_CLASSES
 
 

@@ -35,10 +35,6 @@ KNOWN = {
     ("nerflocbench.nerf.render", "nerflocbench.nerf.field"),
     ("nerflocbench.nerf.heldout", "nerflocbench.nerf.fit"),
     ("nerflocbench.nerf.vanilla", "nerflocbench.nerf.fit"),
-    # H2: the dataset cycle manifest, shards, verify (lazy back edges)
-    ("nerflocbench.dataset.manifest", "nerflocbench.dataset.verify"),
-    ("nerflocbench.dataset.shards", "nerflocbench.dataset.verify"),
-    ("nerflocbench.dataset.verify", "nerflocbench.dataset.manifest"),
     # H3: importing the baselines registers them with the trainer
     ("nerflocbench.baselines", "nerflocbench.training.trainer"),
 }

@@ -109,7 +109,7 @@ def test_cli_fit_fields_dir_takes_several_clips_in_the_bench_layout(tmp_path):
     from click.testing import CliRunner
 
     from nerflocbench.cli import main
-    from nerflocbench.evaluation.refine.predictions import field_path
+    from nerflocbench.dataset.layout import BenchLayout
     from nerflocbench.io import write_objectron_clip
 
     folders = [write_objectron_clip(tmp_path / f"clip{i}", make_toy_clip(i, num_frames=12,
@@ -124,7 +124,7 @@ def test_cli_fit_fields_dir_takes_several_clips_in_the_bench_layout(tmp_path):
     paths = []
     for folder in folders:
         clip_id = read_clip(folder).clip_id
-        path = field_path(tmp_path / "any_bench", clip_id, None, fields)
+        path = BenchLayout(tmp_path / "any_bench").clip_field_path(clip_id, fields)
         assert path.is_file() and load_field(path) is not None
         assert json.loads((path.parent / "metrics.json").read_text())["preset"] == "tiny"
         paths.append(path)

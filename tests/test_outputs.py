@@ -18,8 +18,8 @@ from click.testing import CliRunner
 
 from nerflocbench.cli import main
 from nerflocbench.dataset.build import build
-from nerflocbench.dataset.manifest import validate_bench
-from nerflocbench.dataset.shards import open_shard
+from nerflocbench.dataset.reader import open_shard
+from nerflocbench.dataset.verify import validate_bench
 
 #: Two clip folders whose names differ only in a non-ASCII letter.
 NAMES = ("cam ü 1", "cam é 1")

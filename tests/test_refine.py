@@ -143,7 +143,7 @@ def test_iters_zero_only_fits_the_boxes():
 
 
 def test_refine_predictions_on_a_bench(tmp_path):
-    from nerflocbench.dataset.shards import open_shard
+    from nerflocbench.dataset.reader import open_shard
     from fixtures.fake_bench import make_fake_bench
     from nerflocbench.evaluation.predictions import read_predictions, write_predictions
     bench = make_fake_bench(tmp_path / "b", clips=1, views=2, seed=4)

@@ -8,7 +8,8 @@ import pytest
 import torch
 
 from nerflocbench.dataset.build import PRESETS, build_clip_arrays, render_streams, stored_samples
-from nerflocbench.dataset.shards import SIGMA_MAX, store_samples
+from nerflocbench.dataset.schema import SIGMA_MAX
+from nerflocbench.dataset.writer import store_samples
 from nerflocbench.nerf import GridField
 from nerflocbench.nerf import render as R
 

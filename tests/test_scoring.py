@@ -16,7 +16,7 @@ from nerflocbench.dataset.torch_dataset import NeRFLocDataset, collate_views
 from nerflocbench.errors import NerfLocBenchError
 from nerflocbench.evaluation import compute_ap, evaluate
 from nerflocbench.evaluation.ground_truth import load_ground_truth
-from nerflocbench.evaluation.metadata import sha256_file
+from nerflocbench.hashing import file_sha256 as sha256_file
 from nerflocbench.evaluation.predictions import PredictionsError
 from nerflocbench.evaluation.reports import (box_segments_2d, clip_segment, format_table,
                                              per_class_frame, pr_curves)
@@ -379,10 +379,10 @@ def test_refined_block(bench, monkeypatch):
     # refining against tiny-preset fits (too coarse) says so, once, naming the way out
     assert not any("tiny-preset" in w for w in m["warnings"])
     import json
-    from nerflocbench.evaluation.refine.predictions import field_path
+    from nerflocbench.dataset.layout import BenchLayout
     entry = next(e for e in json.loads((Path(bench) / "manifest.json").read_text())["shards"]
                  if e["clip_id"] == doc["views"][0]["shard"])
-    meta = field_path(Path(bench), entry["clip_id"], entry["file"]).parent / "metrics.json"
+    meta = BenchLayout(bench).field_path(entry["file"]).parent / "metrics.json"
     meta.parent.mkdir(parents=True, exist_ok=True)
     meta.write_text(json.dumps({"preset": "tiny"}))
     warned = score_predictions(doc, bench, "test-scenes", refine=True).metrics["warnings"]

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from nerflocbench.dataset import shards as sh
+from nerflocbench.dataset import reader, schema, shard_checks, writer
 from nerflocbench.errors import NerfLocBenchError
 from nerflocbench.dataset.splits import (clip_hash_fraction, parse_fractions, split_of_clip,
                                          view_in_split)
@@ -43,85 +43,85 @@ def fake_arrays(v=3, o=2, h=6, w=4, n=5, seed=0):
 
 
 ATTRS = {"clip_id": "cup/batch-1/2", "nerf_psnr_heldout": 27.5, "config_hash": "abc",
-         "near": 0.5, "far": 4.2, "classes": list(sh.OBJECTRON_CLASSES),
+         "near": 0.5, "far": 4.2, "classes": list(schema.OBJECTRON_CLASSES),
          "coarse_focal_divisor": 1.5, "sample_spacing": 0.7, "fit_iterations": 260}
 
 
 def test_round_trip(tmp_path):
     arrays = fake_arrays()
-    path = sh.write_shard(tmp_path / "a.h5", arrays, ATTRS)
+    path = writer.write_shard(tmp_path / "a.h5", arrays, ATTRS)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.h5"]   # no temporary left
-    with sh.open_shard(path) as shard:
+    with reader.open_shard(path) as shard:
         assert shard.num_views == 3 and shard.num_objects == 2
         assert shard.categories() == ["cup", "chair"]
         assert shard.attrs["clip_id"] == "cup/batch-1/2"
-        assert shard.attrs["schema_version"] == sh.load_schema().version
-        assert shard.classes[:9] == list(sh.OBJECTRON_CLASSES)
+        assert shard.attrs["schema_version"] == schema.load_schema().version
+        assert shard.classes[:9] == list(schema.OBJECTRON_CLASSES)
         s = shard["views/fine/samples"]
         assert s.dtype == np.float16 and s.shape == (3, 6, 4, 5, 4)
         got = s[1].astype(np.float32)
         want = arrays["views/fine/samples"][1]
         assert np.allclose(got[..., :3], want[..., :3], atol=1e-3)
-        assert np.all(np.isfinite(got)) and got[..., 3].max() <= sh.SIGMA_MAX
+        assert np.all(np.isfinite(got)) and got[..., 3].max() <= schema.SIGMA_MAX
         view = shard.read_view(2)
         np.testing.assert_array_equal(view["views/coarse/rgb"], arrays["views/coarse/rgb"][2])
         np.testing.assert_allclose(view["views/gt_corners"], arrays["views/gt_corners"][2])
-    assert sh.validate_shard(path) == []
+    assert shard_checks.validate_shard(path) == []
 
 
 def test_writer_rejects_wrong_shapes(tmp_path):
     arrays = fake_arrays()
     arrays["views/coarse/depth"] = arrays["views/coarse/depth"][:, :, :3]
-    with pytest.raises(sh.ShardError, match="dimension W"):
-        sh.write_shard(tmp_path / "b.h5", arrays, ATTRS)
+    with pytest.raises(schema.ShardError, match="dimension W"):
+        writer.write_shard(tmp_path / "b.h5", arrays, ATTRS)
     del arrays["views/coarse/depth"]
-    with pytest.raises(sh.ShardError, match="missing dataset views/coarse/depth"):
-        sh.write_shard(tmp_path / "b.h5", arrays, ATTRS)
+    with pytest.raises(schema.ShardError, match="missing dataset views/coarse/depth"):
+        writer.write_shard(tmp_path / "b.h5", arrays, ATTRS)
     assert not (tmp_path / "b.h5").exists()
 
 
 def test_writer_rejects_bad_classes(tmp_path):
-    with pytest.raises(sh.ShardError, match="nine Objectron classes"):
-        sh.write_shard(tmp_path / "c.h5", fake_arrays(), {**ATTRS, "classes": ["cup", "chair"]})
+    with pytest.raises(schema.ShardError, match="nine Objectron classes"):
+        writer.write_shard(tmp_path / "c.h5", fake_arrays(), {**ATTRS, "classes": ["cup", "chair"]})
 
 
 def test_reader_refuses_newer_schema(tmp_path):
-    path = sh.write_shard(tmp_path / "a.h5", fake_arrays(), ATTRS)
+    path = writer.write_shard(tmp_path / "a.h5", fake_arrays(), ATTRS)
     with h5py.File(path, "r+") as f:
-        f.attrs["schema_version"] = sh.load_schema().version + 1
-    with pytest.raises(sh.ShardError, match="newer than this toolkit"):
-        sh.open_shard(path)
-    assert "newer" in sh.validate_shard(path)[0]
+        f.attrs["schema_version"] = schema.load_schema().version + 1
+    with pytest.raises(schema.ShardError, match="newer than this toolkit"):
+        reader.open_shard(path)
+    assert "newer" in shard_checks.validate_shard(path)[0]
 
 
 def test_validate_finds_problems(tmp_path):
-    path = sh.write_shard(tmp_path / "a.h5", fake_arrays(), ATTRS)
+    path = writer.write_shard(tmp_path / "a.h5", fake_arrays(), ATTRS)
     with h5py.File(path, "r+") as f:
         del f["views/gt_visibility"]
         f.attrs["near"] = "far away"
-    problems = " | ".join(sh.validate_shard(path))
+    problems = " | ".join(shard_checks.validate_shard(path))
     assert "missing dataset views/gt_visibility" in problems
     assert "attribute near" in problems
     (tmp_path / "junk.h5").write_bytes(b"not hdf5 at all")
-    assert "not a readable HDF5 file" in sh.validate_shard(tmp_path / "junk.h5")[0]
+    assert "not a readable HDF5 file" in shard_checks.validate_shard(tmp_path / "junk.h5")[0]
 
 
 def test_validate_value_checks(tmp_path):
     arrays = fake_arrays()
     arrays["objects/category_id"] = np.array([6, 6])  # says cup, cup; categories say cup, chair
     arrays["views/fine/t"] = arrays["views/fine/t"][:, ::-1].copy()
-    path = sh.write_shard(tmp_path / "a.h5", arrays, ATTRS)
-    problems = " | ".join(sh.validate_shard(path))
+    path = writer.write_shard(tmp_path / "a.h5", arrays, ATTRS)
+    problems = " | ".join(shard_checks.validate_shard(path))
     assert "disagrees with category_id" in problems
     assert "views/fine/t is not increasing" in problems
 
 
 def test_no_pickled_objects(tmp_path):
-    path = sh.write_shard(tmp_path / "a.h5", fake_arrays(), ATTRS)
+    path = writer.write_shard(tmp_path / "a.h5", fake_arrays(), ATTRS)
     with h5py.File(path, "r") as f:
         dsets = []
         f.visititems(lambda n, o: dsets.append(o) if isinstance(o, h5py.Dataset) else None)
-        assert len(dsets) == len(sh.load_schema().datasets)
+        assert len(dsets) == len(schema.load_schema().datasets)
         for d in dsets:  # numbers or UTF-8 strings only: nothing opaque, nothing pickled
             assert d.dtype.kind in "iuf" or h5py.check_string_dtype(d.dtype) is not None, d.name
         assert h5py.check_string_dtype(f["objects/category"].dtype).encoding == "utf-8"

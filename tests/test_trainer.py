@@ -15,7 +15,7 @@ from click.testing import CliRunner
 
 from nerflocbench.cli import main
 from nerflocbench.dataset.manifest import manifest_hash
-from nerflocbench.dataset.shards import OBJECTRON_CLASSES
+from nerflocbench.dataset.schema import OBJECTRON_CLASSES
 from nerflocbench.dataset.torch_dataset import NeRFLocDataset, collate_views
 from nerflocbench.errors import NerfLocBenchError
 from nerflocbench.geometry.boxes import box_from_corners, corners_from_box
@@ -154,7 +154,8 @@ def test_resume_refuses_another_bench(bench, tmp_path):
 def test_resume_accepts_the_old_kind_of_manifest_hash(bench, tmp_path):
     """A checkpoint written before manifest_hash left the build timings out recorded the
     manifest file's sha256: the same bench, so it resumes."""
-    from nerflocbench.dataset.manifest import file_sha256, is_manifest_hash
+    from nerflocbench.dataset.manifest import is_manifest_hash
+    from nerflocbench.hashing import file_sha256
     train(_cfg(bench, tmp_path / "o", epochs=1))
     path = tmp_path / "o" / "last.pt"
     state = torch.load(path, map_location="cpu", weights_only=True)

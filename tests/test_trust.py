@@ -13,7 +13,7 @@ import torch
 from click.testing import CliRunner
 
 from nerflocbench.cli import main
-from nerflocbench.dataset.manifest import file_sha256
+from nerflocbench.hashing import file_sha256
 from nerflocbench.errors import NerfLocBenchError
 from fixtures.fake_bench import make_fake_bench
 
@@ -82,7 +82,7 @@ def _score_oracle(b: Path, out: Path, split: str = "test-scenes"):
     ("objects/scale", (0, 2), -np.inf),
 ])
 def test_validate_refuses_nonfinite_ground_truth(bench, tmp_path, name, index, value):
-    from nerflocbench.dataset.shards import validate_shard
+    from nerflocbench.dataset.shard_checks import validate_shard
     b = _copy(bench, tmp_path)
     shard = b / _entry(b, "test-scenes")["file"]
     with h5py.File(shard, "r+") as f:
@@ -177,20 +177,20 @@ def test_train_model_refuses_a_changed_shard(bench, tmp_path):
 
 
 def test_verification_is_cached_and_notices_changes(bench, tmp_path, monkeypatch):
-    from nerflocbench.dataset import manifest as manifest_mod
+    from nerflocbench import hashing as hashing_mod
     from nerflocbench.dataset import verify as verify_mod
     b = _copy(bench, tmp_path)
     cache = tmp_path / "cache"
     monkeypatch.setenv(verify_mod.CACHE_ENV, str(cache))
     monkeypatch.setattr(verify_mod, "_RACY_SECONDS", 0.0)
     calls = []
-    real = manifest_mod.file_sha256
+    real = hashing_mod.file_sha256
 
     def counting(path):
         calls.append(Path(path).name)
         return real(path)
 
-    monkeypatch.setattr(manifest_mod, "file_sha256", counting)
+    monkeypatch.setattr(hashing_mod, "file_sha256", counting)
     verify_mod.verify_bench(b)
     assert len(calls) == 4                          # every shard hashed once
     verify_mod.verify_bench(b, ["test-scenes"])

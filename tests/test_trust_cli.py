@@ -295,7 +295,7 @@ def test_inspect_of_a_malformed_manifest_is_one_line_naming_it(change, bench, tm
 
 
 def test_train_model_on_nan_samples_names_the_shard(bench, tmp_path):
-    from nerflocbench.dataset.manifest import file_sha256
+    from nerflocbench.hashing import file_sha256
     b = Path(shutil.copytree(bench, tmp_path / "b"))
     man = json.loads((b / "manifest.json").read_text())
     entry = next(e for e in man["shards"] if e["split"] == "train")

@@ -281,10 +281,11 @@ def cheap_refinement(bench, monkeypatch):
     unrefined boxes, each score times unseen_score once."""
     import nerflocbench.nerf as nerf
     import nerflocbench.evaluation.refine.predictions as rp
-    from nerflocbench.dataset.torch_dataset import load_manifest
+    from nerflocbench.dataset.layout import BenchLayout
+    from nerflocbench.dataset.manifest import read_manifest
     made = []
-    for e in load_manifest(bench)["shards"]:
-        path = rp.field_path(Path(bench), e["clip_id"], e["file"])
+    for e in read_manifest(bench)["shards"]:
+        path = BenchLayout(bench).entry_field_path(e["clip_id"], e["file"])
         if not path.exists():
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_bytes(b"")

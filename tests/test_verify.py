@@ -19,8 +19,10 @@ from click.testing import CliRunner
 
 from nerflocbench.cli import main
 from nerflocbench.dataset import verify as verify_mod
-from nerflocbench.dataset.manifest import file_sha256, validate_bench
-from nerflocbench.dataset.shards import ShardError, write_shard
+from nerflocbench.dataset.schema import ShardError
+from nerflocbench.dataset.verify import validate_bench
+from nerflocbench.dataset.writer import write_shard
+from nerflocbench.hashing import file_sha256
 from fixtures.fake_bench import make_fake_bench
 
 torch.set_num_threads(1)

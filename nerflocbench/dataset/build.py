@@ -43,8 +43,12 @@ from ..atomic import remove_temporaries, write_json_atomic
 from ..errors import NerfLocBenchError
 from ..locking import holds_folder_lock
 from ..geometry.cameras import corner_visibility
-from .shards import OBJECTRON_CLASSES, BenchLayout, load_schema, open_shard, write_shard
-from .manifest import MANIFEST_NAME, file_sha256, merge_into_manifest, write_manifest
+from ..hashing import file_sha256
+from .layout import BenchLayout
+from .manifest import MANIFEST_NAME, merge_into_manifest, write_manifest
+from .reader import open_shard
+from .schema import OBJECTRON_CLASSES, load_schema
+from .writer import write_shard
 from .splits import split_of_clip
 
 @dataclass(frozen=True)
@@ -320,12 +324,12 @@ def render_streams(field, pose: np.ndarray, k_fine: np.ndarray, k_coarse: np.nda
 
 
 def stored_samples(samples: np.ndarray) -> np.ndarray:
-    """:func:`~nerflocbench.dataset.shards.store_samples` of float32 samples (..., 4), the same
+    """:func:`~nerflocbench.dataset.writer.store_samples` of float32 samples (..., 4), the same
     bytes (NaN -> 0, +inf -> SIGMA_MAX, rgb clipped to [0, 1], sigma to [0, SIGMA_MAX],
     float16 round-to-nearest-even), computed in torch (faster than numpy on a view's
     samples: ``benchmarks/build.py`` times a build's stages)."""
     import torch
-    from .shards import SIGMA_MAX
+    from .schema import SIGMA_MAX
     s = torch.nan_to_num(torch.as_tensor(np.asarray(samples, dtype=np.float32)), nan=0.0,
                          posinf=SIGMA_MAX, neginf=0.0)
     s[..., :3].clamp_(0.0, 1.0)

@@ -7,7 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .shards import load_schema, open_shard
+from .reader import open_shard
+from .schema import load_schema
 
 
 def _mib(n: int) -> str:

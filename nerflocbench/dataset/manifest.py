@@ -1,5 +1,7 @@
 """The benchmark manifest: ``manifest.json`` beside ``shards/``, listing every shard (the
-folder's layout: :class:`~nerflocbench.dataset.shards.BenchLayout`, re-exported here).
+folder's layout: :class:`~nerflocbench.dataset.layout.BenchLayout`). :func:`read_manifest` is
+the one reader of the file (:class:`~nerflocbench.dataset.bench.Bench` reads it through it,
+once per opened benchmark).
 
 Keys: ``format`` ("nerflocbench-manifest"), ``schema_version``, ``toolkit_version``,
 ``config`` (the build configuration) and ``config_hash``, ``splits`` (train / val /
@@ -18,7 +20,9 @@ from pathlib import Path
 from .. import __version__
 from ..atomic import write_json_atomic
 from ..errors import NerfLocBenchError
-from .shards import BenchLayout, load_schema
+from ..hashing import file_sha256
+from .layout import BenchLayout
+from .schema import load_schema
 
 
 #: The names of :class:`BenchLayout`, for callers that join them themselves.
@@ -26,12 +30,31 @@ MANIFEST_NAME = BenchLayout.MANIFEST_NAME
 FAILURES_NAME = BenchLayout.FAILURES_NAME
 
 
-def file_sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+def load_manifest(bench_dir: str | os.PathLike) -> tuple[dict, bytes]:
+    """The manifest of the benchmark at ``bench_dir`` as a dict, with the file's bytes (whose
+    sha256 older checkpoints and metrics recorded, :func:`is_manifest_hash`): the one read of
+    ``manifest.json``.
+
+    Raises:
+        NerfLocBenchError: one line, when it is missing, not valid JSON or not a JSON object.
+    """
+    layout = BenchLayout(bench_dir)
+    path = layout.manifest
+    if not path.is_file():
+        raise NerfLocBenchError(f"{layout.root}: no {MANIFEST_NAME}; build the benchmark first")
+    try:
+        raw = path.read_bytes()
+        doc = json.loads(raw)
+    except (OSError, ValueError, RecursionError) as exc:  # (RecursionError: nested deeply)
+        raise NerfLocBenchError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(doc, dict):
+        raise NerfLocBenchError(f"{path}: not a benchmark manifest (not a JSON object)")
+    return doc, raw
+
+
+def read_manifest(bench_dir: str | os.PathLike) -> dict:
+    """The manifest as a dict (:func:`load_manifest` without the bytes)."""
+    return load_manifest(bench_dir)[0]
 
 
 def write_manifest(out_dir: Path, entries: list[dict], config,
@@ -66,7 +89,7 @@ def merge_into_manifest(out_dir: str | os.PathLike, entries: list[dict],
     its entries are never merged."""
     layout = BenchLayout(out_dir)
     try:
-        old = layout.read_manifest() if layout.is_bench() else {}
+        old = read_manifest(out_dir) if layout.is_bench() else {}
     except NerfLocBenchError:
         old = {}
     if old.get("config_hash") != config_hash:
@@ -88,14 +111,20 @@ TIMING_KEYS = ("seconds",)
 
 def manifest_hash(bench_dir: str | os.PathLike) -> str:
     """sha256 of what a dataset's manifest says about its content (recorded by training and
-    scoring; the leaderboard's ``manifest_hash``): its canonical JSON (sorted keys, no
-    spaces) without the shards' build timings (:data:`TIMING_KEYS`), so that the same build
-    on a fast and on a slow or busy machine has the same hash, and a changed shard (its
-    sha256), split or configuration another."""
+    scoring; the leaderboard's ``manifest_hash``): :func:`manifest_doc_hash` of the manifest
+    read from ``bench_dir`` (an open :class:`~nerflocbench.dataset.bench.Bench` has it as
+    ``manifest_hash``, without reading the file again)."""
     layout = BenchLayout(bench_dir)
     if not layout.is_bench():
         raise NerfLocBenchError(f"{bench_dir}: no {MANIFEST_NAME}; build the benchmark first")
-    doc = layout.read_manifest()
+    return manifest_doc_hash(read_manifest(bench_dir))
+
+
+def manifest_doc_hash(doc: dict) -> str:
+    """sha256 (hex) of a manifest's content: its canonical JSON (sorted keys, no spaces)
+    without the shards' build timings (:data:`TIMING_KEYS`), so that the same build on a fast
+    and on a slow or busy machine has the same hash, and a changed shard (its sha256), split
+    or configuration another."""
     if isinstance(doc.get("shards"), list):
         doc = {**doc, "shards": [{k: v for k, v in e.items() if k not in TIMING_KEYS}
                                  if isinstance(e, dict) else e for e in doc["shards"]]}
@@ -103,22 +132,21 @@ def manifest_hash(bench_dir: str | os.PathLike) -> str:
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
-def is_manifest_hash(recorded: str | None, bench_dir: str | os.PathLike,
-                     current: str | None = None) -> bool:
+def is_manifest_hash(recorded: str | None, bench_dir, current: str | None = None,
+                     file_hash: str | None = None) -> bool:
     """Whether a hash recorded by a checkpoint or a metrics.json names this dataset: its
     :func:`manifest_hash` (``current``, when the caller has it), or the sha256 of the
     manifest file's bytes that the toolkit recorded before (checkpoints and metrics
-    format_version 1), so that their runs resume and are reused as before."""
+    format_version 1; ``file_hash``, when the caller has it), so that their runs resume and
+    are reused as before. ``bench_dir``: the benchmark's folder, or an open
+    :class:`~nerflocbench.dataset.bench.Bench` (which has both hashes)."""
     if not recorded:
         return False
+    if hasattr(bench_dir, "manifest_file_hash"):   # an open Bench: no file read again
+        current = bench_dir.manifest_hash if current is None else current
+        file_hash = bench_dir.manifest_file_hash if file_hash is None else file_hash
+        bench_dir = bench_dir.root
     if recorded == (manifest_hash(bench_dir) if current is None else current):
         return True
-    return recorded == file_sha256(BenchLayout(bench_dir).manifest)
-
-
-def validate_bench(bench_dir: str | os.PathLike, check_shards: bool = True) -> list[str]:
-    """Every problem of a built benchmark (``nerflocbench validate``), empty when all is well:
-    :func:`nerflocbench.dataset.verify.bench_problems`, the one verification (the shards'
-    values when ``check_shards``, the manifest's consistency, the checksums)."""
-    from .verify import bench_problems  # verify imports this module
-    return bench_problems(bench_dir, values=check_shards)
+    return recorded == (file_sha256(BenchLayout(bench_dir).manifest) if file_hash is None
+                        else file_hash)

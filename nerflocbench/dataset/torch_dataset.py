@@ -16,7 +16,8 @@ from torch.utils.data import Dataset
 
 from ..errors import NerfLocBenchError
 from ..geometry.cameras import outside_image
-from .shards import BenchLayout, open_shard
+from .bench import Bench
+from .reader import open_shard
 from .splits import view_in_split
 from .verify import check_entry_file
 
@@ -35,11 +36,6 @@ def parse_modality(text: str) -> tuple[str, ...]:
     return tuple(m for m in ("X", "C", "D") if m in parts)
 
 
-def load_manifest(bench_dir: str | os.PathLike) -> dict:
-    """The bench's ``manifest.json`` (:meth:`BenchLayout.read_manifest`; one-line errors)."""
-    return BenchLayout(bench_dir).read_manifest()
-
-
 def pool_hw(arr: np.ndarray, k: int) -> np.ndarray:
     """Average-pool the leading two (H, W) axes by ``k`` (H and W divisible by k)."""
     if k == 1:
@@ -54,7 +50,8 @@ class NeRFLocDataset(Dataset):
     """Views of one split of a benchmark, as tensors.
 
     Args:
-        bench_dir: folder with ``manifest.json`` and ``shards/``.
+        bench_dir: a :class:`~.bench.Bench`, or the folder with ``manifest.json`` and
+            ``shards/`` (read once here, :meth:`~.bench.Bench.read`: not verified).
         split: ``train``, ``val``, ``test-scenes``, ``test-views`` or ``all``.
         streams: which of ``fine``, ``coarse`` to read.
         modality: subset of X (samples), C (rendered colour), D (rendered depth).
@@ -91,8 +88,9 @@ class NeRFLocDataset(Dataset):
         self._cache: dict[int, dict] = {}
         self._cached_bytes = 0
         self.scale_jitter = float(scale_jitter)
-        self.bench_dir = Path(bench_dir)
-        self.manifest = load_manifest(bench_dir)
+        self.bench = Bench.of(bench_dir, verify=False)
+        self.bench_dir = self.bench.root
+        self.manifest = self.bench.manifest
         self.split = split
         self.streams = tuple(streams)
         if not self.streams or not set(self.streams) <= set(STREAMS):

@@ -7,10 +7,10 @@ this order:
 
 0. the manifest itself: readable JSON, a NeRFLocBench manifest (``format``, ``config``,
    ``config_hash``, ``splits``, ``shards``) of this toolkit's shard schema version;
-1. values, of each shard read (:func:`~.shards.shard_problems`: the schema, then finite and
+1. values, of each shard read (:func:`~.shard_checks.shard_problems`: the schema, then finite and
    plausible intrinsics, poses, sample depths, ground truth and visibilities, category ids
    inside the class list, image sizes and box sizes inside the plausibility bounds of
-   :mod:`.shards`). Cheap: the small datasets only, never the sample arrays;
+   :mod:`.shard_checks`). Cheap: the small datasets only, never the sample arrays;
 2. manifest consistency: each clip and each shard file listed once; each entry's ``split``
    the split its clip has in the ``splits`` lists (and every listed clip an entry); every
    ``file`` a relative path inside the benchmark (not absolute, no ``..``, no backslash, no
@@ -38,15 +38,21 @@ import json
 import os
 import time
 from pathlib import Path, PurePosixPath, PureWindowsPath
-from typing import Iterable, Iterator, Sequence
+from typing import Any, Iterable, Iterator, Mapping, Sequence
 
 from ..atomic import write_json_atomic
 from ..errors import NerfLocBenchError
-from .shards import BenchLayout, ShardError, load_schema, open_shard, shard_problems
+from .. import hashing
+from .layout import BenchLayout
+from .manifest import load_manifest
+from .reader import Shard, open_shard
+from .schema import ShardError, load_schema
+from .shard_checks import shard_problems
 from .splits import view_in_split
 
 __all__ = ["MANIFEST_SPLITS", "CACHE_ENV", "CACHE_NAME", "LEGACY_CACHE_NAME", "cache_dir",
-           "entry_path_problem", "check_entry_file", "bench_problems", "verify_bench"]
+           "entry_path_problem", "check_entry_file", "entry_problems", "bench_problems",
+           "validate_bench", "verify_bench"]
 
 #: The clip splits a manifest's ``splits`` and entries name (``test-views`` are views of
 #: ``train`` clips, never a clip's split).
@@ -125,9 +131,8 @@ def _save_cache(new: dict) -> None:
 def _cached_sha256(path: Path, disk: dict, new: dict) -> str:
     """sha256 of ``path``: from this process's memory or the user's cache (``disk``) when the
     file's :func:`_identity` is the one it was hashed with, else hashed with
-    :func:`~.manifest.file_sha256` (the function the manifest's checksums were made with) and
-    remembered (in ``new``, for the cache file) once the file has settled."""
-    from . import manifest as _manifest  # manifest imports this module
+    :func:`nerflocbench.hashing.file_sha256` (the function the manifest's checksums were made
+    with) and remembered (in ``new``, for the cache file) once the file has settled."""
     real = path.resolve()
     st = os.stat(real)
     ident = _identity(st)
@@ -138,7 +143,7 @@ def _cached_sha256(path: Path, disk: dict, new: dict) -> str:
     if isinstance(rec, dict) and rec.get("id") == ident and isinstance(rec.get("sha256"), str):
         _VERIFIED[mem_key] = rec["sha256"]
         return rec["sha256"]
-    digest = _manifest.file_sha256(real)
+    digest = hashing.file_sha256(real)
     if _identity(os.stat(real)) == ident and _settled(st):
         _VERIFIED[mem_key] = digest
         new[str(real)] = {"id": ident, "sha256": digest, "at": time.time()}
@@ -227,9 +232,20 @@ def _selected(entry, splits: Sequence[str] | None) -> bool:
     return any(view_in_split(s, split, v) for s in splits for v in range(views))
 
 
+def entry_problems(shard: Shard, entry: Mapping[str, Any]) -> list[str]:
+    """Where a manifest entry disagrees with its shard (clip id, view and object counts)."""
+    problems = []
+    if shard.attrs.get("clip_id") != entry.get("clip_id"):
+        problems.append(f"manifest.json lists clip {entry.get('clip_id')!r}, the shard is "
+                        f"{shard.attrs.get('clip_id')!r}")
+    for key, have in (("views", shard.num_views), ("objects", shard.num_objects)):
+        if key in entry and entry[key] != have:
+            problems.append(f"manifest.json lists {entry[key]} {key}, the shard has {have}")
+    return problems
+
+
 def _entry_problems(shard, entry: dict, manifest: dict) -> list[str]:
     """Where a manifest entry disagrees with its (open, conforming) shard."""
-    from .shards import entry_problems
     problems = entry_problems(shard, entry)
     a = shard.attrs
     psnr = float(a["nerf_psnr_heldout"])
@@ -282,19 +298,19 @@ def _shard_checks(path: Path, entry: dict, manifest: dict) -> tuple[list[str], l
 
 
 def _problems(bench_dir: str | os.PathLike, splits: Sequence[str] | None = None,
-              values: bool = True, checksums: bool = True) -> Iterator[str]:
+              values: bool = True, checksums: bool = True,
+              manifest: dict | None = None) -> Iterator[str]:
     """Every problem of a benchmark, in the order of the module docstring's steps, lazily
-    (the checksums of step 3 are only computed when asked for)."""
+    (the checksums of step 3 are only computed when asked for). ``manifest``: the benchmark's
+    manifest when the caller has read it (:func:`~.manifest.load_manifest`), else read here."""
     layout = BenchLayout(bench_dir)
     man = layout.manifest
-    if not layout.is_bench():
-        yield f"{layout.root}: no {BenchLayout.MANIFEST_NAME}; build the benchmark first"
-        return
-    try:
-        manifest = layout.read_manifest()
-    except NerfLocBenchError as exc:
-        yield str(exc)
-        return
+    if manifest is None:
+        try:
+            manifest = load_manifest(layout.root)[0]
+        except NerfLocBenchError as exc:
+            yield str(exc)
+            return
     head = _manifest_problems(layout, manifest)
     if head:
         yield from head
@@ -423,8 +439,15 @@ def bench_problems(bench_dir: str | os.PathLike, splits: Iterable[str] | None = 
                           checksums))
 
 
+def validate_bench(bench_dir: str | os.PathLike, check_shards: bool = True) -> list[str]:
+    """Every problem of a built benchmark (``nerflocbench validate``), empty when all is well:
+    :func:`bench_problems` (the shards' values when ``check_shards``, the manifest's
+    consistency, the checksums)."""
+    return bench_problems(bench_dir, values=check_shards)
+
+
 def verify_bench(bench_dir: str | os.PathLike, splits: Iterable[str] | None = None, *,
-                 checksums: bool = True) -> dict:
+                 checksums: bool = True, manifest: dict | None = None) -> dict:
     """Check a benchmark before it is read (``score``, ``train-model``, ``ablate``, ``track``,
     the demo); return its manifest.
 
@@ -434,12 +457,19 @@ def verify_bench(bench_dir: str | os.PathLike, splits: Iterable[str] | None = No
     :func:`cache_dir`). The library's readers (``load_ground_truth``, ``predict_split``) pass
     ``checksums=False``: the commands that call them have verified the checksums already,
     and a caller of the library that edits shards on purpose need not re-sign them to read
-    them; their values and entries are checked all the same.
+    them; their values and entries are checked all the same. ``manifest``: the benchmark's
+    manifest when the caller has read it (:class:`~.bench.Bench`), so that the file is read
+    once; else it is read here (:func:`~.manifest.load_manifest`).
 
     Raises:
         ShardError: one line naming the file and the problem, the first found.
     """
+    if manifest is None:
+        try:
+            manifest = load_manifest(bench_dir)[0]
+        except NerfLocBenchError as exc:
+            raise ShardError(str(exc)) from None
     for problem in _problems(bench_dir, None if splits is None else list(splits), True,
-                             checksums):
+                             checksums, manifest):
         raise ShardError(problem)
-    return BenchLayout(bench_dir).read_manifest()
+    return manifest

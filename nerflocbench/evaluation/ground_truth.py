@@ -79,7 +79,8 @@ def load_ground_truth(bench_dir: str | os.PathLike, split: str = "test-scenes",
     import torch
 
     from ..dataset.manifest import manifest_hash
-    from ..dataset.shards import OBJECTRON_CLASSES, open_shard
+    from ..dataset.reader import open_shard
+    from ..dataset.schema import OBJECTRON_CLASSES
     from ..dataset.verify import verify_bench
     from ..dataset.torch_dataset import NeRFLocDataset
     from ..training.detections import gt_ignore

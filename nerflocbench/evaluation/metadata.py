@@ -1,8 +1,8 @@
 """Provenance of a scored run: what ``metrics.json`` records about the method and the code.
 
 :func:`run_metadata` (method, modality, fusion, streams, head, preset, config and its hash, the
-checkpoint's hash and training manifest), :func:`config_hash`, :func:`sha256_file`,
-:func:`git_commit`.
+checkpoint's hash and training manifest), :func:`config_hash`, :func:`git_commit`;
+file hashes are :func:`nerflocbench.hashing.file_sha256`'s.
 """
 
 from __future__ import annotations
@@ -15,14 +15,9 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Mapping
 
-__all__ = ["sha256_file", "config_hash", "git_commit", "run_metadata"]
+from ..hashing import file_sha256
 
-
-def sha256_file(path: str | os.PathLike) -> str:
-    """Hex sha256 of a file's bytes (:func:`nerflocbench.dataset.manifest.file_sha256`, the
-    checksum of the manifest and ``validate``)."""
-    from ..dataset.manifest import file_sha256
-    return file_sha256(Path(path))
+__all__ = ["config_hash", "git_commit", "run_metadata"]
 
 
 def config_hash(config: Mapping | None) -> str | None:
@@ -65,5 +60,5 @@ def run_metadata(state: Mapping | None = None, checkpoint: str | os.PathLike | N
             if out[k] is None and isinstance(meta.get(k), str):
                 out[k] = meta[k]
     if checkpoint is not None:
-        out["checkpoint_hash"] = sha256_file(checkpoint)
+        out["checkpoint_hash"] = file_sha256(checkpoint)
     return out

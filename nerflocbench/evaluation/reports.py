@@ -307,7 +307,7 @@ def write_qualitative(records: Sequence[Mapping], bench_dir: str | os.PathLike,
     """Qualitative PNGs of up to ``num`` views (spread over the split): the rendered fine view
     with the gt (red) and the top max(1, G) predictions by score (blue), G = gt boxes of the
     view. Files ``<clip id>_v<view>.png``."""
-    from ..dataset.shards import open_shard
+    from ..dataset.reader import open_shard
 
     paths = []
     for i in _pick_views(records, num):

@@ -44,7 +44,8 @@ from .ap import EvaluationError
 from .bootstrap import bootstrap_intervals
 from .ground_truth import GroundTruthView, check_split, load_ground_truth
 from .ious import pair_ious
-from .metadata import git_commit, run_metadata, sha256_file
+from ..hashing import file_sha256
+from .metadata import git_commit, run_metadata
 from .predictions import check_predictions, read_predictions_file, records_to_predictions
 from .protocols import Accumulation, accumulate, evaluate_matches, get_protocol, summarise
 
@@ -243,7 +244,7 @@ def score_predictions(predictions, bench_dir: str | os.PathLike, split: str = "t
     metrics["intervals"] = (bootstrap_intervals(records, protocol, thresholds)
                             if intervals else None)
     if isinstance(predictions, (str, os.PathLike)):
-        metrics["predictions_hash"] = sha256_file(predictions)
+        metrics["predictions_hash"] = file_sha256(predictions)
     result = ScoreResult(metrics, records, records_to_predictions(records), str(bench_dir),
                          accumulation=acc, symmetric_accumulation=sym_acc)
     if refine:

@@ -111,7 +111,8 @@ def frame_inputs(field, clip, frame: int, preset, t: np.ndarray, far: float,
 def resolve_field(clip, field_path=None, bench_dir=None, seed: int = 0, log=None):
     """The clip's field: ``field_path``, else ``BENCH/fields/<shard stem>/field.pt``, else a
     tiny fit made now (with a warning)."""
-    from ..dataset.shards import BenchLayout, verify_bench
+    from ..dataset.layout import BenchLayout
+    from ..dataset.verify import verify_bench
     from ..nerf import fit_clip, load_field
     if field_path is not None:
         return load_field(field_path)

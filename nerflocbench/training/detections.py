@@ -27,7 +27,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from ..dataset.shards import OBJECTRON_CLASSES
+from ..dataset.schema import OBJECTRON_CLASSES
 from ..detection.frame import denormalise
 
 

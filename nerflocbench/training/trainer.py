@@ -82,7 +82,7 @@ from torch.utils.data.distributed import DistributedSampler
 
 from ..allocator import keep_freed_memory
 from ..dataset.manifest import is_manifest_hash, manifest_hash
-from ..dataset.shards import OBJECTRON_CLASSES
+from ..dataset.schema import OBJECTRON_CLASSES
 from ..dataset.torch_dataset import STREAM_CHOICES, NeRFLocDataset, collate_views, parse_modality
 from ..devices import resolve_device
 from ..atomic import atomic_path
@@ -446,8 +446,8 @@ def bench_config_hash(bench_dir: str | os.PathLike) -> str | None:
     """The build configuration hash of a benchmark (its manifest's ``config_hash``): shards
     of equal hashes were sampled alike, so a model trained on one bench can be scored on the
     other (``nerflocbench build --like``)."""
-    from ..dataset.torch_dataset import load_manifest
-    return load_manifest(bench_dir).get("config_hash")
+    from ..dataset.manifest import read_manifest
+    return read_manifest(bench_dir).get("config_hash")
 
 
 def check_bench_config(state: dict, bench_dir: str | os.PathLike, where: str) -> None:

@@ -11,20 +11,7 @@ from ...errors import NerfLocBenchError
 from .boxes import refine_boxes
 from .config import RefineConfig
 
-__all__ = ["check_same_capture", "field_path", "field_presets", "refine_predictions"]
-
-
-def field_path(bench_dir: Path, clip_id: str, shard_file: str | None = None,
-               fields_dir: str | Path | None = None) -> Path:
-    """``BENCH/fields/<shard stem>/field.pt`` (the stem of the manifest's file, else of
-    ``clip_shard_name(clip_id)``); with ``fields_dir``, ``fields_dir/<shard stem>/field.pt``
-    (the same layout outside the bench)."""
-    from ...dataset.shards import BenchLayout
-    layout = BenchLayout(bench_dir)
-    path = layout.field_path(shard_file) if shard_file else layout.clip_field_path(clip_id)
-    if fields_dir is None:
-        return path
-    return Path(fields_dir) / path.relative_to(layout.fields_dir)
+__all__ = ["check_same_capture", "field_presets", "refine_predictions"]
 
 
 def _fit_metrics(field: Path) -> dict:
@@ -54,14 +41,13 @@ def check_same_capture(bench_field: Path, other_field: Path, clip_id: str) -> No
 
 def field_presets(bench_dir, clip_ids, fields_dir: str | Path | None = None) -> dict[str, str]:
     """clip id -> the fit preset its refinement field was fitted with (``metrics.json`` beside
-    ``field.pt``; clips whose preset is not recorded are left out)."""
-    from ...dataset.torch_dataset import load_manifest
-    bench = Path(bench_dir)
-    files = {e["clip_id"]: e["file"] for e in load_manifest(bench)["shards"]}
+    ``field.pt``; clips whose preset is not recorded are left out). ``bench_dir``: a
+    :class:`~nerflocbench.dataset.bench.Bench` or its folder (read, not verified)."""
+    from ...dataset.bench import Bench
+    bench = Bench.of(bench_dir, verify=False)
     out = {}
     for clip_id in clip_ids:
-        preset = _fit_metrics(field_path(bench, clip_id, files.get(clip_id), fields_dir)).get(
-            "preset")
+        preset = _fit_metrics(bench.field_path(clip_id, fields_dir)).get("preset")
         if isinstance(preset, str):
             out[clip_id] = preset
     return out
@@ -82,7 +68,8 @@ def refine_predictions(views: list[dict], bench_dir, split: str | None = None, *
             and ``refined``). ``raw_score`` is read only from a box this function refined
             before (``"refined": True``), so that refining again does not lower a score
             twice; any other box's unrefined score is its ``score``.
-        bench_dir: the benchmark folder (``manifest.json``, ``shards/``, ``fields/``).
+        bench_dir: the benchmark (``manifest.json``, ``shards/``, ``fields/``): a
+            :class:`~nerflocbench.dataset.bench.Bench` or its folder (read, not verified).
         split: unused except for messages (views are refined whatever their split).
         source: which corners to start from (``fitted_corners`` or ``corners``).
         min_score: boxes scoring below this are copied unchanged with ``"refined": False``
@@ -106,21 +93,19 @@ def refine_predictions(views: list[dict], bench_dir, split: str | None = None, *
         the count of side faces no camera sees. A clip whose field is missing raises
         :class:`NerfLocBenchError` naming the file.
     """
-    from ...dataset.shards import BenchLayout, open_shard
-    from ...dataset.torch_dataset import load_manifest
+    from ...dataset.bench import Bench
+    from ...dataset.reader import open_shard
     from ...nerf import load_field
     cfg = RefineConfig() if config is None else config
-    bench = Path(bench_dir)
-    files = {e["clip_id"]: e["file"] for e in load_manifest(bench)["shards"]}
+    bench = Bench.of(bench_dir, verify=False)
     by_clip: dict[str, list[int]] = {}
     for i, v in enumerate(views):
         by_clip.setdefault(v["shard"], []).append(i)
     out: list[dict | None] = [None] * len(views)
     for clip_id, idx in by_clip.items():
-        rel = files.get(clip_id, BenchLayout(bench).shard_entry_file(clip_id))
-        shard_path = bench / rel
-        own = field_path(bench, clip_id, rel)
-        fpath = own if fields_dir is None else field_path(bench, clip_id, rel, fields_dir)
+        shard_path = bench.shard_path(clip_id)
+        own = bench.field_path(clip_id)
+        fpath = own if fields_dir is None else bench.field_path(clip_id, fields_dir)
         if not fpath.is_file():
             raise NerfLocBenchError(f"clip {clip_id}: no fitted field at {fpath} (needed for "
                                     f"--refine{'' if split is None else f' on {split}'})")
