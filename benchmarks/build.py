@@ -52,7 +52,8 @@ def reference_evaluate(field, clip, images, ks, indices, height, width):
     """The held-out evaluation before issue 15: every pixel, ``field.render_rays`` in
     16384-ray chunks. Returns the mean PSNR (dB)."""
     import torch
-    from nerflocbench.nerf.fit import psnr, view_rays
+    from nerflocbench.nerf.heldout import psnr
+    from nerflocbench.nerf.render import view_rays
     scores = []
     with torch.no_grad():
         for i in indices:

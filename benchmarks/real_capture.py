@@ -302,7 +302,9 @@ def save_renders(res, clip, folder: Path) -> None:
     """``folder/field.pt`` and ``folder/heldout_<i>.png`` (frame | raw render | 4x |error|) of
     every held-out frame, at the training size."""
     import cv2
-    from nerflocbench.nerf.fit import load_views, render_image, save_field
+    from nerflocbench.nerf.fit import load_views
+    from nerflocbench.nerf.render import render_image
+    from nerflocbench.nerf.storage import save_field
     folder.mkdir(parents=True, exist_ok=True)
     save_field(res, folder)
     h, w = res.metrics["train_size"]

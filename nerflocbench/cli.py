@@ -584,7 +584,8 @@ def fit(ctx, clip_paths: tuple[Path, ...], preset: str, out_dir: Path | None,
     (or each CLIP's to --fields-dir DIR/<its shard name>/)."""
     from .dataset.layout import BenchLayout
     from .io import read_clip
-    from .nerf.fit import fit_clip, save_field, write_fit_report
+    from .nerf.fit import fit_clip, write_fit_report
+    from .nerf.storage import save_field
     if (out_dir is None) == (fields_dir is None):
         raise click.UsageError("give exactly one of --out and --fields-dir")
     if out_dir is not None and len(clip_paths) > 1:

@@ -31,10 +31,6 @@ from test_architecture_doc import (ROOT, cycles, file_imports, import_edges, imp
 #: removes each: issue 27's helpers (H1: networks and training, nerf; H2: dataset; H3: the
 #: method registry).
 KNOWN = {
-    # H1: the nerf cycles field <-> render and fit <-> heldout, fit <-> vanilla (lazy back edges)
-    ("nerflocbench.nerf.render", "nerflocbench.nerf.field"),
-    ("nerflocbench.nerf.heldout", "nerflocbench.nerf.fit"),
-    ("nerflocbench.nerf.vanilla", "nerflocbench.nerf.fit"),
     # H3: importing the baselines registers them with the trainer
     ("nerflocbench.baselines", "nerflocbench.training.trainer"),
 }

@@ -8,7 +8,8 @@ import pytest
 import torch
 
 from nerflocbench.nerf import fit_clip, load_field, save_field
-from nerflocbench.nerf.fit import heldout_split, render_image
+from nerflocbench.nerf.fit import heldout_split
+from nerflocbench.nerf.render import render_image
 from fixtures.toyscene import make_toy_clip
 
 
@@ -44,7 +45,7 @@ def test_tiny_fit_reaches_psnr(tiny_fit):
 
 def test_constant_image_scores_far_below_threshold(toy_clip):
     # calibration of the threshold above: the best constant colour per held-out frame
-    from nerflocbench.nerf.fit import psnr
+    from nerflocbench.nerf.heldout import psnr
     scores = []
     for i in heldout_split(toy_clip.num_frames)[1]:
         img = toy_clip.frame(i).astype(np.float32) / 255
@@ -145,7 +146,7 @@ def test_cli_fit_fields_dir_takes_several_clips_in_the_bench_layout(tmp_path):
 
 
 def test_heldout_pixels_fixed_and_distinct():
-    from nerflocbench.nerf.fit import heldout_pixels
+    from nerflocbench.nerf.heldout import heldout_pixels
     a, b = heldout_pixels(8, 120, 90, 2048), heldout_pixels(8, 120, 90, 2048)
     assert np.array_equal(a, b) and len(np.unique(a)) == 2048 and (np.diff(a) > 0).all()
     assert a.min() >= 0 and a.max() < 120 * 90
@@ -158,7 +159,9 @@ def test_heldout_psnr_of_the_subset_and_the_fast_renderer(tiny_fit, toy_clip):
     rendered by the field's own render_rays (the evaluation before issue 15): within 0.1 dB;
     smaller subsets within 0.1 dB x sqrt(2048 / pixels) (a mean over n pixels has a sampling
     error falling as 1 / sqrt(n))."""
-    from nerflocbench.nerf.fit import evaluate, load_views, psnr, view_rays
+    from nerflocbench.nerf.fit import evaluate, load_views
+    from nerflocbench.nerf.heldout import psnr
+    from nerflocbench.nerf.render import view_rays
     result, _ = tiny_fit
     field, h, w = result.field, 120, 90
     images, ks = load_views(toy_clip, w, h)

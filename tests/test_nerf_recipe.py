@@ -9,7 +9,9 @@ import torch
 from nerflocbench.nerf import fit_clip
 from nerflocbench.nerf.appearance import AffineAppearance, apply_affine, fit_affine
 from nerflocbench.nerf.field import GridField, gather, trilinear_corners
-from nerflocbench.nerf.fit import heldout_pixels, load_masks, load_views, psnr, render_image
+from nerflocbench.nerf.fit import load_masks, load_views
+from nerflocbench.nerf.heldout import heldout_pixels, psnr
+from nerflocbench.nerf.render import render_image
 from nerflocbench.nerf.heldout import align_frame, fit_pixels, half_pixels
 from nerflocbench.nerf.pose_refine import PoseCorrections, pose_errors, so3_exp
 from nerflocbench.io.clip import frames_from_arrays
@@ -60,7 +62,7 @@ def test_rays_with_gradients_render_the_same_colours():
     with torch.no_grad():
         field.grid.add_(torch.randn_like(field.grid, generator=torch.Generator().manual_seed(1)))
     field.update_occupancy()
-    from nerflocbench.nerf.fit import view_rays
+    from nerflocbench.nerf.render import view_rays
     o, d, _ = view_rays(clip.intrinsics[0], clip.cam_to_world[0], 32, 24)
     o, d = torch.from_numpy(o), torch.from_numpy(d)
     plain = field.render_rays(o, d)["color"]

@@ -8,7 +8,8 @@ import torch
 
 import nerflocbench.nerf as nerf
 from nerflocbench.nerf import load_field, save_field
-from nerflocbench.nerf.fit import load_views, view_rays
+from nerflocbench.nerf.fit import load_views
+from nerflocbench.nerf.render import view_rays
 from nerflocbench.nerf.vanilla import VanillaNeRF, _sample_pdf, fit_vanilla
 from fixtures.toyscene import make_toy_clip
 

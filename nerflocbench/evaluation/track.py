@@ -260,7 +260,7 @@ def write_overlay(path, doc: dict, clip, field=None, *, min_score: float = 0.5,
         else:
             if field is None:
                 raise NerfLocBenchError("the clip has no frames: pass its field to render them")
-            from ..nerf.fit import render_image
+            from ..nerf.render import render_image
             h, w = doc["size"]
             k = scale_intrinsics(np.asarray(clip.intrinsics[i], np.float64), w / clip.width,
                                  h / clip.height)

@@ -24,7 +24,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from .render import volume_render
+from .compositing import composite_selected, volume_render
 
 
 class RadianceField(nn.Module):
@@ -32,7 +32,7 @@ class RadianceField(nn.Module):
 
     Subclasses implement :meth:`query`; they may override :meth:`background`,
     :meth:`density`, :meth:`color` (faster partial queries) and :meth:`render_rays` (their own
-    sampling). To be saved with :func:`~nerflocbench.nerf.fit.save_field` they also implement
+    sampling). To be saved with :func:`~nerflocbench.nerf.storage.save_field` they also implement
     :meth:`config` (JSON-able keyword arguments of the constructor) and are registered in
     :data:`FIELD_TYPES`.
     """
@@ -186,34 +186,6 @@ def gather(grid: torch.Tensor, idx: torch.Tensor, w: torch.Tensor) -> torch.Tens
 
 
 # ----------------------------------------------------------------------------- grid field
-
-def composite_selected(sigma: torch.Tensor, rgb: torch.Tensor, sel: torch.Tensor,
-                       delta: torch.Tensor, t: torch.Tensor, background: torch.Tensor) -> dict:
-    """The grid field's compositing of the samples it evaluated.
-
-    Args:
-        sigma: (S,) density (1/m) and rgb (S, 3) of the selected samples; sel (S,) their flat
-            indices into the (R, N) samples of the rays; delta (R, N) segment lengths and t
-            (R, N) depths (metres); background (R, 3) the colour behind each ray.
-
-    Returns:
-        ``{"color": (R, 3), "depth": (R,), "opacity": (R,), "weights": (R, N)}``; unselected
-        samples are empty.
-    """
-    r, n = delta.shape
-    sd_sel = sigma * delta.reshape(-1)[sel]
-    sd = torch.zeros(r * n, dtype=sd_sel.dtype, device=sd_sel.device).index_put(
-        (sel,), sd_sel).reshape(r, n)
-    acc = torch.cumsum(sd, dim=1)
-    trans = torch.exp(-(acc - sd))
-    weights = trans * (1 - torch.exp(-sd))
-    w_sel = weights.reshape(-1)[sel]
-    color = torch.zeros(r, 3, dtype=rgb.dtype, device=rgb.device).index_add(
-        0, sel // n, w_sel[:, None] * rgb)
-    opacity = weights.sum(dim=1)
-    depth = (weights * t).sum(dim=1)
-    color = color + torch.exp(-acc[:, -1])[:, None] * background
-    return {"color": color, "depth": depth, "opacity": opacity, "weights": weights}
 
 class GridField(RadianceField):
     """Dense density + direct RGB grids over a warped, contracted space, with a background map.
@@ -530,7 +502,7 @@ class GridField(RadianceField):
                 + (v[:, :, 1:] - v[:, :, :-1]).pow(2).mean())
 
 
-#: name -> class, for :func:`~nerflocbench.nerf.fit.load_field`
+#: name -> class, for :func:`~nerflocbench.nerf.storage.load_field`
 FIELD_TYPES: dict[str, type] = {"GridField": GridField}
 
 

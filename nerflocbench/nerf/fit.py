@@ -1,4 +1,5 @@
-"""Fit the default radiance field to a clip; save and load fields.
+"""Fit the default radiance field to a clip, and score and report a fit (saving and loading a
+field: :mod:`.storage`).
 
 World frame of the clip, metres. Training frames are resized to the preset's portrait size
 with ``cv2.INTER_AREA`` and their intrinsics scaled exactly with
@@ -26,8 +27,6 @@ one is worth: ``benchmarks/real_capture.py``):
 
 from __future__ import annotations
 
-import json
-import math
 import time
 from dataclasses import dataclass, field as dc_field
 from pathlib import Path
@@ -40,15 +39,15 @@ from ..allocator import keep_freed_memory
 from ..atomic import write_json_atomic
 from ..devices import resolve_device
 from ..errors import NerfLocBenchError
-from ..geometry.cameras import camera_rays, scale_intrinsics
+from ..geometry.cameras import scale_intrinsics
 from ..progress import Progress
 from .appearance import AffineAppearance
 from .bounds import aabb_far, capture_focus, check_poses, scene_bounds
-from .field import FIELD_TYPES, GridField, RadianceField
-from .heldout import evaluate_aligned
+from .field import GridField, RadianceField
+from .heldout import evaluate_aligned, heldout_pixels, psnr
 from .pose_refine import PoseCorrections, pose_errors, poses_known_exact, refines_poses
 from .presets import FitPreset, get_preset
-from .render import FAST_RAYS_PER_CHUNK, grid_tables, render_rays
+from .render import render_image, view_rays
 
 HOLDOUT_EVERY = 8
 #: Pixels of each held-out frame that :func:`fit_clip`'s reported PSNR is measured on (a fixed,
@@ -57,7 +56,6 @@ HOLDOUT_EVERY = 8
 #: subset's PSNR stays close to that of every pixel (how close: docs/MEASUREMENTS.md, "What a
 #: default-preset build costs").
 HELDOUT_PIXELS = 8192
-HELDOUT_SEED = 15
 
 
 @dataclass
@@ -118,63 +116,6 @@ def load_views(clip, width: int, height: int):
     return np.stack(imgs), k
 
 
-def view_rays(k, c2w, height, width):
-    """Unit-direction rays of a view: origins (H*W, 3), dirs (H*W, 3) float32, and |d_z=1|."""
-    o, d = camera_rays(np.asarray(k, np.float64), height, width, np.asarray(c2w, np.float64))
-    norm = np.linalg.norm(d, axis=-1)
-    return (o.reshape(-1, 3).astype(np.float32), (d / norm[..., None]).reshape(-1, 3)
-            .astype(np.float32), norm.reshape(-1).astype(np.float32))
-
-
-@torch.no_grad()
-def render_image(field: RadianceField, k, c2w, height: int, width: int, chunk: int | None = None,
-                 device=None, pixels=None) -> dict:
-    """Render a view with ``field.render_rays`` (the default grid field: its fast equivalent,
-    :func:`~nerflocbench.nerf.render.render_rays`, equal up to float32 rounding):
-    ``color`` (H, W, 3), ``depth`` (H, W) camera depth in metres of the expected visible
-    surface (depth / opacity), ``opacity`` (H, W); float32 numpy.
-
-    ``pixels``: flat pixel indices (P,) into the H x W image; only those rays are rendered and
-    the arrays are (P, 3), (P,), (P,). ``chunk``: rays a chunk (default: the fast path's)."""
-    device = device or next(field.parameters()).device
-    o, d, norm = view_rays(k, c2w, height, width)
-    if pixels is not None:
-        pixels = np.asarray(pixels, dtype=np.int64)
-        o, d, norm = o[pixels], d[pixels], norm[pixels]
-    o, d = torch.from_numpy(o).to(device), torch.from_numpy(d).to(device)
-    if chunk is None:  # other fields: the chunk they were always rendered in
-        chunk = FAST_RAYS_PER_CHUNK if grid_tables(field) is not None else 16384
-    out = render_rays(field, o, d, rays_per_chunk=chunk)
-    col = out["color"].float().cpu().clamp(0, 1).numpy()
-    op = out["opacity"].float().cpu().numpy()
-    dep = out["depth"].float().cpu().numpy() / np.maximum(op, 1e-6) / norm
-    if pixels is None:
-        col, op, dep = (col.reshape(height, width, 3), op.reshape(height, width),
-                        dep.reshape(height, width))
-    return {"color": col, "depth": dep, "opacity": op}
-
-
-def heldout_pixels(frame: int, height: int, width: int, count: int | None,
-                   valid: np.ndarray | None = None) -> np.ndarray | None:
-    """The fixed pixel subset of a held-out frame: ``count`` distinct flat indices into the
-    H x W image, sorted, drawn with a generator seeded by the frame index alone (the same
-    pixels on every run, machine and thread count); None (all pixels) when ``count`` is None
-    or covers the image.
-
-    ``valid`` (H, W) bool: draw among the valid pixels only (then never None: every valid
-    pixel when ``count`` covers them); None: every pixel is valid (the draw above)."""
-    if valid is not None:
-        cand = np.flatnonzero(valid)
-        if count is None or count >= len(cand):
-            return cand
-        rng = np.random.default_rng([HELDOUT_SEED, int(frame)])
-        return np.sort(rng.choice(cand, int(count), replace=False))
-    if count is None or count >= height * width:
-        return None
-    rng = np.random.default_rng([HELDOUT_SEED, int(frame)])
-    return np.sort(rng.choice(height * width, int(count), replace=False))
-
-
 def load_masks(clip, width: int, height: int) -> np.ndarray | None:
     """(N, H, W) bool valid-pixel masks at the training size, or None when the clip marks
     every pixel valid (it has no ``valid_mask``, or it returns None for every frame).
@@ -199,12 +140,6 @@ def load_masks(clip, width: int, height: int) -> np.ndarray | None:
         any_invalid |= not m.all()
         masks.append(m)
     return np.stack(masks) if any_invalid else None
-
-
-def psnr(a: np.ndarray, b: np.ndarray) -> float:
-    """PSNR in dB of two images in [0, 1]."""
-    mse = float(np.mean((np.asarray(a, np.float64) - np.asarray(b, np.float64)) ** 2))
-    return 10 * math.log10(1.0 / max(mse, 1e-12))
 
 
 def _gt_depth(clip, i, width, height):
@@ -505,44 +440,6 @@ def _extra_optimizer(p: FitPreset, appearance, poses):
     if poses is not None:
         groups.append({"params": [poses.delta], "lr": p.lr_pose, "base_lr": p.lr_pose})
     return torch.optim.Adam(groups, betas=(0.9, 0.99)) if groups else None
-
-
-# ----------------------------------------------------------------------------- save / load
-def save_field(result_or_field, out_dir) -> Path:
-    """Write ``out_dir/field.pt``: ``{"type_config": JSON string, "state_dict": tensors}``.
-
-    Only tensors and strings are stored (loadable with ``torch.load(weights_only=True)``).
-    Returns the path written.
-    """
-    field = getattr(result_or_field, "field", result_or_field)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    cfg = json.dumps({"type": type(field).__name__, "config": field.config()})
-    state = {k: v.detach().cpu() for k, v in field.state_dict().items()}
-    path = out / "field.pt"
-    torch.save({"type_config": cfg, "state_dict": state}, path)
-    return path
-
-
-def load_field(path, device="cpu") -> RadianceField:
-    """Rebuild a field saved by :func:`save_field` (``path`` = the file or its folder)."""
-    from . import vanilla  # noqa: F401  (registers VanillaNeRF)
-    path = Path(path)
-    if path.is_dir():
-        path = path / "field.pt"
-    try:  # whatever the bytes are (a foreign pickle, a list, a wrong config): one line
-        blob = torch.load(path, map_location=device, weights_only=True)
-        meta = json.loads(blob["type_config"])
-        cls = FIELD_TYPES[meta["type"]]
-        field = cls(**meta["config"])
-        state = blob["state_dict"]
-        if isinstance(field, GridField):
-            field.occupancy = state["occupancy"].clone()
-        field.load_state_dict(state)
-    except Exception as exc:  # noqa: BLE001
-        from ..errors import one_line
-        raise NerfLocBenchError(f"{path}: not a saved field ({one_line(exc, 160)})") from None
-    return field.to(device)
 
 
 def write_fit_report(result: FitResult, clip, out_dir) -> None:

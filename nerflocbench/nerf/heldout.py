@@ -2,7 +2,7 @@
 
 Held-out frames are fixed (:func:`~nerflocbench.nerf.fit.heldout_split`: frames 0, 8, 16, ...
 of the clip, whatever the capture; a fit reports them in ``metrics["heldout_frames"]``), and
-so are the pixels scored (:func:`~nerflocbench.nerf.fit.heldout_pixels`: a seeded subset,
+so are the pixels scored (:func:`heldout_pixels`: a seeded subset,
 drawn among the frame's valid pixels where the clip marks some invalid, e.g. the black border
 of an undistorted frame).
 
@@ -23,16 +23,48 @@ Every variant of ``benchmarks/real_capture.py`` is scored under both, whatever i
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import torch
 
 from .appearance import apply_affine, fit_affine
 from .pose_refine import PoseCorrections
+from .render import render_image, view_rays
 
 #: Seed of the left-half pixels an ``aligned`` frame is fitted on (beside the frame index).
 ALIGN_SEED = 16
 #: Adam's learning rate of a held-out frame's pose correction (radians; camera distances).
 ALIGN_LR = 2e-3
+#: Seed of a held-out frame's fixed pixel subset (beside the frame index).
+HELDOUT_SEED = 15
+
+
+def heldout_pixels(frame: int, height: int, width: int, count: int | None,
+                   valid: np.ndarray | None = None) -> np.ndarray | None:
+    """The fixed pixel subset of a held-out frame: ``count`` distinct flat indices into the
+    H x W image, sorted, drawn with a generator seeded by the frame index alone (the same
+    pixels on every run, machine and thread count); None (all pixels) when ``count`` is None
+    or covers the image.
+
+    ``valid`` (H, W) bool: draw among the valid pixels only (then never None: every valid
+    pixel when ``count`` covers them); None: every pixel is valid (the draw above)."""
+    if valid is not None:
+        cand = np.flatnonzero(valid)
+        if count is None or count >= len(cand):
+            return cand
+        rng = np.random.default_rng([HELDOUT_SEED, int(frame)])
+        return np.sort(rng.choice(cand, int(count), replace=False))
+    if count is None or count >= height * width:
+        return None
+    rng = np.random.default_rng([HELDOUT_SEED, int(frame)])
+    return np.sort(rng.choice(height * width, int(count), replace=False))
+
+
+def psnr(a: np.ndarray, b: np.ndarray) -> float:
+    """PSNR in dB of two images in [0, 1]."""
+    mse = float(np.mean((np.asarray(a, np.float64) - np.asarray(b, np.float64)) ** 2))
+    return 10 * math.log10(1.0 / max(mse, 1e-12))
 
 
 def half_pixels(valid: np.ndarray, side: str) -> np.ndarray:
@@ -87,7 +119,6 @@ def align_frame(field, k, c2w, image: np.ndarray, valid: np.ndarray, frame: int,
         ``{"c2w": (4, 4) corrected pose, "transform": (3, 4) [A | b] colour, "rotation_deg",
         "translation" (metres)}``.
     """
-    from .fit import view_rays
     device = device or next(field.parameters()).device
     h, w = image.shape[:2]
     pix = fit_pixels(frame, valid, rays)
@@ -129,9 +160,8 @@ def evaluate_aligned(field, images, ks, cam_to_world, indices, height: int, widt
 
     ``images`` (N, H, W, 3) float in [0, 1], ``ks`` (N, 3, 3), ``cam_to_world`` (N, 4, 4),
     ``masks`` (N, H, W) bool or None; ``pixels``: the held-out subset's size
-    (:func:`~nerflocbench.nerf.fit.heldout_pixels`), of which the right half is scored.
+    (:func:`heldout_pixels`), of which the right half is scored.
     """
-    from .fit import heldout_pixels, psnr, render_image
     out = {"psnr": float("nan"), "per_frame": [], "rotation_deg": [], "translation": []}
     for i in indices:
         valid = np.ones((height, width), bool) if masks is None else masks[i]

@@ -1,4 +1,7 @@
-"""Volume rendering as the NeRF paper writes it, and the chunked query/render path of one view.
+"""The chunked query and render path of one view, and rendering a view's image or pixels.
+
+The compositing itself (``volume_render``, as the NeRF paper writes it) is
+:mod:`.compositing`'s.
 
 Conventions: world frame of the clip, metres. Rays of a view come from
 :func:`nerflocbench.geometry.cameras.camera_rays`: pixel centres, directions with a unit
@@ -16,56 +19,12 @@ import torch
 import torch.nn.functional as F
 
 from ..geometry.cameras import camera_rays, invert_pose
+from .compositing import composite_selected, volume_render
+from .field import GridField, RadianceField
 
 #: Default density below which :func:`render_view` does not evaluate a sample's colour (stored
 #: as 0), per metre. A sample with sigma < 0.01 /m over a 5 cm segment has opacity < 5e-4.
 DEFAULT_SKIP_SIGMA = 1e-2
-
-
-def volume_render(rgb: torch.Tensor, sigma: torch.Tensor, t: torch.Tensor, far, ray_norm=1.0
-                  ) -> dict:
-    """Composite samples along rays exactly as the NeRF paper writes it.
-
-    With ``delta_k = (t_{k+1} - t_k) * ray_norm`` (the last segment ends at ``far``:
-    ``delta_N = (far - t_N) * ray_norm``), metres::
-
-        T_k = exp(-sum_{k' < k} sigma_k' delta_k')
-        w_k = T_k (1 - exp(-sigma_k delta_k))
-        color = sum_k w_k c_k,  depth = sum_k w_k t_k,  opacity = sum_k w_k
-
-    ``depth`` is *not* divided by ``opacity`` (it is in the units of ``t``); divide yourself
-    where you need the expected depth of the visible surface only. Negative segment lengths
-    (``far < t_N`` or unsorted ``t``) are clamped to 0. No background is added.
-
-    Args:
-        rgb: (..., N, 3) colours in [0, 1].
-        sigma: (..., N) densities >= 0, per metre.
-        t: (..., N) or (N,) sample parameters, increasing along each ray.
-        far: (...) tensor or float, parameter where the last segment ends.
-        ray_norm: (...) tensor or float, metres per unit of ``t`` (``|d|``; 1 for unit rays).
-
-    Returns:
-        dict with ``color`` (..., 3), ``depth`` (...), ``opacity`` (...), ``weights`` (..., N).
-    """
-    t = torch.as_tensor(t, dtype=sigma.dtype, device=sigma.device)
-    t = t.expand(sigma.shape)
-    far_t = torch.as_tensor(far, dtype=sigma.dtype, device=sigma.device)
-    far_t = far_t.expand(sigma.shape[:-1]).unsqueeze(-1)
-    norm = torch.as_tensor(ray_norm, dtype=sigma.dtype, device=sigma.device)
-    norm = norm.expand(sigma.shape[:-1]).unsqueeze(-1)
-    delta = torch.cat([t[..., 1:] - t[..., :-1], far_t - t[..., -1:]], dim=-1)
-    delta = delta.clamp_min(0) * norm
-    sd = sigma * delta
-    # exclusive cumulative sum: optical depth before sample k
-    acc = torch.cumsum(sd, dim=-1)
-    trans = torch.exp(-(acc - sd))
-    weights = trans * (1.0 - torch.exp(-sd))
-    return {
-        "color": (weights.unsqueeze(-1) * rgb).sum(dim=-2),
-        "depth": (weights * t).sum(dim=-1),
-        "opacity": weights.sum(dim=-1),
-        "weights": weights,
-    }
 
 
 def _box_slab(origins: np.ndarray, dirs: np.ndarray, lo: np.ndarray, hi: np.ndarray):
@@ -299,7 +258,6 @@ def grid_tables(field) -> GridTables | None:
     :class:`~nerflocbench.nerf.field.GridField` (a subclass may sample or query otherwise:
     it gets the reference path). Rebuilt whenever the grid or the occupancy changed (a
     new tensor, or an in-place update: their version counters)."""
-    from .field import GridField
     if type(field) is not GridField:
         return None
     key = _tables_key(field)
@@ -384,7 +342,6 @@ def _grid_render_rays(field, tables: GridTables, origins: torch.Tensor, dirs: to
     v = tables.trilinear(w.reshape(3, -1).t()[sel])
     rgb = torch.sigmoid(v[1:]).t()
     sigma = F.softplus(v[0]) / field.density_unit
-    from .field import composite_selected   # (field imports this module)
     out = composite_selected(sigma, rgb, sel, delta, t, field.background(dirs))
     del out["weights"]
     return out
@@ -514,3 +471,39 @@ def render_view(field, k, cam_to_world, height: int, width: int, t, far, *, chun
         "depth": depth.reshape(height, width).numpy(),
         "opacity": opacity.reshape(height, width).numpy(),
     }
+
+
+def view_rays(k, c2w, height, width):
+    """Unit-direction rays of a view: origins (H*W, 3), dirs (H*W, 3) float32, and |d_z=1|."""
+    o, d = camera_rays(np.asarray(k, np.float64), height, width, np.asarray(c2w, np.float64))
+    norm = np.linalg.norm(d, axis=-1)
+    return (o.reshape(-1, 3).astype(np.float32), (d / norm[..., None]).reshape(-1, 3)
+            .astype(np.float32), norm.reshape(-1).astype(np.float32))
+
+
+@torch.no_grad()
+def render_image(field: RadianceField, k, c2w, height: int, width: int, chunk: int | None = None,
+                 device=None, pixels=None) -> dict:
+    """Render a view with ``field.render_rays`` (the default grid field: its fast equivalent,
+    :func:`~nerflocbench.nerf.render.render_rays`, equal up to float32 rounding):
+    ``color`` (H, W, 3), ``depth`` (H, W) camera depth in metres of the expected visible
+    surface (depth / opacity), ``opacity`` (H, W); float32 numpy.
+
+    ``pixels``: flat pixel indices (P,) into the H x W image; only those rays are rendered and
+    the arrays are (P, 3), (P,), (P,). ``chunk``: rays a chunk (default: the fast path's)."""
+    device = device or next(field.parameters()).device
+    o, d, norm = view_rays(k, c2w, height, width)
+    if pixels is not None:
+        pixels = np.asarray(pixels, dtype=np.int64)
+        o, d, norm = o[pixels], d[pixels], norm[pixels]
+    o, d = torch.from_numpy(o).to(device), torch.from_numpy(d).to(device)
+    if chunk is None:  # other fields: the chunk they were always rendered in
+        chunk = FAST_RAYS_PER_CHUNK if grid_tables(field) is not None else 16384
+    out = render_rays(field, o, d, rays_per_chunk=chunk)
+    col = out["color"].float().cpu().clamp(0, 1).numpy()
+    op = out["opacity"].float().cpu().numpy()
+    dep = out["depth"].float().cpu().numpy() / np.maximum(op, 1e-6) / norm
+    if pixels is None:
+        col, op, dep = (col.reshape(height, width, 3), op.reshape(height, width),
+                        dep.reshape(height, width))
+    return {"color": col, "depth": dep, "opacity": op}

@@ -5,7 +5,7 @@ networks and hierarchical sampling. World frame, metres.
 It is the benchmark's, not a supported way to build a benchmark: no NeRF preset of ``build``
 or ``fit`` selects it (``--nerf-preset vanilla`` is refused) and :mod:`nerflocbench.nerf` does
 not export it; import it from this module. It is registered as a field type only so that a
-saved one loads (:func:`~nerflocbench.nerf.fit.load_field`). Tested in ``tests/test_vanilla.py``.
+saved one loads (:func:`~nerflocbench.nerf.storage.load_field`). Tested in ``tests/test_vanilla.py``.
 
 Inputs are normalised as ``(x - center) / scale`` before the encoding (10 frequencies for
 positions, 4 for directions). Rays are sampled in [near, far] metres (from the scene: the
@@ -25,7 +25,8 @@ import torch.nn.functional as F
 
 from ..progress import Progress
 from .field import RadianceField, register_field
-from .render import volume_render
+from .compositing import volume_render
+from .render import view_rays
 
 
 def positional_encoding(x: torch.Tensor, num_freqs: int) -> torch.Tensor:
@@ -161,7 +162,7 @@ def fit_vanilla(clip, *, duration: float = 600.0, seed: int = 0, threads: int | 
     """
     from ..devices import resolve_device
     from .bounds import scene_bounds
-    from .fit import evaluate, heldout_split, load_views, view_rays
+    from .fit import evaluate, heldout_split, load_views
 
     dev = resolve_device(device)
     old = torch.get_num_threads()
