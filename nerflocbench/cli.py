@@ -723,7 +723,7 @@ def score(ctx, method, checkpoint, predictions_file, bench, split, protocol, sym
           threads) -> None:
     """Score a checkpoint, a predictions.json or a reference row (--method
     prior|gt-snapped|geometric alone) on a benchmark split; print the table."""
-    from .dataset.verify import verify_bench
+    from .dataset.bench import Bench
     from .evaluation.reference import (REFERENCE_ALIASES, REFERENCE_KINDS, REFERENCE_READS,
                                        score_reference)
     from .evaluation.reports import format_table
@@ -756,8 +756,9 @@ def score(ctx, method, checkpoint, predictions_file, bench, split, protocol, sym
                                     f"checkpoint (the method is read from it; leave out "
                                     f"--method or name {trained!r})")
         method = trained
-    # what is read is checked first: the prior also reads the train split
-    verify_bench(bench, [split] + [s for s in REFERENCE_READS.get(method, ()) if s != split])
+    # what is read is checked first: the prior also reads the train split; the bench is read
+    # and verified once here, then handed down (the manifest is not read again)
+    bench = Bench.open(bench, [split] + [s for s in REFERENCE_READS.get(method, ()) if s != split])
     threads = _threads(threads)
     refine = refine or refine_fields is not None
     if method in REFERENCE_KINDS:

@@ -52,14 +52,20 @@ class Bench(os.PathLike):
     # ---------------------------------------------------------------- opening
     @classmethod
     def read(cls, path: str | os.PathLike) -> "Bench":
-        """The benchmark at ``path`` with its manifest read, not verified (the torch dataset's
-        way: it reads what it is given).
+        """The benchmark at ``path`` with its manifest read, not verified yet (the torch
+        dataset's way: it reads what it is given; the readers above verify what they read
+        through :meth:`verify`).
 
         Raises:
-            NerfLocBenchError: one line, when the manifest is missing, not JSON or not an
-                object.
+            ShardError: one line, when the manifest is missing, not JSON or not an object (the
+                lines :func:`~.verify.verify_bench` gives for them).
         """
-        doc, raw = load_manifest(path)
+        try:
+            doc, raw = load_manifest(path)
+        except ShardError:
+            raise
+        except NerfLocBenchError as exc:
+            raise ShardError(str(exc)) from None
         return cls(path, doc, raw)
 
     @classmethod
@@ -72,13 +78,7 @@ class Bench(os.PathLike):
             ShardError: one line naming the file and its first problem (a missing or unreadable
                 manifest included), as :func:`~.verify.verify_bench` gives it.
         """
-        try:
-            doc, raw = load_manifest(path)
-        except ShardError:
-            raise
-        except NerfLocBenchError as exc:
-            raise ShardError(str(exc)) from None
-        return cls(path, doc, raw).verify(splits, checksums=checksums)
+        return cls.read(path).verify(splits, checksums=checksums)
 
     @classmethod
     def of(cls, bench: "Bench | str | os.PathLike", splits: Iterable[str] | None = None, *,
@@ -111,6 +111,12 @@ class Bench(os.PathLike):
         return self
 
     # ---------------------------------------------------------------- what it holds
+    @property
+    def opened_manifest(self) -> tuple[dict, bytes]:
+        """(manifest, the file's bytes) as read when opened: what
+        :func:`~.manifest.load_manifest` returns for this object instead of reading again."""
+        return self.manifest, self._raw
+
     @cached_property
     def manifest_hash(self) -> str:
         """:func:`~.manifest.manifest_doc_hash` of the manifest (the hash runs record)."""

@@ -35,9 +35,15 @@ def load_manifest(bench_dir: str | os.PathLike) -> tuple[dict, bytes]:
     sha256 older checkpoints and metrics recorded, :func:`is_manifest_hash`): the one read of
     ``manifest.json``.
 
+    ``bench_dir`` may be an open :class:`~nerflocbench.dataset.bench.Bench`: then its manifest,
+    read when it was opened, is returned without reading the file again.
+
     Raises:
         NerfLocBenchError: one line, when it is missing, not valid JSON or not a JSON object.
     """
+    opened = getattr(bench_dir, "opened_manifest", None)
+    if opened is not None:
+        return opened
     layout = BenchLayout(bench_dir)
     path = layout.manifest
     if not path.is_file():

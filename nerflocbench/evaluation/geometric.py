@@ -118,7 +118,7 @@ def class_sizes(bench_dir: str | os.PathLike, split: str = "train") -> dict[str,
     visibility > 0) of ``split`` (:func:`upright_size`; one box per object and view)."""
     from .ground_truth import load_ground_truth
 
-    gt, _ = load_ground_truth(bench_dir, split)
+    gt, _ = load_ground_truth(bench_dir, split)   # once per Bench (and split)
     per: dict[str, list[np.ndarray]] = {}
     for g in gt:
         keep = ~np.asarray(g.gt_ignore, bool) & (np.asarray(g.gt_visibility) > 0)
@@ -257,6 +257,8 @@ def geometric_predictions(bench_dir: str | os.PathLike, split: str,
     """Predictions (the shared format: ``[{"shard", "view", "boxes": [{"corners",
     "fitted_corners", "category", "score"}]}]``) of the detector for every view of ``split``;
     ``sizes`` default to :func:`class_sizes` of ``train``."""
+    from ..dataset.bench import Bench
+    bench_dir = Bench.of(bench_dir, verify=False)  # read once; the loads below verify
     sizes = class_sizes(bench_dir, "train") if sizes is None else sizes
     items = _split_items(bench_dir, split, config.streams) if items is None else items
     views = []
@@ -289,8 +291,11 @@ def choose_geometric(bench_dir: str | os.PathLike, split: str = "val",
     in the order tried."""
     from .ground_truth import load_ground_truth
 
+    from ..dataset.bench import Bench
+
     if split.startswith("test"):
         raise NerfLocBenchError(f"geometric thresholds are chosen on val, not on {split!r}")
+    bench_dir = Bench.of(bench_dir, verify=False)  # read once; the loads below verify
     sizes = class_sizes(bench_dir, "train")
     gt = load_ground_truth(bench_dir, split)
     items = _split_items(bench_dir, split, start.streams)
@@ -333,7 +338,10 @@ def score_geometric(bench_dir: str | os.PathLike, split: str = "test-scenes",
     from .protocols import get_protocol
     from .scoring import score_predictions
 
+    from ..dataset.bench import Bench
+
     get_protocol(protocol)
+    bench_dir = Bench.of(bench_dir, verify=False)  # read once; the loads below verify
     chosen_by = "given"
     if config is None:
         config, _ = choose_geometric(bench_dir, choose_on, log=log)

@@ -68,6 +68,11 @@ def load_ground_truth(bench_dir: str | os.PathLike, split: str = "test-scenes",
                       exclude_poor_fits: bool = True) -> tuple[list[GroundTruthView], dict]:
     """Ground truth of the views of ``split``, in dataset order.
 
+    ``bench_dir``: a :class:`~nerflocbench.dataset.bench.Bench`, or its folder (opened here).
+    The ground truth of a split is read once per :class:`~nerflocbench.dataset.bench.Bench`
+    (:meth:`~nerflocbench.dataset.bench.Bench.memo`): a second call with the same bench,
+    split and ``exclude_poor_fits`` returns the same objects, which callers must not change.
+
     Returns ``(views, info)`` with ``info`` = ``{"manifest_hash", "schema_version",
     "index": BenchIndex, "excluded_poor_fits": [clip ids]}``.
 
@@ -76,20 +81,29 @@ def load_ground_truth(bench_dir: str | os.PathLike, split: str = "test-scenes",
             ``split`` (values and manifest consistency; the checksums are the commands' to
             check), one line naming the file.
     """
-    import torch
-
-    from ..dataset.manifest import manifest_hash
-    from ..dataset.reader import open_shard
-    from ..dataset.schema import OBJECTRON_CLASSES
-    from ..dataset.verify import verify_bench
-    from ..dataset.torch_dataset import NeRFLocDataset
-    from ..training.detections import gt_ignore
+    from ..dataset.bench import Bench
 
     check_split(split)
     # the one verification (values and manifest; the commands have checked the checksums):
     # no NaN intrinsics dropping boxes, no phantom class ids, each clip once, in its split
-    verify_bench(bench_dir, [split], checksums=False)
-    ds = NeRFLocDataset(bench_dir, split, streams=("fine",), modality="C",
+    bench = Bench.of(bench_dir, [split], checksums=False)
+    return bench.memo(("ground_truth", split, bool(exclude_poor_fits)),
+                      lambda: _read_ground_truth(bench, split, exclude_poor_fits))
+
+
+def _read_ground_truth(bench, split: str, exclude_poor_fits: bool
+                       ) -> tuple[list[GroundTruthView], dict]:
+    """:func:`load_ground_truth` of a verified :class:`~nerflocbench.dataset.bench.Bench`,
+    read from its shards."""
+    import torch
+
+    from ..dataset.reader import open_shard
+    from ..dataset.schema import OBJECTRON_CLASSES
+    from ..dataset.torch_dataset import NeRFLocDataset
+    from ..training.detections import gt_ignore
+
+    bench_dir = bench.root
+    ds = NeRFLocDataset(bench, split, streams=("fine",), modality="C",
                         exclude_poor_fits=exclude_poor_fits)
     manifest = ds.manifest
     by_file: dict[str, list[tuple[str, int]]] = {}
@@ -129,6 +143,6 @@ def load_ground_truth(bench_dir: str | os.PathLike, split: str = "test-scenes",
                        {(g.shard, g.view) for g in views}, classes)
     excluded = [e["clip_id"] for e in manifest["shards"]
                 if exclude_poor_fits and e.get("poor_fit")]
-    return views, {"manifest_hash": manifest_hash(bench_dir),
+    return views, {"manifest_hash": bench.manifest_hash,
                    "schema_version": manifest.get("schema_version"), "index": index,
                    "excluded_poor_fits": excluded}

@@ -112,9 +112,11 @@ def prior_boxes(bench_dir: str | os.PathLike, split: str = "train") -> dict[str,
     Raises:
         NerfLocBenchError: ``split`` has no counted box.
     """
+    from ..dataset.bench import Bench
     from ..geometry.boxes import box_from_corners, corners_from_box
     from .ground_truth import load_ground_truth
 
+    bench_dir = Bench.of(bench_dir, verify=False)  # read once; the loads below verify
     gt, _ = load_ground_truth(bench_dir, split)
     data = view_data(bench_dir, split)
     per_class: dict[str, list[np.ndarray]] = {}
@@ -147,6 +149,8 @@ def prior_predictions(bench_dir: str | os.PathLike, split: str,
     one box per class of ``prior`` (default :func:`prior_boxes` of ``train_split``), the
     normalised mean corners denormalised with that view's ``t``, metres; score = the class
     frequency. ``corners`` and ``fitted_corners`` are equal (a similarity of a true box)."""
+    from ..dataset.bench import Bench
+    bench_dir = Bench.of(bench_dir, verify=False)  # read once; the loads below verify
     prior = prior_boxes(bench_dir, train_split) if prior is None else prior
     views = []
     for (shard, view), d in view_data(bench_dir, split).items():
@@ -201,8 +205,10 @@ def oracle_predictions(bench_dir: str | os.PathLike, split: str,
     """Views of ``split`` in the shared predictions format (the ``gt-snapped`` row): every gt
     box of the view (also ignored ones) through :func:`snap_to_grid` with the view's ``t``, fine ``K`` and H x W,
     its own class, score 1.0; ``corners`` = ``fitted_corners`` = the 8 moved corners."""
+    from ..dataset.bench import Bench
     from .ground_truth import load_ground_truth
 
+    bench_dir = Bench.of(bench_dir, verify=False)  # read once; the loads below verify
     gt, _ = ground_truth if ground_truth is not None else load_ground_truth(bench_dir, split)
     data = view_data(bench_dir, split)
     views = []
@@ -232,7 +238,9 @@ def reference_predictions(bench_dir: str | os.PathLike, split: str, kind: str,
     :func:`~nerflocbench.evaluation.predictions.write_predictions`) of reference ``kind``
     (:data:`REFERENCE_KINDS`; ``geometric`` with its thresholds chosen on ``val``) for every
     view of ``split``."""
+    from ..dataset.bench import Bench
     kind = _check_kind(kind)
+    bench_dir = Bench.of(bench_dir, verify=False)  # read once; the loads below verify
     if kind == "prior":
         return prior_predictions(bench_dir, split)
     if kind == "geometric":
@@ -248,6 +256,7 @@ def score_reference(bench_dir: str | os.PathLike, split: str = "test-scenes", ki
     """:func:`reference_predictions` scored by :func:`~.scoring.score_predictions` (same
     options); ``metrics["method"]`` = ``kind``; for ``prior`` ``train_manifest_hash`` = the
     benchmark's (the prior is fitted on its ``train`` split). Returns a ``ScoreResult``."""
+    from ..dataset.bench import Bench
     from .protocols import get_protocol
     from .ground_truth import load_ground_truth
     from .metadata import run_metadata
@@ -262,6 +271,7 @@ def score_reference(bench_dir: str | os.PathLike, split: str = "test-scenes", ki
                                     "protocol's thresholds; give neither top_k nor thresholds")
         return score_geometric(bench_dir, split, protocol=protocol, symmetric=symmetric,
                                refine=refine)
+    bench_dir = Bench.of(bench_dir, verify=False)  # read once; the loads below verify
     gt = load_ground_truth(bench_dir, split)
     views = reference_predictions(bench_dir, split, kind, ground_truth=gt)
     meta = run_metadata()

@@ -149,6 +149,16 @@ class ScoreResult:
     symmetric_accumulation: Accumulation | None = None
 
 
+def _open_bench(bench_dir, split: str):
+    """``bench_dir`` as a :class:`~nerflocbench.dataset.bench.Bench` (the one given, or its
+    folder read once here), verified for ``split`` (values and manifest; the commands verify
+    the checksums at their top): what the functions below hand down, so that one scoring reads
+    the manifest once."""
+    from ..dataset.bench import Bench
+    check_split(split)
+    return Bench.of(bench_dir, [split], checksums=False)
+
+
 def _now() -> str:
     return _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat()
 
@@ -174,7 +184,8 @@ def score_predictions(predictions, bench_dir: str | os.PathLike, split: str = "t
 
     Args:
         predictions: a ``predictions.json`` path, its parsed dict, or its ``views`` list.
-        bench_dir: the benchmark (``manifest.json`` + ``shards/``).
+        bench_dir: the benchmark (``manifest.json`` + ``shards/``): a
+            :class:`~nerflocbench.dataset.bench.Bench`, or its folder (opened once here).
         split: ``train``, ``val``, ``test-scenes`` (the leaderboard's), ``test-views``, ``all``.
         protocol: ``ranked`` (default), ``objectron`` or ``nerfloc-paper``.
         symmetric: also score with the symmetric IoU for cup and bottle (``metrics
@@ -208,6 +219,8 @@ def score_predictions(predictions, bench_dir: str | os.PathLike, split: str = "t
         doc = read_predictions_file(predictions)
     else:
         doc = predictions
+    if ground_truth is None:
+        bench_dir = _open_bench(bench_dir, split)
     gt, info = ground_truth if ground_truth is not None else load_ground_truth(bench_dir, split)
     preds, stats = check_predictions(doc, info["index"], source, top_k,
                                      refinement_output=refinement_output)
@@ -300,8 +313,7 @@ def predict_split(checkpoint: str | os.PathLike, bench_dir: str | os.PathLike,
     from ..training.trainer import METHODS, load_plugins, check_bench_config, load_model
 
     check_split(split)
-    from ..dataset.verify import verify_bench
-    verify_bench(bench_dir, [split], checksums=False)  # values and manifest (score: checksums)
+    bench_dir = _open_bench(bench_dir, split)  # values and manifest (score: checksums)
     load_plugins()
     if method is not None and method not in METHODS:
         raise NerfLocBenchError(f"unknown method {method!r}; registered: "
@@ -339,7 +351,8 @@ def score_checkpoint(checkpoint: str | os.PathLike, bench_dir: str | os.PathLike
                      refine_fields: str | os.PathLike | None = None) -> ScoreResult:
     """:func:`predict_split` then :func:`score_predictions` (metadata from the checkpoint)."""
     get_protocol(protocol)
-    gt = load_ground_truth(bench_dir, split)  # fail early on a bad bench or split; read once
+    bench_dir = _open_bench(bench_dir, split)  # fail early on a bad bench or split; read once
+    gt = load_ground_truth(bench_dir, split)
     views, state = predict_split(checkpoint, bench_dir, split, method=method,
                                  batch_size=batch_size, device=device, top_k=top_k)
     meta = run_metadata(state, checkpoint)
