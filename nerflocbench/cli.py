@@ -672,8 +672,30 @@ def track(ctx, checkpoint, clip_path, bench_dir, field_path, out_dir, every, as_
 # --------------------------------------------------------------------------------------------
 # scoring, leaderboard, ablation (nerflocbench.evaluation)
 # --------------------------------------------------------------------------------------------
-_SCORE_SPLITS = ["train", "val", "test-scenes", "test-views", "all"]
-_PROTOCOLS = ["ranked", "objectron", "nerfloc-paper"]
+def _score_splits() -> list[str]:
+    """The split names of ``--split``, from their one home (a module without numpy)."""
+    from .dataset.splits import SCORING_SPLITS
+    return list(SCORING_SPLITS)
+
+
+class _ProtocolChoice(click.Choice):
+    """``--protocol``'s choices, read from :data:`nerflocbench.evaluation.protocols.PROTOCOL_NAMES`
+    when a command's options are first shown or parsed (so that the CLI starts without numpy)."""
+
+    def __init__(self) -> None:
+        super().__init__(())
+
+    @property
+    def choices(self):
+        from .evaluation.protocols import PROTOCOL_NAMES
+        return PROTOCOL_NAMES
+
+    @choices.setter
+    def choices(self, _ignored) -> None:
+        pass
+
+
+_SCORE_SPLITS = _score_splits()
 
 
 @main.command()
@@ -694,7 +716,7 @@ _PROTOCOLS = ["ranked", "objectron", "nerfloc-paper"]
               type=click.Path(exists=True, file_okay=False, path_type=Path))
 @click.option("--split", type=click.Choice(_SCORE_SPLITS), default="test-scenes",
               show_default=True)
-@click.option("--protocol", type=click.Choice(_PROTOCOLS), default="ranked", show_default=True)
+@click.option("--protocol", type=_ProtocolChoice(), default="ranked", show_default=True)
 @click.option("--symmetric", is_flag=True,
               help="Also report the symmetric IoU for cup and bottle (its own block).")
 @click.option("--refine", is_flag=True,
@@ -825,7 +847,7 @@ def leaderboard_export(ctx, runs_dir, fmt, out_file) -> None:
               default=Path("runs/ablate"), show_default=True)
 @click.option("--split", type=click.Choice(_SCORE_SPLITS), default="test-scenes",
               show_default=True)
-@click.option("--protocol", type=click.Choice(_PROTOCOLS), default="ranked", show_default=True)
+@click.option("--protocol", type=_ProtocolChoice(), default="ranked", show_default=True)
 @click.option("--epochs", type=click.IntRange(min=1), default=None,
               help="Override the preset's.")
 @click.option("--batch-size", type=click.IntRange(min=1), default=None,

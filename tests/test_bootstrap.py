@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from nerflocbench.evaluation.bootstrap import bootstrap_intervals
-from nerflocbench.evaluation.protocols import evaluate
+from nerflocbench.evaluation.protocols import PROTOCOL_NAMES, evaluate
 from nerflocbench.evaluation.scoring import score_records
 from nerflocbench.geometry.boxes import corners_from_box
 
@@ -65,7 +65,7 @@ def test_level_and_empty_records():
     assert bootstrap_intervals([], "ranked")["mAP"] == {}
 
 
-@pytest.mark.parametrize("protocol", ["ranked", "nerfloc-paper", "objectron"])
+@pytest.mark.parametrize("protocol", PROTOCOL_NAMES)
 def test_each_replicate_is_the_protocol_over_the_drawn_clips(protocol):
     # the fast path (each clip's part of the walk, concatenated) against the protocol run on
     # the drawn clips' views themselves, replicate by replicate

@@ -18,6 +18,7 @@ from nerflocbench.evaluation import (
     objectron_sequence_ap,
     threshold_key,
 )
+from nerflocbench.evaluation.protocols import PROTOCOL_NAMES
 
 PAPER_KEYS = ["0.1", "0.2", "0.25", "0.3", "0.4", "0.5", "0.6", "0.7", "0.8", "0.9"]
 RANKED_KEYS = ["0.1", "0.2", "0.3", "0.4", "0.5", "0.6", "0.7", "0.8", "0.9"]
@@ -25,6 +26,8 @@ RANKED_KEYS = ["0.1", "0.2", "0.3", "0.4", "0.5", "0.6", "0.7", "0.8", "0.9"]
 
 def test_protocol_table_and_keys():
     assert list(PROTOCOLS) == ["ranked", "nerfloc-paper", "objectron"]
+    assert PROTOCOL_NAMES == tuple(PROTOCOLS)
+    assert all(PROTOCOLS[name].name == name for name in PROTOCOL_NAMES)
     assert [threshold_key(t) for t in RANKED_THRESHOLDS] == RANKED_KEYS
     assert [threshold_key(t) for t in PAPER_THRESHOLDS] == PAPER_KEYS
     assert get_protocol("ranked").strict is False
@@ -518,7 +521,7 @@ def test_pair_ious_is_the_one_pairing(iou_module, seed):
         np.testing.assert_array_equal(p.ious, m)
 
 
-@pytest.mark.parametrize("protocol", ["ranked", "nerfloc-paper", "objectron"])
+@pytest.mark.parametrize("protocol", PROTOCOL_NAMES)
 def test_evaluate_is_its_three_phases(iou_module, protocol):
     from nerflocbench.evaluation import accumulate, compute_ap, evaluate_matches, summarise
 
@@ -548,3 +551,17 @@ def test_evaluate_is_its_three_phases(iou_module, protocol):
         j = list(ev.thresholds).index(0.5)
         np.testing.assert_array_equal(per_t["0.5"][0], acc.curves[cls].recall[j])
         np.testing.assert_array_equal(per_t["0.5"][1], acc.curves[cls].precision[j])
+
+
+def test_the_command_line_offers_the_protocols_by_their_one_list():
+    import click
+
+    from nerflocbench.cli import main
+    for command in ("score", "ablate"):
+        params = {p.name: p for p in main.commands[command].params}
+        choice = params["protocol"].type
+        assert isinstance(choice, click.Choice)
+        assert tuple(choice.choices) == PROTOCOL_NAMES, command
+        assert choice.convert("objectron", params["protocol"], None) == "objectron"
+        with pytest.raises(click.BadParameter, match="nerfloc-paper"):
+            choice.convert("cocoeval", params["protocol"], None)

@@ -18,6 +18,7 @@ from nerflocbench.evaluation import compute_ap, evaluate
 from nerflocbench.evaluation.ground_truth import load_ground_truth
 from nerflocbench.hashing import file_sha256 as sha256_file
 from nerflocbench.evaluation.predictions import PredictionsError
+from nerflocbench.evaluation.protocols import PROTOCOL_NAMES
 from nerflocbench.evaluation.reports import (box_segments_2d, clip_segment, format_table,
                                              per_class_frame, pr_curves)
 from nerflocbench.evaluation.scoring import save_result, score_checkpoint, score_predictions
@@ -151,7 +152,7 @@ def noisy(bench, seed=0):
     return {"views": views}, records
 
 
-@pytest.mark.parametrize("protocol", ["ranked", "objectron", "nerfloc-paper"])
+@pytest.mark.parametrize("protocol", PROTOCOL_NAMES)
 def test_hand_made_predictions_match_evaluate(bench, tmp_path, protocol):
     doc, records = noisy(bench, seed=1)
     path = tmp_path / "predictions.json"
@@ -177,7 +178,7 @@ def test_hand_made_predictions_match_evaluate(bench, tmp_path, protocol):
                 np.testing.assert_array_equal(a, b)
 
 
-@pytest.mark.parametrize("protocol", ["ranked", "objectron", "nerfloc-paper"])
+@pytest.mark.parametrize("protocol", PROTOCOL_NAMES)
 def test_perfect_and_empty_predictions(bench, protocol):
     m = score_predictions(perfect(bench), bench, "test-scenes", protocol).metrics
     assert all(v == 1.0 for v in m["mAP"].values()) and m["average"] == 1.0

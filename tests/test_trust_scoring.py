@@ -26,6 +26,7 @@ from nerflocbench.evaluation.ap import keep_best_match, objectron_matches
 from nerflocbench.evaluation.ground_truth import load_ground_truth
 from nerflocbench.evaluation.predictions import (MAX_BOXES_PER_VIEW, REFINEMENT_FIELDS,
                                                  cap_boxes, check_predictions)
+from nerflocbench.evaluation.protocols import PROTOCOL_NAMES
 from nerflocbench.evaluation.scoring import save_result
 from nerflocbench.evaluation.scoring import score_predictions as _score_predictions
 from fixtures.fake_bench import make_fake_bench
@@ -41,7 +42,7 @@ def score_predictions(*args, **kw):
         kw.setdefault("intervals", False)
     return _score_predictions(*args, **kw)
 
-PROTOCOLS = ["ranked", "nerfloc-paper", "objectron"]
+PROTOCOLS = PROTOCOL_NAMES
 
 
 @pytest.fixture(scope="module")

@@ -16,7 +16,12 @@ from __future__ import annotations
 import hashlib
 from typing import Iterable
 
-SPLITS = ("train", "val", "test-scenes", "test-views")
+#: The splits a clip is placed in (the manifest's ``splits`` keys), in this order.
+CLIP_SPLITS = ("train", "val", "test-scenes")
+#: Every split of views: the clip splits, then ``test-views`` (held-out views of train clips).
+SPLITS = CLIP_SPLITS + ("test-views",)
+#: What a scorer may be asked for: every split, or ``all`` (every view of the benchmark).
+SCORING_SPLITS = SPLITS + ("all",)
 TEST_VIEW_EVERY = 5
 
 
@@ -72,4 +77,4 @@ def view_in_split(split: str, clip_split: str, view_index: int) -> bool:
         return clip_split == "train" and held
     if split in ("val", "test-scenes"):
         return clip_split == split
-    raise ValueError(f"unknown split {split!r}; expected one of {', '.join(SPLITS)} or all")
+    raise ValueError(f"unknown split {split!r}; expected one of {', '.join(SCORING_SPLITS)}")

@@ -17,12 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
+from ..dataset.splits import SCORING_SPLITS
 from ..errors import NerfLocBenchError
 
 __all__ = ["SCORING_SPLITS", "GroundTruthView", "BenchIndex", "check_split",
            "load_ground_truth"]
-
-SCORING_SPLITS = ("train", "val", "test-scenes", "test-views", "all")
 
 
 @dataclass

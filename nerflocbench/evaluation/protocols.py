@@ -56,6 +56,7 @@ from nerflocbench.evaluation.ap import (
 __all__ = [
     "Protocol",
     "PROTOCOLS",
+    "PROTOCOL_NAMES",
     "RANKED_THRESHOLDS",
     "PAPER_THRESHOLDS",
     "OBJECTRON_THRESHOLDS",
@@ -101,6 +102,9 @@ PROTOCOLS: dict[str, Protocol] = {
     "objectron": Protocol("objectron", OBJECTRON_THRESHOLDS, strict=False, ranked=False,
                           uses_ignore=False),
 }
+#: The protocol names, in :data:`PROTOCOLS`' order: the one list that the command line's
+#: ``--protocol`` choices, the scorer and the tests read.
+PROTOCOL_NAMES: tuple[str, ...] = tuple(PROTOCOLS)
 
 
 def get_protocol(name: str) -> Protocol:
