@@ -496,10 +496,13 @@ def download(ctx, root: Path, classes: str | None, split: str | None, limit: int
               help="Override the preset's (per process).")
 @click.option("--stop-after", type=click.IntRange(min=1), default=None,
               help="Stop after this many epochs in this invocation (continue with --resume).")
+@click.option("--tensorboard", is_flag=True,
+              help="Also write each epoch's losses and validation metrics as TensorBoard "
+                   "scalars under OUT/tensorboard/ (pip install 'nerflocbench[tensorboard]').")
 @threads_option
 def train_model(method, bench, modality, fusion, streams, head, tokens, decoder, crop_refine,
                 preset, out_dir, resume, seed, device, epochs, batch_size, stop_after,
-                threads) -> None:
+                tensorboard, threads) -> None:
     """Train a localization network on a benchmark (under torchrun: one process per GPU)."""
     from .dataset.verify import verify_bench
     from .dataset.torch_dataset import parse_modality
@@ -515,6 +518,10 @@ def train_model(method, bench, modality, fusion, streams, head, tokens, decoder,
     if resume and (out_dir / "last.pt").is_file():
         _load_model(out_dir / "last.pt")  # a broken last.pt: one line naming it
     _threads(threads)
+    on_epoch = None
+    if tensorboard:  # the scalars are flushed every epoch: a run cut short loses none
+        from .training.tensorboard import TENSORBOARD_DIR, tensorboard_scalars
+        on_epoch = tensorboard_scalars(out_dir / TENSORBOARD_DIR)
     result = train(TrainConfig(bench=str(bench), out=str(out_dir), method=method, preset=preset,
                                modality=modality, fusion=fusion, streams=streams, head=head,
                                seed=seed, device=device, epochs=epochs, batch_size=batch_size,
@@ -523,7 +530,9 @@ def train_model(method, bench, modality, fusion, streams, head, tokens, decoder,
                                                                   ("decoder", decoder),
                                                                   ("crop_refine", crop_refine))
                                                 if v is not None}),
-                  log=click.echo, score_val=validation_callback())
+                  log=click.echo, score_val=validation_callback(), on_epoch=on_epoch)
+    if on_epoch is not None:
+        on_epoch.close()
     click.echo(f"checkpoint {result['checkpoint']} (epoch {result['epoch']})")
 
 

@@ -4,14 +4,20 @@ the warning without TensorBoard, and real event files where it is installed."""
 
 from __future__ import annotations
 
+import json
 import sys
 import warnings
 
 import pytest
+from click.testing import CliRunner
 
+from nerflocbench.cli import main
 from nerflocbench.training import tensorboard as tb
 from nerflocbench.training.tensorboard import (TENSORBOARD_DIR, TensorBoardScalars,
                                                epoch_scalars, tensorboard_scalars)
+
+#: The size of this file's fabricated bench (the ``bench`` fixture of conftest.py).
+BENCH = dict(clips=3, views=2, splits=["train", "val", "test-scenes"], seed=3)
 
 #: A record as the trainer appends it to metrics.jsonl after a validated epoch.
 RECORD = {"epoch": 3, "step": 12, "lr": 0.0005, "loss": 1.25, "loss_ce": 0.5, "loss_l1": 0.5,
@@ -118,3 +124,35 @@ def test_event_files_hold_the_scalars(tmp_path):
     assert set(acc.Tags()["scalars"]) == set(epoch_scalars(RECORD))
     assert [(s.step, s.value) for s in acc.Scalars("loss/train")] == [(1, 2.0), (3, 1.25)]
     assert [s.value for s in acc.Scalars("val/mAP@0.5")] == [0.25, 0.25]
+
+
+def _train(bench, out, *extra):
+    return CliRunner().invoke(main, [str(a) for a in (
+        "train-model", "--bench", bench, "--preset", "tiny", "--epochs", 2, "--out", out,
+        "--device", "cpu", "--threads", 1, *extra)])
+
+
+def test_train_model_tensorboard_writes_each_record_of_metrics_jsonl(bench, tmp_path,
+                                                                     monkeypatch):
+    monkeypatch.setattr(tb, "_summary_writer", lambda: FakeWriter)
+    out = tmp_path / "run"
+    res = _train(bench, out, "--tensorboard")
+    assert res.exit_code == 0, res.output
+    records = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert [r["epoch"] for r in records] == [1, 2]
+    (writer,) = FakeWriter.made
+    assert writer.log_dir == str(out / TENSORBOARD_DIR)
+    got = [c[1:] for c in writer.calls if c[0] == "add_scalar"]
+    assert got == [(tag, value, r["epoch"]) for r in records
+                   for tag, value in epoch_scalars(r).items()]
+    assert {"loss/train", "val/mAP@0.5", "val/average"} <= {tag for tag, _, _ in got}
+    assert writer.calls.count(("flush",)) == 2 and writer.calls[-1] == ("close",)
+
+
+def test_train_model_writes_no_scalars_without_the_flag(bench, tmp_path, monkeypatch):
+    monkeypatch.setattr(tb, "_summary_writer", lambda: FakeWriter)
+    out = tmp_path / "run"
+    res = _train(bench, out)
+    assert res.exit_code == 0, res.output
+    assert FakeWriter.made == [] and not (out / TENSORBOARD_DIR).exists()
+    assert len((out / "metrics.jsonl").read_text().splitlines()) == 2

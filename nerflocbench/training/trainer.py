@@ -852,7 +852,8 @@ def _epoch_line(rec: dict, epochs: int, elapsed: float, eta: float) -> str:
 
 @holds_folder_lock(lambda a: a["cfg"].out if _dist_info()[1] == 0 else None, "train-model")
 def train(cfg: TrainConfig, log: Callable[[str], None] = print,
-          score_val: ScoreVal | None = None) -> dict:
+          score_val: ScoreVal | None = None,
+          on_epoch: Callable[[dict], None] | None = None) -> dict:
     """Train (or resume) one run; returns ``{"out", "checkpoint", "epoch", "history",
     "best_checkpoint"}`` (``best_checkpoint``: ``OUT/best.pt`` or None).
 
@@ -863,6 +864,9 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print,
     ``score_val`` (:data:`ScoreVal`) scores each validation, e.g.
     :func:`nerflocbench.evaluation.validation.validation_callback` (mAP, ``best.pt`` and
     ``predictions_val.json``); None: validation reports the losses only.
+
+    ``on_epoch(rec)`` (main process) receives each epoch's record once it is appended to
+    ``metrics.jsonl``, e.g. :func:`nerflocbench.training.tensorboard.tensorboard_scalars`.
 
     The main process holds the lock of ``OUT`` (:mod:`nerflocbench.locking`) for the whole
     run: a second run into the same folder is refused, a dead run's lock taken over."""
@@ -883,6 +887,8 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print,
             run.history.append(rec)
             if run.is_main:
                 save_epoch(run, rec, best_before)
+                if on_epoch is not None:
+                    on_epoch(rec)
                 done = run.step - first_step
                 elapsed = time.perf_counter() - t_start
                 run.say(_epoch_line(rec, epochs, elapsed,
