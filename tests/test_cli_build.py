@@ -11,6 +11,7 @@ from click.testing import CliRunner
 
 from nerflocbench.cli import main
 from nerflocbench.dataset.layout import BenchLayout
+from nerflocbench.dataset.manifest import read_manifest
 from nerflocbench.dataset.reader import open_shard
 from nerflocbench.geometry.cameras import OPENGL_TO_OPENCV
 
@@ -50,7 +51,7 @@ def public_root(capture, tmp_path_factory):
 
 
 def _manifest(out):
-    return BenchLayout(out).read_manifest()
+    return read_manifest(out)
 
 
 def test_build_from_clip_ids_and_an_index_file(public_root, tmp_path):
