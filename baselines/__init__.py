@@ -1,7 +1,9 @@
 """3DETR-, CDPN- and DETR3D-style baselines on NeRF inputs. Installed as ``nerflocbench.baselines``.
 
-Importing the package registers the methods ``3detr``, ``cdpn`` and ``detr3d`` with the shared
-trainer (``nerflocbench train-model --method 3detr|cdpn|detr3d``). Single-view mode is
+The methods ``3detr``, ``cdpn`` and ``detr3d`` (``nerflocbench train-model --method
+3detr|cdpn|detr3d``) are rows of the trainer's method table
+(:data:`nerflocbench.training.registry.METHOD_TABLE`), which imports their modules on first
+use; this package imports nothing of the trainer. Single-view mode is
 ``--streams fine`` (the fine render only), multi-view mode ``--streams both`` (fine and coarse
 renders; the coarse view shares the fine pose with focal f / 1.5).
 
@@ -10,7 +12,7 @@ All three share the trainer's presets for the common options (``d_model``, ``num
 (point counts, radii, CNN widths, ...) default to small values when ``d_model < 128`` (the
 ``tiny`` preset) and to larger ones otherwise (:func:`.common.size_defaults`), and can be
 overridden through the model options. Each module's ``OPTIONS`` names every option its
-method reads and is registered with it: the trainer refuses an override outside them (a
+method reads and the method table names it: the trainer refuses an override outside them (a
 NeRF-Loc-only option such as ``tokens`` included) and hands the network only them. Outputs
 are the shared ``{"logits", "corners"}`` in the normalised frame of
 :mod:`nerflocbench.training.detections`, so matching, detection files and scoring are
@@ -18,15 +20,8 @@ NeRF-Loc's. Modules: :mod:`.common` (rays, rendering weights, FPS, ball query, s
 abstraction, projection), :mod:`.threedetr`, :mod:`.cdpn`, :mod:`.detr3d`.
 """
 
-from nerflocbench.training.trainer import register_method
-
-from . import cdpn, detr3d, threedetr
 from .cdpn import build_cdpn
 from .detr3d import build_detr3d
 from .threedetr import build_3detr
-
-register_method("3detr", build_3detr, options=threedetr.OPTIONS)
-register_method("cdpn", build_cdpn, options=cdpn.OPTIONS)
-register_method("detr3d", build_detr3d, options=detr3d.OPTIONS)
 
 __all__ = ["build_3detr", "build_cdpn", "build_detr3d"]

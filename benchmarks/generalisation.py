@@ -259,7 +259,9 @@ def ensure_trained(bench: Path, run_dir: Path, method: str, seed: int, epochs: i
     from nerflocbench.dataset.manifest import manifest_hash
     from nerflocbench.errors import NerfLocBenchError
     from nerflocbench.evaluation.validation import validation_callback
-    from nerflocbench.training.trainer import TrainConfig, load_checkpoint, train
+    from nerflocbench.training.checkpoint import load_checkpoint
+    from nerflocbench.training.config import TrainConfig
+    from nerflocbench.training.trainer import train
 
     last = run_dir / "last.pt"
     status = "trained"

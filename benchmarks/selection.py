@@ -69,7 +69,9 @@ def run_variant(bench: str, run_dir: str, sel: dict, variant: dict, device: str)
 
     from nerflocbench.evaluation.scoring import score_checkpoint
     from nerflocbench.evaluation.validation import validation_callback
-    from nerflocbench.training.trainer import TrainConfig, load_checkpoint, train
+    from nerflocbench.training.checkpoint import load_checkpoint
+    from nerflocbench.training.config import TrainConfig
+    from nerflocbench.training.trainer import train
     torch.set_num_threads(1)
     run = Path(run_dir)
     last = run / "last.pt"

@@ -9,7 +9,7 @@ toolkit runs them):
   of issue 28, whatever torch is set to);
 - ``step``: forward + backward of a transformer of NeRF-Loc's ``default`` preset size
   (``d_model``, heads, encoder / decoder layers, feed-forward width and queries from
-  ``nerflocbench.training.trainer.PRESETS``) on ``--tokens`` input tokens, batch ``--batch``,
+  ``nerflocbench.training.config.PRESETS``) on ``--tokens`` input tokens, batch ``--batch``,
   with ``torch.set_num_threads(N)`` (the matmul-heavy case);
 - ``fit``: one tiny-preset NeRF fit iteration, ``torch.set_num_threads(N)``.
 
@@ -47,7 +47,7 @@ import busy
 
 from nerflocbench.geometry import iou_3d
 from nerflocbench.threads import default_threads, kernel_threads, usable_cpus
-from nerflocbench.training.trainer import PRESETS
+from nerflocbench.training.config import PRESETS
 
 
 def iou_workload(pairs: int, seed: int):

@@ -45,7 +45,8 @@ from nerflocbench.dataset.torch_dataset import (STREAM_CHOICES, NeRFLocDataset, 
                                                 jitter_colour)
 from nerflocbench.model.crop import refine_top
 from nerflocbench.detection.frame import normalise
-from nerflocbench.training.trainer import TrainConfig, build_model, dataset_info
+from nerflocbench.training.config import TrainConfig, build_model
+from nerflocbench.training.trainer import dataset_info
 
 BATCH = 4
 

@@ -26,7 +26,7 @@ from nerflocbench.dataset.build import PRESETS as BUILD_PRESETS
 from nerflocbench.dataset.torch_dataset import parse_modality
 from nerflocbench.detection.frame import normalise
 from nerflocbench.detection.losses import SetCriterion
-from nerflocbench.training.trainer import PRESETS
+from nerflocbench.training.config import PRESETS
 
 SHAPES = {k: (BUILD_PRESETS[k].height, BUILD_PRESETS[k].width, BUILD_PRESETS[k].num_samples)
           for k in ("tiny", "default")}                   # H, W, N of the build presets

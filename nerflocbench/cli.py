@@ -117,7 +117,7 @@ def _load_model(checkpoint: Path):
     """``load_model(checkpoint)``; anything wrong with the file (empty, truncated, not a
     checkpoint, a foreign pickle refused by ``weights_only``) becomes one
     :class:`NerfLocBenchError` naming it."""
-    from .training.trainer import load_model
+    from .training.checkpoint import load_model
     try:
         with warnings.catch_warnings():  # torch warns (two lines) about foreign pickles
             warnings.simplefilter("ignore")
@@ -507,7 +507,8 @@ def train_model(method, bench, modality, fusion, streams, head, tokens, decoder,
     from .dataset.verify import verify_bench
     from .dataset.torch_dataset import parse_modality
     from .evaluation.validation import validation_callback
-    from .training.trainer import TrainConfig, train
+    from .training.config import TrainConfig
+    from .training.trainer import train
     try:
         if modality is not None:
             parse_modality(modality)
@@ -777,7 +778,7 @@ def score(ctx, method, checkpoint, predictions_file, bench, split, protocol, sym
     ctx.with_resource(FolderLock(out_dir, "score"))  # one writer per folder, until the end
     if checkpoint is not None:
         _, state = _load_model(checkpoint)  # a broken checkpoint: one line naming it
-        from .training.trainer import METHODS  # filled by loading the model
+        from .training.registry import METHODS
         trained = state["config"]["method"]
         if method is not None and method not in METHODS:
             raise NerfLocBenchError(f"unknown method {method!r}; registered: "

@@ -214,7 +214,8 @@ def _train_and_score(bench: str, run_dir: str, method: str, seed: int, device: s
 
     from .evaluation.scoring import save_result, score_checkpoint
     from .evaluation.validation import validation_callback
-    from .training.trainer import TrainConfig, train
+    from .training.config import TrainConfig
+    from .training.trainer import train
     if threads:
         torch.set_num_threads(int(threads))
     run = Path(run_dir)
@@ -285,6 +286,6 @@ def _synth_one(root: Path, seed: int, config: DemoConfig, progress: bool) -> Non
 
 def _finished(ckpt: Path) -> bool:
     """Whether a checkpoint reached its configured last epoch."""
-    from .training.trainer import load_checkpoint
+    from .training.checkpoint import load_checkpoint
     state = load_checkpoint(ckpt)
     return int(state["epoch"]) >= int(state["config"]["train"]["epochs"])

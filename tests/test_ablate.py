@@ -6,6 +6,7 @@ import pytest
 import torch
 from click.testing import CliRunner
 
+import nerflocbench.training.registry as registry
 import nerflocbench.training.trainer as trainer
 from nerflocbench.cli import main
 from nerflocbench.apps.ablate import BASELINES, MODALITIES, ablation_grid, run_ablation
@@ -33,17 +34,17 @@ def test_grid():
 def methods(monkeypatch):
     """The registry as the test wants it: nerfloc and a stand-in 'cdpn' (NeRF-Loc's builder),
     whatever baselines the tree registers meanwhile."""
-    trainer.load_plugins()
+    registry.load_methods()
     calls = []
 
     def cdpn(options, info):
-        net = trainer.METHODS["nerfloc"](options, info)
+        net = registry.METHODS["nerfloc"](options, info)
         if next(net.parameters()).device.type != "meta":   # load_model sizes it on meta first
             calls.append(options["streams"])
         return net
 
-    reg = {"nerfloc": trainer.METHODS["nerfloc"], "cdpn": cdpn}
-    monkeypatch.setattr(trainer, "METHODS", reg)
+    reg = {"nerfloc": registry.METHODS["nerfloc"], "cdpn": cdpn}
+    monkeypatch.setattr(registry, "METHODS", reg)
     return calls
 
 
@@ -95,15 +96,15 @@ def test_run_ablation_and_resume(tmp_path, methods, monkeypatch):
 
     # another config (more epochs) is another run folder, never a resumed old one
     monkeypatch.undo()
-    monkeypatch.setattr(trainer, "METHODS", {"nerfloc": trainer.METHODS["nerfloc"]})
+    monkeypatch.setattr(registry, "METHODS", {"nerfloc": registry.METHODS["nerfloc"]})
     res2 = run_ablation(bench, "tiny", tmp_path / "ablate2", "test-scenes", epochs=2,
                         log=lambda *_: None)
     assert res2["skipped"] == list(BASELINES) and len(res2["rows"]) == 12
     assert not {r["run"] for r in res2["rows"]} & dirs
 
     # the CLI over the first folder with the same settings reuses everything
-    monkeypatch.setattr(trainer, "METHODS", {"nerfloc": trainer.METHODS["nerfloc"],
-                                             "cdpn": trainer.METHODS["nerfloc"]})
+    monkeypatch.setattr(registry, "METHODS", {"nerfloc": registry.METHODS["nerfloc"],
+                                              "cdpn": registry.METHODS["nerfloc"]})
     monkeypatch.setattr(trainer, "train", no_train)
     cli = CliRunner().invoke(main, ["ablate", "--bench", str(bench), "--preset", "tiny",
                                     "--out", str(out), "--epochs", "1"])
@@ -113,13 +114,13 @@ def test_run_ablation_and_resume(tmp_path, methods, monkeypatch):
 
 
 def test_a_failing_run_is_reported_not_fatal(tmp_path, monkeypatch):
-    trainer.load_plugins()
+    registry.load_methods()
 
     def broken(options, info):
         raise RuntimeError("cannot build")
 
-    monkeypatch.setattr(trainer, "METHODS", {"nerfloc": trainer.METHODS["nerfloc"],
-                                             "3detr": broken})
+    monkeypatch.setattr(registry, "METHODS", {"nerfloc": registry.METHODS["nerfloc"],
+                                              "3detr": broken})
     monkeypatch.setattr("nerflocbench.apps.ablate.MODALITIES", ("X",))
     monkeypatch.setattr("nerflocbench.apps.ablate.FUSIONS", ("attention",))
     monkeypatch.setattr("nerflocbench.apps.ablate.STREAMS", ("both",))

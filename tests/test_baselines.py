@@ -23,11 +23,9 @@ from nerflocbench.training.detections import to_device
 from fixtures.fake_bench import make_fake_bench
 from nerflocbench.geometry.boxes import box_axes
 from nerflocbench.detection.losses import SetCriterion, targets_from_batch
-from nerflocbench.training import trainer
-from nerflocbench.training.trainer import load_plugins, build_model
+from nerflocbench.training.config import PRESETS, build_model
 
 torch.set_num_threads(1)
-load_plugins()
 BASELINES = ("3detr", "cdpn", "detr3d")
 
 
@@ -317,7 +315,7 @@ def test_3detr_and_detr3d_share_the_crop_refinement_stage(bench):
     batch = _batch(bench, "both")
     model = _model("3detr", "both").eval()
     out = model(batch)
-    steps = trainer.PRESETS["tiny"]["model"]["crop_steps"]
+    steps = PRESETS["tiny"]["model"]["crop_steps"]
     assert len(out["aux_corners"]) == steps >= 2
     assert not torch.allclose(out["aux_corners"][0], out["corners"])
     _, axes, _ = box_axes(out["corners"])                 # (B, J, 3, 3), rows = box axes

@@ -306,7 +306,7 @@ def test_build_like_takes_the_bench_configuration(bench, clips, tmp_path):
                                     "--like", str(bench), "--preset", "tiny"])
     assert res.exit_code == 2 and "--preset" in res.output
     # scoring across configurations
-    from nerflocbench.training.trainer import check_bench_config
+    from nerflocbench.training.checkpoint import check_bench_config
     check_bench_config({"bench_config_hash": a["config_hash"]}, out, "run/last.pt")
     with pytest.raises(NerfLocBenchError, match="build --like"):
         check_bench_config({"bench_config_hash": "0" * 64}, out, "run/last.pt")

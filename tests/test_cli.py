@@ -106,22 +106,23 @@ def test_train_model_crop_refine_sets_the_second_stage_of_the_methods_that_have_
               "--crop-refine", "0", "--out", tmp_path / method])
         assert seen["model"]["crop_refine"] == 0, method
     _run(["train-model", "--bench", bench, "--preset", "tiny", "--out", tmp_path / "p"])
-    assert seen["model"]["crop_refine"] == trainer.PRESETS["tiny"]["model"]["crop_refine"] > 0
+    from nerflocbench.training import registry
+    from nerflocbench.training.config import PRESETS
+    assert seen["model"]["crop_refine"] == PRESETS["tiny"]["model"]["crop_refine"] > 0
     # a method without the stage refuses it in one line instead of ignoring it
-    trainer.register_method("no-crop-stage", trainer.METHODS["nerfloc"], options={"d_model"})
+    registry.register_method("no-crop-stage", registry.METHODS["nerfloc"], options={"d_model"})
     try:
         r = _run(["train-model", "--method", "no-crop-stage", "--bench", bench, "--preset",
                   "tiny", "--crop-refine", "8", "--out", tmp_path / "c"], ok=False)
     finally:
-        trainer.METHODS.pop("no-crop-stage")
-        trainer.METHOD_OPTIONS.pop("no-crop-stage")
+        registry.METHODS.pop("no-crop-stage")
+        registry.METHOD_OPTIONS.pop("no-crop-stage")
     assert "crop_refine" in _one_error_line(r) and r.exit_code == 1
 
 
 @pytest.fixture
 def fake_checkpoint(tmp_path, monkeypatch):
     """A checkpoint file the CLI loads as a trained 'cdpn' model."""
-    import nerflocbench.baselines  # noqa: F401 - registers the baselines' methods
     import nerflocbench.cli as cli
     path = tmp_path / "ckpt.pt"
     path.write_bytes(b"x")

@@ -2,9 +2,12 @@
 
 import torch
 
-from nerflocbench.training import trainer
+from nerflocbench.model import build_nerfloc
+from nerflocbench.training import registry
+from nerflocbench.training.checkpoint import load_checkpoint
+from nerflocbench.training.config import build_model
 from nerflocbench.training.detections import TARGET_PREFIX, model_inputs, predict
-from nerflocbench.training.trainer import TrainConfig, train
+from nerflocbench.training.trainer import TrainConfig, dataset_info, train
 from fixtures.fake_bench import make_fake_bench
 
 torch.set_num_threads(1)
@@ -20,7 +23,7 @@ def test_no_forward_sees_the_answer(tmp_path, monkeypatch):
     seen = []
 
     def build(options, info):
-        net = trainer._build_nerfloc(options, info)
+        net = build_nerfloc(options, info)
         forward = net.forward
 
         def guarded(batch):
@@ -31,7 +34,7 @@ def test_no_forward_sees_the_answer(tmp_path, monkeypatch):
         net.forward = guarded
         return net
 
-    monkeypatch.setitem(trainer.METHODS, "nerfloc", build)
+    monkeypatch.setitem(registry.METHODS, "nerfloc", build)
     bench = make_fake_bench(tmp_path / "b", clips=2, views=3, splits=["train", "val"], seed=8)
     from nerflocbench.evaluation.validation import validation_callback
     run = train(TrainConfig(bench=str(bench), out=str(tmp_path / "run"), preset="tiny",
@@ -40,8 +43,8 @@ def test_no_forward_sees_the_answer(tmp_path, monkeypatch):
     assert seen and all("t" in keys for keys in seen)        # training and validation
     n = len(seen)
     from nerflocbench.dataset.torch_dataset import NeRFLocDataset
-    model = trainer.build_model(run.config if hasattr(run, "config") else
-                                trainer.load_checkpoint(tmp_path / "run" / "last.pt")["config"],
-                                trainer.dataset_info(NeRFLocDataset(bench, "val")))
+    model = build_model(run.config if hasattr(run, "config") else
+                        load_checkpoint(tmp_path / "run" / "last.pt")["config"],
+                        dataset_info(NeRFLocDataset(bench, "val")))
     predict(model, NeRFLocDataset(bench, "val", modality="X"), "cpu")
     assert len(seen) > n                                      # scoring

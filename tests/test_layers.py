@@ -31,8 +31,6 @@ from test_architecture_doc import (ROOT, cycles, file_imports, import_edges, imp
 #: removes each: issue 27's helpers (H1: networks and training, nerf; H2: dataset; H3: the
 #: method registry).
 KNOWN = {
-    # H3: importing the baselines registers them with the trainer
-    ("nerflocbench.baselines", "nerflocbench.training.trainer"),
 }
 
 #: modules tolerated for now with module-level imports after a function or class; delete a

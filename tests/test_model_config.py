@@ -11,12 +11,10 @@ from nerflocbench.errors import NerfLocBenchError
 from nerflocbench.model import NeRFLocConfig, build_nerfloc
 from nerflocbench.model.crop import crop_cascade
 from nerflocbench.model.nerfloc import INFO_FIELDS
-from nerflocbench.training.trainer import (METHOD_OPTIONS, METHODS, PRESETS, RUN_OPTIONS,
-                                           TrainConfig, build_model, load_plugins,
-                                           method_options)
+from nerflocbench.training.config import PRESETS, TrainConfig, build_model, method_options
+from nerflocbench.training.registry import METHOD_OPTIONS, METHODS, RUN_OPTIONS
 
 torch.set_num_threads(1)
-load_plugins()
 
 INFO = {"num_samples": 16, "height": 24, "width": 18, "num_classes": 9}
 ALL = ["nerfloc", "3detr", "cdpn", "detr3d"]

@@ -2,7 +2,9 @@
 
 import torch
 
-from nerflocbench.training.trainer import TrainConfig, build_model, load_checkpoint, train
+from nerflocbench.training.checkpoint import load_checkpoint
+from nerflocbench.training.config import TrainConfig, build_model
+from nerflocbench.training.trainer import train
 from fixtures.fake_bench import make_fake_bench
 
 torch.set_num_threads(1)

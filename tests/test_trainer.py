@@ -23,7 +23,8 @@ from nerflocbench.evaluation.predictions import read_predictions, write_predicti
 from nerflocbench.evaluation.validation import score_views, validation_callback
 from nerflocbench.training import METHODS, TrainConfig, load_model, predict, register_method, train
 from fixtures.fake_bench import make_fake_bench
-from nerflocbench.training.trainer import PRESETS, TrainOptions, build_model, lr_at
+from nerflocbench.training.config import PRESETS, TrainOptions, build_model
+from nerflocbench.training.trainer import lr_at
 
 torch.set_num_threads(1)
 
@@ -56,7 +57,8 @@ def test_default_preset_is_the_papers():
     """The network and schedule the default preset builds are the paper's: d = 256, 4 encoder
     layers per stream, 4 decoder layers, J = 100 queries; AdamW 5e-4 after 9 warm-up epochs
     from 1e-6, cosine to 0 at epoch 500, batch 8."""
-    from nerflocbench.training.trainer import build_model, lr_at
+    from nerflocbench.training.config import build_model
+    from nerflocbench.training.trainer import lr_at
     cfg = TrainConfig(bench="", preset="default").resolve()
     model = build_model(cfg, {"num_samples": 64, "height": 48, "width": 36, "num_classes": 9})
     assert tuple(model.queries.shape) == (100, 256) and len(model.decoder.layers) == 4

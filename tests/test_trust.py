@@ -261,8 +261,8 @@ def stopped_run(bench, tmp_path_factory):
     (["--batch-size", "2"], ["train.batch_size"]),
 ])
 def test_resume_refuses_another_configuration(stopped_run, change, keys, monkeypatch):
-    from nerflocbench.training import trainer
-    monkeypatch.setitem(trainer.METHODS, "trust-test", trainer.METHODS["nerfloc"])
+    from nerflocbench.training import registry
+    monkeypatch.setitem(registry.METHODS, "trust-test", registry.METHODS["nerfloc"])
     out, args = stopped_run
     before = _snapshot(out)
     args = list(args)

@@ -69,7 +69,8 @@ def _one_line(res) -> str:
 def _checkpoint(path: Path, method: str = "nerfloc", **model) -> Path:
     """A checkpoint in the trainer's format (the tiny preset's untrained network), its
     stored model options then changed to ``model``."""
-    from nerflocbench.training.trainer import CHECKPOINT_FORMAT, TrainConfig, build_model
+    from nerflocbench.training.checkpoint import CHECKPOINT_FORMAT
+    from nerflocbench.training.config import TrainConfig, build_model
     cfg = TrainConfig(bench="b", method=method, preset="tiny").resolve()
     state = {"format": CHECKPOINT_FORMAT, "config": cfg, "info": dict(INFO),
              "model": build_model(cfg, INFO).state_dict()}
@@ -437,8 +438,8 @@ def test_a_checkpoint_asking_for_a_huge_network_is_refused(change, words, bench,
 
 @pytest.mark.parametrize("method", ["nerfloc", "3detr", "detr3d", "cdpn"])
 def test_the_constructors_refuse_a_huge_dimension_before_allocating(method):
-    import nerflocbench.baselines  # noqa: F401 - registers the baselines
-    from nerflocbench.training.trainer import METHODS, TrainConfig, method_options
+    from nerflocbench.training.config import TrainConfig, method_options
+    from nerflocbench.training.registry import METHODS
     options = method_options(method, TrainConfig(bench="b", method=method,
                                                  preset="tiny").resolve()["model"])
     with pytest.raises(NerfLocBenchError, match=rf"^{method} model options: d_model = "
@@ -447,9 +448,9 @@ def test_the_constructors_refuse_a_huge_dimension_before_allocating(method):
 
 
 def test_the_limits_admit_every_preset_and_the_papers_sizes():
-    import nerflocbench.baselines  # noqa: F401
     from nerflocbench.limits import check_dimensions, check_network_size
-    from nerflocbench.training.trainer import METHODS, PRESETS, TrainConfig, build_model
+    from nerflocbench.training.config import PRESETS, TrainConfig, build_model
+    from nerflocbench.training.registry import METHODS
     paper = {"num_samples": 64, "height": 240, "width": 180, "num_classes": 9}
     for method in sorted(METHODS):
         for preset in PRESETS:

@@ -1,7 +1,7 @@
 """The paper's ablations in one call (``nerflocbench ablate``): train and score a grid of runs.
 
 Grid (:func:`ablation_grid`), NeRF-Loc unless stated, defaults X (NeRF-Loc's; the baselines
-X+C+D, see ``trainer.default_modality``) / attention / both:
+X+C+D, see ``registry.default_modality``) / attention / both:
 
 * modality: X, C, D, X+C, X+D, C+D, X+C+D (docs/EVALUATION.md, "Modality ablation");
 * fusion: attention, mlp;
@@ -66,7 +66,7 @@ class AblationRun:
 def ablation_grid(methods: Collection[str]) -> tuple[list[AblationRun], list[str]]:
     """``(rows, skipped)``: the grid of the module doc for the registered ``methods``;
     ``skipped`` names the baselines that are not registered."""
-    from ..training.trainer import default_modality
+    from ..training.registry import default_modality
     rows = [AblationRun("modality", m, modality=m) for m in MODALITIES]
     base = default_modality("nerfloc")
     rows += [AblationRun("fusion", f, modality=base, fusion=f) for f in FUSIONS]
@@ -144,9 +144,12 @@ def run_ablation(bench: str | os.PathLike, preset: str = "tiny",
         "paths": {"md", "csv", "json"}}``. A failing run is recorded and the others go on.
     """
     from ..dataset.manifest import manifest_hash
-    from ..training.trainer import METHODS, TrainConfig, load_plugins, load_checkpoint, train
+    from ..training.checkpoint import load_checkpoint
+    from ..training.config import TrainConfig
+    from ..training.registry import METHODS, load_methods
+    from ..training.trainer import train
 
-    load_plugins()
+    load_methods()
     from ..dataset.verify import verify_bench
     verify_bench(bench, ["train", "val", split])  # the one verification, before any run
     out = Path(out)

@@ -310,11 +310,11 @@ def predict_split(checkpoint: str | os.PathLike, bench_dir: str | os.PathLike,
     from ..dataset.torch_dataset import STREAM_CHOICES, NeRFLocDataset, collate_views
     from ..devices import resolve_device
     from ..training.detections import predict
-    from ..training.trainer import METHODS, load_plugins, check_bench_config, load_model
+    from ..training.checkpoint import check_bench_config, load_model
+    from ..training.registry import METHODS
 
     check_split(split)
     bench_dir = _open_bench(bench_dir, split)  # values and manifest (score: checksums)
-    load_plugins()
     if method is not None and method not in METHODS:
         raise NerfLocBenchError(f"unknown method {method!r}; registered: "
                                 f"{', '.join(sorted(METHODS))}")

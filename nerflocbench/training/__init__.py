@@ -6,8 +6,11 @@ networks, in :mod:`nerflocbench.detection` (re-exported here: ``reference_frame`
 
 - :mod:`.detections` - decoding and ``predict`` (the views of a
   ``predictions.json``, which :mod:`nerflocbench.evaluation.predictions` reads and writes);
-- :mod:`.trainer` - ``train`` (``TrainConfig``; typed ``TrainOptions``), the method registry
-  ``METHODS`` / ``register_method``.
+- :mod:`.registry` - the method registry ``METHODS`` / ``register_method`` (one table of
+  import paths, loaded on first use);
+- :mod:`.config` - ``TrainConfig``, the typed ``TrainOptions`` and the ``PRESETS``;
+- :mod:`.checkpoint` - ``Checkpoint`` (one file read once), ``load_model``;
+- :mod:`.trainer` - ``train``, the loop.
 
 The small fabricated benchmark the tests train on is a test fixture
 (``tests/fixtures/fake_bench.py``), not part of the package.
@@ -18,9 +21,11 @@ from ..detection.frame import reference_frame
 from ..geometry.giou import aligned_iou_giou
 from ..detection.losses import SetCriterion
 from ..detection.matcher import hungarian_match
-from .trainer import (METHODS, PRESETS, TrainConfig, TrainOptions, load_model, register_method,
-                      train)
+from .checkpoint import Checkpoint, load_model
+from .config import PRESETS, TrainConfig, TrainOptions
+from .registry import METHODS, register_method
+from .trainer import train
 
-__all__ = ["METHODS", "PRESETS", "SetCriterion", "TrainConfig", "TrainOptions", "aligned_iou_giou",
-           "hungarian_match", "load_model", "predict", "reference_frame", "register_method",
-           "train"]
+__all__ = ["METHODS", "PRESETS", "Checkpoint", "SetCriterion", "TrainConfig", "TrainOptions",
+           "aligned_iou_giou", "hungarian_match", "load_model", "predict", "reference_frame",
+           "register_method", "train"]

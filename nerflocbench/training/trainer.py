@@ -1,35 +1,25 @@
-"""The shared trainer: any registered method, one or many processes, resumable.
+"""The shared training loop: any method of the registry, one or many processes, resumable.
 
-Methods. ``register_method(name, build_fn, options)`` adds a method to ``METHODS``;
-``options`` names the model options it reads (:data:`METHOD_OPTIONS`). ``build_fn(options,
-info) -> nn.Module`` gets ``options`` (those of the run's ``model`` dict: the preset's, the
-overrides, and ``modality``, ``streams``, ``fusion``, ``head``) and ``info`` (``num_samples``
-N, ``height`` H, ``width`` W, ``num_classes`` from the benchmark). The network's
-``forward(batch)`` takes a batch of :func:`~nerflocbench.dataset.torch_dataset.collate_views`
-on the device (float16 samples cast to float32) and returns ``{"logits": (B, J, C+1),
-"corners": (B, J, 8, 3)}`` in the normalised frame of :mod:`.detections`; the input adapter
-(how samples become tokens or features) is the network's own business. ``nerfloc`` is
-registered here. A network may define ``loss(batch, outputs, targets) -> dict`` (``targets`` from
-:func:`~nerflocbench.detection.losses.targets_from_batch`; the dict holds the scalar
-``loss`` to minimise and
-optionally ``loss_ce``, ``loss_l1``, ``loss_iou``, logged as 0 when absent): training then uses it
-instead of the shared set criterion (validation always reports the set criterion on the eval-mode
-outputs ``{"logits", "corners"}``).
+The parts live beside it, one concept a module: :mod:`.registry` (the methods, their default
+modality and the options each reads), :mod:`.config` (``TrainOptions``, the presets, the
+override checks, ``TrainConfig`` and ``build_model``) and :mod:`.checkpoint` (writing and
+reading checkpoints, ``Checkpoint``, ``load_model``, the resume check). ``TrainConfig`` and
+``load_model`` are re-exported here, where the documentation names them.
+
+The network's ``forward(batch)`` takes a batch of
+:func:`~nerflocbench.dataset.torch_dataset.collate_views` on the device (float16 samples cast
+to float32) and returns ``{"logits": (B, J, C+1), "corners": (B, J, 8, 3)}`` in the
+normalised frame of :mod:`.detections`; the input adapter (how samples become tokens or
+features) is the network's own business. A network may define ``loss(batch, outputs,
+targets) -> dict`` (``targets`` from
+:func:`~nerflocbench.detection.losses.targets_from_batch`; the dict holds the
+scalar ``loss`` to minimise and optionally ``loss_ce``, ``loss_l1``, ``loss_iou``, logged as 0
+when absent): training then uses it instead of the shared set criterion (validation always
+reports the set criterion on the eval-mode outputs ``{"logits", "corners"}``).
 
 Schedule. AdamW; the learning rate is a pure function of the global step: linear warm-up from
 ``warmup_lr`` to ``lr`` over ``warmup_epochs`` epochs, then a cosine to ``min_lr`` at the last
 epoch; gradients clipped to ``clip_norm`` (global L2 norm).
-
-Options. A preset is a ``model`` dict (network options shared by every method: each reads
-the ones it declared and leaves the others to the other methods) and a ``train``
-:class:`TrainOptions` (optimisation, data and loss options, one documented field each);
-``TrainConfig.train_overrides`` and a checkpoint's ``config["train"]`` are read through it, so
-an unknown key is a one-line error. The ``default`` preset's model options are
-:class:`~nerflocbench.model.nerfloc.NeRFLocConfig`'s defaults (documented there, one field
-each), the ``tiny`` preset overrides some. ``TrainConfig.model_overrides`` may only set options
-the chosen method reads, and a checkpoint's ``config["model"]`` only options some method
-reads (the other methods' preset options, which checkpoints store too, are left out when the
-network is built): anything else is a one-line error naming the method and its options.
 
 Steps, as DETR's engine has them: :func:`setup_run` (data, network, optimiser, resume), then
 per epoch :func:`train_one_epoch`, :func:`validate_epoch` and :func:`save_epoch`; :func:`train`
@@ -71,9 +61,9 @@ import json
 import math
 import os
 import time
-from dataclasses import MISSING, asdict, dataclass, field, fields
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterable, Mapping
+from typing import Any, Callable, Mapping
 
 import torch
 from torch import nn
@@ -81,324 +71,27 @@ from torch.utils.data import DataLoader
 from torch.utils.data.distributed import DistributedSampler
 
 from ..allocator import keep_freed_memory
-from ..dataset.manifest import is_manifest_hash, manifest_hash
+from ..atomic import write_text_atomic
+from ..dataset.manifest import manifest_hash
 from ..dataset.schema import OBJECTRON_CLASSES
-from ..dataset.torch_dataset import STREAM_CHOICES, NeRFLocDataset, collate_views, parse_modality
+from ..dataset.torch_dataset import STREAM_CHOICES, NeRFLocDataset, collate_views
+from ..errors import NerfLocBenchError
 from ..devices import resolve_device
-from ..atomic import atomic_path
-from ..errors import NerfLocBenchError, one_line
 from ..locking import holds_folder_lock
-from ..model.nerfloc import NeRFLocConfig
 from ..progress import Progress
+from .checkpoint import (bench_config_hash, checkpoint_state, load_model, resumed_or_new,
+                         save_checkpoint)
+from .config import TrainConfig, TrainOptions, build_model
 from .detections import decode, gt_ignore, gt_record, model_inputs, to_device
 from ..detection.losses import SetCriterion, targets_from_batch
 
-CHECKPOINT_FORMAT = "nerflocbench-checkpoint"
-CHECKPOINT_VERSION = 1
-#: A method's modality when none is asked: NeRF-Loc's headline row uses the samples X alone
-#: (the paper's Table 1 equals the X row of its modality table); the baselines all three.
-DEFAULT_MODALITY = {"nerfloc": "X", "nerfloc-paper": "X"}
-FALLBACK_MODALITY = "X+C+D"
-
-
-def default_modality(method: str) -> str:
-    """The modality ``method`` trains on when none is given (see :data:`DEFAULT_MODALITY`)."""
-    return DEFAULT_MODALITY.get(method, FALLBACK_MODALITY)
-
-
-METHODS: dict[str, Callable[[dict, dict], nn.Module]] = {}
-#: The model options each registered method reads (``register_method``'s ``options``); None: a
-#: method that declared none, which gets the whole ``model`` dict and any override unchecked.
-METHOD_OPTIONS: dict[str, frozenset[str] | None] = {}
-#: Model options every run stores whatever its method (leaderboards and reports read them):
-#: set by ``TrainConfig``'s own fields (``--modality``, ``--streams``, ``--fusion``,
-#: ``--head``), never by ``model_overrides``. A method reads those it declares.
-RUN_OPTIONS = ("modality", "streams", "fusion", "head")
-
-
-def register_method(name: str, build_fn: Callable[[dict, dict], nn.Module],
-                    options: Iterable[str] | None = None) -> None:
-    """Make ``name`` trainable: ``build_fn(options, info) -> nn.Module`` (see the module doc).
-
-    ``options``: the names of the model options ``build_fn`` reads (preset keys, overrides and
-    those of :data:`RUN_OPTIONS` it uses); ``TrainConfig.resolve`` refuses an override outside
-    them and ``build_fn`` gets only them. None: undeclared (everything passes, unchecked)."""
-    METHODS[name] = build_fn
-    METHOD_OPTIONS[name] = None if options is None else frozenset(options)
-
-
-def _build_nerfloc(options: dict, info: dict) -> nn.Module:
-    from nerflocbench.model import build_nerfloc   # (defined after nerflocbench.model imports us)
-    return build_nerfloc(options, info)
-
-
-register_method("nerfloc", _build_nerfloc, options=NeRFLocConfig.option_names())
-# The paper's own design (RA-L 2023) on the same network code: depth-slice tokens, J learned
-# queries matched by the Hungarian matcher, the corner head, no crop cascade, no class sizes,
-# no upright head; at the preset's size (:data:`METHOD_PRESETS`).
-register_method("nerfloc-paper", _build_nerfloc, options=NeRFLocConfig.option_names())
-
-#: Model options a method sets on top of every preset's (then a run's overrides on top of
-#: those): ``nerfloc-paper`` is NeRF-Loc with the paper's design choices whatever the
-#: preset's size, where the toolkit's ``nerfloc`` row takes the tiny preset's measured ones.
-METHOD_PRESETS: dict[str, dict] = {
-    "nerfloc-paper": {"tokens": "slice", "decoder": "queries", "head": "corners",
-                      "class_sizes": False, "metric_sizes": False, "upright": False,
-                      "crop_refine": 0, "crop_steps": 1, "crop_min_next": None,
-                      "crop_classify": False, "depth_group": 8},
-}
-
-
-def load_plugins() -> None:
-    """Import ``nerflocbench.baselines`` so that its methods register themselves; a broken
-    install (an ImportError inside it) is reported, not swallowed."""
-    try:
-        import nerflocbench.baselines  # noqa: F401
-    except ImportError as exc:
-        raise NerfLocBenchError(f"cannot load the baselines (nerflocbench.baselines): "
-                                f"{one_line(exc)}") from exc
-
-
-@dataclass(frozen=True, kw_only=True)
-class TrainOptions:
-    """The optimisation options of a run: a preset's ``train`` part with the run's overrides.
-
-    Stored in checkpoints and ``config.json`` as the JSON dict :meth:`to_dict` (these field
-    names are its keys); :meth:`from_dict` reads one back and refuses keys it does not know.
-    The fields without a default are set by every preset; the loss options default to
-    :class:`~nerflocbench.detection.losses.SetCriterion`'s own.
-    """
-
-    #: Epochs of the run (passes over the train split); the cosine reaches ``min_lr`` at the
-    #: end of the last.
-    epochs: int
-    #: Views per optimiser step, per process (the global batch is ``batch_size`` x processes).
-    batch_size: int
-    #: Peak learning rate of AdamW, reached at the end of the warm-up.
-    lr: float
-    #: Length of the linear warm-up, in epochs (the schedule is a function of the global step,
-    #: so fractions of an epoch work).
-    warmup_epochs: float
-    #: Learning rate at step 0, where the warm-up starts.
-    warmup_lr: float
-    #: Learning rate the cosine ends at, at the end of the last epoch.
-    min_lr: float
-    #: AdamW's decoupled weight decay coefficient (per step, scaled by the learning rate).
-    weight_decay: float
-    #: Largest global L2 norm of the gradients (larger ones are scaled down to it); 0: no
-    #: clipping.
-    clip_norm: float
-    #: Validate every this many epochs (and after the last one).
-    val_every: int
-    #: Average-pool factor of the views' H x W rays (intrinsics scaled by 1/k; 1: as built);
-    #: scoring and tracking read the views with the checkpoint's factor too.
-    downsample: int
-    #: DataLoader worker processes per training process (0: load in the process itself).
-    num_workers: int
-    #: Mirror (probability 1/2) and colour-jitter each training view, drawn from
-    #: (seed, epoch, item) (:class:`~nerflocbench.dataset.torch_dataset.NeRFLocDataset`).
-    augment: bool = False
-    #: With ``augment``: also scale each training view's world about its camera by a factor
-    #: in [1 / (1 + j), 1 + j] (log-uniform; exact:
-    #: :func:`~nerflocbench.dataset.torch_dataset.scale_world`); 0: no scaling.
-    scale_jitter: float = 0.0
-    #: Weight of the rotation term (mean absolute difference of the unit box axes) of the set
-    #: criterion; 0: no such term.
-    weight_rot: float = SetCriterion.weight_rot
-    #: Weight of the corner L1 term (normalised units) of the set criterion.
-    weight_l1: float = SetCriterion.weight_l1
-    #: Weight of the (1 - GIoU) term of the set criterion.
-    weight_iou: float = SetCriterion.weight_iou
-    #: Weight of the size term (absolute difference of the log half sizes); 0: no such term.
-    weight_size: float = SetCriterion.weight_size
-    #: Positives per box of a dense decoder: the anchors nearest its centre.
-    anchor_k: int = SetCriterion.anchor_k
-    #: Corner orders a prediction is compared in: ``symmetries`` or ``quarter_turns``
-    #: (:func:`~nerflocbench.detection.symmetry.admissible_orders`).
-    box_orders: str = SetCriterion.box_orders
-    #: The class term's target of a matched prediction: its box's IoU on its class, the rest
-    #: on no-object (IoU-aware scores; :class:`~nerflocbench.detection.losses.SetCriterion`); False: one-hot.
-    iou_class_target: bool = SetCriterion.iou_class_target
-
-    @classmethod
-    def from_dict(cls, options: Mapping[str, Any], where: str = "train options") -> TrainOptions:
-        """The options of a JSON dict (a checkpoint's ``config["train"]``, a preset merged
-        with overrides); a key it does not know or a required one missing is a one-line
-        :class:`NerfLocBenchError` starting with ``where``."""
-        known = [f.name for f in fields(cls)]
-        unknown = [k for k in options if k not in known]
-        if unknown:
-            raise NerfLocBenchError(f"{where}: unknown train option(s) "
-                                    f"{', '.join(map(repr, unknown))}; known: {', '.join(known)}")
-        missing = [f.name for f in fields(cls)
-                   if f.default is MISSING and f.name not in options]
-        if missing:
-            raise NerfLocBenchError(f"{where}: train option(s) {', '.join(missing)} missing")
-        return cls(**options)
-
-    def to_dict(self) -> dict:
-        """The JSON dict stored in checkpoints (``config["train"]``)."""
-        return asdict(self)
-
-
-#: The model options the presets set: the transformer's, which the baselines read too, and
-#: NeRF-Loc's token options and head (the options left out keep NeRFLocConfig's defaults, or
-#: a baseline's own). Stored in every checkpoint's ``config["model"]``.
-PRESET_MODEL_OPTIONS = ("d_model", "num_heads", "enc_layers", "dec_layers", "ff_dim", "dropout",
-                        "proj_hidden", "num_queries", "patch", "slice_pool", "tokens", "up",
-                        "head")
-#: The ``default`` preset's model options: NeRFLocConfig's defaults, the paper's network (its
-#: values live in the dataclass, so the two cannot disagree).
-DEFAULT_MODEL = {k: v for k, v in NeRFLocConfig().options().items() if k in PRESET_MODEL_OPTIONS}
+__all__ = ["TrainConfig", "TrainRun", "load_model", "setup_run", "train", "train_one_epoch",
+           "validate", "validate_epoch"]
 
 #: MiB of shard items each training split keeps in memory per process (NeRFLocDataset's
 #: ``cache_mb``): the tiny demo's whole training split (about 65 MiB) and more.
 CACHE_MB = 512
 
-#: Presets: ``model`` options (architecture, a dict) and ``train`` options (optimisation).
-PRESETS: dict[str, dict] = {
-    # The paper's: d = 256, 4 encoder layers per stream, 4 decoder layers, J = 100, depth
-    # slices pooled 6 x 6 with the up direction, corner head (NeRFLocConfig's defaults);
-    # AdamW lr 5e-4, 9 warm-up epochs from 1e-6, batch 8, 500 epochs.
-    "default": {
-        "model": dict(DEFAULT_MODEL),
-        "train": TrainOptions(epochs=500, batch_size=8, lr=5e-4, warmup_epochs=9,
-                              warmup_lr=1e-6, min_lr=0.0, weight_decay=1e-4, clip_norm=0.1,
-                              val_every=10, downsample=1, num_workers=2, augment=True),
-    },
-    # Small enough to train on the tiny demo shards on 2 CPU cores within minutes. NeRF-Loc's
-    # tokens, decoder, head, sizes and refinement chosen by measurement on the demo's bench
-    # (README, "Choices"): spatial cells of 4 x 4 rays x 16 samples, the dense decoder (one box
-    # per cell), upright boxes with per-class sizes in metres, then four crop refinement steps
-    # (8^3 opacity grid around each of the 32 likeliest boxes, a cube of half side >= 0.15 m in
-    # the first step and >= 0.10 m after it; classes corrected too), which the baselines
-    # share; the criterion's rotation and size terms (weight 1 each) for every method trained
-    # with the set criterion.
-    "tiny": {
-        "model": {**DEFAULT_MODEL,
-                  "d_model": 64, "num_heads": 4, "enc_layers": 2, "dec_layers": 2,
-                  "ff_dim": 128, "dropout": 0.0, "proj_hidden": 128, "num_queries": 12,
-                  "patch": 4, "slice_pool": 3, "tokens": "spatial", "depth_group": 16,
-                  "up": True, "head": "box", "class_sizes": True, "decoder": "dense",
-                  "metric_sizes": True, "upright": True, "crop_refine": 8, "crop_steps": 4,
-                  "crop_min_next": 0.10, "crop_classify": True},
-        "train": TrainOptions(epochs=200, batch_size=4, lr=1e-3, warmup_epochs=2,
-                              warmup_lr=1e-6, min_lr=1e-5, weight_decay=1e-4, clip_norm=1.0,
-                              val_every=20, downsample=1, num_workers=0, augment=True,
-                              weight_rot=1.0, weight_size=1.0),
-    },
-}
-
-
-def _names(keys: Iterable[str]) -> str:
-    return ", ".join(map(repr, keys))
-
-
-def _listed(method: str) -> str:
-    """``method``'s options, for an error message (those of :data:`RUN_OPTIONS` left out)."""
-    return ", ".join(sorted(set(METHOD_OPTIONS.get(method) or ()) - set(RUN_OPTIONS)))
-
-
-def _readers(key: str) -> list[str]:
-    return sorted(m for m, opts in METHOD_OPTIONS.items() if opts is not None and key in opts)
-
-
-def check_model_overrides(method: str, overrides: Mapping[str, Any],
-                          where: str = "model_overrides") -> None:
-    """Refuse (one-line :class:`NerfLocBenchError` starting with ``where``) an override that
-    ``method`` does not read, or one of :data:`RUN_OPTIONS` (``TrainConfig``'s own fields)."""
-    run = [k for k in overrides if k in RUN_OPTIONS]
-    if run:
-        raise NerfLocBenchError(f"{where}: {_names(run)} {'is' if len(run) == 1 else 'are'} "
-                                f"set by TrainConfig's own field(s) (--{', --'.join(run)}), "
-                                f"not by a model override")
-    declared = METHOD_OPTIONS.get(method)
-    if declared is None:
-        return
-    unknown = [k for k in overrides if k not in declared]
-    if unknown:
-        shown = ", ".join(repr(k) + (f" (read by {', '.join(_readers(k))})" if _readers(k)
-                                     else "") for k in unknown)
-        raise NerfLocBenchError(f"{where}: {method} does not read model option(s) {shown}; "
-                                f"its options: {_listed(method)}")
-
-
-def method_options(method: str, model: Mapping[str, Any], where: str = "config") -> dict:
-    """The options of a run's ``model`` dict that ``method`` reads (what its build function
-    gets). The other keys must belong to another method (or a preset), as the preset options
-    a checkpoint stores for every method do; any other key is a one-line
-    :class:`NerfLocBenchError` starting with ``where``."""
-    declared = METHOD_OPTIONS.get(method)
-    if declared is None:
-        return dict(model)
-
-    def foreign():
-        known = set(RUN_OPTIONS).union(*(opts for opts in METHOD_OPTIONS.values() if opts),
-                                       *(p["model"] for p in PRESETS.values()))
-        return [k for k in model if k not in declared and k not in known]
-
-    unknown = foreign()
-    if unknown:
-        load_plugins()   # a baseline's option, with the baselines not yet registered?
-        unknown = foreign()
-    if unknown:
-        raise NerfLocBenchError(f"{where}: model option(s) {_names(unknown)} read by no "
-                                f"method; {method}'s options: {_listed(method)}")
-    return {k: v for k, v in model.items() if k in declared}
-
-
-@dataclass
-class TrainConfig:
-    """What ``train-model`` was asked; None fields come from the preset."""
-
-    bench: str
-    out: str = "runs/nerfloc"
-    method: str = "nerfloc"
-    preset: str = "default"
-    modality: str | None = None        # None: default_modality(method)
-    fusion: str = "attention"
-    streams: str = "both"
-    head: str | None = None            # None: the preset's (tiny box, default corners)
-    seed: int = 0
-    device: str = "auto"
-    epochs: int | None = None
-    batch_size: int | None = None
-    resume: bool = False
-    stop_after: int | None = None      # stop after this many epochs in this invocation
-    model_overrides: dict = field(default_factory=dict)   # options ``method`` reads: values
-    train_overrides: dict = field(default_factory=dict)   # TrainOptions fields: values
-    top_k: int = 10
-    min_visibility: float = 0.0
-    progress: bool = True
-
-    def resolve(self) -> dict:
-        """The JSON-able configuration stored in checkpoints."""
-        load_plugins()
-        if self.method not in METHODS:
-            raise NerfLocBenchError(f"unknown method {self.method!r}; registered: "
-                                    f"{', '.join(sorted(METHODS))}")
-        if self.preset not in PRESETS:
-            raise NerfLocBenchError(f"unknown preset {self.preset!r}; choose from "
-                                    f"{', '.join(PRESETS)}")
-        if self.streams not in STREAM_CHOICES:
-            raise NerfLocBenchError(f"streams must be both, fine or coarse, got {self.streams!r}")
-        modality = "+".join(parse_modality(self.modality or default_modality(self.method)))
-        check_model_overrides(self.method, self.model_overrides)
-        base = {**PRESETS[self.preset]["model"], **METHOD_PRESETS.get(self.method, {})}
-        model = {**base, **self.model_overrides,
-                 "modality": modality, "fusion": self.fusion, "streams": self.streams,
-                 "head": self.head or base.get("head", "corners")}
-        train = {**PRESETS[self.preset]["train"].to_dict(), **self.train_overrides}
-        if self.epochs is not None:
-            train["epochs"] = int(self.epochs)
-        if self.batch_size is not None:
-            train["batch_size"] = int(self.batch_size)
-        train = TrainOptions.from_dict(train, "train_overrides").to_dict()
-        if train["epochs"] < 1 or train["batch_size"] < 1:
-            raise NerfLocBenchError("epochs and batch size must be at least 1")
-        return {"method": self.method, "preset": self.preset, "seed": int(self.seed),
-                "model": model, "train": train, "top_k": int(self.top_k),
-                "min_visibility": float(self.min_visibility)}
 
 
 def lr_at(step: int, steps_per_epoch: int, train: TrainOptions) -> float:
@@ -441,92 +134,6 @@ def dataset_info(ds: NeRFLocDataset) -> dict:
     return {"num_samples": int(item["t"].shape[0]), "height": int(h), "width": int(w),
             "num_classes": len(OBJECTRON_CLASSES)}
 
-
-def bench_config_hash(bench_dir: str | os.PathLike) -> str | None:
-    """The build configuration hash of a benchmark (its manifest's ``config_hash``): shards
-    of equal hashes were sampled alike, so a model trained on one bench can be scored on the
-    other (``nerflocbench build --like``)."""
-    from ..dataset.manifest import read_manifest
-    return read_manifest(bench_dir).get("config_hash")
-
-
-def check_bench_config(state: dict, bench_dir: str | os.PathLike, where: str) -> None:
-    """Refuse to run a checkpoint on shards built with another configuration than the ones it
-    was trained on (checkpoints from before this check carry no hash and pass)."""
-    trained = state.get("bench_config_hash")
-    here = bench_config_hash(bench_dir)
-    if trained and here and trained != here:
-        raise NerfLocBenchError(f"{where} was trained on shards of build configuration "
-                                f"{trained[:12]}..., {bench_dir} holds {here[:12]}...: build the "
-                                f"clips with `nerflocbench build --like <training bench>`")
-
-
-def build_model(config: dict, info: dict, where: str = "config") -> nn.Module:
-    """The network of a resolved config (``TrainConfig.resolve()``, a checkpoint's) for a
-    benchmark's ``info``; its build function gets the options it reads
-    (:func:`method_options`; an option no method reads is an error starting with ``where``)."""
-    method = config["method"]
-    if method not in METHODS:
-        load_plugins()
-    if method not in METHODS:
-        raise NerfLocBenchError(f"{where}: unknown method {method!r}; registered: "
-                                f"{', '.join(sorted(METHODS))}")
-    return METHODS[method](method_options(method, config["model"], where), dict(info))
-
-
-def save_checkpoint(path: Path, state: dict) -> None:
-    """``torch.save`` to a temporary beside ``path`` (unique per process and call,
-    :func:`nerflocbench.atomic.atomic_path`), fsync, then ``os.replace`` onto ``path``."""
-    with atomic_path(path, fsync=True) as tmp:
-        torch.save(state, tmp)
-
-
-def load_checkpoint(path: str | os.PathLike) -> dict:
-    """A checkpoint, read with ``weights_only=True`` (no pickled objects); its
-    ``config["train"]`` is read through :class:`TrainOptions` (an unknown key is a one-line
-    error; the options a checkpoint predates get their defaults) and its ``config["model"]``
-    checked by :func:`method_options` (kept as stored: a resume compares it with the asked
-    configuration); the dimensions of ``config["model"]`` and ``info`` are bounded
-    (:func:`nerflocbench.limits.check_dimensions`) before any network is built."""
-    from ..limits import check_dimensions
-    state = torch.load(path, map_location="cpu", weights_only=True)
-    if state.get("format") != CHECKPOINT_FORMAT:
-        raise NerfLocBenchError(f"{path}: not a nerflocbench checkpoint")
-    config = state.get("config")
-    for part, values in (("config.model", config.get("model") if isinstance(config, dict)
-                          else None), ("info", state.get("info"))):
-        if isinstance(values, dict):
-            check_dimensions(values, f"{path} ({part})")
-    if isinstance(config, dict) and isinstance(config.get("train"), dict):
-        config["train"] = TrainOptions.from_dict(config["train"], str(path)).to_dict()
-    if isinstance(config, dict) and isinstance(config.get("model"), dict):
-        if config.get("method") not in METHODS:
-            load_plugins()
-        if config.get("method") in METHODS:   # else building it says the method is unknown
-            method_options(config["method"], config["model"], str(path))
-    return state
-
-
-def load_model(path: str | os.PathLike) -> tuple[nn.Module, dict]:
-    """(network in eval mode with the checkpoint's weights, checkpoint dict). The network
-    its configuration describes is sized on the meta device first
-    (:func:`nerflocbench.limits.check_network_size`): too large a one, or one whose tensors
-    the stored weights do not fit, is refused before anything is allocated."""
-    from ..limits import check_network_size
-    state = load_checkpoint(path)
-    weights = state.get("model")
-    check_network_size(lambda: build_model(state["config"], state["info"], str(path)),
-                       str(path), weights if isinstance(weights, dict) else None,
-                       network=str(state["config"].get("method", "?")))
-    model = build_model(state["config"], state["info"], str(path))
-    try:
-        model.load_state_dict(state["model"])
-    except RuntimeError as exc:   # the weights of another version's network
-        first = str(exc).splitlines()[1].strip() if len(str(exc).splitlines()) > 1 else str(exc)
-        raise NerfLocBenchError(f"{path}: its weights do not fit this toolkit's "
-                                f"{state.get('config', {}).get('method', '?')} network "
-                                f"(written by another version?): {first[:160]}") from exc
-    return model.eval(), state
 
 
 #: The validation hook of :func:`train`: ``score_val(views, *, epoch, last, out) -> entries``
@@ -613,69 +220,6 @@ class TrainRun:
         return self.out / "last.pt"
 
 
-def _flat(d: dict, prefix: str = "") -> dict:
-    """``{"model": {"fusion": ...}}`` -> ``{"model.fusion": ...}``."""
-    items = {}
-    for key, value in d.items():
-        if isinstance(value, dict):
-            items.update(_flat(value, f"{prefix}{key}."))
-        else:
-            items[f"{prefix}{key}"] = value
-    return items
-
-
-def _canonical(d: dict) -> dict:
-    return _flat(json.loads(json.dumps(d, sort_keys=True, default=str)))
-
-
-def _as_read(config: dict) -> dict:
-    """``config`` with the model options its method reads (and :data:`RUN_OPTIONS`) only: the
-    ones a resume must keep (another method's preset options do not change the network)."""
-    model = config["model"]
-    read = method_options(config["method"], model)
-    return {**config, "model": {k: v for k, v in model.items() if k in read or k in RUN_OPTIONS}}
-
-
-def _resumed_or_new(cfg: TrainConfig, ckpt_path: Path, bench_hash: str,
-                    say: Callable[[str], None]) -> tuple[dict | None, dict]:
-    """(checkpoint to resume or None, the run's configuration). A resume must ask for the
-    run's configuration (more epochs excepted; of the model options, those the method reads):
-    checked before anything in OUT is written, so a refused resume changes nothing."""
-    if not ckpt_path.is_file():
-        if cfg.resume:
-            say(f"no checkpoint in {ckpt_path.parent}: starting a new run")
-        return None, cfg.resolve()
-    if not cfg.resume:
-        raise NerfLocBenchError(f"{ckpt_path} exists: pass --resume to continue it, or "
-                                f"choose another --out")
-    state = load_checkpoint(ckpt_path)
-    if not is_manifest_hash(state["manifest_hash"], cfg.bench, bench_hash):
-        raise NerfLocBenchError(f"{ckpt_path} was trained on a benchmark with another "
-                                f"manifest (hash {state['manifest_hash'][:12]}...)")
-    config = state["config"]
-    ran, asked = _canonical(_as_read(config)), _canonical(_as_read(cfg.resolve()))
-    absent = object()
-    differ = sorted((k for k in set(ran) | set(asked)
-                     if k != "train.epochs" and ran.get(k, absent) != asked.get(k, absent)),
-                    key=lambda k: (k.count("."), k))  # method, preset, seed first
-
-    def shown_value(d, k):
-        return repr(d[k]) if k in d else "unset"
-
-    if differ:
-        shown = ", ".join(f"{k} ({shown_value(ran, k)} in the run, {shown_value(asked, k)} "
-                          f"asked)" for k in differ[:4])
-        more = f" and {', '.join(differ[4:])}" if len(differ) > 4 else ""
-        raise NerfLocBenchError(f"{ckpt_path}: --resume asks for another configuration "
-                                f"than the run's: {shown}{more}; resume with the run's "
-                                f"options (see {ckpt_path.parent / 'config.json'}) or choose "
-                                f"another --out")
-    if cfg.epochs is not None:
-        config["train"]["epochs"] = int(cfg.epochs)
-    say(f"resuming {ckpt_path} after epoch {state['epoch']}")
-    return state, config
-
-
 def setup_run(cfg: TrainConfig, log: Callable[[str], None] = print) -> TrainRun:
     """The setup step of :func:`train`: device (and process group), configuration (new or
     resumed), datasets, network (seeded), optimiser, criterion and loaders; restores a
@@ -691,7 +235,7 @@ def setup_run(cfg: TrainConfig, log: Callable[[str], None] = print) -> TrainRun:
     verify_bench(cfg.bench, ["train", "val"])  # the one verification, before anything is read
     bench_hash = manifest_hash(cfg.bench)
     bench_config = bench_config_hash(cfg.bench)
-    state, config = _resumed_or_new(cfg, out / "last.pt", bench_hash, say)
+    state, config = resumed_or_new(cfg, out / "last.pt", bench_hash, say)
     tr, mo = TrainOptions.from_dict(config["train"]), config["model"]
 
     streams = STREAM_CHOICES[mo["streams"]]
@@ -741,7 +285,7 @@ def setup_run(cfg: TrainConfig, log: Callable[[str], None] = print) -> TrainRun:
 
     if is_main:
         out.mkdir(parents=True, exist_ok=True)
-        (out / "config.json").write_text(json.dumps(
+        write_text_atomic(out / "config.json", json.dumps(
             {"config": config, "info": info, "manifest_hash": bench_hash,
              "bench": str(cfg.bench),
              # what the run changed from its preset, as asked (the resolved values are in
@@ -821,21 +365,20 @@ def save_epoch(run: TrainRun, rec: dict, best_before: float | None) -> None:
     """The save step of :func:`train` (main process) after the epoch of record ``rec``:
     ``last.pt``; ``best.pt`` too when ``rec``'s ``val_average`` beats ``best_before`` (the
     best of the epochs before) or there is none yet; ``rec`` appended to ``metrics.jsonl``."""
-    ckpt = {
-        "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION,
-        "config": run.config, "info": run.info, "manifest_hash": run.bench_hash,
-        "bench_config_hash": run.bench_config, "epoch": rec["epoch"], "step": run.step,
-        "history": run.history, "model": run.model.state_dict(),
-        "optimizer": run.opt.state_dict(), "rng_cpu": torch.get_rng_state(),
-        "rng_cuda": torch.cuda.get_rng_state_all() if run.device.type == "cuda" else [],
-    }
+    ckpt = checkpoint_state(config=run.config, info=run.info, manifest_hash=run.bench_hash,
+                            bench_config_hash=run.bench_config, epoch=rec["epoch"],
+                            step=run.step, history=run.history, model=run.model,
+                            optimizer=run.opt, device=run.device)
     save_checkpoint(run.ckpt_path, ckpt)
     score = rec.get("val_average")
     if score is not None and (best_before is None or score > best_before
                               or not (run.out / "best.pt").is_file()):
         save_checkpoint(run.out / "best.pt", ckpt)
-    with open(run.out / "metrics.jsonl", "a") as fh:
-        fh.write(json.dumps(rec) + "\n")
+    # the whole file rewritten atomically (a reader never sees half a line): the records
+    # of the epochs before, as written, then this one
+    log = run.out / "metrics.jsonl"
+    before = log.read_text() if log.is_file() else ""
+    write_text_atomic(log, before + json.dumps(rec) + "\n")
 
 
 def _epoch_line(rec: dict, epochs: int, elapsed: float, eta: float) -> str:
