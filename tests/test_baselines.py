@@ -250,10 +250,8 @@ def test_sample_features_at_pixel_centres():
 
 # ---------------------------------------------------------------- data, smoke tests
 
-@pytest.fixture(scope="module")
-def bench(tmp_path_factory):
-    return make_fake_bench(tmp_path_factory.mktemp("bl_bench"), clips=2, views=4,
-                           splits=["train", "val"], seed=7)
+#: The size of this file's fabricated bench (the ``bench`` fixture of conftest.py).
+BENCH = dict(clips=2, views=4, splits=["train", "val"], seed=7)
 
 
 def _batch(bench, streams, n=3):

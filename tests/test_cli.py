@@ -10,7 +10,6 @@ import pytest
 from click.testing import CliRunner
 
 from nerflocbench.cli import DEVICES, main
-from fixtures.fake_bench import make_fake_bench
 
 #: The commands that run torch: each takes --device and --threads.
 TORCH_COMMANDS = {"build", "fit", "train-model", "track", "score", "ablate", "demo"}
@@ -40,10 +39,8 @@ def _commands(group, prefix=""):
             yield f"{prefix}{name}", cmd
 
 
-@pytest.fixture(scope="module")
-def bench(tmp_path_factory):
-    return make_fake_bench(tmp_path_factory.mktemp("cli_bench"), clips=3, views=2,
-                           splits=["train", "val", "test-scenes"], seed=3)
+#: The size of this file's fabricated bench (the ``bench`` fixture of conftest.py).
+BENCH = dict(clips=3, views=2, splits=["train", "val", "test-scenes"], seed=3)
 
 
 # --------------------------------------------------------------------------------------------

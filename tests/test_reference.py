@@ -60,10 +60,8 @@ def _set_objects(path, category_ids, corners, visibility):
                          dtype=h5py.string_dtype("utf-8"))
 
 
-@pytest.fixture(scope="module")
-def bench(tmp_path_factory):
-    return make_fake_bench(tmp_path_factory.mktemp("ref"), clips=3, views=5,
-                           splits=["train", "test-scenes", "test-scenes"], seed=7)
+#: The size of this file's fabricated bench (the ``bench`` fixture of conftest.py).
+BENCH = dict(clips=3, views=5, splits=["train", "test-scenes", "test-scenes"], seed=7)
 
 
 # --------------------------------------------------------------------------------------------

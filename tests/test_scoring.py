@@ -34,10 +34,8 @@ SPLITS = ["train", "train", "val", "test-scenes", "test-scenes", "test-scenes"]
 THRESHOLDS = [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9]
 
 
-@pytest.fixture(scope="module")
-def bench(tmp_path_factory):
-    return make_fake_bench(tmp_path_factory.mktemp("bench"), clips=6, views=5, splits=SPLITS,
-                           seed=5)
+#: The size of this file's fabricated bench (the ``bench`` fixture of conftest.py).
+BENCH = dict(clips=6, views=5, splits=SPLITS, seed=5)
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 import torch
 
-from fixtures.fake_bench import make_fake_bench
 from nerflocbench.dataset.torch_dataset import NeRFLocDataset, collate_views
 from nerflocbench.evaluation.scoring import score_predictions
 from nerflocbench.geometry.boxes import box_from_corners, corners_from_box
@@ -26,10 +25,8 @@ def relabel(corners8, q):
     return corners8[(((_SIGNS @ q) > 0) * [4, 2, 1]).sum(1)]
 
 
-@pytest.fixture(scope="module")
-def bench(tmp_path_factory):
-    return make_fake_bench(tmp_path_factory.mktemp("bench"), clips=6, views=2,
-                           splits=["train", "train", "val"] + ["test-scenes"] * 3, seed=5)
+#: The size of this file's fabricated bench (the ``bench`` fixture of conftest.py).
+BENCH = dict(clips=6, views=2, splits=["train", "train", "val"] + ["test-scenes"] * 3, seed=5)
 
 
 def yawed_cups(bench, q=None):

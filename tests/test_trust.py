@@ -15,17 +15,14 @@ from click.testing import CliRunner
 from nerflocbench.cli import main
 from nerflocbench.hashing import file_sha256
 from nerflocbench.errors import NerfLocBenchError
-from fixtures.fake_bench import make_fake_bench
 
 torch.set_num_threads(1)
 
 SPLITS = ["train", "train", "val", "test-scenes"]
 
 
-@pytest.fixture(scope="module")
-def bench(tmp_path_factory):
-    return make_fake_bench(tmp_path_factory.mktemp("trust"), clips=4, views=5, splits=SPLITS,
-                           seed=4)
+#: The size of this file's fabricated bench (the ``bench`` fixture of conftest.py).
+BENCH = dict(clips=4, views=5, splits=SPLITS, seed=4)
 
 
 def _copy(bench, tmp_path) -> Path:

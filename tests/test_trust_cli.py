@@ -25,7 +25,6 @@ from click.testing import CliRunner
 from nerflocbench.cli import main
 from nerflocbench.errors import NerfLocBenchError
 from nerflocbench.locking import LOCK_NAME, FolderLock
-from fixtures.fake_bench import make_fake_bench
 
 torch.set_num_threads(1)
 
@@ -33,10 +32,8 @@ SPLITS = ["train", "train", "val", "test-scenes"]
 INFO = {"num_samples": 16, "height": 24, "width": 18, "num_classes": 9}
 
 
-@pytest.fixture(scope="module")
-def bench(tmp_path_factory):
-    return make_fake_bench(tmp_path_factory.mktemp("trust_cli"), clips=4, views=3,
-                           splits=SPLITS, seed=5)
+#: The size of this file's fabricated bench (the ``bench`` fixture of conftest.py).
+BENCH = dict(clips=4, views=3, splits=SPLITS, seed=5)
 
 
 @pytest.fixture(scope="module")

@@ -29,7 +29,6 @@ from nerflocbench.evaluation.predictions import (MAX_BOXES_PER_VIEW, REFINEMENT_
 from nerflocbench.evaluation.protocols import PROTOCOL_NAMES
 from nerflocbench.evaluation.scoring import save_result
 from nerflocbench.evaluation.scoring import score_predictions as _score_predictions
-from fixtures.fake_bench import make_fake_bench
 
 torch.set_num_threads(1)
 
@@ -45,10 +44,9 @@ def score_predictions(*args, **kw):
 PROTOCOLS = PROTOCOL_NAMES
 
 
-@pytest.fixture(scope="module")
-def bench(tmp_path_factory):
-    return make_fake_bench(tmp_path_factory.mktemp("bench"), clips=4, views=4,
-                           splits=["train", "test-scenes", "test-scenes", "test-scenes"], seed=7)
+#: The size of this file's fabricated bench (the ``bench`` fixture of conftest.py).
+BENCH = dict(clips=4, views=4, splits=["train", "test-scenes", "test-scenes", "test-scenes"],
+             seed=7)
 
 
 def _honest(bench, shift=0.04):

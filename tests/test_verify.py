@@ -23,17 +23,14 @@ from nerflocbench.dataset.schema import ShardError
 from nerflocbench.dataset.verify import validate_bench
 from nerflocbench.dataset.writer import write_shard
 from nerflocbench.hashing import file_sha256
-from fixtures.fake_bench import make_fake_bench
 
 torch.set_num_threads(1)
 
 SPLITS = ["train", "train", "val", "test-scenes"]
 
 
-@pytest.fixture(scope="module")
-def bench(tmp_path_factory):
-    return make_fake_bench(tmp_path_factory.mktemp("verify"), clips=4, views=5, splits=SPLITS,
-                           seed=4)
+#: The size of this file's fabricated bench (the ``bench`` fixture of conftest.py).
+BENCH = dict(clips=4, views=5, splits=SPLITS, seed=4)
 
 
 @pytest.fixture
