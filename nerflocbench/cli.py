@@ -113,15 +113,18 @@ class _Group(click.Group):
                                        f"(nerflocbench --debug ... shows the traceback)") from None
 
 
-def _load_model(checkpoint: Path):
-    """``load_model(checkpoint)``; anything wrong with the file (empty, truncated, not a
-    checkpoint, a foreign pickle refused by ``weights_only``) becomes one
-    :class:`NerfLocBenchError` naming it."""
-    from .training.checkpoint import load_model
+def _load_checkpoint(checkpoint: Path):
+    """The :class:`~nerflocbench.training.checkpoint.Checkpoint` at ``checkpoint`` (the file
+    read once) with its network built; anything wrong with the file (empty, truncated, not a
+    checkpoint, a foreign pickle refused by ``weights_only``, weights that do not fit) becomes
+    one :class:`NerfLocBenchError` naming it."""
+    from .training.checkpoint import Checkpoint
     try:
         with warnings.catch_warnings():  # torch warns (two lines) about foreign pickles
             warnings.simplefilter("ignore")
-            return load_model(checkpoint)
+            ckpt = Checkpoint.load(checkpoint)
+            ckpt.network   # built here, so that a misfit is this one line too
+            return ckpt
     except NerfLocBenchError:
         raise
     except Exception as exc:  # noqa: BLE001 - whatever the bytes are, one line naming the file
@@ -517,7 +520,7 @@ def train_model(method, bench, modality, fusion, streams, head, tokens, decoder,
     out_dir = out_dir if out_dir is not None else Path("runs") / method
     verify_bench(bench, ["train", "val"])  # schema version, checksums, finite ground truth
     if resume and (out_dir / "last.pt").is_file():
-        _load_model(out_dir / "last.pt")  # a broken last.pt: one line naming it
+        _load_checkpoint(out_dir / "last.pt")  # a broken last.pt: one line naming it
     _threads(threads)
     on_epoch = None
     if tensorboard:  # the scalars are flushed every epoch: a run cut short loses none
@@ -663,7 +666,8 @@ def track(ctx, checkpoint, clip_path, bench_dir, field_path, out_dir, every, as_
     from .evaluation.track import resolve_field, track_clip, write_overlay, write_track
     from .io import read_clip
     ctx.with_resource(FolderLock(out_dir, "track"))  # one writer per folder, until the end
-    model, state = _load_model(checkpoint)
+    ckpt = _load_checkpoint(checkpoint)
+    model, state = ckpt.network, ckpt.state
     threads = _threads(threads)
     dev = resolve_device(device)
     clip = read_clip(clip_path)
@@ -777,9 +781,10 @@ def score(ctx, method, checkpoint, predictions_file, bench, split, protocol, sym
     check_output_folder(out_dir, {"--predictions": predictions_file})
     ctx.with_resource(FolderLock(out_dir, "score"))  # one writer per folder, until the end
     if checkpoint is not None:
-        _, state = _load_model(checkpoint)  # a broken checkpoint: one line naming it
+        # read once, a broken checkpoint one line naming it; scoring gets the loaded one
+        ckpt = _load_checkpoint(checkpoint)
         from .training.registry import METHODS
-        trained = state["config"]["method"]
+        trained = ckpt.config["method"]
         if method is not None and method not in METHODS:
             raise NerfLocBenchError(f"unknown method {method!r}; registered: "
                                     f"{', '.join(sorted(METHODS))}")
@@ -800,7 +805,7 @@ def score(ctx, method, checkpoint, predictions_file, bench, split, protocol, sym
         result = score_reference(bench, split, method, protocol, symmetric=symmetric,
                                  top_k=top_k, refine=refine)
     elif checkpoint is not None:
-        result = score_checkpoint(checkpoint, bench, split, protocol, method=method,
+        result = score_checkpoint(ckpt, bench, split, protocol, method=method,
                                   batch_size=batch_size, device=device, top_k=top_k,
                                   symmetric=symmetric, refine=refine,
                                   refine_fields=refine_fields)

@@ -121,9 +121,11 @@ def test_train_model_crop_refine_sets_the_second_stage_of_the_methods_that_have_
 def fake_checkpoint(tmp_path, monkeypatch):
     """A checkpoint file the CLI loads as a trained 'cdpn' model."""
     import nerflocbench.cli as cli
+    from nerflocbench.training.checkpoint import Checkpoint
     path = tmp_path / "ckpt.pt"
     path.write_bytes(b"x")
-    monkeypatch.setattr(cli, "_load_model", lambda p: (None, {"config": {"method": "cdpn"}}))
+    monkeypatch.setattr(cli, "_load_checkpoint",
+                        lambda p: Checkpoint(p, {"config": {"method": "cdpn"}}))
     return path
 
 

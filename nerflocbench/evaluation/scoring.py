@@ -32,7 +32,7 @@ import datetime as _dt
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Mapping, Sequence
+from typing import TYPE_CHECKING, Mapping, Sequence
 
 import numpy as np
 
@@ -48,6 +48,9 @@ from ..hashing import file_sha256
 from .metadata import git_commit, run_metadata
 from .predictions import check_predictions, read_predictions_file, records_to_predictions
 from .protocols import Accumulation, accumulate, evaluate_matches, get_protocol, summarise
+
+if TYPE_CHECKING:   # the scoring API accepts a loaded checkpoint (torch loads lazily)
+    from ..training.checkpoint import Checkpoint
 
 
 def validate_against_schema(doc, schema, where: str, error: type[Exception] = EvaluationError):
@@ -291,11 +294,15 @@ def score_predictions(predictions, bench_dir: str | os.PathLike, split: str = "t
     return result
 
 
-def predict_split(checkpoint: str | os.PathLike, bench_dir: str | os.PathLike,
+def predict_split(checkpoint: str | os.PathLike | Checkpoint, bench_dir: str | os.PathLike,
                   split: str = "test-scenes", *, method: str | None = None, batch_size: int = 8,
                   device: str = "auto", top_k: int | None = None,
                   num_workers: int = 0) -> tuple[list[dict], dict]:
     """Run a trained checkpoint over the views of a split.
+
+    ``checkpoint``: a path, read here, or a
+    :class:`~nerflocbench.training.checkpoint.Checkpoint` a caller already loaded (the file is
+    not read again).
 
     ``method`` (any method registered in the trainer's ``METHODS``) must be the checkpoint's;
     ``top_k`` defaults to the checkpoint config's. ``batch_size`` only changes speed: the model
@@ -310,7 +317,7 @@ def predict_split(checkpoint: str | os.PathLike, bench_dir: str | os.PathLike,
     from ..dataset.torch_dataset import STREAM_CHOICES, NeRFLocDataset, collate_views
     from ..devices import resolve_device
     from ..training.detections import predict
-    from ..training.checkpoint import check_bench_config, load_model
+    from ..training.checkpoint import Checkpoint, check_bench_config
     from ..training.registry import METHODS
 
     check_split(split)
@@ -318,9 +325,12 @@ def predict_split(checkpoint: str | os.PathLike, bench_dir: str | os.PathLike,
     if method is not None and method not in METHODS:
         raise NerfLocBenchError(f"unknown method {method!r}; registered: "
                                 f"{', '.join(sorted(METHODS))}")
-    if not Path(checkpoint).is_file():
-        raise NerfLocBenchError(f"{checkpoint}: no such checkpoint")
-    model, state = load_model(checkpoint)
+    if not isinstance(checkpoint, Checkpoint):
+        if not Path(checkpoint).is_file():
+            raise NerfLocBenchError(f"{checkpoint}: no such checkpoint")
+        checkpoint = Checkpoint.load(checkpoint)
+    model, state = checkpoint.network, checkpoint.state
+    checkpoint = checkpoint.path
     check_bench_config(state, bench_dir, str(checkpoint))
     cfg = state["config"]
     if method is not None and cfg["method"] != method:
@@ -343,18 +353,21 @@ def predict_split(checkpoint: str | os.PathLike, bench_dir: str | os.PathLike,
     return views, state
 
 
-def score_checkpoint(checkpoint: str | os.PathLike, bench_dir: str | os.PathLike,
+def score_checkpoint(checkpoint: str | os.PathLike | Checkpoint, bench_dir: str | os.PathLike,
                      split: str = "test-scenes", protocol: str = "ranked", *,
                      method: str | None = None, batch_size: int = 8, device: str = "auto",
                      top_k: int | None = None, symmetric: bool = False, refine: bool = False,
                      thresholds: Sequence[float] | None = None,
                      refine_fields: str | os.PathLike | None = None) -> ScoreResult:
-    """:func:`predict_split` then :func:`score_predictions` (metadata from the checkpoint)."""
+    """:func:`predict_split` then :func:`score_predictions` (metadata from the checkpoint).
+    ``checkpoint``: a path or a loaded :class:`~nerflocbench.training.checkpoint.Checkpoint`
+    (``score --checkpoint`` passes the one it loaded: the file is read once)."""
     get_protocol(protocol)
     bench_dir = _open_bench(bench_dir, split)  # fail early on a bad bench or split; read once
     gt = load_ground_truth(bench_dir, split)
     views, state = predict_split(checkpoint, bench_dir, split, method=method,
                                  batch_size=batch_size, device=device, top_k=top_k)
+    checkpoint = getattr(checkpoint, "path", checkpoint)   # a Checkpoint's file
     meta = run_metadata(state, checkpoint)
     top_k = int(top_k if top_k is not None else state["config"].get("top_k", 10))  # its cut
     return score_predictions(views, bench_dir, split, protocol, symmetric=symmetric, top_k=top_k,

@@ -1,0 +1,84 @@
+"""Checkpoints: one file read once (``Checkpoint``), ``score --checkpoint`` reading it once, the
+trainer's outputs written atomically."""
+
+import json
+
+import pytest
+import torch
+from click.testing import CliRunner
+
+import nerflocbench.atomic as atomic
+from nerflocbench.cli import main
+from nerflocbench.evaluation.scoring import predict_split
+from nerflocbench.training.checkpoint import Checkpoint
+from nerflocbench.training.config import TrainConfig
+from nerflocbench.training.trainer import train
+from fixtures.fake_bench import make_fake_bench
+
+torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def bench(tmp_path_factory):
+    return make_fake_bench(tmp_path_factory.mktemp("bench"), clips=3, views=3,
+                           splits=["train", "val", "test-scenes"], seed=5)
+
+
+@pytest.fixture(scope="module")
+def run(bench, tmp_path_factory):
+    """A one-epoch tiny run, and the files renamed into place during it (``os.replace`` as
+    nerflocbench.atomic calls it: (temporary, output))."""
+    out = tmp_path_factory.mktemp("run")
+    renamed = []
+    real = atomic.os.replace
+
+    def recording(src, dst):
+        renamed.append((str(src), str(dst)))
+        return real(src, dst)
+
+    atomic.os.replace = recording
+    try:
+        train(TrainConfig(bench=str(bench), out=str(out), preset="tiny", epochs=1,
+                          progress=False), log=lambda *_: None)
+    finally:
+        atomic.os.replace = real
+    return out, renamed
+
+
+def test_the_trainer_writes_every_output_atomically(run):
+    out, renamed = run
+    names = {dst.rsplit("/", 1)[-1] for src, dst in renamed if src.endswith(".tmp")}
+    assert {"config.json", "metrics.jsonl", "last.pt"} <= names, names
+    assert len((out / "metrics.jsonl").read_text().splitlines()) == 1
+    assert not list(out.glob("*.tmp"))
+
+
+def test_score_reads_the_checkpoint_once(run, bench, tmp_path, monkeypatch):
+    out, _ = run
+    calls = []
+    real = torch.load
+
+    def counting(f, *a, **kw):
+        calls.append((str(f), kw.get("weights_only")))
+        return real(f, *a, **kw)
+
+    monkeypatch.setattr(torch, "load", counting)
+    res = CliRunner().invoke(main, ["score", "--checkpoint", str(out / "last.pt"), "--bench",
+                                    str(bench), "--out", str(tmp_path / "s"), "--device", "cpu",
+                                    "--no-figures"])
+    assert res.exit_code == 0, res.output
+    assert calls == [(str(out / "last.pt"), True)], calls
+    metrics = json.loads((tmp_path / "s" / "metrics.json").read_text())
+    assert metrics["method"] == "nerfloc" and metrics["num_views"] > 0
+
+
+def test_a_loaded_checkpoint_predicts_as_its_path(run, bench):
+    out, _ = run
+    ckpt = Checkpoint.load(out / "last.pt")
+    assert ckpt.network is ckpt.network and not ckpt.network.training   # built once, eval
+    assert ckpt.method == "nerfloc" and ckpt.epoch == 1 and ckpt.info["num_classes"] == 9
+    by_object, state = predict_split(ckpt, bench, device="cpu")
+    by_path, _ = predict_split(out / "last.pt", bench, device="cpu")
+    assert state is ckpt.state
+    assert by_object == by_path and by_object
+
