@@ -10,6 +10,7 @@ import torch
 from nerflocbench.nerf import fit_clip, load_field, save_field
 from nerflocbench.nerf.fit import heldout_split
 from nerflocbench.nerf.render import render_image
+from nerflocbench.nerf.presets import get_preset
 from fixtures.toyscene import make_toy_clip
 
 
@@ -93,7 +94,10 @@ def test_cli_fit_writes_outputs(tmp_path):
                 "num_heldout_frames"):
         assert key in m
     assert m["preset"] == "tiny" and m["num_heldout_frames"] == 2 and m["num_train_frames"] == 14
-    assert m["train_seconds"] < 8
+    # the budget was passed on: a fit that stopped before the preset's iterations had spent it
+    # (how long a fit takes is benchmarks/nerf_fit.py's business, never a test's)
+    assert 0 < m["iterations"] <= get_preset("tiny").iterations
+    assert m["iterations"] == get_preset("tiny").iterations or m["train_seconds"] >= 4, m
     import cv2
     img = cv2.imread(str(out / "heldout.png"))
     assert img.shape == (2 * 120, 2 * 90, 3)
@@ -180,4 +184,5 @@ def test_heldout_psnr_of_the_subset_and_the_fast_renderer(tiny_fit, toy_clip):
         sub, sub_derr = evaluate(field, toy_clip, images, ks, held, h, w, pixels=pixels)
         assert abs(sub - full) <= 0.1 * (2048 / pixels) ** 0.5, (pixels, sub, full)
         assert abs(sub_derr - derr) < 0.1 * derr
-    assert result.metrics["eval_seconds"] >= 0.0   # recorded (its cost: benchmarks/build.py)
+    # recorded, as a number (its cost: benchmarks/build.py)
+    assert isinstance(result.metrics["eval_seconds"], float)
