@@ -63,8 +63,8 @@ class FitPreset:
 
 
 PRESETS: dict[str, FitPreset] = {
-    # 200 iterations: about 14 s in a one-thread build worker (the demo's); 260 gave the demo's
-    # clips 0.6 dB more held-out PSNR for 1.4x the time (README, "Choices, measured").
+    # 200 iterations: the demo builds its clips in one-thread workers, and more iterations
+    # gained little PSNR for their time (docs/MEASUREMENTS.md, "Fit presets").
     "tiny": FitPreset(name="tiny", width=90, height=120, iterations=200,
                       batch_rays=2048, res_schedule=((0, 48), (80, 64), (160, 80)),
                       lr_decay_iters=1000),
@@ -77,9 +77,8 @@ PRESETS: dict[str, FitPreset] = {
                          cull_transmittance=1e-2, occ_threshold=1e-2, appearance=True,
                          pose_refine="auto", heldout="auto"),
     # For test-time refinement (``score --refine-fields``): 1500 iterations on a grid grown to
-    # 192^3, about 8 min a demo clip on one shared thread. On a demo test clip it gave 27.2 dB
-    # held out (default: 26.4) and lifted the refined ground-truth boxes' median IoU from 0.84
-    # to 0.91 (cereal box) and 0.77 to 0.84 (laptop) (README, "Choices, measured").
+    # 192^3, the sharpest density of the presets (the refinement snaps faces to it) at several
+    # times the default's cost (docs/MEASUREMENTS.md, "Fit presets").
     "refine": FitPreset(name="refine", iterations=1500,
                         res_schedule=((0, 64), (100, 96), (250, 128), (450, 160), (800, 192))),
 }
