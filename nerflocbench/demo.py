@@ -109,10 +109,10 @@ def demo_clip_seeds(config: DemoConfig) -> list[int]:
     1`` with ``num_clips``, else the first seeds from ``data_seed`` on whose clip id
     (``synth_{seed:05d}``) the split hash (``fractions``) puts in a split that still has room
     in ``split_clips`` (train, val, test-scenes), until every split is full."""
-    from .dataset.splits import split_of_clip
+    from .dataset.splits import CLIP_SPLITS, split_of_clip
     if config.num_clips is not None:
         return list(range(config.data_seed, config.data_seed + config.num_clips))
-    room = dict(zip(("train", "val", "test-scenes"), config.split_clips))
+    room = dict(zip(CLIP_SPLITS, config.split_clips))
     seeds = []
     for seed in range(config.data_seed, config.data_seed + MAX_SEED_SEARCH):
         split = split_of_clip(f"synth_{seed:05d}", config.fractions)
