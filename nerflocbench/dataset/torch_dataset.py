@@ -7,7 +7,6 @@ each item reads one view: the datasets its streams and modality need, nothing el
 from __future__ import annotations
 
 import os
-from pathlib import Path
 from typing import Sequence
 
 import numpy as np
