@@ -91,9 +91,18 @@ class BuildConfig:
     time_budget: float | None = None
 
     def to_json(self) -> dict:
+        """The configuration as the manifest records it and :meth:`hash` hashes it; ``fit``:
+        the NeRF fit preset's settings that differ from what its name stood for before the
+        fit recipe options (:func:`~nerflocbench.nerf.presets.hash_fields`), left out when
+        none does (the tiny preset), so that such builds keep their hash."""
         d = asdict(self)
         d.pop("device")
         d.pop("threads")
+        from ..nerf.presets import PRESETS as FIT_PRESETS, hash_fields
+        if self.preset.nerf_preset in FIT_PRESETS:
+            fit = hash_fields(self.preset.nerf_preset)
+            if fit:
+                d["fit"] = fit
         return d
 
     def hash(self) -> str:
@@ -421,7 +430,7 @@ def build_one(job: ClipJob) -> dict:
     shard_path = clip_shard_path(out, cid)
     if shard_path.exists():
         check_shard_config(shard_path, job.config)
-        return manifest_entry(shard_path, job.config)
+        return manifest_entry(shard_path, job.config, aligned_psnr(out, shard_path))
     cfg = job.config
     if cfg.threads:
         import torch
@@ -433,16 +442,16 @@ def build_one(job: ClipJob) -> dict:
                       threads=cfg.threads, progress=False, time_budget=cfg.time_budget)
     field_dir = BenchLayout(out).field_dir(shard_path)
     save_field(result, field_dir)
-    (field_dir / "metrics.json").write_text(json.dumps(_jsonable(result.metrics), indent=2))
+    write_json_atomic(field_dir / "metrics.json", _jsonable(result.metrics), indent=2)
     t_fit = time.perf_counter() - t0
     arrays, attrs = build_clip_arrays(clip, result.field, result.bounds, cfg.preset, seed=cfg.seed)
     write_shard(shard_path, arrays, {
         **attrs, "clip_id": clip.clip_id if job.clip_id is None else job.clip_id,
-        "nerf_psnr_heldout": float(result.metrics["psnr_heldout"]),
+        "nerf_psnr_heldout": raw_psnr(result.metrics),
         "fit_iterations": int(result.metrics["iterations"]),
         "config_hash": cfg.hash(), "coarse_focal_divisor": cfg.preset.coarse_focal_divisor,
     })
-    entry = manifest_entry(shard_path, cfg)
+    entry = manifest_entry(shard_path, cfg, aligned_psnr(out, shard_path))
     entry["seconds"] = {"fit": round(t_fit, 2), "total": round(time.perf_counter() - t0, 2)}
     return entry
 
@@ -459,10 +468,35 @@ def _jsonable(d):
     return d
 
 
-def manifest_entry(shard_path: Path, cfg: BuildConfig) -> dict:
+def raw_psnr(metrics: dict) -> float:
+    """The held-out PSNR (dB) a shard records as ``nerf_psnr_heldout`` and ``poor_fit`` is
+    decided on: the raw protocol's (held-out frames rendered at their recorded poses with the
+    mean appearance, :mod:`~nerflocbench.nerf.heldout`), which every fit has, whatever its
+    ``heldout`` protocol. It is what the shard's samples are: renders at the clip's recorded
+    poses, never aligned. (``psnr_heldout`` is the aligned one where the fit used that
+    protocol; it goes to the manifest entry as ``nerf_psnr_heldout_aligned``.)"""
+    return float(metrics.get("psnr_heldout_raw", metrics["psnr_heldout"]))
+
+
+def aligned_psnr(out_dir, shard_path: Path) -> float | None:
+    """The aligned-protocol held-out PSNR (dB) of a shard's fit, from its field folder's
+    ``metrics.json``; None where the fit scored only the raw protocol (or its metrics are
+    gone)."""
+    try:
+        m = json.loads((BenchLayout(out_dir).field_dir(shard_path) / "metrics.json").read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(m, dict) or m.get("heldout_protocol") != "aligned":
+        return None
+    return float(m["psnr_heldout"])
+
+
+def manifest_entry(shard_path: Path, cfg: BuildConfig, aligned: float | None = None) -> dict:
     """The manifest entry of a finished shard in a bench's ``shards/`` (read from the shard
     itself: clip, split by ``cfg.fractions``, sizes, categories, fit quality, checksum;
-    ``poor_fit`` by ``cfg.min_psnr``)."""
+    ``poor_fit`` by ``cfg.min_psnr`` against the shard's raw held-out PSNR,
+    :func:`raw_psnr`); ``aligned``: the fit's aligned-protocol PSNR, recorded as
+    ``nerf_psnr_heldout_aligned`` (never flagged on) where there is one."""
     with open_shard(shard_path) as shard:
         clip_id = shard.attrs["clip_id"]
         psnr = float(shard.attrs["nerf_psnr_heldout"])
@@ -480,6 +514,8 @@ def manifest_entry(shard_path: Path, cfg: BuildConfig) -> dict:
         }
     entry["bytes"] = shard_path.stat().st_size
     entry["sha256"] = file_sha256(shard_path)
+    if aligned is not None:
+        entry["nerf_psnr_heldout_aligned"] = aligned
     entry["poor_fit"] = bool(cfg.min_psnr is not None and psnr < cfg.min_psnr)
     return entry
 

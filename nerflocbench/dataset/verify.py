@@ -16,8 +16,11 @@ this order:
    ``file`` a relative path inside the benchmark (not absolute, no ``..``, no backslash, no
    symbolic link out of it: such a file is never opened); each entry agrees with its shard
    in what the readers take from the entry: clip id, view and object counts, build
-   configuration, and ``poor_fit`` (a poor fit is left out of training and scoring) with the
-   shard's held-out PSNR and the configuration's ``min_psnr``;
+   configuration, the held-out PSNR (``nerf_psnr_heldout``, the raw protocol's: the one a
+   shard records and the build flags on, :func:`~.build.raw_psnr`; an entry's
+   ``nerf_psnr_heldout_aligned`` is recorded beside it, never flagged on), and ``poor_fit``
+   (a poor fit is left out of training and scoring) with that PSNR and the configuration's
+   ``min_psnr``;
 3. checksums: each shard's size and sha256 those of the manifest.
 
 Values come first so that a shard edited and re-signed is named for what is wrong in it; a
@@ -255,6 +258,14 @@ def _entry_problems(shard, entry: dict, manifest: dict) -> list[str]:
             problems.append(f"built with configuration {str(a['config_hash'])[:12]}..., "
                             f"{where} is {str(want)[:12]}...")
             break
+    listed = entry.get("nerf_psnr_heldout", psnr)
+    if not _same_psnr(listed, psnr):
+        problems.append(f"manifest.json lists held-out PSNR {listed!r}, the shard's is "
+                        f"{psnr:.4f} dB (the raw protocol's, which poor_fit is decided on)")
+    aligned = entry.get("nerf_psnr_heldout_aligned")
+    if aligned is not None and (isinstance(aligned, bool)
+                                or not isinstance(aligned, (int, float))):
+        problems.append(f"manifest.json: nerf_psnr_heldout_aligned {aligned!r} is not a number")
     min_psnr = manifest["config"].get("min_psnr")
     try:
         poor = min_psnr is not None and psnr < float(min_psnr)
@@ -268,6 +279,15 @@ def _entry_problems(shard, entry: dict, manifest: dict) -> list[str]:
                         f"but the shard's held-out PSNR {psnr:.2f} dB with the configuration's "
                         f"{rule} makes it {poor}")
     return problems
+
+
+def _same_psnr(listed, psnr: float) -> bool:
+    """Whether a manifest's PSNR is the shard's (both NaN for a fit without held-out frames)."""
+    if isinstance(listed, bool) or not isinstance(listed, (int, float)):
+        return False
+    if listed != listed or psnr != psnr:
+        return listed != listed and psnr != psnr
+    return abs(float(listed) - psnr) <= 1e-9 * max(1.0, abs(psnr))
 
 
 def _shard_checks(path: Path, entry: dict, manifest: dict) -> tuple[list[str], list[str]]:
