@@ -1,5 +1,9 @@
 """`nerflocbench build`: shards from synthetic clips, ground truth against the renders,
-kill -9 and resume, --keep-going, determinism."""
+kill -9 and resume, --keep-going, determinism.
+
+Every build here runs with one torch thread: on a machine whose cores other processes share,
+torch's spin-waiting threads make a two-thread build many times slower than a one-thread one,
+and no outcome here may depend on how busy the machine is (no deadlines either)."""
 
 import json
 import os
@@ -36,7 +40,7 @@ def clips(tmp_path_factory):
 @pytest.fixture(scope="module")
 def bench(clips, tmp_path_factory):
     out = tmp_path_factory.mktemp("bench")
-    result = build([str(c) for c in clips], out, preset="tiny", threads=2, progress=False)
+    result = build([str(c) for c in clips], out, preset="tiny", threads=1, progress=False)
     assert result["built"] == NUM_CLIPS and not result["failed"]
     return out
 
@@ -102,7 +106,7 @@ def test_views_option_overrides_the_preset(clips, tmp_path):
     from nerflocbench.dataset.reader import open_shard
     out = tmp_path / "b3"
     res = CliRunner().invoke(main, ["build", str(clips[0]), "--out", str(out), "--preset", "tiny",
-                                    "--views", "3", "--nerf-preset", "tiny", "--threads", "2"])
+                                    "--views", "3", "--nerf-preset", "tiny", "--threads", "1"])
     assert res.exit_code == 0, res.output
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["config"]["preset"]["num_views"] == 3
@@ -151,13 +155,17 @@ def test_gt_boxes_sit_on_the_rendered_surface(bench):
 def test_kill_and_resume_then_identical(bench, clips, tmp_path):
     out = tmp_path / "resumed"
     cmd = [sys.executable, "-m", "nerflocbench.cli", "build", *map(str, clips), "--out", str(out),
-           "--preset", "tiny", "--threads", "2"]
+           "--preset", "tiny", "--threads", "1"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             start_new_session=True)
-    deadline = time.time() + 300
-    while time.time() < deadline and not list((out / "shards").glob("*.h5")):
+    # until the first shard is in place, however long that takes (or the build ended: then
+    # every shard is); the suite's per-test timeout bounds a hang
+    while proc.poll() is None and not list((out / "shards").glob("*.h5")):
         time.sleep(0.2)
-    os.killpg(proc.pid, signal.SIGKILL)
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except ProcessLookupError:  # it had ended
+        pass
     proc.wait()
     done = list((out / "shards").glob("*.h5"))
     assert len(done) >= 1
@@ -198,9 +206,12 @@ def test_keep_going_records_a_broken_clip(bench, clips, tmp_path):
 
 
 def test_ray_executor_matches_local(bench, clips, tmp_path):
+    """One clip of the module's bench built again as one Ray task (one worker, one CPU, one
+    thread, the tiny preset): the same shard, byte for byte in every dataset, as the local
+    build's."""
     import ray  # noqa: F401  (the ray extra is part of the test install)
     out = tmp_path / "ray"
-    result = build([str(clips[0])], out, preset="tiny", threads=2, executor="ray", workers=1,
+    result = build([str(clips[0])], out, preset="tiny", threads=1, executor="ray", workers=1,
                    progress=False)
     assert result["built"] == 1 and not result["failed"]
     name = json.loads((out / "manifest.json").read_text())["shards"][0]["file"]
@@ -293,7 +304,7 @@ def test_build_like_takes_the_bench_configuration(bench, clips, tmp_path):
                          height=80, progress=False)
     out = tmp_path / "like"
     res = CliRunner().invoke(main, ["build", str(new[0]), "--out", str(out), "--like", str(bench),
-                                    "--threads", "2"])
+                                    "--threads", "1"])
     assert res.exit_code == 0, res.output
     a = json.loads((bench / "manifest.json").read_text())
     b = json.loads((out / "manifest.json").read_text())
