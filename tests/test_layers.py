@@ -27,11 +27,10 @@ import sys
 from test_architecture_doc import (ROOT, cycles, file_imports, import_edges, import_graph,
                                    module_layers, module_paths)
 
-#: (importer, imported) edges tolerated for now; delete a line when its edge is gone. Who
-#: removes each: issue 27's helpers (H1: networks and training, nerf; H2: dataset; H3: the
-#: method registry).
-KNOWN = {
-}
+#: (importer, imported) edges tolerated while their fix lands (none today), each with a
+#: comment naming who removes it; a listed edge must still be an exception (upward, or inside a
+#: cycle), so the list only shrinks: delete a line when its edge is gone.
+KNOWN: set[tuple[str, str]] = set()
 
 #: modules tolerated for now with module-level imports after a function or class; delete a
 #: line when its module has none
@@ -46,6 +45,22 @@ def _upward(edges, layer):
     return [(src, dst, line) for src, e in edges.items() for dst, (line, _) in e.items()
             if layer.get(src) is not None and layer.get(dst) is not None
             and layer[dst] > layer[src]]
+
+
+def _stale(known, edges, mods, layer) -> list[str]:
+    """The edges of ``known`` that are no exception any more: gone from ``edges``
+    (:func:`import_edges`), or neither upward nor inside a cycle of the import graph (the
+    package ``__init__`` files an edge runs count as its own)."""
+    up = {(src, dst) for src, dst, _ in _upward(edges, layer)}
+    in_loop = {m: set(c) for c in cycles(import_graph(edges, mods)) for m in c}
+    stale = []
+    for src, dst in sorted(known):
+        if dst not in edges.get(src, {}):
+            stale.append(f"{src} -> {dst} (gone)")
+        elif (src, dst) not in up and not in_loop.get(src, set()) & \
+                import_graph({src: {dst: edges[src][dst]}}, mods)[src]:
+            stale.append(f"{src} -> {dst} (no longer upward nor in a cycle)")
+    return stale
 
 
 def _where(src: str, line: int) -> str:
@@ -106,17 +121,21 @@ def test_no_import_cycle():
     assert not loops, "import cycles: " + "; ".join(", ".join(c) for c in loops)
 
 
+def test_a_known_edge_must_still_be_an_exception():
+    mods = {"p", "p.low", "p.high", "p.other", "q", "q.x"}
+    layer = {"p": 0, "p.low": 0, "p.high": 1, "p.other": 0, "q": 0, "q.x": 0}
+    edges = {"p.low": {"p.high": (3, True), "p.other": (4, True), "q.x": (5, False)},
+             "q.x": {"p.low": (1, True)}}
+    assert _stale({("p.low", "p.high")}, edges, mods, layer) == []        # upward
+    assert _stale({("p.low", "q.x")}, edges, mods, layer) == []           # closes a cycle
+    assert _stale({("q.x", "p.low")}, edges, mods, layer) == []           # in the same cycle
+    assert _stale({("p.low", "p.other")}, edges, mods, layer) == [
+        "p.low -> p.other (no longer upward nor in a cycle)"]
+    assert _stale({("p.other", "p.low")}, edges, mods, layer) == ["p.other -> p.low (gone)"]
+
+
 def test_known_exceptions_are_still_exceptions():
-    edges, mods, layer = import_edges(), module_paths(), module_layers()
-    up = {(src, dst) for src, dst, _ in _upward(edges, layer)}
-    in_loop = {m: set(c) for c in cycles(import_graph(edges, mods)) for m in c}
-    stale = []
-    for src, dst in sorted(KNOWN):
-        if dst not in edges.get(src, {}):
-            stale.append(f"{src} -> {dst} (gone)")
-        elif (src, dst) not in up and not in_loop.get(src, set()) & \
-                import_graph({src: {dst: edges[src][dst]}}, mods)[src]:
-            stale.append(f"{src} -> {dst} (no longer upward nor in a cycle)")
+    stale = _stale(KNOWN, import_edges(), module_paths(), module_layers())
     assert not stale, ("fixed, so delete their lines from KNOWN in tests/test_layers.py: "
                        + "; ".join(stale))
 
