@@ -9,10 +9,12 @@ renders; the coarse view shares the fine pose with focal f / 1.5).
 
 All three share the trainer's presets for the common options (``d_model``, ``num_heads``,
 ``enc_layers``, ``dec_layers``, ``ff_dim``, ``dropout``, ``num_queries``); their own options
-(point counts, radii, CNN widths, ...) default to small values when ``d_model < 128`` (the
-``tiny`` preset) and to larger ones otherwise (:func:`.common.size_defaults`), and can be
-overridden through the model options. Each module's ``OPTIONS`` names every option its
-method reads and the method table names it: the trainer refuses an override outside them (a
+(point counts, radii, CNN widths, ...) take the values of the size preset the model option
+``baseline_sizes`` names (``tiny`` in the ``tiny`` preset, ``full`` in ``default``;
+:class:`.common.BaselineConfig`), and can be overridden through the model options. Each
+method's options are a frozen dataclass (``ThreeDETRConfig``, ``CDPNConfig``,
+``DETR3DConfig``) built from the run's options, an unknown key refused; the method table
+names it: the trainer refuses an override outside them (a
 NeRF-Loc-only option such as ``tokens`` included) and hands the network only them. Outputs
 are the shared ``{"logits", "corners"}`` in the normalised frame of
 :mod:`nerflocbench.training.detections`, so matching, detection files and scoring are

@@ -55,31 +55,53 @@ across views are suppressed (:func:`cross_view_suppression`, a fast NMS on centr
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import ClassVar
+
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 from nerflocbench.dataset.torch_dataset import parse_modality
 from nerflocbench.limits import check_dimensions
-from nerflocbench.model.crop import CROP_OPTIONS, crop_cascade
+from nerflocbench.model.crop import crop_cascade
 from nerflocbench.detection.frame import normalise, reference_frame
 from nerflocbench.detection.losses import SetCriterion, targets_from_batch
 from nerflocbench.geometry.boxes import box_axes
 
-from .common import (VIEW_OPTIONS, backproject_depth, box_corners, cam_to_ref, pixel_rays,
-                     size_defaults, streams_of, transform_points)
+from .common import (BaselineConfig, backproject_depth, box_corners, cam_to_ref, pixel_rays,
+                     transform_points)
 from .detr3d import image_input
 
-#: CDPN's own options, tiny sizes (``d_model`` < 128) and full ones: ``channels`` the U-Net's
-#: widths per level, ``vote_radius`` how near a pixel's voted centre must be to a peak to
-#: join its instance (a fraction of the view's larger side, at least 2 pixels), ``fit_iters``
-#: iterations of the scaled-rotation fit.
+#: CDPN's own options, tiny sizes and full ones (:data:`.common.BASELINE_SIZES`):
+#: ``channels`` the U-Net's widths per level, ``vote_radius`` how near a pixel's voted centre
+#: must be to a peak to join its instance (a fraction of the view's larger side, at least 2
+#: pixels), ``fit_iters`` iterations of the scaled-rotation fit.
 TINY = {"channels": [16, 32, 64], "vote_radius": 0.1, "fit_iters": 10}
 FULL = {"channels": [32, 64, 128], "vote_radius": 0.1, "fit_iters": 10}
-#: Every model option cdpn reads (registered with the trainer, which refuses an override
-#: outside them): the run's, ``d_model`` (only to pick TINY or FULL), ``num_queries`` (the
-#: heatmap peaks kept per view) and its own.
-OPTIONS = VIEW_OPTIONS | {"d_model", "num_queries", "proj_hidden"} | set(TINY) | CROP_OPTIONS
+
+
+@dataclass(frozen=True, kw_only=True)
+class CDPNConfig(BaselineConfig):
+    """cdpn's options, typed: the shared ones (:class:`~.common.BaselineConfig`: ``d_model``
+    only picks the sizes of a config without ``baseline_sizes``, ``num_queries`` is the
+    heatmap peaks kept per view, the crop refiners' width ``proj_hidden`` defaults to 128)
+    and its own (:data:`TINY` / :data:`FULL`; None: the size preset's)."""
+
+    NAME: ClassVar[str] = "cdpn"
+
+    #: The U-Net's widths per level.
+    channels: list[int] | None = None
+    #: How near a pixel's voted centre must be to a peak to join its instance, a fraction of
+    #: the view's larger side (at least 2 pixels).
+    vote_radius: float | None = None
+    #: Iterations of the scaled-rotation fit.
+    fit_iters: int | None = None
+
+
+#: Every model option cdpn reads (the method table names the config; the trainer refuses an
+#: override outside them): the fields of :class:`CDPNConfig`.
+OPTIONS = frozenset(CDPNConfig.option_names())
 _HEADS = {"heat": None, "offset": 2, "depth": 1, "coords": 3, "mask": 1, "vote": 2}
 
 
@@ -298,16 +320,16 @@ class CDPN(nn.Module):
     (B, 1, H, W) logits, ``vote`` (B, 2, H, W) units of W.
     """
 
-    def __init__(self, options: dict, info: dict):
+    def __init__(self, config: CDPNConfig, info: dict):
         super().__init__()
-        check_dimensions({**options, **info}, "cdpn model options")  # before any allocation
-        self.modality = parse_modality(options.get("modality", "X+C+D"))
+        check_dimensions(dict(info), "cdpn model options")  # (the config bounds its own)
+        self.modality = parse_modality(config.modality)
         if "D" not in self.modality:
             raise ValueError("cdpn needs the rendered depth (modality with D)")
-        self.streams = streams_of(options)
-        o = size_defaults(options, TINY, FULL)
+        self.streams = config.stream_names
+        o = config.own_options(TINY, FULL)
         self.num_classes = int(info.get("num_classes", 9))
-        self.num_peaks = int(options.get("num_queries", 12))
+        self.num_peaks = int(config.num_queries)
         self.vote_radius, self.fit_iters = float(o["vote_radius"]), int(o["fit_iters"])
         cin = 3 * ("C" in self.modality) + 2
         ch = list(o["channels"])
@@ -322,8 +344,9 @@ class CDPN(nn.Module):
         # input boxes carry no gradient (the fit is not differentiable, and the stage detaches
         # them anyway), so it is trained by the set criterion on its own output beside the
         # dense losses (the trainer puts the run's criterion in place of this default one)
-        self.refiners = crop_cascade(options, self.streams, self.num_classes,
-                                     int(options.get("proj_hidden", 128)))
+        hidden = 128 if config.proj_hidden is None else config.proj_hidden
+        self.refiners = crop_cascade(config.crop_options(), self.streams, self.num_classes,
+                                     int(hidden))
         if self.refiners is not None:
             self.criterion = SetCriterion(num_classes=self.num_classes)
 
@@ -433,4 +456,6 @@ class CDPN(nn.Module):
 
 
 def build_cdpn(options: dict, info: dict) -> CDPN:
-    return CDPN(options, info)
+    """The trainer's build function: ``options`` (the run's model options cdpn reads, a key
+    outside :class:`CDPNConfig` a one-line error) and the benchmark's ``info``."""
+    return CDPN(CDPNConfig.from_options(options), info)

@@ -18,13 +18,18 @@ Everything here is plain, vectorised torch (loops only over FPS iterations).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, fields
+from typing import Any, ClassVar, Mapping
 
 import numpy as np
 import torch
 from torch import nn
 
 from nerflocbench.dataset.torch_dataset import STREAM_CHOICES
+from nerflocbench.errors import NerfLocBenchError
 from nerflocbench.geometry.boxes import corners_from_box
+from nerflocbench.limits import check_dimensions
+from nerflocbench.model.crop import CASCADE_ARGS
 
 
 def box_corners(centre: torch.Tensor, size: torch.Tensor, rot: torch.Tensor) -> torch.Tensor:
@@ -283,23 +288,106 @@ def backproject_depth(depth: torch.Tensor, opacity: torch.Tensor, kmat: torch.Te
     return pixel_rays(kmat.float(), h, w) * z[..., None], valid
 
 
-#: The run's options every baseline reads: ``modality`` (which inputs) and ``streams``
-#: (:func:`streams_of`), set by the trainer's ``--modality`` and ``--streams``.
-VIEW_OPTIONS = frozenset({"modality", "streams"})
-#: The transformer options of the trainer's presets (``d_model`` also picks the tiny or full
-#: sizes, :func:`size_defaults`); each baseline declares the ones it reads.
-TRANSFORMER_OPTIONS = frozenset({"d_model", "num_heads", "enc_layers", "dec_layers", "ff_dim",
-                                 "dropout", "num_queries"})
+#: The named sizes of a baseline's own options (point counts, radii, CNN widths: each
+#: method's ``TINY`` and ``FULL``), chosen by the model option ``baseline_sizes`` that the
+#: trainer's presets set (``tiny``: "tiny", ``default``: "full").
+BASELINE_SIZES = ("tiny", "full")
+#: ``d_model`` below which a config without ``baseline_sizes`` (a checkpoint written before
+#: the option) takes the tiny sizes, as such checkpoints were built.
+TINY_BELOW_D_MODEL = 128
 
 
-def streams_of(options: dict) -> tuple[str, ...]:
-    """single view = ``fine``; multi-view = ``both`` (fine + coarse); ``coarse`` alone too
-    (:data:`~nerflocbench.dataset.torch_dataset.STREAM_CHOICES`)."""
-    return STREAM_CHOICES[options.get("streams", "both")]
+@dataclass(frozen=True, kw_only=True)
+class BaselineConfig:
+    """The typed options every baseline reads; each method's config adds its own fields.
 
+    Built from a run's model options by :meth:`from_options` (a key that is no field is a
+    one-line error); the dimensions are bounded on construction
+    (:func:`nerflocbench.limits.check_dimensions`), before any network is allocated. The
+    method's own options default to None: the value of its size preset
+    (:meth:`own_options`)."""
 
-def size_defaults(options: dict, tiny: dict, full: dict) -> dict:
-    """Method-specific options: the explicit ones in ``options``, else ``tiny`` values when
-    ``d_model < 128`` (the tiny preset) and ``full`` values otherwise."""
-    base = tiny if int(options.get("d_model", 256)) < 128 else full
-    return {k: options.get(k, v) for k, v in base.items()}
+    #: Name in error messages ("<name> model options: ...").
+    NAME: ClassVar[str] = "baseline"
+
+    #: Inputs read from each view, ``+``-joined: ``X`` the NeRF samples, ``C`` the rendered
+    #: colour, ``D`` the rendered depth and opacity (set by ``--modality``).
+    modality: str = "X+C+D"
+    #: The views: ``fine`` (single view), ``coarse``, or ``both`` (multi-view; set by
+    #: ``--streams``, :data:`~nerflocbench.dataset.torch_dataset.STREAM_CHOICES`).
+    streams: str = "both"
+    #: Feature width (the transformer's d, channels of the heads); without
+    #: ``baseline_sizes`` it also picks the sizes (:data:`TINY_BELOW_D_MODEL`).
+    d_model: int = 64
+    #: Boxes predicted per view (queries, or heatmap peaks for cdpn).
+    num_queries: int = 12
+    #: Width of the crop refiners' hidden layers; None: the method's default.
+    proj_hidden: int | None = None
+    #: Grid side of the crop refinement stage (:func:`nerflocbench.model.crop.crop_cascade`);
+    #: 0: no stage.
+    crop_refine: int = 0
+    #: Refinement steps of the stage; None: the cascade's default (for all ``crop_*`` below).
+    crop_steps: int | None = None
+    #: Likeliest boxes refined per view.
+    crop_top: int | None = None
+    #: Crop cube side as a multiple of the box's.
+    crop_scale: float | None = None
+    #: Smallest crop half side of the first step, metres.
+    crop_min: float | None = None
+    #: Whether the stage corrects the classes too.
+    crop_classify: bool | None = None
+    #: Smallest crop half side of the steps after the first, metres.
+    crop_min_next: float | None = None
+    #: The size preset of the method's own options, one of :data:`BASELINE_SIZES`; None (a
+    #: checkpoint written before the option): ``tiny`` when ``d_model`` <
+    #: :data:`TINY_BELOW_D_MODEL`, else ``full``.
+    baseline_sizes: str | None = None
+
+    def __post_init__(self):
+        check_dimensions(self.given(), f"{self.NAME} model options")   # before any allocation
+        if self.baseline_sizes is not None and self.baseline_sizes not in BASELINE_SIZES:
+            raise NerfLocBenchError(f"{self.NAME} model options: baseline_sizes must be one of "
+                                    f"{', '.join(BASELINE_SIZES)}, got {self.baseline_sizes!r}")
+
+    @classmethod
+    def option_names(cls) -> tuple[str, ...]:
+        """Every model option the method reads: the fields."""
+        return tuple(f.name for f in fields(cls))
+
+    @classmethod
+    def from_options(cls, options: Mapping[str, Any]) -> BaselineConfig:
+        """The config of a run's model options (those the method reads); a key that is no
+        field is a one-line :class:`NerfLocBenchError`."""
+        known = cls.option_names()
+        unknown = [k for k in options if k not in known]
+        if unknown:
+            raise NerfLocBenchError(f"{cls.NAME} model options: unknown option(s) "
+                                    f"{', '.join(map(repr, unknown))}; known: {', '.join(known)}")
+        return cls(**options)
+
+    def given(self) -> dict:
+        """The fields that are set (not None), as a dict."""
+        return {f.name: getattr(self, f.name) for f in fields(self)
+                if getattr(self, f.name) is not None}
+
+    @property
+    def stream_names(self) -> tuple[str, ...]:
+        """The streams read: single view = ``fine``; multi-view = ``both`` (fine + coarse)."""
+        return STREAM_CHOICES[self.streams]
+
+    def sizes(self) -> str:
+        """The size preset in force (``baseline_sizes``, else by ``d_model``)."""
+        by_width = "tiny" if int(self.d_model) < TINY_BELOW_D_MODEL else "full"
+        return self.baseline_sizes or by_width
+
+    def own_options(self, tiny: Mapping[str, Any], full: Mapping[str, Any]) -> dict:
+        """The method's own options (the keys of ``tiny``): each field that is set, else the
+        value of the size preset (:meth:`sizes`: ``tiny`` or ``full``)."""
+        base = tiny if self.sizes() == "tiny" else full
+        return {k: base[k] if getattr(self, k) is None else getattr(self, k) for k in base}
+
+    def crop_options(self) -> dict:
+        """What :func:`nerflocbench.model.crop.crop_cascade` reads: ``modality``,
+        ``crop_refine`` and the ``crop_*`` options that are set."""
+        return {"modality": self.modality, "crop_refine": self.crop_refine,
+                **{k: getattr(self, k) for k in CASCADE_ARGS if getattr(self, k) is not None}}

@@ -39,29 +39,52 @@ Single view = ``--streams fine`` (one camera); multi-view = ``--streams both`` (
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import ClassVar
+
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 from nerflocbench.dataset.torch_dataset import parse_modality
 from nerflocbench.limits import check_dimensions
-from nerflocbench.model.crop import CROP_OPTIONS, crop_cascade
+from nerflocbench.model.crop import crop_cascade
 from nerflocbench.model.heads import BoxHead
 from nerflocbench.model.tokens import mlp
 from nerflocbench.detection.frame import denormalise
 from nerflocbench.detection.losses import SetCriterion
 
-from .common import (TRANSFORMER_OPTIONS, VIEW_OPTIONS, box_corners, cam_to_ref, project,
-                     size_defaults, streams_of)
+from .common import BaselineConfig, box_corners, cam_to_ref, project
 
-#: DETR3D's own option, tiny (``d_model`` < 128) and full: ``channels`` the image CNN's widths
-#: per pyramid level.
+#: DETR3D's own option, tiny and full (:data:`.common.BASELINE_SIZES`): ``channels`` the image
+#: CNN's widths per pyramid level.
 TINY = {"channels": [16, 32, 64]}
 FULL = {"channels": [32, 64, 128]}
-#: Every model option detr3d reads (registered with the trainer, which refuses an override
-#: outside them): the run's, the transformer's but ``enc_layers`` (it has no encoder), its own.
-OPTIONS = (VIEW_OPTIONS | (TRANSFORMER_OPTIONS - {"enc_layers"}) | CROP_OPTIONS
-           | {"proj_hidden"} | set(TINY))
+
+
+@dataclass(frozen=True, kw_only=True)
+class DETR3DConfig(BaselineConfig):
+    """detr3d's options, typed: the shared ones (:class:`~.common.BaselineConfig`; the crop
+    refiners' width ``proj_hidden`` defaults to 2 ``d_model``), the transformer decoder's (it
+    has no encoder) and its own (:data:`TINY` / :data:`FULL`; None: the size preset's)."""
+
+    NAME: ClassVar[str] = "detr3d"
+
+    #: Attention heads of the decoder layers.
+    num_heads: int = 4
+    #: Decoder layers (each samples the cameras and refines the reference points).
+    dec_layers: int = 2
+    #: Feed-forward width of the decoder layers; None: 2 ``d_model``.
+    ff_dim: int | None = None
+    #: Dropout probability of the decoder layers.
+    dropout: float = 0.0
+    #: The image CNN's widths per pyramid level.
+    channels: list[int] | None = None
+
+
+#: Every model option detr3d reads (the method table names the config; the trainer refuses
+#: an override outside them): the fields of :class:`DETR3DConfig`.
+OPTIONS = frozenset(DETR3DConfig.option_names())
 REF_LO = (-1.0, -1.0, -0.5)
 REF_HI = (1.0, 1.0, 0.5)
 
@@ -172,30 +195,32 @@ class DETR3D(nn.Module):
     "aux": the earlier layers' {"logits", "corners"}}, and with the crop stage "aux_corners"
     (the last layer's boxes and every step's but the final one)."""
 
-    def __init__(self, options: dict, info: dict):
+    def __init__(self, config: DETR3DConfig, info: dict):
         super().__init__()
-        check_dimensions({**options, **info}, "detr3d model options")  # before any allocation
-        self.modality = parse_modality(options.get("modality", "X+C+D"))
+        check_dimensions(dict(info), "detr3d model options")  # (the config bounds its own)
+        self.modality = parse_modality(config.modality)
         if not {"C", "D"} & set(self.modality):
             raise ValueError("detr3d needs rendered images (modality with C and / or D)")
-        self.streams = streams_of(options)
-        o = size_defaults(options, TINY, FULL)
-        d = int(options.get("d_model", 64))
-        heads, ff = int(options.get("num_heads", 4)), int(options.get("ff_dim", 2 * d))
-        drop = float(options.get("dropout", 0.0))
+        self.streams = config.stream_names
+        o = config.own_options(TINY, FULL)
+        d = int(config.d_model)
+        heads = int(config.num_heads)
+        ff = int(2 * d if config.ff_dim is None else config.ff_dim)
+        drop = float(config.dropout)
         cin = 3 * ("C" in self.modality) + 2 * ("D" in self.modality)
         self.backbone = PyramidCNN(cin, list(o["channels"]), d)
-        nq = int(options.get("num_queries", 12))
+        nq = int(config.num_queries)
         self.query = nn.Parameter(torch.randn(nq, d) * 0.1)
         self.ref_logits = nn.Parameter(torch.randn(nq, 3) * 0.8)
         self.layers = nn.ModuleList(DETR3DLayer(d, heads, ff, drop, len(o["channels"]))
-                                    for _ in range(int(options.get("dec_layers", 2))))
+                                    for _ in range(int(config.dec_layers)))
         self.class_heads = nn.ModuleList(nn.Linear(d, int(info.get("num_classes", 9)) + 1)
                                          for _ in self.layers)
         self.box_heads = nn.ModuleList(BoxHead(d) for _ in self.layers)
         self.criterion = SetCriterion(num_classes=int(info.get("num_classes", 9)))
-        self.refiners = crop_cascade(options, self.streams, int(info.get("num_classes", 9)),
-                                     int(options.get("proj_hidden", 2 * d)))
+        hidden = 2 * d if config.proj_hidden is None else config.proj_hidden
+        self.refiners = crop_cascade(config.crop_options(), self.streams,
+                                     int(info.get("num_classes", 9)), int(hidden))
         self.register_buffer("lo", torch.tensor(REF_LO), persistent=False)
         self.register_buffer("hi", torch.tensor(REF_HI), persistent=False)
 
@@ -249,4 +274,6 @@ class DETR3D(nn.Module):
 
 
 def build_detr3d(options: dict, info: dict) -> DETR3D:
-    return DETR3D(options, info)
+    """The trainer's build function: ``options`` (the run's model options detr3d reads, a
+    key outside :class:`DETR3DConfig` a one-line error) and the benchmark's ``info``."""
+    return DETR3D(DETR3DConfig.from_options(options), info)

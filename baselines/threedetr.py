@@ -32,37 +32,72 @@ coarse point clouds merged in the fine camera frame).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import ClassVar
+
 import torch
 from torch import nn
 
 from nerflocbench.dataset.torch_dataset import parse_modality
 from nerflocbench.limits import check_dimensions
-from nerflocbench.model.crop import CROP_OPTIONS, crop_cascade
+from nerflocbench.model.crop import crop_cascade
 from nerflocbench.model.heads import BoxHead
 from nerflocbench.model.tokens import mlp
 from nerflocbench.detection.frame import normalise
 
-from .common import (TRANSFORMER_OPTIONS, VIEW_OPTIONS, FourierPositions, SetAbstraction,
-                     box_corners, cam_to_ref, farthest_point_sample, gather_points,
-                     nerf_point_cloud, size_defaults, streams_of)
+from .common import (BaselineConfig, FourierPositions, SetAbstraction, box_corners, cam_to_ref,
+                     farthest_point_sample, gather_points, nerf_point_cloud)
 
-#: 3detr's own options, tiny sizes (``d_model`` < 128) and full ones: ``num_points`` points of
-#: the cloud (after FPS), ``top_k_factor`` candidates per point (the samples of largest weight
-#: FPS starts from), ``sa_points`` set abstraction centres, ``sa_radius`` its ball query
-#: radius (normalised units), ``sa_samples`` neighbours per centre, ``fourier_sigma`` the
-#: standard deviation of the random Fourier features of positions. The tiny cloud is the 256
-#: samples of largest weight per stream (``top_k_factor`` 1: no spreading FPS before the
-#: merge): on the demo's small scenes the heaviest samples already cover every object, and
-#: skipping the FPS pass saves its time (the comparison: docs/MEASUREMENTS.md, "3DETR's
-#: tiny point cloud").
+#: 3detr's own options, tiny sizes and full ones (:data:`.common.BASELINE_SIZES`):
+#: ``num_points`` points of the cloud (after FPS), ``top_k_factor`` candidates per point
+#: (the samples of largest weight FPS starts from), ``sa_points`` set abstraction centres,
+#: ``sa_radius`` its ball query radius (normalised units), ``sa_samples`` neighbours per
+#: centre, ``fourier_sigma`` the standard deviation of the random Fourier features of
+#: positions. The tiny cloud is the 256 samples of largest weight per stream
+#: (``top_k_factor`` 1: no spreading FPS before the merge): on the demo's small scenes the
+#: heaviest samples already cover every object, and skipping the FPS pass saves its time (the
+#: comparison: docs/MEASUREMENTS.md, "3DETR's tiny point cloud").
 TINY = {"num_points": 256, "top_k_factor": 1, "sa_points": 64, "sa_radius": 0.15,
         "sa_samples": 16, "fourier_sigma": 1.0}
 FULL = {"num_points": 2048, "top_k_factor": 4, "sa_points": 512, "sa_radius": 0.1,
         "sa_samples": 32, "fourier_sigma": 1.0}
-#: Every model option 3detr reads (registered with the trainer, which refuses an override
-#: outside them): the run's, the transformer's, ``proj_hidden`` (the crop refiners' width),
-#: the crop stage's and its own.
-OPTIONS = VIEW_OPTIONS | TRANSFORMER_OPTIONS | CROP_OPTIONS | {"proj_hidden"} | set(TINY)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ThreeDETRConfig(BaselineConfig):
+    """3detr's options, typed: the shared ones (:class:`~.common.BaselineConfig`; the crop
+    refiners' width ``proj_hidden`` defaults to 2 ``d_model``), the transformer's and its own
+    (:data:`TINY` / :data:`FULL`; None: the size preset's)."""
+
+    NAME: ClassVar[str] = "3detr"
+
+    #: Attention heads of the encoder and decoder layers.
+    num_heads: int = 4
+    #: Transformer encoder layers.
+    enc_layers: int = 2
+    #: Transformer decoder layers.
+    dec_layers: int = 2
+    #: Feed-forward width of the transformer layers; None: 2 ``d_model``.
+    ff_dim: int | None = None
+    #: Dropout probability of the transformer layers.
+    dropout: float = 0.0
+    #: Points of the cloud after farthest-point sampling.
+    num_points: int | None = None
+    #: Candidates per point: the ``top_k_factor * num_points`` samples of largest weight.
+    top_k_factor: int | None = None
+    #: Set abstraction centres.
+    sa_points: int | None = None
+    #: Ball query radius of the set abstraction, normalised units.
+    sa_radius: float | None = None
+    #: Neighbours per set abstraction centre.
+    sa_samples: int | None = None
+    #: Standard deviation of the random Fourier features of positions (1 / normalised units).
+    fourier_sigma: float | None = None
+
+
+#: Every model option 3detr reads (the method table names the config; the trainer refuses an
+#: override outside them): the fields of :class:`ThreeDETRConfig`.
+OPTIONS = frozenset(ThreeDETRConfig.option_names())
 
 
 class ThreeDETR(nn.Module):
@@ -70,32 +105,34 @@ class ThreeDETR(nn.Module):
     "query_xyz": (B, J, 3) normalised, "points": (B, P, 3) normalised}, and with the crop
     stage "aux_corners" (the heads' boxes and every step's but the final one)."""
 
-    def __init__(self, options: dict, info: dict):
+    def __init__(self, config: ThreeDETRConfig, info: dict):
         super().__init__()
-        check_dimensions({**options, **info}, "3detr model options")  # before any allocation
-        if "X" not in parse_modality(options.get("modality", "X+C+D")):
+        check_dimensions(dict(info), "3detr model options")  # (the config bounds its own)
+        if "X" not in parse_modality(config.modality):
             raise ValueError("3detr needs the samples (modality with X)")
-        self.streams = streams_of(options)
-        o = size_defaults(options, TINY, FULL)
+        self.streams = config.stream_names
+        o = config.own_options(TINY, FULL)
         self.num_points, self.top_k = int(o["num_points"]), int(o["num_points"] * o["top_k_factor"])
-        d = int(options.get("d_model", 64))
-        heads, ff = int(options.get("num_heads", 4)), int(options.get("ff_dim", 2 * d))
-        drop = float(options.get("dropout", 0.0))
-        self.num_queries = int(options.get("num_queries", 12))
+        d = int(config.d_model)
+        heads = int(config.num_heads)
+        ff = int(2 * d if config.ff_dim is None else config.ff_dim)
+        drop = float(config.dropout)
+        self.num_queries = int(config.num_queries)
         self.sa = SetAbstraction(4, [d // 2, d // 2, d], int(o["sa_points"]),
                                  float(o["sa_radius"]), int(o["sa_samples"]))
         enc = nn.TransformerEncoderLayer(d, heads, ff, drop, batch_first=True)
-        self.encoder = nn.TransformerEncoder(enc, int(options.get("enc_layers", 2)),
+        self.encoder = nn.TransformerEncoder(enc, int(config.enc_layers),
                                              enable_nested_tensor=False)
         self.pos = FourierPositions(d, float(o["fourier_sigma"]))
         self.query_mlp = mlp([d, d, d])
         dec = nn.TransformerDecoderLayer(d, heads, ff, drop, batch_first=True)
-        self.decoder = nn.TransformerDecoder(dec, int(options.get("dec_layers", 2)),
+        self.decoder = nn.TransformerDecoder(dec, int(config.dec_layers),
                                              norm=nn.LayerNorm(d))
         self.class_head = nn.Linear(d, int(info.get("num_classes", 9)) + 1)
         self.box_head = BoxHead(d)
-        self.refiners = crop_cascade(options, self.streams, int(info.get("num_classes", 9)),
-                                     int(options.get("proj_hidden", 2 * d)))
+        hidden = 2 * d if config.proj_hidden is None else config.proj_hidden
+        self.refiners = crop_cascade(config.crop_options(), self.streams,
+                                     int(info.get("num_classes", 9)), int(hidden))
 
     def point_cloud(self, batch: dict):
         """Merged cloud: xyz (B, P, 3) normalised, features (B, P, 4) (rgb, weight)."""
@@ -131,4 +168,6 @@ class ThreeDETR(nn.Module):
 
 
 def build_3detr(options: dict, info: dict) -> ThreeDETR:
-    return ThreeDETR(options, info)
+    """The trainer's build function: ``options`` (the run's model options 3detr reads, a
+    key outside :class:`ThreeDETRConfig` a one-line error) and the benchmark's ``info``."""
+    return ThreeDETR(ThreeDETRConfig.from_options(options), info)

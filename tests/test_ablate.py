@@ -45,6 +45,8 @@ def methods(monkeypatch):
 
     reg = {"nerfloc": registry.METHODS["nerfloc"], "cdpn": cdpn}
     monkeypatch.setattr(registry, "METHODS", reg)
+    # the stand-in reads NeRF-Loc's options (a run stores only those its method reads)
+    monkeypatch.setitem(registry.METHOD_OPTIONS, "cdpn", registry.METHOD_OPTIONS["nerfloc"])
     return calls
 
 
@@ -105,6 +107,7 @@ def test_run_ablation_and_resume(tmp_path, methods, monkeypatch):
     # the CLI over the first folder with the same settings reuses everything
     monkeypatch.setattr(registry, "METHODS", {"nerfloc": registry.METHODS["nerfloc"],
                                               "cdpn": registry.METHODS["nerfloc"]})
+    monkeypatch.setitem(registry.METHOD_OPTIONS, "cdpn", registry.METHOD_OPTIONS["nerfloc"])
     monkeypatch.setattr(trainer, "train", no_train)
     cli = CliRunner().invoke(main, ["ablate", "--bench", str(bench), "--preset", "tiny",
                                     "--out", str(out), "--epochs", "1"])

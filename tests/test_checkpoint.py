@@ -82,3 +82,48 @@ def test_a_loaded_checkpoint_predicts_as_its_path(run, bench):
     assert state is ckpt.state
     assert by_object == by_path and by_object
 
+
+def _with_other_methods_options(src, dst):
+    """``src`` rewritten as a checkpoint from before runs stored only their method's options:
+    its ``config["model"]`` with the tiny preset's options for every method and some of the
+    baselines' own."""
+    from nerflocbench.training.config import PRESETS
+    state = torch.load(src, map_location="cpu", weights_only=True)
+    state["config"]["model"] = {**PRESETS["tiny"]["model"], "num_points": 256,
+                                "channels": [16, 32, 64], "vote_radius": 0.1,
+                                **state["config"]["model"]}
+    torch.save(state, dst)
+    return state
+
+
+def test_a_checkpoint_stores_only_its_methods_options(run):
+    from nerflocbench.training.registry import METHOD_OPTIONS, RUN_OPTIONS
+    out, _ = run
+    stored = Checkpoint.load(out / "last.pt").config["model"]
+    assert set(stored) <= METHOD_OPTIONS["nerfloc"] | set(RUN_OPTIONS)
+    assert json.loads((out / "config.json").read_text())["config"]["model"] == stored
+
+
+def test_an_old_checkpoint_with_every_methods_options_still_scores(run, bench, tmp_path):
+    out, _ = run
+    old = tmp_path / "old.pt"
+    state = _with_other_methods_options(out / "last.pt", old)
+    assert "num_points" in state["config"]["model"]
+    loaded = Checkpoint.load(old)
+    assert loaded.config["model"]["num_points"] == 256        # kept as stored, read by none
+    views_old, _ = predict_split(loaded, bench, device="cpu")
+    views_new, _ = predict_split(out / "last.pt", bench, device="cpu")
+    assert views_old == views_new and views_old
+
+
+def test_resuming_an_old_checkpoint_stores_only_its_methods_options(run, bench, tmp_path):
+    import shutil
+    out, _ = run
+    resumed = tmp_path / "resumed"
+    shutil.copytree(out, resumed)
+    _with_other_methods_options(out / "last.pt", resumed / "last.pt")
+    train(TrainConfig(bench=str(bench), out=str(resumed), preset="tiny", epochs=2,
+                      resume=True, progress=False), log=lambda *_: None)
+    ckpt = Checkpoint.load(resumed / "last.pt")
+    assert ckpt.epoch == 2 and "num_points" not in ckpt.config["model"]
+    assert ckpt.config["model"] == Checkpoint.load(out / "last.pt").config["model"]

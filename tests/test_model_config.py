@@ -120,6 +120,21 @@ def test_every_method_builds_from_every_preset(method, preset):
     assert set(got) == set(cfg["model"]) & METHOD_OPTIONS[method]
 
 
+def _recording(config):
+    """A copy of a frozen config that records the names of the fields read from it (after
+    its construction), and the set they go into."""
+    read = set()
+
+    class Recording(type(config)):
+        def __getattribute__(self, name):
+            read.add(name)
+            return super().__getattribute__(name)
+
+    copy = Recording(**{f.name: getattr(config, f.name) for f in fields(config)})
+    read.clear()
+    return copy, read
+
+
 class Recording(dict):
     """A dict that records the keys read from it."""
 
@@ -142,12 +157,19 @@ class Recording(dict):
 
 @pytest.mark.parametrize("method", ["3detr", "cdpn", "detr3d"])
 def test_baselines_declare_exactly_what_they_read(method):
-    """A baseline's registered OPTIONS are the keys its build function reads (with the crop
-    stage on, so that 3detr reads every crop option)."""
+    """A baseline's declared options are its typed config's fields, and its network reads
+    every one of them (with the crop stage on, so that every crop option is read)."""
+    from nerflocbench.baselines import cdpn, detr3d, threedetr
+    module, net = {"3detr": (threedetr, threedetr.ThreeDETR), "cdpn": (cdpn, cdpn.CDPN),
+                   "detr3d": (detr3d, detr3d.DETR3D)}[method]
+    config_class = {"3detr": threedetr.ThreeDETRConfig, "cdpn": cdpn.CDPNConfig,
+                    "detr3d": detr3d.DETR3DConfig}[method]
+    assert METHOD_OPTIONS[method] == set(config_class.option_names()) == module.OPTIONS
     cfg = TrainConfig(bench="", method=method, preset="tiny").resolve()
-    opts = Recording(method_options(method, cfg["model"]))
-    METHODS[method](opts, INFO)
-    assert opts.read == METHOD_OPTIONS[method]
+    config = config_class.from_options(method_options(method, cfg["model"]))
+    recording, read = _recording(config)
+    net(recording, INFO)
+    assert read & set(config_class.option_names()) == METHOD_OPTIONS[method]
 
 
 def test_crop_options_are_what_crop_cascade_reads():
@@ -158,20 +180,69 @@ def test_crop_options_are_what_crop_cascade_reads():
     assert CROP_OPTIONS <= set(NeRFLocConfig.option_names())
 
 
-def test_size_defaults_share_their_keys():
+def test_size_presets_share_their_keys():
     from nerflocbench.baselines import cdpn, detr3d, threedetr
     for mod in (cdpn, detr3d, threedetr):
         assert set(mod.TINY) == set(mod.FULL) and set(mod.TINY) <= mod.OPTIONS, mod.__name__
 
 
+@pytest.mark.parametrize("method", ["3detr", "cdpn", "detr3d"])
+def test_baseline_sizes_is_a_named_preset_value(method):
+    """The tiny or full sizes of a baseline's own options are the preset's ``baseline_sizes``,
+    not a rule on ``d_model``; a config without it (a checkpoint written before it) takes them
+    by ``d_model`` as it was built."""
+    from nerflocbench.baselines import cdpn, detr3d, threedetr
+    module = {"3detr": threedetr, "cdpn": cdpn, "detr3d": detr3d}[method]
+    config_class = {"3detr": threedetr.ThreeDETRConfig, "cdpn": cdpn.CDPNConfig,
+                    "detr3d": detr3d.DETR3DConfig}[method]
+
+    def own(preset, **over):
+        cfg = TrainConfig(bench="", method=method, preset=preset, model_overrides=over)
+        model = cfg.resolve()["model"]
+        config = config_class.from_options(method_options(method, model))
+        return model.get("baseline_sizes"), config.own_options(module.TINY, module.FULL)
+
+    assert own("tiny") == ("tiny", module.TINY)
+    assert own("default") == ("full", module.FULL)
+    assert own("default", d_model=64) == ("full", module.FULL)     # the preset's name wins
+    assert own("tiny", baseline_sizes="full") == ("full", module.FULL)
+    old = config_class.from_options({"d_model": 64})                # no baseline_sizes
+    assert old.own_options(module.TINY, module.FULL) == module.TINY
+    assert config_class.from_options({"d_model": 256}).sizes() == "full"
+    with pytest.raises(NerfLocBenchError, match=f"^{method} model options: baseline_sizes "
+                                                f"must be one of tiny, full, got 'huge'$"):
+        config_class.from_options({"baseline_sizes": "huge"})
+    with pytest.raises(NerfLocBenchError, match=rf"^{method} model options: unknown option\(s\)"
+                                                rf" 'tokens'; known: "):
+        config_class.from_options({"tokens": "patch"})
+
+
+@pytest.mark.parametrize("method", ALL + ["nerfloc-paper"])
+def test_a_run_stores_only_its_methods_options(method):
+    for preset in PRESETS:
+        model = TrainConfig(bench="", method=method, preset=preset).resolve()["model"]
+        assert set(model) <= METHOD_OPTIONS[method] | set(RUN_OPTIONS), (method, preset)
+        assert set(RUN_OPTIONS) <= set(model)
+        assert method_options(method, model) == {k: v for k, v in model.items()
+                                                 if k in METHOD_OPTIONS[method]}
+
+
 def test_stored_config_keys_are_checked():
-    """A stored ``model`` dict may hold other methods' preset options (every checkpoint does),
-    never one that no method reads."""
+    """A stored ``model`` dict may hold other methods' preset options (checkpoints written
+    before a run stored only its method's did): they are left out when the network is built;
+    an option no method reads is refused."""
     cfg = TrainConfig(bench="", method="3detr", preset="tiny").resolve()
-    assert "tokens" in cfg["model"]                   # stored, as before; not 3detr's
-    assert "tokens" not in method_options("3detr", cfg["model"])
+    assert "tokens" not in cfg["model"]                  # another method's: not stored
+    old = {**cfg, "model": {**PRESETS["tiny"]["model"], **cfg["model"]}}
+    assert "tokens" in old["model"] and "tokens" not in method_options("3detr", old["model"])
+    torch.manual_seed(0)
+    now = build_model(cfg, INFO)
+    torch.manual_seed(0)
+    before = build_model(old, INFO, "old.pt")
+    assert all(torch.equal(a, b) for a, b in zip(now.state_dict().values(),
+                                                 before.state_dict().values()))
     with pytest.raises(NerfLocBenchError, match="run.pt: model option.*'bogus' read by no "
-                                                "method; 3detr's options: crop_classify") as e:
+                                                "method; 3detr's options: baseline_sizes") as e:
         build_model({**cfg, "model": {**cfg["model"], "bogus": 1}}, INFO, "run.pt")
     assert "\n" not in str(e.value)
 

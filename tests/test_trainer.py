@@ -345,18 +345,21 @@ def test_checkpoint_train_options_are_checked(bench, tmp_path):
 @pytest.mark.parametrize("method,foreign", [("nerfloc", {"num_points": 64}),
                                             ("3detr", {"tokens": "slice"})])
 def test_checkpoint_model_options_are_checked(bench, tmp_path, method, foreign):
-    """A checkpoint stores the whole preset's model options for every method (each reads its
-    own). One written before overrides were checked may hold another method's option (as
-    ``train-model --method 3detr --tokens slice`` stored it): it loads, with its weights, and
-    resumes; an option that no method reads is a one-line error naming the file."""
+    """A checkpoint stores the model options its method reads. One written before may hold
+    the preset's options of every method, or one written before overrides were checked
+    another method's option (as ``train-model --method 3detr --tokens slice`` stored it): it
+    loads, with its weights, and resumes; an option that no method reads is a one-line error
+    naming the file."""
     out = tmp_path / method
     train(_cfg(bench, out, method=method, epochs=2, stop_after=1, model_overrides={}),
           log=lambda *_: None)
     path = out / "last.pt"
     state = torch.load(path, map_location="cpu", weights_only=True)
-    assert set(state["config"]["model"]) >= set(PRESETS["tiny"]["model"])
+    from nerflocbench.training.registry import METHOD_OPTIONS, RUN_OPTIONS
+    assert set(state["config"]["model"]) <= METHOD_OPTIONS[method] | set(RUN_OPTIONS)
     older = {**state, "config": {**state["config"],
-                                 "model": {**state["config"]["model"], **foreign}}}
+                                 "model": {**PRESETS["tiny"]["model"],
+                                           **state["config"]["model"], **foreign}}}
     torch.save(older, path)
     model, loaded = load_model(path)
     assert loaded["config"]["model"] == older["config"]["model"]     # kept as stored
@@ -380,5 +383,6 @@ def test_cli_model_option_of_another_method_is_a_one_line_error(bench, tmp_path)
     assert res.exit_code == 1, res.output
     lines = [line for line in res.output.splitlines() if line.strip()]
     assert len(lines) == 1 and "model_overrides: 3detr does not read model option(s) " \
-        "'tokens' (read by nerfloc, nerfloc-paper); its options: crop_classify" in lines[0], res.output
+        "'tokens' (read by nerfloc, nerfloc-paper); its options: baseline_sizes, crop_classify" \
+        in lines[0], res.output
     assert not (tmp_path / "r" / "last.pt").exists()

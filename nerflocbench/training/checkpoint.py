@@ -235,6 +235,8 @@ def resumed_or_new(cfg: TrainConfig, ckpt_path: Path, bench_hash: str,
                                 f"than the run's: {shown}{more}; resume with the run's "
                                 f"options (see {ckpt_path.parent / 'config.json'}) or choose "
                                 f"another --out")
+    config = _as_read(config)   # a checkpoint written before it stored only the method's
+    #                             options keeps the other methods' too: left out from now on
     if cfg.epochs is not None:
         config["train"]["epochs"] = int(cfg.epochs)
     say(f"resuming {ckpt_path} after epoch {state['epoch']}")

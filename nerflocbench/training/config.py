@@ -127,7 +127,7 @@ class TrainOptions:
 
 #: The model options the presets set: the transformer's, which the baselines read too, and
 #: NeRF-Loc's token options and head (the options left out keep NeRFLocConfig's defaults, or
-#: a baseline's own). Stored in every checkpoint's ``config["model"]``.
+#: a baseline's own). A checkpoint's ``config["model"]`` stores those its method reads.
 PRESET_MODEL_OPTIONS = ("d_model", "num_heads", "enc_layers", "dec_layers", "ff_dim", "dropout",
                         "proj_hidden", "num_queries", "patch", "slice_pool", "tokens", "up",
                         "head")
@@ -135,13 +135,18 @@ PRESET_MODEL_OPTIONS = ("d_model", "num_heads", "enc_layers", "dec_layers", "ff_
 #: values live in the dataclass, so the two cannot disagree).
 DEFAULT_MODEL = {k: v for k, v in NeRFLocConfig().options().items() if k in PRESET_MODEL_OPTIONS}
 
-#: Presets: ``model`` options (architecture, a dict) and ``train`` options (optimisation).
+#: Presets: ``model`` options (architecture, a dict), ``train`` options (optimisation) and
+#: ``baseline_sizes``, the size preset of the baselines' own options (``tiny`` or ``full``:
+#: :data:`nerflocbench.baselines.common.BASELINE_SIZES`), the model option of that name of
+#: the methods that read it.
 PRESETS: dict[str, dict] = {
     # The paper's: d = 256, 4 encoder layers per stream, 4 decoder layers, J = 100, depth
     # slices pooled 6 x 6 with the up direction, corner head (NeRFLocConfig's defaults);
-    # AdamW lr 5e-4, 9 warm-up epochs from 1e-6, batch 8, 500 epochs.
+    # AdamW lr 5e-4, 9 warm-up epochs from 1e-6, batch 8, 500 epochs; the baselines' own
+    # options at their full sizes.
     "default": {
         "model": dict(DEFAULT_MODEL),
+        "baseline_sizes": "full",
         "train": TrainOptions(epochs=500, batch_size=8, lr=5e-4, warmup_epochs=9,
                               warmup_lr=1e-6, min_lr=0.0, weight_decay=1e-4, clip_norm=0.1,
                               val_every=10, downsample=1, num_workers=2, augment=True),
@@ -153,7 +158,7 @@ PRESETS: dict[str, dict] = {
     # (8^3 opacity grid around each of the 32 likeliest boxes, a cube of half side >= 0.15 m in
     # the first step and >= 0.10 m after it; classes corrected too), which the baselines
     # share; the criterion's rotation and size terms (weight 1 each) for every method trained
-    # with the set criterion.
+    # with the set criterion; the baselines' own options at their small sizes.
     "tiny": {
         "model": {**DEFAULT_MODEL,
                   "d_model": 64, "num_heads": 4, "enc_layers": 2, "dec_layers": 2,
@@ -162,6 +167,7 @@ PRESETS: dict[str, dict] = {
                   "up": True, "head": "box", "class_sizes": True, "decoder": "dense",
                   "metric_sizes": True, "upright": True, "crop_refine": 8, "crop_steps": 4,
                   "crop_min_next": 0.10, "crop_classify": True},
+        "baseline_sizes": "tiny",
         "train": TrainOptions(epochs=200, batch_size=4, lr=1e-3, warmup_epochs=2,
                               warmup_lr=1e-6, min_lr=1e-5, weight_decay=1e-4, clip_norm=1.0,
                               val_every=20, downsample=1, num_workers=0, augment=True,
@@ -224,6 +230,16 @@ def method_options(method: str, model: Mapping[str, Any], where: str = "config")
     return {k: v for k, v in model.items() if k in declared}
 
 
+def stored_options(method: str, model: Mapping[str, Any]) -> dict:
+    """The part of a ``model`` dict a checkpoint of ``method`` stores: the options the method
+    reads and :data:`~.registry.RUN_OPTIONS` (the other methods' preset options are left
+    out; a method that declared no options keeps them all)."""
+    declared = registry.METHOD_OPTIONS.get(method)
+    if declared is None:
+        return dict(model)
+    return {k: v for k, v in model.items() if k in declared or k in RUN_OPTIONS}
+
+
 @dataclass
 class TrainConfig:
     """What ``train-model`` was asked; None fields come from the preset."""
@@ -260,10 +276,14 @@ class TrainConfig:
             raise NerfLocBenchError(f"streams must be both, fine or coarse, got {self.streams!r}")
         modality = "+".join(parse_modality(self.modality or default_modality(self.method)))
         check_model_overrides(self.method, self.model_overrides)
-        base = {**PRESETS[self.preset]["model"], **METHOD_PRESETS.get(self.method, {})}
+        preset = PRESETS[self.preset]
+        base = {**preset["model"], **METHOD_PRESETS.get(self.method, {})}
+        if "baseline_sizes" in (registry.METHOD_OPTIONS.get(self.method) or ()):
+            base["baseline_sizes"] = preset["baseline_sizes"]   # only a method reading it
         model = {**base, **self.model_overrides,
                  "modality": modality, "fusion": self.fusion, "streams": self.streams,
                  "head": self.head or base.get("head", "corners")}
+        model = stored_options(self.method, model)
         train = {**PRESETS[self.preset]["train"].to_dict(), **self.train_overrides}
         if self.epochs is not None:
             train["epochs"] = int(self.epochs)

@@ -46,11 +46,11 @@ METHOD_TABLE: dict[str, MethodEntry] = {
     "nerfloc-paper": MethodEntry("nerflocbench.model.nerfloc:build_nerfloc",
                                  "nerflocbench.model.nerfloc:NeRFLocConfig"),
     "3detr": MethodEntry("nerflocbench.baselines.threedetr:build_3detr",
-                         "nerflocbench.baselines.threedetr:OPTIONS"),
+                         "nerflocbench.baselines.threedetr:ThreeDETRConfig"),
     "cdpn": MethodEntry("nerflocbench.baselines.cdpn:build_cdpn",
-                        "nerflocbench.baselines.cdpn:OPTIONS"),
+                        "nerflocbench.baselines.cdpn:CDPNConfig"),
     "detr3d": MethodEntry("nerflocbench.baselines.detr3d:build_detr3d",
-                          "nerflocbench.baselines.detr3d:OPTIONS"),
+                          "nerflocbench.baselines.detr3d:DETR3DConfig"),
 }
 
 #: A method's modality when none is asked: NeRF-Loc's headline row uses the samples X alone
