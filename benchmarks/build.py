@@ -100,8 +100,9 @@ def array_differences(new: dict, old: dict) -> dict:
 
 
 def bench_clip(clip_dir: Path, out: Path, preset, args) -> dict:
-    from nerflocbench.dataset.build import (BuildConfig, build_clip_arrays, clip_shard_path,
-                                            manifest_entry)
+    from nerflocbench.dataset.build import clip_shard_path, manifest_entry
+    from nerflocbench.dataset.build_config import BuildConfig
+    from nerflocbench.dataset.rendering import build_clip_arrays
     from nerflocbench.dataset.writer import write_shard
     from nerflocbench.io import read_clip
     from nerflocbench.nerf import fit_clip, load_field, save_field, scene_bounds
@@ -157,7 +158,7 @@ def bench_clip(clip_dir: Path, out: Path, preset, args) -> dict:
     stages["views + ground truth"] = (sum(v[0] for v in views) + clock.lap()[0], None)
     if args.compare:
         # the same views again, by the paths before issue 15, against what the shard holds
-        from nerflocbench.dataset.build import choose_views, view_intrinsics, view_ranges
+        from nerflocbench.dataset.views import choose_views, view_intrinsics, view_ranges
         frames = choose_views(clip.num_frames, preset.num_views)
         poses = [clip.cam_to_world[i] for i in frames]
         ks = [view_intrinsics(clip.intrinsics[i], clip.width, clip.height, preset.width,
@@ -243,7 +244,7 @@ def main() -> None:
     args = ap.parse_args()
     import torch
     torch.set_num_threads(args.threads)
-    from nerflocbench.dataset.build import PRESETS
+    from nerflocbench.dataset.build_config import PRESETS
     from nerflocbench.io.synth import generate_clips
     preset = PRESETS[args.preset]
     if args.views is not None:

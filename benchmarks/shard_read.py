@@ -20,7 +20,7 @@ import numpy as np
 
 
 def synthetic_bench(root: Path, views: int) -> Path:
-    from nerflocbench.dataset.build import BuildConfig, PRESETS
+    from nerflocbench.dataset.build_config import BuildConfig, PRESETS
     from nerflocbench.dataset.manifest import write_manifest
     from nerflocbench.dataset.schema import OBJECTRON_CLASSES
     from nerflocbench.dataset.writer import write_shard

@@ -7,7 +7,7 @@
 For each (size, tokens, head, modality) it builds the network of that preset (``preset``: the
 preset's own tokens / head, with everything else the preset sets, e.g. the tiny preset's crop
 refinement) on random inputs of the build preset's shape (the shapes of
-:data:`nerflocbench.dataset.build.PRESETS`: tiny 48 x 36 rays x 32 samples, batch 4; default
+:data:`nerflocbench.dataset.build_config.PRESETS`: tiny 48 x 36 rays x 32 samples, batch 4; default
 240 x 180 rays x 64 samples, batch ``--default-batch``, 2 by default to keep a CPU run short;
 the paper trains with 8 per GPU), runs one warm-up step, then ``--reps`` timed steps of
 forward, set loss (with Hungarian matching on two fake objects per view) and backward, and
@@ -22,7 +22,7 @@ import time
 
 import torch
 
-from nerflocbench.dataset.build import PRESETS as BUILD_PRESETS
+from nerflocbench.dataset.build_config import PRESETS as BUILD_PRESETS
 from nerflocbench.dataset.torch_dataset import parse_modality
 from nerflocbench.detection.frame import normalise
 from nerflocbench.detection.losses import SetCriterion

@@ -69,7 +69,7 @@ def test_manifest_and_shards_validate(bench):
 
 
 def test_shard_contents_follow_the_preset(bench, clips):
-    from nerflocbench.dataset.build import PRESETS
+    from nerflocbench.dataset.build_config import PRESETS
     from nerflocbench.io import read_clip
     p = PRESETS["tiny"]
     entry = json.loads((bench / "manifest.json").read_text())["shards"][0]
@@ -234,7 +234,8 @@ def _clip_and_field(bench, clips):
 def test_moving_an_annotation_changes_no_input(bench, clips):
     """Sample ranges and every input dataset come from the capture, never the boxes."""
     from dataclasses import replace as dc_replace
-    from nerflocbench.dataset.build import PRESETS, build_clip_arrays
+    from nerflocbench.dataset.build_config import PRESETS
+    from nerflocbench.dataset.rendering import build_clip_arrays
     clip, field, bounds = _clip_and_field(bench, clips)
     preset = dc_replace(PRESETS["tiny"], num_views=4, novel_views=2)
     before, attrs_before = build_clip_arrays(clip, field, bounds, preset, seed=0)
@@ -253,7 +254,8 @@ def test_sample_ranges_resolve_the_objects(bench, clips):
     """Per-view focus ranges are finer than the one-range-per-clip rule of schema v1 and
     still hold the objects the views see."""
     from dataclasses import replace as dc_replace
-    from nerflocbench.dataset.build import PRESETS, build_clip_arrays
+    from nerflocbench.dataset.build_config import PRESETS
+    from nerflocbench.dataset.rendering import build_clip_arrays
     clip, field, bounds = _clip_and_field(bench, clips)
     focus, fa = build_clip_arrays(clip, field, bounds, PRESETS["tiny"])
     _, sa = build_clip_arrays(clip, field, bounds, dc_replace(PRESETS["tiny"],
@@ -267,7 +269,7 @@ def test_sample_ranges_resolve_the_objects(bench, clips):
 
 
 def test_novel_poses_stay_inside_the_capture():
-    from nerflocbench.dataset.build import novel_poses
+    from nerflocbench.dataset.views import novel_poses
     from nerflocbench.io.synth import make_synthetic_clip
     clip = make_synthetic_clip(5, num_frames=20, width=60, height=80)
     c2w = np.asarray(clip.cam_to_world)
@@ -298,7 +300,7 @@ def test_old_schema_shards_are_refused(bench, tmp_path):
 def test_build_like_takes_the_bench_configuration(bench, clips, tmp_path):
     """--like: new clips built with exactly the bench's configuration (same config hash);
     a model trained on a bench refuses shards of another configuration."""
-    from nerflocbench.dataset.build import config_like
+    from nerflocbench.dataset.build_config import config_like
     from nerflocbench.io.synth import generate_clips
     new = generate_clips(tmp_path / "new", num_clips=1, seed=40, num_frames=12, width=60,
                          height=80, progress=False)

@@ -30,7 +30,7 @@ def _changed(value):
 
 def test_config_hash_keeps_the_tiny_preset_and_records_the_default_recipe():
     from dataclasses import replace
-    from nerflocbench.dataset.build import PRESETS, BuildConfig
+    from nerflocbench.dataset.build_config import PRESETS, BuildConfig
     assert BuildConfig(PRESETS["tiny"]).hash() == TINY_HASH
     assert "fit" not in BuildConfig(PRESETS["tiny"]).to_json()
     assert BuildConfig(replace(PRESETS["default"], nerf_preset="tiny")).hash() == \
@@ -46,7 +46,7 @@ def test_config_hash_changes_with_every_fit_preset_field(monkeypatch):
     """Each FitPreset field (recipe options and the rest) changes the build's hash when it
     leaves what the preset name stood for; each has a reference value (HASH_REFERENCE)."""
     from dataclasses import fields, replace
-    from nerflocbench.dataset.build import PRESETS, BuildConfig
+    from nerflocbench.dataset.build_config import PRESETS, BuildConfig
     from nerflocbench.nerf import presets as fit_presets
     names = [f.name for f in fields(fit_presets.FitPreset) if f.name != "name"]
     assert set(names) == set(fit_presets.HASH_REFERENCE["default"])
@@ -67,8 +67,8 @@ def test_poor_fit_is_decided_on_the_raw_heldout_psnr(tmp_path):
     """A shard records the raw protocol's held-out PSNR (what its samples, renders at the
     recorded poses, are), poor_fit is decided on it; the aligned one is recorded beside."""
     from fixtures.fake_bench import make_fake_bench
-    from nerflocbench.dataset.build import (PRESETS, BuildConfig, aligned_psnr, manifest_entry,
-                                            raw_psnr)
+    from nerflocbench.dataset.build import aligned_psnr, manifest_entry, raw_psnr
+    from nerflocbench.dataset.build_config import PRESETS, BuildConfig
     assert raw_psnr({"psnr_heldout": 35.0, "psnr_heldout_raw": 30.0}) == 30.0
     assert raw_psnr({"psnr_heldout": 27.0}) == 27.0
     bench = make_fake_bench(tmp_path / "b", clips=1, views=2)   # shards at 30 dB

@@ -261,7 +261,7 @@ def test_a_second_train_into_a_run_folder_in_use_is_refused(tmp_path):
 
 
 def test_temporary_files_are_unique_per_process(tmp_path, monkeypatch):
-    from nerflocbench.dataset.build import PRESETS, BuildConfig
+    from nerflocbench.dataset.build_config import PRESETS, BuildConfig
     from nerflocbench.dataset.manifest import write_manifest
     from nerflocbench.training.checkpoint import save_checkpoint
     replaced = []

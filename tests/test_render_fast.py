@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from nerflocbench.dataset.build import PRESETS, build_clip_arrays, render_streams, stored_samples
+from nerflocbench.dataset.build_config import PRESETS
+from nerflocbench.dataset.rendering import build_clip_arrays, render_streams, stored_samples
 from nerflocbench.dataset.schema import SIGMA_MAX
 from nerflocbench.dataset.writer import store_samples
 from nerflocbench.nerf import GridField

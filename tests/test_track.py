@@ -9,7 +9,9 @@ import torch
 from click.testing import CliRunner
 
 from nerflocbench.cli import main
-from nerflocbench.dataset.build import BuildPreset, build_clip_arrays, view_intrinsics, view_ranges
+from nerflocbench.dataset.build_config import BuildPreset
+from nerflocbench.dataset.rendering import build_clip_arrays
+from nerflocbench.dataset.views import view_intrinsics, view_ranges
 from nerflocbench.evaluation.track import (draw_boxes, frame_inputs, track_clip, write_overlay,
                                            write_track)
 from nerflocbench.nerf import fit_clip, save_field
@@ -122,6 +124,30 @@ def test_draw_boxes_projects_known_corners():
     assert out[14, 20, 2] > 0 and out[26, 20, 2] > 0 and out[20, 20, 2] == 0
     behind = draw_boxes(img, (c - [0, 0, 3.0])[None], k, (0, 0, 255))
     assert behind.sum() == 0
+
+
+def test_the_tracker_reads_views_through_the_builders_public_functions():
+    """track.py imports the view and rendering functions the builder itself uses (the
+    builder's modules of one concept), never a private name of the dataset package nor the
+    build's orchestration module."""
+    import ast
+    from pathlib import Path
+    import nerflocbench.evaluation.track as track_mod
+    tree = ast.parse(Path(track_mod.__file__).read_text())
+    names = {(node.module, alias.name) for node in ast.walk(tree)
+             if isinstance(node, ast.ImportFrom) and node.level == 2
+             and (node.module or "").startswith("dataset") for alias in node.names}
+    assert {("dataset.views", "view_intrinsics"), ("dataset.views", "view_ranges"),
+            ("dataset.views", "view_ground_truth"), ("dataset.views", "sample_depths"),
+            ("dataset.rendering", "render_streams")} <= names, names
+    bad = sorted((m, n) for m, n in names if n.startswith("_") or m == "dataset.build")
+    assert not bad, bad
+    # and the builder renders its views through the same functions
+    import nerflocbench.dataset.rendering as rendering
+    from nerflocbench.dataset import views
+    for name in ("view_intrinsics", "view_ranges", "view_ground_truth", "sample_depths",
+                 "view_up", "clip_classes"):
+        assert getattr(rendering, name) is getattr(views, name), name
 
 
 def test_cli_track_with_field(clip_dir, field, checkpoint, tmp_path):

@@ -1,9 +1,10 @@
 """Tracking: run a trained model along a clip's trajectory through its fitted NeRF.
 
 For every ``every``-th frame of a clip, the frame's pose is turned into the per-view inputs the
-builder writes (:mod:`nerflocbench.dataset.build`: fine camera = the frame's intrinsics resized
-to the model's H x W, coarse camera = focal / ``coarse_focal_divisor``, N camera depths equally
-spaced in [near, far), samples / colour / depth / opacity rendered with
+builder writes, through the public functions the builder uses (:mod:`nerflocbench.dataset.views`
+and :mod:`nerflocbench.dataset.rendering`: fine camera = the frame's intrinsics resized to the
+model's H x W, coarse camera = focal / ``coarse_focal_divisor``, N camera depths equally spaced
+in [near, far), samples / colour / depth / opacity rendered with
 :func:`~nerflocbench.nerf.render_view`, stored the way :func:`write_shard` stores them:
 float16 samples with sigma clamped to ``SIGMA_MAX``, colour quantised to 8 bits). The views are
 collated like :func:`~nerflocbench.dataset.torch_dataset.collate_views`, run through the
@@ -46,7 +47,7 @@ PRED_COLOR = (40, 90, 255)
 
 def _build_preset_for(info: dict, downsample: int):
     """The builder preset whose view size matches a checkpoint (else one made to measure)."""
-    from ..dataset.build import PRESETS, BuildPreset
+    from ..dataset.build_config import PRESETS, BuildPreset
     h, w, n = info["height"] * downsample, info["width"] * downsample, info["num_samples"]
     for p in PRESETS.values():
         if (p.height, p.width, p.num_samples) == (h, w, n):
@@ -63,9 +64,10 @@ def frame_inputs(field, clip, frame: int, preset, t: np.ndarray, far: float,
         field: the clip's radiance field (world frame, metres).
         clip: the :class:`~nerflocbench.io.clip.Clip`.
         frame: frame index.
-        preset: a :class:`~nerflocbench.dataset.build.BuildPreset` (H, W, N, coarse divisor).
+        preset: a :class:`~nerflocbench.dataset.build_config.BuildPreset` (H, W, N, coarse
+            divisor).
         t: (N,) camera depths, metres; ``far``: where the last segment ends, metres (the
-            frame's range, :func:`~nerflocbench.dataset.build.view_ranges`).
+            frame's range, :func:`~nerflocbench.dataset.views.view_ranges`).
         downsample: average-pool factor on H, W (K divided by it), as the dataset does.
 
     Returns:
@@ -74,7 +76,8 @@ def frame_inputs(field, clip, frame: int, preset, t: np.ndarray, far: float,
         ``t`` (N,); ``up`` (3,) camera frame; ``gt_corners`` (O, 9, 3) camera frame, metres; ``gt_category_id`` (O,);
         ``gt_visibility`` (O,); ``shard`` (clip id); ``view`` (the frame index).
     """
-    from ..dataset.build import clip_classes, render_streams, view_intrinsics, view_ground_truth
+    from ..dataset.rendering import render_streams
+    from ..dataset.views import clip_classes, view_ground_truth, view_intrinsics, view_up
     from ..dataset.torch_dataset import pool_hw
     pose = np.asarray(clip.cam_to_world[frame], np.float64)
     kf, kc = view_intrinsics(clip.intrinsics[frame], clip.width, clip.height, preset.width,
@@ -99,7 +102,7 @@ def frame_inputs(field, clip, frame: int, preset, t: np.ndarray, far: float,
                 item[f"{s}_{name}"] = torch.from_numpy(np.ascontiguousarray(
                     pool_hw(r[name], downsample)))
     item["t"] = torch.from_numpy(np.asarray(t, np.float32))
-    item["up"] = torch.from_numpy((pose[:3, :3].T @ clip.world_up()).astype(np.float32))
+    item["up"] = torch.from_numpy(view_up(clip, pose).astype(np.float32))
     cam, vis = view_ground_truth(clip, pose, kf, preset)
     _, ids = clip_classes(clip)
     item["gt_corners"] = torch.from_numpy(np.asarray(cam, np.float32))
@@ -170,7 +173,7 @@ def track_clip(model, checkpoint: dict, field, clip, *, every: int = 1, frames=N
     idx = list(range(0, clip.num_frames, max(1, int(every)))) if frames is None else list(frames)
     if not idx:
         raise NerfLocBenchError(f"clip {clip.clip_id}: no frames to track")
-    from ..dataset.build import view_intrinsics, view_ranges
+    from ..dataset.views import sample_depths, view_intrinsics, view_ranges
     bounds = _bounds(field, clip)
     # over all frames (the ``scene`` rule pools them): a frame's boxes never depend on ``every``
     ks = [view_intrinsics(clip.intrinsics[i], clip.width, clip.height, preset.width,
@@ -184,7 +187,7 @@ def track_clip(model, checkpoint: dict, field, clip, *, every: int = 1, frames=N
         for s in range(0, len(idx), batch_size):
             chunk = idx[s:s + batch_size]
             items = [frame_inputs(field, clip, i, preset,
-                                  np.linspace(*nf[i], preset.num_samples, endpoint=False),
+                                  sample_depths(nf[i, 0], nf[i, 1], preset.num_samples),
                                   float(nf[i, 1]), streams, modality, ds) for i in chunk]
             batch = to_device(collate_views(items), device)
             views = decode(model(model_inputs(batch)), batch["t"], top_k)
