@@ -14,7 +14,7 @@ from nerflocbench.io import read_clip, write_objectron_clip
 from nerflocbench.io.inspect import clip_summary, draw_clip
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from test_objectron_io import SAMPLE, make_clip  # noqa: E402
+from test_objectron import SAMPLE, make_clip  # noqa: E402
 
 
 def test_summary_of_the_sample():

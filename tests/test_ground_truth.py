@@ -1,4 +1,5 @@
-"""The scorer's records carry each view's up (the symmetric IoU turns boxes about it)."""
+"""A split's ground truth as the scorer reads it (``nerflocbench.evaluation.ground_truth``):
+the scorer's records carry each view's up (the symmetric IoU turns boxes about it)."""
 
 import h5py
 import numpy as np
@@ -6,14 +7,12 @@ import torch
 
 from nerflocbench.evaluation.ground_truth import load_ground_truth
 from nerflocbench.evaluation.scoring import build_records
-from fixtures.fake_bench import make_fake_bench
 
 torch.set_num_threads(1)
 
 
-def test_each_view_carries_its_up(tmp_path):
-    bench = make_fake_bench(tmp_path / "b", clips=2, views=3, splits=["test-scenes"] * 2,
-                            seed=11)
+def test_each_view_carries_its_up(make_bench):
+    bench = make_bench(clips=2, views=3, splits=["test-scenes"] * 2, seed=11)
     gt, _ = load_ground_truth(bench, "test-scenes")
     for g in gt:
         with h5py.File(bench / g.file, "r") as f:
