@@ -23,6 +23,7 @@ from ..errors import NerfLocBenchError
 from ..hashing import file_sha256
 from .layout import BenchLayout
 from .schema import load_schema
+from .splits import CLIP_SPLITS
 
 
 #: The names of :class:`BenchLayout`, for callers that join them themselves.
@@ -68,7 +69,7 @@ def write_manifest(out_dir: Path, entries: list[dict], config,
     """Write ``manifest.json`` (atomically) listing shards, splits, sizes and checksums."""
     entries = sorted(entries, key=lambda e: e["clip_id"])
     splits = {s: [e["clip_id"] for e in entries if e["split"] == s]
-              for s in ("train", "val", "test-scenes")}
+              for s in CLIP_SPLITS}
     manifest = {
         "format": "nerflocbench-manifest",
         "schema_version": load_schema().version,

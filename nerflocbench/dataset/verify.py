@@ -51,7 +51,7 @@ from .manifest import load_manifest
 from .reader import Shard, open_shard
 from .schema import ShardError, load_schema
 from .shard_checks import shard_problems
-from .splits import view_in_split
+from .splits import CLIP_SPLITS, view_in_split
 
 __all__ = ["MANIFEST_SPLITS", "CACHE_ENV", "CACHE_NAME", "LEGACY_CACHE_NAME", "cache_dir",
            "entry_path_problem", "check_entry_file", "entry_problems", "bench_problems",
@@ -59,7 +59,7 @@ __all__ = ["MANIFEST_SPLITS", "CACHE_ENV", "CACHE_NAME", "LEGACY_CACHE_NAME", "c
 
 #: The clip splits a manifest's ``splits`` and entries name (``test-views`` are views of
 #: ``train`` clips, never a clip's split).
-MANIFEST_SPLITS = ("train", "val", "test-scenes")
+MANIFEST_SPLITS = CLIP_SPLITS
 #: The environment variable naming the cache folder (tests point it at a temporary folder).
 CACHE_ENV = "NERFLOCBENCH_CACHE_DIR"
 #: The cache of verified checksums, in :func:`cache_dir`.
