@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
+
+from ..presets import PresetTable
 
 
 @dataclass(frozen=True)
@@ -62,7 +64,8 @@ class FitPreset:
         return asdict(self)
 
 
-PRESETS: dict[str, FitPreset] = {
+#: The fit presets, a :class:`~nerflocbench.presets.PresetTable` (a name -> preset mapping).
+PRESETS: PresetTable[FitPreset] = PresetTable("fit preset", FitPreset, {
     # 200 iterations: the demo builds its clips in one-thread workers, and more iterations
     # gained little PSNR for their time (docs/MEASUREMENTS.md, "Fit presets").
     "tiny": FitPreset(name="tiny", width=90, height=120, iterations=200,
@@ -81,7 +84,7 @@ PRESETS: dict[str, FitPreset] = {
     # times the default's cost (docs/MEASUREMENTS.md, "Fit presets").
     "refine": FitPreset(name="refine", iterations=1500,
                         res_schedule=((0, 64), (100, 96), (250, 128), (450, 160), (800, 192))),
-}
+})
 
 
 #: The settings each fit preset name stood for while a build's configuration hash named the
@@ -129,14 +132,7 @@ def hash_fields(preset) -> dict:
 
 
 def get_preset(preset, **overrides) -> FitPreset:
-    """A preset by name (``tiny``, ``default``) or a :class:`FitPreset`, with field overrides."""
-    if isinstance(preset, FitPreset):
-        p = preset
-    else:
-        try:
-            p = PRESETS[preset]
-        except KeyError:
-            from ..errors import NerfLocBenchError
-            raise NerfLocBenchError(f"unknown fit preset {preset!r}; choose one of "
-                                    f"{', '.join(PRESETS)}") from None
-    return replace(p, **overrides) if overrides else p
+    """A preset by name (``tiny``, ``default``, ``refine``) or a :class:`FitPreset`, with
+    field overrides (:meth:`~nerflocbench.presets.PresetTable.with_overrides`: an unknown
+    name, field or a value of the wrong type is a one-line error)."""
+    return PRESETS.with_overrides(preset, **overrides)
