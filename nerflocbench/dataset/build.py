@@ -289,11 +289,13 @@ def build(inputs: Sequence[str], out_dir: str | os.PathLike, *, preset: str = "d
         remove_temporaries(layout.root, name)
     if views is not None and views < 1:
         raise NerfLocBenchError(f"views must be >= 1, got {views}")
-    chosen = PRESETS[preset] if views is None else replace(PRESETS[preset], num_views=int(views))
+    chosen = PRESETS.get(preset)
+    if views is not None:
+        chosen = PRESETS.with_overrides(chosen, num_views=int(views))
     if novel_views is not None:
         if novel_views < 0:
             raise NerfLocBenchError(f"novel views must be >= 0, got {novel_views}")
-        chosen = replace(chosen, novel_views=int(novel_views))
+        chosen = PRESETS.with_overrides(chosen, novel_views=int(novel_views))
     if time_budget is not None and not time_budget > 0:
         raise NerfLocBenchError(f"time budget must be > 0 seconds, got {time_budget}")
     if nerf_preset is not None:
@@ -301,7 +303,7 @@ def build(inputs: Sequence[str], out_dir: str | os.PathLike, *, preset: str = "d
         if nerf_preset not in FIT_PRESETS:
             raise NerfLocBenchError(f"unknown NeRF preset {nerf_preset!r}; choose from "
                                     f"{', '.join(FIT_PRESETS)}")
-        chosen = replace(chosen, nerf_preset=nerf_preset)
+        chosen = PRESETS.with_overrides(chosen, nerf_preset=nerf_preset)
     config = BuildConfig(chosen, seed=seed, fractions=tuple(fractions),
                          min_psnr=min_psnr, device=device, threads=threads,
                          time_budget=time_budget)

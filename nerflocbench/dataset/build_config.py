@@ -20,6 +20,7 @@ import os
 from dataclasses import asdict, dataclass, fields
 
 from ..errors import NerfLocBenchError
+from ..presets import PresetTable
 from .layout import BenchLayout
 from .manifest import MANIFEST_NAME
 from .schema import load_schema
@@ -45,13 +46,14 @@ class BuildPreset:
     focus_halfwidth: float = 0.5       # x the median camera distance to the focus point
 
 
-PRESETS = {
+#: The build presets, a :class:`~nerflocbench.presets.PresetTable` (a name -> preset mapping).
+PRESETS: PresetTable[BuildPreset] = PresetTable("build preset", BuildPreset, {
     # The paper's: 240 x 180 rays, 64 samples, about 20 views per clip.
     "default": BuildPreset("default", 240, 180, 64, 20, "default"),
     # Tests and the demo: the whole field of view at a lower resolution, few views; 32 samples
     # over the focus range (about 4-5 cm apart on demo clips).
     "tiny": BuildPreset("tiny", 48, 36, 32, 6, "tiny"),
-}
+})
 
 
 @dataclass
