@@ -62,7 +62,7 @@ def iou_workload(pairs: int, seed: int):
 
 
 def step_workload(tokens: int, batch: int, seed: int):
-    m = PRESETS["default"]["model"]
+    m = PRESETS["default"].model
     torch.manual_seed(seed)
     net = torch.nn.Transformer(d_model=m["d_model"], nhead=m["num_heads"],
                                num_encoder_layers=m["enc_layers"],

@@ -58,7 +58,7 @@ def fake_batch(b: int, h: int, w: int, n: int, modality: tuple[str, ...]) -> dic
 def time_step(size: str, tokens: str, modality: str, head: str, batch_size: int, reps: int):
     from nerflocbench.model import NeRFLoc, NeRFLocConfig
     h, w, n = SHAPES[size]
-    opts = {**PRESETS[size]["model"], "modality": modality, "num_samples": n, "height": h,
+    opts = {**PRESETS[size].model, "modality": modality, "num_samples": n, "height": h,
             "width": w}
     if tokens != "preset":
         opts["tokens"] = tokens

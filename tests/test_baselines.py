@@ -313,7 +313,7 @@ def test_3detr_and_detr3d_share_the_crop_refinement_stage(bench):
     batch = _batch(bench, "both")
     model = _model("3detr", "both").eval()
     out = model(batch)
-    steps = PRESETS["tiny"]["model"]["crop_steps"]
+    steps = PRESETS["tiny"].model["crop_steps"]
     assert len(out["aux_corners"]) == steps >= 2
     assert not torch.allclose(out["aux_corners"][0], out["corners"])
     _, axes, _ = box_axes(out["corners"])                 # (B, J, 3, 3), rows = box axes

@@ -89,7 +89,7 @@ def _with_other_methods_options(src, dst):
     baselines' own."""
     from nerflocbench.training.config import PRESETS
     state = torch.load(src, map_location="cpu", weights_only=True)
-    state["config"]["model"] = {**PRESETS["tiny"]["model"], "num_points": 256,
+    state["config"]["model"] = {**PRESETS["tiny"].model, "num_points": 256,
                                 "channels": [16, 32, 64], "vote_radius": 0.1,
                                 **state["config"]["model"]}
     torch.save(state, dst)

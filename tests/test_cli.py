@@ -105,7 +105,7 @@ def test_train_model_crop_refine_sets_the_second_stage_of_the_methods_that_have_
     _run(["train-model", "--bench", bench, "--preset", "tiny", "--out", tmp_path / "p"])
     from nerflocbench.training import registry
     from nerflocbench.training.config import PRESETS
-    assert seen["model"]["crop_refine"] == PRESETS["tiny"]["model"]["crop_refine"] > 0
+    assert seen["model"]["crop_refine"] == PRESETS["tiny"].model["crop_refine"] > 0
     # a method without the stage refuses it in one line instead of ignoring it
     registry.register_method("no-crop-stage", registry.METHODS["nerfloc"], options={"d_model"})
     try:

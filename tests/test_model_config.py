@@ -41,7 +41,7 @@ def test_unknown_key_is_a_one_line_error_naming_it():
 def test_defaults_are_the_default_preset():
     """The dataclass defaults ARE the default preset's model options, and a default nerfloc
     run (its modality, streams, fusion and head included) builds exactly NeRFLocConfig()."""
-    preset = PRESETS["default"]["model"]
+    preset = PRESETS["default"].model
     assert NeRFLocConfig.from_dict(preset) == NeRFLocConfig()
     assert all(getattr(NeRFLocConfig(), k) == v for k, v in preset.items())
     resolved = TrainConfig(bench="").resolve()["model"]
@@ -54,9 +54,30 @@ def test_defaults_are_the_default_preset():
 def test_presets_hold_options_some_method_reads():
     readers = set().union(*(opts for opts in METHOD_OPTIONS.values() if opts))
     for name, preset in PRESETS.items():
-        assert set(preset["model"]) <= readers, name
-        assert set(preset["model"]) >= set(PRESETS["default"]["model"]), name  # overrides
-        NeRFLocConfig.from_dict(preset["model"])   # all NeRF-Loc options
+        assert set(preset.model) <= readers, name
+        assert set(preset.model) >= set(PRESETS["default"].model), name  # overrides
+        NeRFLocConfig.from_dict(preset.model)   # all NeRF-Loc options
+
+
+def test_training_presets_are_one_preset_table():
+    """The training presets (nerflocbench/presets.py's PresetTable of TrainPreset): typed,
+    named, read-only, each with a baselines' size preset the baselines know."""
+    from nerflocbench.baselines.common import BASELINE_SIZES
+    from nerflocbench.presets import PresetTable
+    from nerflocbench.training.config import TrainOptions, TrainPreset
+    assert isinstance(PRESETS, PresetTable) and PRESETS.names() == ("default", "tiny")
+    for name, preset in PRESETS.items():
+        assert isinstance(preset, TrainPreset) and preset.name == name
+        assert preset.baseline_sizes in BASELINE_SIZES, name
+        assert isinstance(preset.train, TrainOptions)
+        with pytest.raises(TypeError):
+            preset.model["d_model"] = 1                   # a preset cannot be changed in place
+    assert (PRESETS["tiny"].baseline_sizes, PRESETS["default"].baseline_sizes) == ("tiny", "full")
+    with pytest.raises(NerfLocBenchError, match="^unknown training preset 'huge'; choose one "
+                                                "of default, tiny$"):
+        TrainConfig(bench="", preset="huge").resolve()
+    with pytest.raises(NerfLocBenchError, match="training preset 'tiny': baseline_sizes must"):
+        PRESETS.with_overrides("tiny", baseline_sizes=1)
 
 
 @pytest.mark.parametrize("method,key,reader", [("3detr", "tokens", "nerfloc, nerfloc-paper"),
@@ -233,7 +254,7 @@ def test_stored_config_keys_are_checked():
     an option no method reads is refused."""
     cfg = TrainConfig(bench="", method="3detr", preset="tiny").resolve()
     assert "tokens" not in cfg["model"]                  # another method's: not stored
-    old = {**cfg, "model": {**PRESETS["tiny"]["model"], **cfg["model"]}}
+    old = {**cfg, "model": {**PRESETS["tiny"].model, **cfg["model"]}}
     assert "tokens" in old["model"] and "tokens" not in method_options("3detr", old["model"])
     torch.manual_seed(0)
     now = build_model(cfg, INFO)

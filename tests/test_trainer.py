@@ -41,7 +41,7 @@ def loader(bench, split="train", batch_size=4, **kw):
 
 
 def test_lr_schedule():
-    tr = PRESETS["default"]["train"]
+    tr = PRESETS["default"].train
     spe = 10
     assert lr_at(0, spe, tr) == pytest.approx(1e-6)
     assert lr_at(9 * spe, spe, tr) == pytest.approx(5e-4)
@@ -296,14 +296,14 @@ def test_train_options_round_trip_every_preset():
     """Each preset's train options survive the JSON dict stored in checkpoints, and a resolved
     configuration holds exactly the preset's options."""
     for name, preset in PRESETS.items():
-        opts = preset["train"]
+        opts = preset.train
         assert isinstance(opts, TrainOptions), name
         stored = json.loads(json.dumps(opts.to_dict()))
         assert TrainOptions.from_dict(stored) == opts, name
         assert TrainConfig(bench="", preset=name).resolve()["train"] == opts.to_dict(), name
     overridden = TrainConfig(bench="", preset="tiny", epochs=3,
                              train_overrides={"val_every": 2}).resolve()["train"]
-    assert overridden == {**PRESETS["tiny"]["train"].to_dict(), "epochs": 3, "val_every": 2}
+    assert overridden == {**PRESETS["tiny"].train.to_dict(), "epochs": 3, "val_every": 2}
 
 
 def test_unknown_train_option_is_a_one_line_error():
@@ -311,7 +311,7 @@ def test_unknown_train_option_is_a_one_line_error():
         TrainConfig(bench="", preset="tiny", train_overrides={"lrr": 1e-3}).resolve()
     assert "\n" not in str(e.value) and "weight_rot" in str(e.value)
     with pytest.raises(NerfLocBenchError, match="lr missing"):
-        TrainOptions.from_dict({k: v for k, v in PRESETS["tiny"]["train"].to_dict().items()
+        TrainOptions.from_dict({k: v for k, v in PRESETS["tiny"].train.to_dict().items()
                                 if k != "lr"})
 
 
@@ -358,7 +358,7 @@ def test_checkpoint_model_options_are_checked(bench, tmp_path, method, foreign):
     from nerflocbench.training.registry import METHOD_OPTIONS, RUN_OPTIONS
     assert set(state["config"]["model"]) <= METHOD_OPTIONS[method] | set(RUN_OPTIONS)
     older = {**state, "config": {**state["config"],
-                                 "model": {**PRESETS["tiny"]["model"],
+                                 "model": {**PRESETS["tiny"].model,
                                            **state["config"]["model"], **foreign}}}
     torch.save(older, path)
     model, loaded = load_model(path)

@@ -1,10 +1,12 @@
 """A run's configuration: typed train options, presets, override checks, the resolved config.
 
-Options. A preset is a ``model`` dict (network options shared by every method: each reads
-the ones it declared, :data:`~.registry.METHOD_OPTIONS`) and a ``train``
-:class:`TrainOptions` (optimisation, data and loss options, one documented field each);
-``TrainConfig.train_overrides`` and a checkpoint's ``config["train"]`` are read through it, so
-an unknown key is a one-line error. The ``default`` preset's model options are
+Options. A preset (:class:`TrainPreset`, named in :data:`PRESETS`, a
+:class:`~nerflocbench.presets.PresetTable`) is a ``model`` mapping (network options shared by
+every method: each reads the ones it declared, :data:`~.registry.METHOD_OPTIONS`), the
+baselines' ``baseline_sizes`` and a ``train`` :class:`TrainOptions` (optimisation, data and
+loss options, one documented field each); ``TrainConfig.train_overrides`` and a
+checkpoint's ``config["train"]`` are read through it, so an unknown key is a one-line error.
+The ``default`` preset's model options are
 :class:`~nerflocbench.model.nerfloc.NeRFLocConfig`'s defaults (documented there, one field
 each), the ``tiny`` preset overrides some. ``TrainConfig.model_overrides`` may only set options
 the chosen method reads, and a checkpoint's ``config["model"]`` only options some method
@@ -21,6 +23,7 @@ method reads, and :data:`~.registry.RUN_OPTIONS`), ``train`` (:meth:`TrainOption
 from __future__ import annotations
 
 from dataclasses import MISSING, asdict, dataclass, field, fields
+from types import MappingProxyType
 from typing import Any, Iterable, Mapping
 
 from torch import nn
@@ -28,6 +31,7 @@ from torch import nn
 from ..dataset.torch_dataset import STREAM_CHOICES, parse_modality
 from ..errors import NerfLocBenchError
 from ..model.nerfloc import NeRFLocConfig
+from ..presets import PresetTable
 from . import registry
 from ..detection.losses import SetCriterion
 from .registry import RUN_OPTIONS, default_modality
@@ -135,22 +139,42 @@ PRESET_MODEL_OPTIONS = ("d_model", "num_heads", "enc_layers", "dec_layers", "ff_
 #: values live in the dataclass, so the two cannot disagree).
 DEFAULT_MODEL = {k: v for k, v in NeRFLocConfig().options().items() if k in PRESET_MODEL_OPTIONS}
 
-#: Presets: ``model`` options (architecture, a dict), ``train`` options (optimisation) and
-#: ``baseline_sizes``, the size preset of the baselines' own options (``tiny`` or ``full``:
-#: :data:`nerflocbench.baselines.common.BASELINE_SIZES`), the model option of that name of
-#: the methods that read it.
-PRESETS: dict[str, dict] = {
+
+@dataclass(frozen=True, kw_only=True)
+class TrainPreset:
+    """A training preset: what a run of it starts from before the method's and the run's own
+    options (:meth:`TrainConfig.resolve`)."""
+
+    #: The preset's name (``--preset``), stored in the resolved config.
+    name: str
+    #: Model options (architecture), every method's: each reads those it declared
+    #: (:data:`~.registry.METHOD_OPTIONS`); a read-only mapping.
+    model: Mapping[str, Any]
+    #: The size preset of the baselines' own options (point counts, radii, CNN widths), one
+    #: of :data:`nerflocbench.baselines.common.BASELINE_SIZES` (``tiny``, ``full``): the model
+    #: option of that name of the methods that read it.
+    baseline_sizes: str
+    #: Optimisation, data and loss options.
+    train: TrainOptions
+
+    def __post_init__(self):
+        object.__setattr__(self, "model", MappingProxyType(dict(self.model)))
+
+
+#: The training presets, a :class:`~nerflocbench.presets.PresetTable` of :class:`TrainPreset`
+#: (a name -> preset mapping).
+PRESETS: PresetTable[TrainPreset] = PresetTable("training preset", TrainPreset, {
     # The paper's: d = 256, 4 encoder layers per stream, 4 decoder layers, J = 100, depth
     # slices pooled 6 x 6 with the up direction, corner head (NeRFLocConfig's defaults);
     # AdamW lr 5e-4, 9 warm-up epochs from 1e-6, batch 8, 500 epochs; the baselines' own
     # options at their full sizes.
-    "default": {
-        "model": dict(DEFAULT_MODEL),
-        "baseline_sizes": "full",
-        "train": TrainOptions(epochs=500, batch_size=8, lr=5e-4, warmup_epochs=9,
-                              warmup_lr=1e-6, min_lr=0.0, weight_decay=1e-4, clip_norm=0.1,
-                              val_every=10, downsample=1, num_workers=2, augment=True),
-    },
+    "default": TrainPreset(
+        name="default",
+        model=dict(DEFAULT_MODEL),
+        baseline_sizes="full",
+        train=TrainOptions(epochs=500, batch_size=8, lr=5e-4, warmup_epochs=9,
+                           warmup_lr=1e-6, min_lr=0.0, weight_decay=1e-4, clip_norm=0.1,
+                           val_every=10, downsample=1, num_workers=2, augment=True)),
     # Small enough to train on the tiny demo shards on 2 CPU cores within minutes. NeRF-Loc's
     # tokens, decoder, head, sizes and refinement chosen by measurement on the demo's bench
     # (README, "Choices"): spatial cells of 4 x 4 rays x 16 samples, the dense decoder (one box
@@ -159,21 +183,21 @@ PRESETS: dict[str, dict] = {
     # the first step and >= 0.10 m after it; classes corrected too), which the baselines
     # share; the criterion's rotation and size terms (weight 1 each) for every method trained
     # with the set criterion; the baselines' own options at their small sizes.
-    "tiny": {
-        "model": {**DEFAULT_MODEL,
-                  "d_model": 64, "num_heads": 4, "enc_layers": 2, "dec_layers": 2,
-                  "ff_dim": 128, "dropout": 0.0, "proj_hidden": 128, "num_queries": 12,
-                  "patch": 4, "slice_pool": 3, "tokens": "spatial", "depth_group": 16,
-                  "up": True, "head": "box", "class_sizes": True, "decoder": "dense",
-                  "metric_sizes": True, "upright": True, "crop_refine": 8, "crop_steps": 4,
-                  "crop_min_next": 0.10, "crop_classify": True},
-        "baseline_sizes": "tiny",
-        "train": TrainOptions(epochs=200, batch_size=4, lr=1e-3, warmup_epochs=2,
-                              warmup_lr=1e-6, min_lr=1e-5, weight_decay=1e-4, clip_norm=1.0,
-                              val_every=20, downsample=1, num_workers=0, augment=True,
-                              weight_rot=1.0, weight_size=1.0),
-    },
-}
+    "tiny": TrainPreset(
+        name="tiny",
+        model={**DEFAULT_MODEL,
+               "d_model": 64, "num_heads": 4, "enc_layers": 2, "dec_layers": 2,
+               "ff_dim": 128, "dropout": 0.0, "proj_hidden": 128, "num_queries": 12,
+               "patch": 4, "slice_pool": 3, "tokens": "spatial", "depth_group": 16,
+               "up": True, "head": "box", "class_sizes": True, "decoder": "dense",
+               "metric_sizes": True, "upright": True, "crop_refine": 8, "crop_steps": 4,
+               "crop_min_next": 0.10, "crop_classify": True},
+        baseline_sizes="tiny",
+        train=TrainOptions(epochs=200, batch_size=4, lr=1e-3, warmup_epochs=2,
+                           warmup_lr=1e-6, min_lr=1e-5, weight_decay=1e-4, clip_norm=1.0,
+                           val_every=20, downsample=1, num_workers=0, augment=True,
+                           weight_rot=1.0, weight_size=1.0)),
+})
 
 
 def _names(keys: Iterable[str]) -> str:
@@ -222,7 +246,7 @@ def method_options(method: str, model: Mapping[str, Any], where: str = "config")
     if extra:   # only then are the other methods' options needed (their modules imported)
         known = set(RUN_OPTIONS).union(*(opts for opts in registry.METHOD_OPTIONS.values()
                                          if opts),
-                                       *(p["model"] for p in PRESETS.values()))
+                                       *(p.model for p in PRESETS.values()))
         unknown = [k for k in extra if k not in known]
         if unknown:
             raise NerfLocBenchError(f"{where}: model option(s) {_names(unknown)} read by no "
@@ -269,22 +293,19 @@ class TrainConfig:
         if self.method not in registry.METHODS:
             raise NerfLocBenchError(f"unknown method {self.method!r}; registered: "
                                     f"{', '.join(sorted(registry.METHODS))}")
-        if self.preset not in PRESETS:
-            raise NerfLocBenchError(f"unknown preset {self.preset!r}; choose from "
-                                    f"{', '.join(PRESETS)}")
+        preset = PRESETS.get(self.preset)   # an unknown name: a one-line error naming the known
         if self.streams not in STREAM_CHOICES:
             raise NerfLocBenchError(f"streams must be both, fine or coarse, got {self.streams!r}")
         modality = "+".join(parse_modality(self.modality or default_modality(self.method)))
         check_model_overrides(self.method, self.model_overrides)
-        preset = PRESETS[self.preset]
-        base = {**preset["model"], **METHOD_PRESETS.get(self.method, {})}
+        base = {**preset.model, **METHOD_PRESETS.get(self.method, {})}
         if "baseline_sizes" in (registry.METHOD_OPTIONS.get(self.method) or ()):
-            base["baseline_sizes"] = preset["baseline_sizes"]   # only a method reading it
+            base["baseline_sizes"] = preset.baseline_sizes   # only a method reading it
         model = {**base, **self.model_overrides,
                  "modality": modality, "fusion": self.fusion, "streams": self.streams,
                  "head": self.head or base.get("head", "corners")}
         model = stored_options(self.method, model)
-        train = {**PRESETS[self.preset]["train"].to_dict(), **self.train_overrides}
+        train = {**preset.train.to_dict(), **self.train_overrides}
         if self.epochs is not None:
             train["epochs"] = int(self.epochs)
         if self.batch_size is not None:
