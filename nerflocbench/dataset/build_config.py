@@ -22,7 +22,7 @@ from dataclasses import asdict, dataclass, fields
 from ..errors import NerfLocBenchError
 from ..presets import PresetTable
 from .layout import BenchLayout
-from .manifest import MANIFEST_NAME
+from .manifest import MANIFEST_NAME, read_manifest
 from .schema import load_schema
 
 __all__ = ["BuildPreset", "PRESETS", "BuildConfig", "config_like"]
@@ -93,12 +93,18 @@ class BuildConfig:
 def config_like(bench_dir: str | os.PathLike) -> "BuildConfig":
     """The build configuration of an existing benchmark (its ``manifest.json``): preset
     (sizes, views, sampling rule, NeRF preset), seed, split fractions, PSNR threshold and
-    time budget, so that new clips are built exactly as its shards were."""
-    path = BenchLayout(bench_dir).manifest
-    if not path.is_file():
+    time budget, so that new clips are built exactly as its shards were. ``bench_dir``: the
+    folder, or an open :class:`~.bench.Bench` (its manifest as read when opened)."""
+    if not BenchLayout(bench_dir).manifest.is_file():
         raise NerfLocBenchError(f"--like {bench_dir}: no {MANIFEST_NAME}; not a built benchmark")
     try:
-        doc = json.loads(path.read_text())["config"]
+        manifest = read_manifest(bench_dir)   # the one reader of manifest.json
+    except NerfLocBenchError as exc:   # not JSON, not an object: said as before, the reader's
+        #                                line in brackets
+        raise NerfLocBenchError(f"--like {bench_dir}: its manifest holds no readable build "
+                                f"configuration ({exc})") from None
+    try:
+        doc = manifest["config"]
         known = {f.name for f in fields(BuildPreset)}
         unknown = sorted(set(doc["preset"]) - known)
         if unknown:
