@@ -507,7 +507,7 @@ def train_model(method, bench, modality, fusion, streams, head, tokens, decoder,
                 preset, out_dir, resume, seed, device, epochs, batch_size, stop_after,
                 tensorboard, threads) -> None:
     """Train a localization network on a benchmark (under torchrun: one process per GPU)."""
-    from .dataset.verify import verify_bench
+    from .dataset.bench import Bench
     from .dataset.torch_dataset import parse_modality
     from .evaluation.validation import validation_callback
     from .training.config import TrainConfig
@@ -518,15 +518,16 @@ def train_model(method, bench, modality, fusion, streams, head, tokens, decoder,
     except NerfLocBenchError as exc:
         raise click.BadParameter(str(exc), param_hint="--modality")
     out_dir = out_dir if out_dir is not None else Path("runs") / method
-    verify_bench(bench, ["train", "val"])  # schema version, checksums, finite ground truth
-    if resume and (out_dir / "last.pt").is_file():
-        _load_checkpoint(out_dir / "last.pt")  # a broken last.pt: one line naming it
+    # read and verified once (schema version, checksums, finite ground truth), handed down to
+    # the trainer and its datasets; a resume's last.pt is read once, by the trainer under the
+    # folder's lock, through _load_checkpoint (a broken last.pt: one line naming it)
+    bench = Bench.open(bench, ["train", "val"])
     _threads(threads)
     on_epoch = None
     if tensorboard:  # the scalars are flushed every epoch: a run cut short loses none
         from .training.tensorboard import TENSORBOARD_DIR, tensorboard_scalars
         on_epoch = tensorboard_scalars(out_dir / TENSORBOARD_DIR)
-    result = train(TrainConfig(bench=str(bench), out=str(out_dir), method=method, preset=preset,
+    result = train(TrainConfig(bench=bench, out=str(out_dir), method=method, preset=preset,
                                modality=modality, fusion=fusion, streams=streams, head=head,
                                seed=seed, device=device, epochs=epochs, batch_size=batch_size,
                                resume=resume, stop_after=stop_after,
@@ -534,7 +535,8 @@ def train_model(method, bench, modality, fusion, streams, head, tokens, decoder,
                                                                   ("decoder", decoder),
                                                                   ("crop_refine", crop_refine))
                                                 if v is not None}),
-                  log=click.echo, score_val=validation_callback(), on_epoch=on_epoch)
+                  log=click.echo, score_val=validation_callback(), on_epoch=on_epoch,
+                  open_checkpoint=_load_checkpoint)
     if on_epoch is not None:
         on_epoch.close()
     click.echo(f"checkpoint {result['checkpoint']} (epoch {result['epoch']})")

@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import Callable
 
 from .errors import NerfLocBenchError
+from .presets import PresetTable
 
 DEMO_METHODS = ("nerfloc", "nerfloc-paper", "3detr", "cdpn", "detr3d")
 #: The demo's reference rows (:mod:`nerflocbench.evaluation.reference`).
@@ -83,21 +84,25 @@ class DemoConfig:
     min_targets: int = 1
 
 
-#: The suites' own defaults (the rest as :class:`DemoConfig`): easy holds the three demo
-#: classes, one of each, in every clip; hard draws 1-6 objects of all nine classes per clip
-#: (:mod:`nerflocbench.io.synth`'s hard suite: several of a class, lying ones, tables and
-#: boxes, walls, coloured lights, partial orbits), of which the three demo classes are the
-#: annotated targets (at least two a clip) and the other six unannotated distractors.
-SUITE_DEFAULTS = {"easy": {},
-                  "hard": {"categories": None, "objects": None, "targets": DEMO_CATEGORIES,
-                           "min_targets": 2}}
+#: The suites' configurations, a :class:`~nerflocbench.presets.PresetTable` of
+#: :class:`DemoConfig` named by ``suite`` (their other fields as :class:`DemoConfig`'s
+#: defaults): easy holds the three demo classes, one of each, in every clip; hard draws 1-6
+#: objects of all nine classes per clip (:mod:`nerflocbench.io.synth`'s hard suite: several
+#: of a class, lying ones, tables and boxes, walls, coloured lights, partial orbits), of which
+#: the three demo classes are the annotated targets (at least two a clip) and the other six
+#: unannotated distractors.
+SUITES: PresetTable[DemoConfig] = PresetTable("suite", DemoConfig, {
+    "easy": DemoConfig(suite="easy"),
+    "hard": DemoConfig(suite="hard", categories=None, objects=None, targets=DEMO_CATEGORIES,
+                       min_targets=2),
+}, name_field="suite")
 
 
 def demo_config(suite: str = "easy", **overrides) -> DemoConfig:
-    """The demo's configuration of ``suite`` (:data:`SUITE_DEFAULTS`) with ``overrides``."""
-    if suite not in SUITE_DEFAULTS:
-        raise NerfLocBenchError(f"unknown suite {suite!r}; choose {', '.join(SUITE_DEFAULTS)}")
-    return DemoConfig(**{"suite": suite, **SUITE_DEFAULTS[suite], **overrides})
+    """The demo's configuration of ``suite`` (:data:`SUITES`) with ``overrides``
+    (:meth:`~nerflocbench.presets.PresetTable.with_overrides`: an unknown suite, field or a
+    value of the wrong type is a one-line error)."""
+    return SUITES.with_overrides(suite, **overrides)
 
 
 #: Candidate seeds :func:`demo_clip_seeds` looks through before it gives up.
@@ -162,11 +167,14 @@ def run_demo(out_dir: str | os.PathLike = "demo_out", config: DemoConfig = DemoC
                    fractions=tuple(config.fractions))
     if result["failed"]:
         raise NerfLocBenchError(f"demo build failed for {', '.join(result['failed'])}")
-    from .dataset.verify import verify_bench
-    verify_bench(bench.root)  # the one verification, before any method reads the bench
+    from .dataset.bench import Bench
+    # the one read and verification of the built bench, before any method reads it; the
+    # opened Bench is handed to every training, score and reference row (a lane's process
+    # gets a copy: nothing read again there)
+    opened = Bench.open(bench.root)
 
     runs = out / "runs"
-    jobs = [dict(bench=str(bench.root), run_dir=str(runs / m), method=m, seed=config.seed,
+    jobs = [dict(bench=opened, run_dir=str(runs / m), method=m, seed=config.seed,
                  device=device, epochs=config.epochs, threads=threads) for m in config.methods]
     if lanes <= 1 or len(jobs) <= 1:
         for i, job in enumerate(jobs):
@@ -191,7 +199,7 @@ def run_demo(out_dir: str | os.PathLike = "demo_out", config: DemoConfig = DemoC
     from .evaluation.reference import score_reference
     for kind in config.references:
         log(f"{stamp()} 4/5 score the {kind} reference on test-scenes")
-        save_result(score_reference(bench.root, "test-scenes", kind), runs / kind)
+        save_result(score_reference(opened, "test-scenes", kind), runs / kind)
 
     log(f"{stamp()} 5/5 leaderboard -> {out / 'leaderboard.csv'}")
     export_leaderboard(runs, "csv", out / "leaderboard.csv")
@@ -205,11 +213,12 @@ def run_demo(out_dir: str | os.PathLike = "demo_out", config: DemoConfig = DemoC
             "seconds": time.perf_counter() - t0}
 
 
-def _train_and_score(bench: str, run_dir: str, method: str, seed: int, device: str,
+def _train_and_score(bench, run_dir: str, method: str, seed: int, device: str,
                      epochs: int | None, threads: int | None, progress: bool = False) -> str:
-    """Train ``method`` on ``bench`` into ``run_dir`` (resuming an unfinished run, skipping a
-    finished one) and score its best validation checkpoint on test-scenes (ranked) into the
-    same folder. Runs in the demo's process or in one of its lanes (a worker process)."""
+    """Train ``method`` on ``bench`` (an opened :class:`~.dataset.bench.Bench`, or its folder)
+    into ``run_dir`` (resuming an unfinished run, skipping a finished one) and score its best
+    validation checkpoint on test-scenes (ranked) into the same folder. Runs in the demo's
+    process or in one of its lanes (a worker process)."""
     import torch
 
     from .evaluation.scoring import save_result, score_checkpoint

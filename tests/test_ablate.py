@@ -155,3 +155,36 @@ def test_scores_of_the_old_manifest_hash_are_reused(tmp_path):
     assert _finished_scores(path, "other", "test-scenes", "ranked", now, bench) is None
     path.write_text(json.dumps({**doc, "manifest_hash": "f" * 64}))
     assert _finished_scores(path, "c", "test-scenes", "ranked", now, bench) is None
+
+
+def test_ablate_opens_the_bench_once_and_reads_a_last_pt_once(tmp_path, monkeypatch):
+    """One run (the patched grid's rows share it): its training and score see the one Bench
+    (one manifest read); a finished last.pt without scores is read once, for the check and
+    the score."""
+    from test_bench import _manifest_opens
+    registry.load_methods()
+    monkeypatch.setattr(registry, "METHODS", {"nerfloc": registry.METHODS["nerfloc"]})
+    monkeypatch.setattr("nerflocbench.apps.ablate.MODALITIES", ("X",))
+    monkeypatch.setattr("nerflocbench.apps.ablate.FUSIONS", ("attention",))
+    monkeypatch.setattr("nerflocbench.apps.ablate.STREAMS", ("both",))
+    bench = make_fake_bench(tmp_path / "b", clips=3, views=3,
+                            splits=["train", "val", "test-scenes"], seed=2)
+    out = tmp_path / "a"
+    res, opened = _manifest_opens(lambda: run_ablation(bench, "tiny", out, epochs=1,
+                                                       log=lambda *_: None))
+    assert {r["status"] for r in res["rows"]} == {"trained"} and len(opened) == 1, opened
+    (run,) = [p for p in out.iterdir() if (p / "last.pt").is_file()]
+    for metrics in run.glob("score-*/metrics.json"):
+        metrics.unlink()
+    calls = []
+    real = torch.load
+
+    def counting(f, *a, **kw):
+        calls.append(str(f))
+        return real(f, *a, **kw)
+
+    monkeypatch.setattr(torch, "load", counting)
+    res = run_ablation(bench, "tiny", out, epochs=1, log=lambda *_: None)
+    assert {r["status"] for r in res["rows"]} == {"scored"}   # rows of one run share it
+    assert calls == [str(run / "last.pt")], calls
+

@@ -106,6 +106,28 @@ def test_score_predictions_opens_the_manifest_once(fake, tmp_path):
     assert len(opened) == 1, opened
 
 
+def _train_model(fake, out, *more):
+    return CliRunner().invoke(main, ["train-model", "--bench", str(fake), "--preset", "tiny",
+                                     "--device", "cpu", "--out", str(out), *more])
+
+
+def test_train_model_opens_the_manifest_once(fake, tmp_path):
+    # verified, hashed, and read by the train and val datasets: one Bench, opened by the CLI
+    res, opened = _manifest_opens(lambda: _train_model(fake, tmp_path / "r", "--epochs", "1"))
+    assert res.exit_code == 0, res.output
+    assert len(opened) == 1, opened
+
+
+def test_a_resumed_train_model_opens_the_manifest_once(fake, checkpoint, tmp_path):
+    import shutil
+    shutil.copytree(checkpoint.parent, tmp_path / "r")
+    res, opened = _manifest_opens(lambda: _train_model(fake, tmp_path / "r", "--epochs", "2",
+                                                       "--resume"))
+    assert res.exit_code == 0, res.output
+    assert "resuming" in res.output
+    assert len(opened) == 1, opened
+
+
 def _count_ground_truth_reads(monkeypatch) -> Counter:
     """Count the ground-truth reads from shards (not the remembered ones), per split."""
     import nerflocbench.evaluation.ground_truth as gt_mod
@@ -240,3 +262,11 @@ def test_readers_take_the_bench_without_reading_again(fake):
     assert hashed == bench.manifest_hash and old
     assert not is_manifest_hash("0" * 64, bench)
     ds.close()
+
+
+def test_config_like_reads_through_the_one_reader(fake):
+    from nerflocbench.dataset.build_config import config_like
+    bench = Bench.open(fake)
+    like, opened = _manifest_opens(lambda: config_like(bench))
+    assert opened == []                                   # the Bench's manifest, as read
+    assert like.hash() == bench.config_hash == config_like(fake).hash()

@@ -72,6 +72,28 @@ def test_score_reads_the_checkpoint_once(run, bench, tmp_path, monkeypatch):
     assert metrics["method"] == "nerfloc" and metrics["num_views"] > 0
 
 
+def test_a_resume_reads_last_pt_once(run, bench, tmp_path, monkeypatch):
+    # the command line's check of last.pt and the trainer's resume: one read, under the lock
+    import shutil
+    out, _ = run
+    resumed = tmp_path / "resumed"
+    shutil.copytree(out, resumed)
+    calls = []
+    real = torch.load
+
+    def counting(f, *a, **kw):
+        calls.append((str(f), kw.get("weights_only")))
+        return real(f, *a, **kw)
+
+    monkeypatch.setattr(torch, "load", counting)
+    res = CliRunner().invoke(main, ["train-model", "--bench", str(bench), "--preset", "tiny",
+                                    "--epochs", "2", "--resume", "--device", "cpu",
+                                    "--out", str(resumed)])
+    assert res.exit_code == 0, res.output
+    assert calls == [(str(resumed / "last.pt"), True)], calls
+    assert Checkpoint.load(resumed / "last.pt").epoch == 2
+
+
 def test_a_loaded_checkpoint_predicts_as_its_path(run, bench):
     out, _ = run
     ckpt = Checkpoint.load(out / "last.pt")

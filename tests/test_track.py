@@ -164,6 +164,34 @@ def test_cli_track_with_field(clip_dir, field, checkpoint, tmp_path):
     assert r.exit_code == 1 and "no fitted field" in r.output
 
 
+def test_cli_track_with_bench_reads_the_manifest_and_checkpoint_once(clip_dir, clip, field,
+                                                                    checkpoint, tmp_path):
+    import shutil
+    from test_bench import _manifest_opens
+    from nerflocbench.dataset.layout import BenchLayout
+    bench = make_fake_bench(tmp_path / "b", clips=1, views=3, splits=["train"], seed=4)
+    dest = BenchLayout(bench).clip_field_path(clip.clip_id)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copy(field[1] / "field.pt" if field[1].is_dir() else field[1], dest)
+    loads = []
+    real = torch.load
+
+    def counting(f, *a, **kw):
+        loads.append(str(f))
+        return real(f, *a, **kw)
+
+    torch.load = counting
+    try:
+        r, opened = _manifest_opens(lambda: CliRunner().invoke(main, [
+            "track", "--checkpoint", str(checkpoint), "--clip", str(clip_dir), "--bench",
+            str(bench), "--out", str(tmp_path / "trk"), "--every", "8", "--no-overlay"]))
+    finally:
+        torch.load = real
+    assert r.exit_code == 0, r.output
+    assert len(opened) == 1, opened
+    assert loads.count(str(checkpoint)) == 1, loads
+
+
 @pytest.mark.slow
 def test_end_to_end_build_train_track(tmp_path):
     """Build a tiny bench from 2 synthetic clips, train 1 epoch, track a clip with --bench."""

@@ -143,25 +143,25 @@ def run_ablation(bench: str | os.PathLike, preset: str = "tiny",
         "skipped": [baselines not registered], "failed": [labels], "table": markdown,
         "paths": {"md", "csv", "json"}}``. A failing run is recorded and the others go on.
     """
-    from ..dataset.manifest import manifest_hash
-    from ..training.checkpoint import load_checkpoint
+    from ..dataset.bench import Bench
+    from ..training.checkpoint import Checkpoint
     from ..training.config import TrainConfig
     from ..training.registry import METHODS, load_methods
     from ..training.trainer import train
 
     load_methods()
-    from ..dataset.verify import verify_bench
-    verify_bench(bench, ["train", "val", split])  # the one verification, before any run
+    # the one read and verification, before any run; every training and score gets this Bench
+    given, bench = bench, Bench.open(bench, ["train", "val", split])
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    bench_hash = manifest_hash(bench)
+    bench_hash = bench.manifest_hash
     grid, skipped = ablation_grid(METHODS)
     if skipped:
         log(f"ablate: skipping baselines not registered in METHODS: {', '.join(skipped)}")
     done: dict[str, dict] = {}  # config hash -> outcome, shared by identical rows
     rows = []
     for i, run in enumerate(grid):
-        cfg = TrainConfig(bench=str(bench), method=run.method, preset=preset,
+        cfg = TrainConfig(bench=bench, method=run.method, preset=preset,
                           modality=run.modality, fusion=run.fusion, streams=run.streams,
                           seed=seed, device=device, epochs=epochs, batch_size=batch_size,
                           resume=True, model_overrides=dict(model_overrides or {}),
@@ -176,7 +176,7 @@ def run_ablation(bench: str | os.PathLike, preset: str = "tiny",
                 done[chash] = _do_run(cfg, run_dir, chash, bench, split, protocol, bench_hash,
                                       score_batch_size, device, figures, log,
                                       f"[{i + 1}/{len(grid)}] {run.group} {run.label}",
-                                      load_checkpoint, train)
+                                      Checkpoint.load, train)
         except Exception as exc:  # noqa: BLE001 - one failing run must not stop the grid
             msg = str(exc).splitlines()[0] if str(exc) else ""
             log(f"ablate: {run.group} {run.label} failed: {type(exc).__name__}: {msg}")
@@ -197,7 +197,7 @@ def run_ablation(bench: str | os.PathLike, preset: str = "tiny",
     paths["md"].write_text(header + table)
     import pandas as pd
     pd.DataFrame(rows).to_csv(paths["csv"], index=False)
-    paths["json"].write_text(json.dumps({"bench": str(bench), "manifest_hash": bench_hash,
+    paths["json"].write_text(json.dumps({"bench": str(given), "manifest_hash": bench_hash,
                                          "preset": preset, "split": split,
                                          "protocol": protocol, "rows": rows,
                                          "skipped": skipped}, indent=1))
@@ -206,7 +206,10 @@ def run_ablation(bench: str | os.PathLike, preset: str = "tiny",
 
 
 def _do_run(cfg, run_dir: Path, chash: str, bench, split, protocol, bench_hash,
-            score_batch_size, device, figures, log, title, load_checkpoint, train) -> dict:
+            score_batch_size, device, figures, log, title, load, train) -> dict:
+    """One row's run: reused when its scores are there, else trained (or resumed) unless
+    ``run_dir/last.pt`` is finished, then scored. ``load``: :meth:`Checkpoint.load`; a
+    ``last.pt`` is read once for the check, the resume and the score (a trained one again)."""
     score_dir = run_dir / f"score-{split}-{protocol}"
     m = _finished_scores(score_dir / "metrics.json", chash, split, protocol, bench_hash, bench)
     if m is not None:
@@ -215,13 +218,16 @@ def _do_run(cfg, run_dir: Path, chash: str, bench, split, protocol, bench_hash,
     ckpt = run_dir / "last.pt"
     epochs = cfg.resolve()["train"]["epochs"]
     status = "scored"
-    if not ckpt.is_file() or int(load_checkpoint(ckpt)["epoch"]) < epochs:
+    loaded = load(ckpt) if ckpt.is_file() else None
+    if loaded is None or loaded.epoch < epochs:
         log(f"ablate {title}: training ({run_dir.name})")
         cfg.out = str(run_dir)
-        train(cfg, log=log, score_val=validation_callback())
-        status = "trained"
-    result = score_checkpoint(ckpt, bench, split, protocol, batch_size=score_batch_size,
-                              device=device)
+        was = loaded   # the resume reads the last.pt read above, not the file again
+        train(cfg, log=log, score_val=validation_callback(),
+              open_checkpoint=lambda p: was if was is not None and Path(p) == ckpt else load(p))
+        status, loaded = "trained", None   # last.pt written anew: scored from the file
+    result = score_checkpoint(ckpt if loaded is None else loaded, bench, split, protocol,
+                              batch_size=score_batch_size, device=device)
     if result.metrics["config_hash"] != chash:
         raise NerfLocBenchError(f"{ckpt} holds another configuration than its folder name "
                                 f"says; remove {run_dir} to retrain it")

@@ -113,15 +113,16 @@ def frame_inputs(field, clip, frame: int, preset, t: np.ndarray, far: float,
 
 def resolve_field(clip, field_path=None, bench_dir=None, seed: int = 0, log=None):
     """The clip's field: ``field_path``, else ``BENCH/fields/<shard stem>/field.pt``, else a
-    tiny fit made now (with a warning)."""
+    tiny fit made now (with a warning). ``bench_dir``: the bench folder, or an open
+    :class:`~nerflocbench.dataset.bench.Bench` (its manifest not read again)."""
+    from ..dataset.bench import Bench
     from ..dataset.layout import BenchLayout
-    from ..dataset.verify import verify_bench
     from ..nerf import fit_clip, load_field
     if field_path is not None:
         return load_field(field_path)
     if bench_dir is not None:
         if BenchLayout(bench_dir).is_bench():  # the one verification: its manifest (no
-            verify_bench(bench_dir, [])        # shard is read, only the clip's field)
+            Bench.of(bench_dir, [])            # shard is read, only the clip's field)
         p = BenchLayout(bench_dir).clip_field_path(clip.clip_id)
         if not p.is_file():
             raise NerfLocBenchError(f"clip {clip.clip_id}: no fitted field at {p}")

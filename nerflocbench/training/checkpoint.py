@@ -202,10 +202,17 @@ def _as_read(config: dict) -> dict:
 
 
 def resumed_or_new(cfg: TrainConfig, ckpt_path: Path, bench_hash: str,
-                   say: Callable[[str], None]) -> tuple[dict | None, dict]:
+                   say: Callable[[str], None], bench=None,
+                   open_checkpoint: Callable[[Path], Checkpoint] | None = None
+                   ) -> tuple[dict | None, dict]:
     """(checkpoint to resume or None, the run's configuration). A resume must ask for the
     run's configuration (more epochs excepted; of the model options, those the method reads):
-    checked before anything in OUT is written, so a refused resume changes nothing."""
+    checked before anything in OUT is written, so a refused resume changes nothing.
+
+    ``bench``: the run's :class:`~nerflocbench.dataset.bench.Bench` when the caller opened
+    one (the hashes compared without reading the manifest again), else ``cfg.bench``.
+    ``open_checkpoint``: how ``ckpt_path`` is read, once (default :meth:`Checkpoint.load`;
+    the command line passes its own, which turns a broken file into one line naming it)."""
     if not ckpt_path.is_file():
         if cfg.resume:
             say(f"no checkpoint in {ckpt_path.parent}: starting a new run")
@@ -213,8 +220,9 @@ def resumed_or_new(cfg: TrainConfig, ckpt_path: Path, bench_hash: str,
     if not cfg.resume:
         raise NerfLocBenchError(f"{ckpt_path} exists: pass --resume to continue it, or "
                                 f"choose another --out")
-    state = load_checkpoint(ckpt_path)
-    if not is_manifest_hash(state["manifest_hash"], cfg.bench, bench_hash):
+    state = (open_checkpoint or Checkpoint.load)(ckpt_path).state
+    if not is_manifest_hash(state["manifest_hash"], cfg.bench if bench is None else bench,
+                            bench_hash):
         raise NerfLocBenchError(f"{ckpt_path} was trained on a benchmark with another "
                                 f"manifest (hash {state['manifest_hash'][:12]}...)")
     config = state["config"]

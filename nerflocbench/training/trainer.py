@@ -72,15 +72,14 @@ from torch.utils.data.distributed import DistributedSampler
 
 from ..allocator import keep_freed_memory
 from ..atomic import write_text_atomic
-from ..dataset.manifest import manifest_hash
+from ..dataset.bench import Bench
 from ..dataset.schema import OBJECTRON_CLASSES
 from ..dataset.torch_dataset import STREAM_CHOICES, NeRFLocDataset, collate_views
 from ..errors import NerfLocBenchError
 from ..devices import resolve_device
 from ..locking import holds_folder_lock
 from ..progress import Progress
-from .checkpoint import (bench_config_hash, checkpoint_state, load_model, resumed_or_new,
-                         save_checkpoint)
+from .checkpoint import Checkpoint, checkpoint_state, load_model, resumed_or_new, save_checkpoint
 from .config import TrainConfig, TrainOptions, build_model
 from .detections import decode, gt_ignore, gt_record, model_inputs, to_device
 from ..detection.losses import SetCriterion, targets_from_batch
@@ -220,10 +219,16 @@ class TrainRun:
         return self.out / "last.pt"
 
 
-def setup_run(cfg: TrainConfig, log: Callable[[str], None] = print) -> TrainRun:
+def setup_run(cfg: TrainConfig, log: Callable[[str], None] = print,
+              open_checkpoint: Callable[[Path], Checkpoint] | None = None) -> TrainRun:
     """The setup step of :func:`train`: device (and process group), configuration (new or
     resumed), datasets, network (seeded), optimiser, criterion and loaders; restores a
-    resumed run's weights, optimiser, step, history and RNG states; writes ``config.json``."""
+    resumed run's weights, optimiser, step, history and RNG states; writes ``config.json``.
+
+    ``cfg.bench`` is a :class:`~nerflocbench.dataset.bench.Bench` or its folder (opened once
+    here): verified for train and val, hashed and read by both datasets through that one
+    object. ``open_checkpoint`` reads ``OUT/last.pt`` of a resume, once
+    (:func:`~.checkpoint.resumed_or_new`)."""
     world, rank, local_rank = _dist_info()
     device = resolve_device(cfg.device, local_rank)
     if world > 1 and not torch.distributed.is_initialized():
@@ -231,11 +236,12 @@ def setup_run(cfg: TrainConfig, log: Callable[[str], None] = print) -> TrainRun:
     is_main = rank == 0
     say = log if is_main else (lambda *_: None)
     out = Path(cfg.out)
-    from ..dataset.verify import verify_bench
-    verify_bench(cfg.bench, ["train", "val"])  # the one verification, before anything is read
-    bench_hash = manifest_hash(cfg.bench)
-    bench_config = bench_config_hash(cfg.bench)
-    state, config = resumed_or_new(cfg, out / "last.pt", bench_hash, say)
+    # the one verification, before anything is read (free when the caller's Bench had it)
+    bench = Bench.of(cfg.bench, ["train", "val"], checksums=True)
+    bench_hash = bench.manifest_hash
+    bench_config = bench.config_hash
+    state, config = resumed_or_new(cfg, out / "last.pt", bench_hash, say, bench=bench,
+                                   open_checkpoint=open_checkpoint)
     tr, mo = TrainOptions.from_dict(config["train"]), config["model"]
 
     streams = STREAM_CHOICES[mo["streams"]]
@@ -243,12 +249,12 @@ def setup_run(cfg: TrainConfig, log: Callable[[str], None] = print) -> TrainRun:
     # CACHE_MB per split, when the loader has no worker processes (theirs end with each
     # epoch); the results do not depend on it
     cache = CACHE_MB if tr.num_workers == 0 else 0
-    train_ds = NeRFLocDataset(cfg.bench, "train", streams=streams, modality=mo["modality"],
+    train_ds = NeRFLocDataset(bench, "train", streams=streams, modality=mo["modality"],
                               downsample=tr.downsample, augment=bool(tr.augment),
                               scale_jitter=float(tr.scale_jitter),
                               seed=config["seed"], cache_mb=cache)
     info = dataset_info(train_ds) if state is None else state["info"]
-    val_ds = NeRFLocDataset(cfg.bench, "val", streams=streams, modality=mo["modality"],
+    val_ds = NeRFLocDataset(bench, "val", streams=streams, modality=mo["modality"],
                             downsample=tr.downsample, cache_mb=cache)
 
     torch.manual_seed(config["seed"])
@@ -396,7 +402,8 @@ def _epoch_line(rec: dict, epochs: int, elapsed: float, eta: float) -> str:
 @holds_folder_lock(lambda a: a["cfg"].out if _dist_info()[1] == 0 else None, "train-model")
 def train(cfg: TrainConfig, log: Callable[[str], None] = print,
           score_val: ScoreVal | None = None,
-          on_epoch: Callable[[dict], None] | None = None) -> dict:
+          on_epoch: Callable[[dict], None] | None = None,
+          open_checkpoint: Callable[[Path], Checkpoint] | None = None) -> dict:
     """Train (or resume) one run; returns ``{"out", "checkpoint", "epoch", "history",
     "best_checkpoint"}`` (``best_checkpoint``: ``OUT/best.pt`` or None).
 
@@ -411,10 +418,14 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print,
     ``on_epoch(rec)`` (main process) receives each epoch's record once it is appended to
     ``metrics.jsonl``, e.g. :func:`nerflocbench.training.tensorboard.tensorboard_scalars`.
 
+    ``cfg.bench``: a :class:`~nerflocbench.dataset.bench.Bench` or its folder (opened once);
+    ``open_checkpoint``: how a resume reads ``OUT/last.pt``, once, under the lock (default
+    :meth:`~.checkpoint.Checkpoint.load`).
+
     The main process holds the lock of ``OUT`` (:mod:`nerflocbench.locking`) for the whole
     run: a second run into the same folder is refused, a dead run's lock taken over."""
     keep_freed_memory()   # freed tensors reused, not zero-filled anew (no number changes)
-    run = setup_run(cfg, log)
+    run = setup_run(cfg, log, open_checkpoint)
     epochs = int(run.options.epochs)
     first_step, t_start = run.step, time.perf_counter()
     total_steps = (run.end_epoch - run.start_epoch) * run.steps_per_epoch
