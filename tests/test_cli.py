@@ -268,3 +268,15 @@ def test_fit_preset_choices_are_the_fit_presets():
     assert PRESETS["refine"].iterations > PRESETS["default"].iterations
     assert max(r for _, r in PRESETS["refine"].res_schedule) > max(
         r for _, r in PRESETS["default"].res_schedule)
+
+
+def test_preset_choices_are_the_preset_tables():
+    """Every ``--preset`` / ``--suite`` choice of the command line is a name of its preset
+    table (nerflocbench/presets.py), and every name is offered."""
+    from nerflocbench.dataset.build_config import PRESETS as BUILD
+    from nerflocbench.demo import SUITES
+    from nerflocbench.training.config import PRESETS as TRAIN
+    for cmd, opt, table in (("build", "preset", BUILD), ("train-model", "preset", TRAIN),
+                            ("ablate", "preset", TRAIN), ("demo", "suite", SUITES)):
+        param = next(p for p in main.commands[cmd].params if p.name == opt)
+        assert sorted(param.type.choices) == sorted(table.names()), (cmd, opt)

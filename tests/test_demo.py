@@ -85,6 +85,26 @@ def test_every_data_seed_fills_the_split_quotas(data_seed):
     assert demo_clip_seeds(fixed) == list(range(data_seed, data_seed + 5))
 
 
+def test_suites_are_one_preset_table():
+    """The suites (nerflocbench/presets.py's PresetTable of DemoConfig, named by suite):
+    easy is DemoConfig's defaults; hard draws every class with the demo's as targets;
+    overrides are checked by name and type, each a one-line error."""
+    from nerflocbench.demo import DEMO_CATEGORIES, SUITES, demo_config
+    from nerflocbench.errors import NerfLocBenchError
+    assert SUITES.names() == ("easy", "hard")
+    assert demo_config() == demo_config("easy") == DemoConfig()
+    assert demo_config("hard") == DemoConfig(suite="hard", categories=None, objects=None,
+                                             targets=DEMO_CATEGORIES, min_targets=2)
+    assert demo_config("hard", epochs=3).epochs == 3 and SUITES["hard"].epochs == 60
+    with pytest.raises(NerfLocBenchError, match="^unknown suite 'medium'; choose one of "
+                                                "easy, hard$"):
+        demo_config("medium")
+    with pytest.raises(NerfLocBenchError, match="^suite 'easy': unknown field.*'epoch'"):
+        demo_config("easy", epoch=3)
+    with pytest.raises(NerfLocBenchError, match="^suite 'hard': epochs must be int | None"):
+        demo_config("hard", epochs="3")
+
+
 def test_demo_clips_are_the_same_from_two_processes_and_resume(tmp_path):
     import hashlib
     from nerflocbench.demo import _synth_resumable
