@@ -223,20 +223,28 @@ def _train_and_score(bench, run_dir: str, method: str, seed: int, device: str,
 
     from .evaluation.scoring import save_result, score_checkpoint
     from .evaluation.validation import validation_callback
+    from .training.checkpoint import Checkpoint
     from .training.config import TrainConfig
     from .training.trainer import train
     if threads:
         torch.set_num_threads(int(threads))
     run = Path(run_dir)
     ckpt = run / "last.pt"
-    if not (ckpt.is_file() and _finished(ckpt)):
+    # an earlier last.pt is read once: for the finished check, the resume and the score
+    loaded = Checkpoint.load(ckpt) if ckpt.is_file() else None
+    if not (loaded is not None and _finished(loaded)):
+        was = loaded
         train(TrainConfig(bench=bench, out=run_dir, method=method, preset="tiny", seed=seed,
                           device=device, epochs=epochs, resume=ckpt.is_file(),
                           progress=progress), log=lambda s: None,
-              score_val=validation_callback())
+              score_val=validation_callback(),
+              open_checkpoint=lambda p: was if was is not None and Path(p) == ckpt
+              else Checkpoint.load(p))
+        loaded = None   # last.pt written anew
     best = run / "best.pt"
     chosen = best if best.is_file() else ckpt
-    save_result(score_checkpoint(chosen, bench, "test-scenes", "ranked", device=device), run)
+    scored = loaded if chosen == ckpt and loaded is not None else chosen
+    save_result(score_checkpoint(scored, bench, "test-scenes", "ranked", device=device), run)
     return str(chosen)
 
 
@@ -293,8 +301,7 @@ def _synth_one(root: Path, seed: int, config: DemoConfig, progress: bool) -> Non
                    category_pool=config.categories, num_objects=config.objects)
 
 
-def _finished(ckpt: Path) -> bool:
-    """Whether a checkpoint reached its configured last epoch."""
-    from .training.checkpoint import load_checkpoint
-    state = load_checkpoint(ckpt)
-    return int(state["epoch"]) >= int(state["config"]["train"]["epochs"])
+def _finished(ckpt) -> bool:
+    """Whether a checkpoint (a loaded :class:`~.training.checkpoint.Checkpoint`) reached its
+    configured last epoch."""
+    return ckpt.epoch >= int(ckpt.config["train"]["epochs"])

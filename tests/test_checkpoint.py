@@ -94,6 +94,26 @@ def test_a_resume_reads_last_pt_once(run, bench, tmp_path, monkeypatch):
     assert Checkpoint.load(resumed / "last.pt").epoch == 2
 
 
+def test_a_demo_job_reads_an_unfinished_last_pt_once(bench, tmp_path, monkeypatch):
+    # the demo's finished check, its resume and (without best.pt) its score: one read
+    from nerflocbench.demo import _train_and_score
+    out = tmp_path / "job"
+    train(TrainConfig(bench=str(bench), out=str(out), preset="tiny", epochs=2, stop_after=1,
+                      progress=False, device="cpu"), log=lambda *_: None)
+    calls = []
+    real = torch.load
+
+    def counting(f, *a, **kw):
+        calls.append(str(f))
+        return real(f, *a, **kw)
+
+    monkeypatch.setattr(torch, "load", counting)
+    _train_and_score(bench, str(out), "nerfloc", seed=0, device="cpu", epochs=2, threads=None)
+    assert calls.count(str(out / "last.pt")) == 1, calls
+    assert Checkpoint.load(out / "last.pt").epoch == 2
+    assert (out / "metrics.json").is_file()
+
+
 def test_a_loaded_checkpoint_predicts_as_its_path(run, bench):
     out, _ = run
     ckpt = Checkpoint.load(out / "last.pt")
