@@ -13,13 +13,14 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import uuid
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
 
-__all__ = ["atomic_path", "remove_temporaries", "temporary_path", "write_json_atomic",
-           "write_text_atomic"]
+__all__ = ["atomic_named_path", "atomic_path", "remove_temporaries", "temporary_path",
+           "write_json_atomic", "write_text_atomic"]
 
 
 def temporary_path(path: str | os.PathLike) -> Path:
@@ -37,7 +38,10 @@ def remove_temporaries(folder: str | os.PathLike, names: str = "*") -> list[Path
     folder = Path(folder)
     gone = sorted(folder.glob(f"{names}.*.tmp")) if folder.is_dir() else []
     for tmp in gone:
-        tmp.unlink(missing_ok=True)
+        if tmp.is_dir() and not tmp.is_symlink():     # an atomic_named_path folder
+            shutil.rmtree(tmp, ignore_errors=True)
+        else:
+            tmp.unlink(missing_ok=True)
     return gone
 
 
@@ -56,6 +60,27 @@ def atomic_path(path: str | os.PathLike, *, fsync: bool = False) -> Iterator[Pat
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)   # gone already after a successful rename
+
+
+@contextmanager
+def atomic_named_path(path: str | os.PathLike, *, fsync: bool = False) -> Iterator[Path]:
+    """Like :func:`atomic_path`, but the yielded temporary has ``path``'s own file name, inside
+    a fresh temporary folder beside it, for writers whose bytes depend on the name they are
+    given (``torch.save`` names its zip archive's records after the file's stem, so a file
+    saved under a temporary name differs from one saved under its own)."""
+    path = Path(path)
+    folder = temporary_path(path)
+    folder.mkdir()
+    tmp = folder / path.name
+    try:
+        yield tmp
+        if fsync:
+            with open(tmp, "rb+") as fh:
+                os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)   # gone already after a successful rename
+        folder.rmdir()
 
 
 def write_text_atomic(path: str | os.PathLike, text: str) -> Path:

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
+from .atomic import write_text_atomic
 from .errors import NerfLocBenchError
 from .presets import PresetTable
 
@@ -267,7 +268,7 @@ def _check_config(out: Path, config: DemoConfig) -> None:
         raise NerfLocBenchError(f"{out} is not empty and holds no demo_config.json; choose "
                                 f"another --out")
     out.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(doc, indent=2) + "\n")
+    write_text_atomic(path, json.dumps(doc, indent=2) + "\n")
 
 
 def _synth_resumable(root: Path, config: DemoConfig, progress: bool, lanes: int = 1

@@ -149,3 +149,53 @@ def test_a_build_clears_what_a_killed_build_left(tmp_path):
         build([], out, preset="tiny", progress=False)   # holds the folder's lock, then stops
     assert not any(p.exists() for p in left)
     assert _names(out / "shards") == ["keep.h5.txt"]
+
+
+def test_a_named_temporary_keeps_the_outputs_name_and_leaves_nothing_behind(tmp_path):
+    from nerflocbench.atomic import atomic_named_path
+    out = tmp_path / "field.pt"
+    with atomic_named_path(out) as tmp:
+        assert tmp.name == "field.pt" and tmp.parent.parent == tmp_path
+        tmp.write_bytes(b"new")
+    assert out.read_bytes() == b"new" and _names(tmp_path) == ["field.pt"]
+    with pytest.raises(RuntimeError):
+        with atomic_named_path(out) as tmp:
+            tmp.write_bytes(b"half")
+            raise RuntimeError("killed")
+    assert out.read_bytes() == b"new" and _names(tmp_path) == ["field.pt"]
+
+
+def test_remove_temporaries_clears_a_named_temporarys_folder(tmp_path):
+    from nerflocbench.atomic import remove_temporaries
+    left = temporary_path(tmp_path / "last.pt")
+    left.mkdir()
+    (left / "last.pt").write_bytes(b"half")
+    (tmp_path / "last.pt").write_bytes(b"done")
+    assert remove_temporaries(tmp_path, "last.pt") == [left]
+    assert _names(tmp_path) == ["last.pt"]
+
+
+def test_saved_fields_and_checkpoints_do_not_depend_on_a_temporary_name(tmp_path):
+    """torch.save names its zip records after the file's stem: saved through a temporary of
+    another name, two saves of the same state would differ."""
+    import hashlib
+
+    import torch
+
+    from nerflocbench.nerf.field import GridField
+    from nerflocbench.nerf.storage import save_field
+    from nerflocbench.training.checkpoint import save_checkpoint
+    torch.manual_seed(0)
+    field = GridField([0.0, 0.0, 0.0], [1.0, 1.0, 1.0], res=4)
+    digests = set()
+    for i in range(2):
+        digests.add(hashlib.sha256(save_field(field, tmp_path / f"f{i}").read_bytes()).digest())
+    assert len(digests) == 1
+    state = {"w": torch.arange(4.0)}
+    for i in range(2):
+        (tmp_path / f"c{i}").mkdir()
+        save_checkpoint(tmp_path / f"c{i}" / "last.pt", state)
+    a, b = ((tmp_path / f"c{i}" / "last.pt").read_bytes() for i in range(2))
+    assert a == b
+    import zipfile
+    assert all(n.startswith("last/") for n in zipfile.ZipFile(tmp_path / "c0" / "last.pt").namelist())

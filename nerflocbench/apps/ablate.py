@@ -33,6 +33,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable, Collection, Mapping
 
+from ..atomic import write_text_atomic
 from ..dataset.manifest import is_manifest_hash
 from ..errors import NerfLocBenchError
 from ..evaluation.metadata import config_hash
@@ -194,10 +195,10 @@ def run_ablation(bench: str | os.PathLike, preset: str = "tiny",
     table = format_ablation_table(rows, skipped)
     paths = {"md": out / "ablation.md", "csv": out / "ablation.csv", "json": out / "ablation.json"}
     header = (f"# Ablation ({preset} preset, split {split}, protocol {protocol}, AP in %)\n\n")
-    paths["md"].write_text(header + table)
+    write_text_atomic(paths["md"], header + table)
     import pandas as pd
-    pd.DataFrame(rows).to_csv(paths["csv"], index=False)
-    paths["json"].write_text(json.dumps({"bench": str(given), "manifest_hash": bench_hash,
+    write_text_atomic(paths["csv"], pd.DataFrame(rows).to_csv(index=False))
+    write_text_atomic(paths["json"], json.dumps({"bench": str(given), "manifest_hash": bench_hash,
                                          "preset": preset, "split": split,
                                          "protocol": protocol, "rows": rows,
                                          "skipped": skipped}, indent=1))

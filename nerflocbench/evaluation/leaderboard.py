@@ -34,6 +34,7 @@ import json
 import os
 from pathlib import Path
 
+from ..atomic import write_text_atomic
 from ..errors import NerfLocBenchError
 from ..schemas import first_problem
 from .scoring import METRICS_FORMAT
@@ -214,5 +215,5 @@ def export_leaderboard(runs_dir: str | os.PathLike, fmt: str = "md",
     if out is not None:
         out = Path(out)
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(text)
+        write_text_atomic(out, text)
     return text, skipped

@@ -27,6 +27,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from ..atomic import atomic_path
 from ..geometry.boxes import BOX_EDGES
 from .protocols import accumulate, evaluate_matches
 
@@ -199,7 +200,8 @@ def plot_pr_curves(curves: Mapping, out_dir: str | os.PathLike,
         ax.legend(fontsize=7, loc="lower left")
         fig.tight_layout()
         path = out / f"pr_{_safe(cls)}.png"
-        fig.savefig(path)
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, format="png")
         plt.close(fig)
         paths.append(path)
     return paths
@@ -285,7 +287,8 @@ def draw_qualitative(image: np.ndarray, k, gt_boxes, pred_boxes, path: str | os.
         fig.text(0.01, 0.99, title, fontsize=7, va="top")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format=path.suffix.lstrip(".") or "png")
     plt.close(fig)
     return path
 
@@ -335,7 +338,8 @@ def write_reports(result, out_dir: str | os.PathLike, figures: bool = True,
     out = Path(out_dir)
     paths: dict[str, Path] = {}
     csv = out / "per_class.csv"
-    per_class_frame(result.metrics).to_csv(csv, index=False)
+    with atomic_path(csv) as tmp:
+        per_class_frame(result.metrics).to_csv(tmp, index=False)
     paths["per_class_csv"] = csv
     if not figures:
         return paths

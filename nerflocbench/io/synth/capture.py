@@ -14,6 +14,7 @@ from typing import Sequence
 import cv2
 import numpy as np
 
+from ...atomic import write_text_atomic
 from ...errors import NerfLocBenchError
 from ...geometry.boxes import corners_from_box
 from ...geometry.cameras import corner_visibility, invert_pose, look_at, project
@@ -387,7 +388,7 @@ def generate_clips(out_dir, num_clips: int = 1, seed: int = 0, num_frames: int =
                 info = {**info, "targets": list(targets), "min_targets": int(min_targets)}
             if suite != "easy":     # the easy suite's record stays exactly what it was
                 info = {**info, "suite": suite, **cap.record}
-            (folder / "synth_info.json").write_text(json.dumps(info, indent=2) + "\n")
+            write_text_atomic(folder / "synth_info.json", json.dumps(info, indent=2) + "\n")
             paths.append(folder)
             bar.advance(0, info=name)
     return paths
