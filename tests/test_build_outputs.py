@@ -268,7 +268,7 @@ def test_temporary_files_are_unique_per_process(tmp_path, monkeypatch):
     real = os.replace
 
     def spy(src, dst):
-        replaced.append((Path(src).name, Path(dst).name))
+        replaced.append((Path(src).name, Path(dst).name, Path(src).parent.name))
         return real(src, dst)
 
     monkeypatch.setattr(os, "replace", spy)
@@ -276,7 +276,9 @@ def test_temporary_files_are_unique_per_process(tmp_path, monkeypatch):
     save_checkpoint(tmp_path / "last.pt", {"epoch": 1})
     pid = os.getpid()
     assert any(src.startswith(f"manifest.json.{pid}.") and src.endswith(".tmp")
-               and dst == "manifest.json" for src, dst in replaced), replaced
-    assert any(src.startswith(f"last.pt.{pid}.") and src.endswith(".tmp") and dst == "last.pt"
-               for src, dst in replaced), replaced
+               and dst == "manifest.json" for src, dst, _ in replaced), replaced
+    # a checkpoint is saved under its own name inside a temporary folder (torch.save names
+    # its records after the file's stem): the folder is the unique part
+    assert any(folder.startswith(f"last.pt.{pid}.") and folder.endswith(".tmp")
+               and src == dst == "last.pt" for src, dst, folder in replaced), replaced
     assert sorted(p.name for p in tmp_path.iterdir()) == ["last.pt", "manifest.json"]

@@ -47,7 +47,8 @@ def run(bench, tmp_path_factory):
 
 def test_the_trainer_writes_every_output_atomically(run):
     out, renamed = run
-    names = {dst.rsplit("/", 1)[-1] for src, dst in renamed if src.endswith(".tmp")}
+    names = {dst.rsplit("/", 1)[-1] for src, dst in renamed
+             if src.endswith(".tmp") or src.rsplit("/", 1)[0].endswith(".tmp")}
     assert {"config.json", "metrics.jsonl", "last.pt"} <= names, names
     assert len((out / "metrics.jsonl").read_text().splitlines()) == 1
     assert not list(out.glob("*.tmp"))
