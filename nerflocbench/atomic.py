@@ -19,7 +19,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
 
-__all__ = ["atomic_named_path", "atomic_path", "remove_temporaries", "temporary_path",
+__all__ = ["atomic_path", "remove_temporaries", "temporary_path",
            "write_json_atomic", "write_text_atomic"]
 
 
@@ -38,7 +38,7 @@ def remove_temporaries(folder: str | os.PathLike, names: str = "*") -> list[Path
     folder = Path(folder)
     gone = sorted(folder.glob(f"{names}.*.tmp")) if folder.is_dir() else []
     for tmp in gone:
-        if tmp.is_dir() and not tmp.is_symlink():     # an atomic_named_path folder
+        if tmp.is_dir() and not tmp.is_symlink():     # a keep_name folder
             shutil.rmtree(tmp, ignore_errors=True)
         else:
             tmp.unlink(missing_ok=True)
@@ -46,12 +46,21 @@ def remove_temporaries(folder: str | os.PathLike, names: str = "*") -> list[Path
 
 
 @contextmanager
-def atomic_path(path: str | os.PathLike, *, fsync: bool = False) -> Iterator[Path]:
+def atomic_path(path: str | os.PathLike, *, fsync: bool = False,
+                keep_name: bool = False) -> Iterator[Path]:
     """Yield a :func:`temporary_path` for the caller to write; when the block ends normally it
     is renamed onto ``path`` (flushed to disk first with ``fsync=True``); when it raises, the
-    temporary is removed and ``path`` is left as it was. The folder must exist."""
+    temporary is removed and ``path`` is left as it was. The folder must exist.
+
+    ``keep_name=True`` yields a file of ``path``'s own name inside a fresh temporary folder
+    instead, for writers whose bytes depend on the name they are given (``torch.save`` names
+    its zip archive's records after the file's stem, so a file saved under a temporary name
+    differs from one saved under its own)."""
     path = Path(path)
-    tmp = temporary_path(path)
+    folder = temporary_path(path) if keep_name else None
+    if folder is not None:
+        folder.mkdir()
+    tmp = folder / path.name if folder is not None else temporary_path(path)
     try:
         yield tmp
         if fsync:
@@ -60,27 +69,8 @@ def atomic_path(path: str | os.PathLike, *, fsync: bool = False) -> Iterator[Pat
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)   # gone already after a successful rename
-
-
-@contextmanager
-def atomic_named_path(path: str | os.PathLike, *, fsync: bool = False) -> Iterator[Path]:
-    """Like :func:`atomic_path`, but the yielded temporary has ``path``'s own file name, inside
-    a fresh temporary folder beside it, for writers whose bytes depend on the name they are
-    given (``torch.save`` names its zip archive's records after the file's stem, so a file
-    saved under a temporary name differs from one saved under its own)."""
-    path = Path(path)
-    folder = temporary_path(path)
-    folder.mkdir()
-    tmp = folder / path.name
-    try:
-        yield tmp
-        if fsync:
-            with open(tmp, "rb+") as fh:
-                os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)   # gone already after a successful rename
-        folder.rmdir()
+        if folder is not None:
+            folder.rmdir()
 
 
 def write_text_atomic(path: str | os.PathLike, text: str) -> Path:

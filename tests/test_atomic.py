@@ -152,14 +152,13 @@ def test_a_build_clears_what_a_killed_build_left(tmp_path):
 
 
 def test_a_named_temporary_keeps_the_outputs_name_and_leaves_nothing_behind(tmp_path):
-    from nerflocbench.atomic import atomic_named_path
     out = tmp_path / "field.pt"
-    with atomic_named_path(out) as tmp:
+    with atomic_path(out, keep_name=True) as tmp:
         assert tmp.name == "field.pt" and tmp.parent.parent == tmp_path
         tmp.write_bytes(b"new")
     assert out.read_bytes() == b"new" and _names(tmp_path) == ["field.pt"]
     with pytest.raises(RuntimeError):
-        with atomic_named_path(out) as tmp:
+        with atomic_path(out, keep_name=True) as tmp:
             tmp.write_bytes(b"half")
             raise RuntimeError("killed")
     assert out.read_bytes() == b"new" and _names(tmp_path) == ["field.pt"]

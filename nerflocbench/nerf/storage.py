@@ -14,7 +14,7 @@ from pathlib import Path
 
 import torch
 
-from ..atomic import atomic_named_path
+from ..atomic import atomic_path
 from ..errors import NerfLocBenchError, one_line
 from . import vanilla  # noqa: F401  (registers VanillaNeRF)
 from .field import FIELD_TYPES, GridField, RadianceField
@@ -32,7 +32,7 @@ def save_field(result_or_field, out_dir) -> Path:
     cfg = json.dumps({"type": type(field).__name__, "config": field.config()})
     state = {k: v.detach().cpu() for k, v in field.state_dict().items()}
     path = out / "field.pt"
-    with atomic_named_path(path) as tmp:
+    with atomic_path(path, keep_name=True) as tmp:
         torch.save({"type_config": cfg, "state_dict": state}, tmp)
     return path
 

@@ -27,7 +27,7 @@ from typing import Callable
 import torch
 from torch import nn
 
-from ..atomic import atomic_named_path
+from ..atomic import atomic_path
 from ..dataset.manifest import is_manifest_hash
 from ..errors import NerfLocBenchError
 from . import registry
@@ -76,9 +76,9 @@ def checkpoint_state(*, config: dict, info: dict, manifest_hash: str,
 
 def save_checkpoint(path: Path, state: dict) -> None:
     """``torch.save`` to a file of ``path``'s name in a temporary folder beside it (unique per
-    process and call, :func:`nerflocbench.atomic.atomic_named_path`, so the bytes do not depend
-    on a temporary name), fsync, then ``os.replace`` onto ``path``."""
-    with atomic_named_path(path, fsync=True) as tmp:
+    process and call: :func:`nerflocbench.atomic.atomic_path` with ``keep_name``, so the
+    bytes do not depend on a temporary name), fsync, then ``os.replace`` onto ``path``."""
+    with atomic_path(path, fsync=True, keep_name=True) as tmp:
         torch.save(state, tmp)
 
 
