@@ -98,3 +98,19 @@ def bench(request, make_bench):
         pytest.fail(f"{request.module.__name__} asks for `bench` but sets no BENCH size",
                     pytrace=False)
     return make_bench(**size)
+
+
+@pytest.fixture
+def torch_loads(monkeypatch):
+    """Every ``torch.load`` call while the test runs, as ``(path, weights_only)`` pairs, for
+    the tests that a command reads a checkpoint once (torch imported on first use)."""
+    import torch
+    calls: list[tuple[str, object]] = []
+    real = torch.load
+
+    def counting(f, *a, **kw):
+        calls.append((str(f), kw.get("weights_only")))
+        return real(f, *a, **kw)
+
+    monkeypatch.setattr(torch, "load", counting)
+    return calls

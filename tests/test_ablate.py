@@ -157,7 +157,7 @@ def test_scores_of_the_old_manifest_hash_are_reused(tmp_path):
     assert _finished_scores(path, "c", "test-scenes", "ranked", now, bench) is None
 
 
-def test_ablate_opens_the_bench_once_and_reads_a_last_pt_once(tmp_path, monkeypatch):
+def test_ablate_opens_the_bench_once_and_reads_a_last_pt_once(tmp_path, monkeypatch, torch_loads):
     """One run (the patched grid's rows share it): its training and score see the one Bench
     (one manifest read); a finished last.pt without scores is read once, for the check and
     the score."""
@@ -176,15 +176,9 @@ def test_ablate_opens_the_bench_once_and_reads_a_last_pt_once(tmp_path, monkeypa
     (run,) = [p for p in out.iterdir() if (p / "last.pt").is_file()]
     for metrics in run.glob("score-*/metrics.json"):
         metrics.unlink()
-    calls = []
-    real = torch.load
-
-    def counting(f, *a, **kw):
-        calls.append(str(f))
-        return real(f, *a, **kw)
-
-    monkeypatch.setattr(torch, "load", counting)
+    del torch_loads[:]
     res = run_ablation(bench, "tiny", out, epochs=1, log=lambda *_: None)
     assert {r["status"] for r in res["rows"]} == {"scored"}   # rows of one run share it
+    calls = [path for path, _ in torch_loads]
     assert calls == [str(run / "last.pt")], calls
 

@@ -54,16 +54,9 @@ def test_the_trainer_writes_every_output_atomically(run):
     assert not list(out.glob("*.tmp"))
 
 
-def test_score_reads_the_checkpoint_once(run, bench, tmp_path, monkeypatch):
+def test_score_reads_the_checkpoint_once(run, bench, tmp_path, torch_loads):
     out, _ = run
-    calls = []
-    real = torch.load
-
-    def counting(f, *a, **kw):
-        calls.append((str(f), kw.get("weights_only")))
-        return real(f, *a, **kw)
-
-    monkeypatch.setattr(torch, "load", counting)
+    calls = torch_loads
     res = CliRunner().invoke(main, ["score", "--checkpoint", str(out / "last.pt"), "--bench",
                                     str(bench), "--out", str(tmp_path / "s"), "--device", "cpu",
                                     "--no-figures"])
@@ -73,20 +66,13 @@ def test_score_reads_the_checkpoint_once(run, bench, tmp_path, monkeypatch):
     assert metrics["method"] == "nerfloc" and metrics["num_views"] > 0
 
 
-def test_a_resume_reads_last_pt_once(run, bench, tmp_path, monkeypatch):
+def test_a_resume_reads_last_pt_once(run, bench, tmp_path, torch_loads):
     # the command line's check of last.pt and the trainer's resume: one read, under the lock
     import shutil
     out, _ = run
     resumed = tmp_path / "resumed"
     shutil.copytree(out, resumed)
-    calls = []
-    real = torch.load
-
-    def counting(f, *a, **kw):
-        calls.append((str(f), kw.get("weights_only")))
-        return real(f, *a, **kw)
-
-    monkeypatch.setattr(torch, "load", counting)
+    calls = torch_loads
     res = CliRunner().invoke(main, ["train-model", "--bench", str(bench), "--preset", "tiny",
                                     "--epochs", "2", "--resume", "--device", "cpu",
                                     "--out", str(resumed)])
@@ -95,21 +81,14 @@ def test_a_resume_reads_last_pt_once(run, bench, tmp_path, monkeypatch):
     assert Checkpoint.load(resumed / "last.pt").epoch == 2
 
 
-def test_a_demo_job_reads_an_unfinished_last_pt_once(bench, tmp_path, monkeypatch):
+def test_a_demo_job_reads_an_unfinished_last_pt_once(bench, tmp_path, torch_loads):
     # the demo's finished check, its resume and (without best.pt) its score: one read
     from nerflocbench.demo import _train_and_score
     out = tmp_path / "job"
     train(TrainConfig(bench=str(bench), out=str(out), preset="tiny", epochs=2, stop_after=1,
                       progress=False, device="cpu"), log=lambda *_: None)
-    calls = []
-    real = torch.load
-
-    def counting(f, *a, **kw):
-        calls.append(str(f))
-        return real(f, *a, **kw)
-
-    monkeypatch.setattr(torch, "load", counting)
     _train_and_score(bench, str(out), "nerfloc", seed=0, device="cpu", epochs=2, threads=None)
+    calls = [path for path, _ in torch_loads]
     assert calls.count(str(out / "last.pt")) == 1, calls
     assert Checkpoint.load(out / "last.pt").epoch == 2
     assert (out / "metrics.json").is_file()

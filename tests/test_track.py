@@ -165,7 +165,8 @@ def test_cli_track_with_field(clip_dir, field, checkpoint, tmp_path):
 
 
 def test_cli_track_with_bench_reads_the_manifest_and_checkpoint_once(clip_dir, clip, field,
-                                                                    checkpoint, tmp_path):
+                                                                    checkpoint, tmp_path,
+                                                                    torch_loads):
     import shutil
     from test_bench import _manifest_opens
     from nerflocbench.dataset.layout import BenchLayout
@@ -173,20 +174,11 @@ def test_cli_track_with_bench_reads_the_manifest_and_checkpoint_once(clip_dir, c
     dest = BenchLayout(bench).clip_field_path(clip.clip_id)
     dest.parent.mkdir(parents=True, exist_ok=True)
     shutil.copy(field[1] / "field.pt" if field[1].is_dir() else field[1], dest)
-    loads = []
-    real = torch.load
-
-    def counting(f, *a, **kw):
-        loads.append(str(f))
-        return real(f, *a, **kw)
-
-    torch.load = counting
-    try:
-        r, opened = _manifest_opens(lambda: CliRunner().invoke(main, [
-            "track", "--checkpoint", str(checkpoint), "--clip", str(clip_dir), "--bench",
-            str(bench), "--out", str(tmp_path / "trk"), "--every", "8", "--no-overlay"]))
-    finally:
-        torch.load = real
+    del torch_loads[:]
+    r, opened = _manifest_opens(lambda: CliRunner().invoke(main, [
+        "track", "--checkpoint", str(checkpoint), "--clip", str(clip_dir), "--bench",
+        str(bench), "--out", str(tmp_path / "trk"), "--every", "8", "--no-overlay"]))
+    loads = [path for path, _ in torch_loads]
     assert r.exit_code == 0, r.output
     assert len(opened) == 1, opened
     assert loads.count(str(checkpoint)) == 1, loads
