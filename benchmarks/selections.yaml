@@ -8,15 +8,17 @@
 # The first variant of a selection is the current default.
 
 nerfloc-crop:
-  about: NeRF-Loc's crop cascade (the tiny preset's crop_steps and crop_min_next)
+  about: NeRF-Loc's crop cascade (its crop_steps in the tiny preset, and crop_min_next); this
+    selection chose 3 steps, the tiny preset's NeRF-Loc value since (4 before)
   method: nerfloc
   epochs: 60
   seed: 0
   variants:
-    - {name: "4 steps, cubes >= 0.10 m after the first (the tiny default)"}
-    - {name: "3 steps", model: {crop_steps: 3}}
+    - {name: "3 steps (the tiny default, chosen here)"}
+    - {name: "4 steps, cubes >= 0.10 m after the first (the default before)",
+       model: {crop_steps: 4}}
     - {name: "2 steps", model: {crop_steps: 2}}
-    - {name: "4 steps, cubes >= 0.15 m throughout", model: {crop_min_next: 0.15}}
+    - {name: "4 steps, cubes >= 0.15 m throughout", model: {crop_steps: 4, crop_min_next: 0.15}}
 
 nerfloc-paper:
   about: the paper's design at the tiny size (learned queries, Hungarian matching, corner

@@ -3,6 +3,7 @@ values) and the options each registered method declares (strict overrides)."""
 
 import inspect
 from dataclasses import fields
+from pathlib import Path
 
 import pytest
 import torch
@@ -57,6 +58,45 @@ def test_presets_hold_options_some_method_reads():
         assert set(preset.model) <= readers, name
         assert set(preset.model) >= set(PRESETS["default"].model), name  # overrides
         NeRFLocConfig.from_dict(preset.model)   # all NeRF-Loc options
+
+
+def test_a_presets_method_options_apply_to_that_method_only():
+    """The tiny preset's NeRF-Loc runs 3 crop steps (chosen on val, selections.yaml's
+    nerfloc-crop); the baselines keep the preset's shared 4, nerfloc-paper its own design's
+    1, and a run's override wins over all of them."""
+    tiny = PRESETS["tiny"]
+    assert dict(tiny.methods) == {"nerfloc": {"crop_steps": 3}}
+    assert tiny.model["crop_steps"] == 4
+    steps = {m: TrainConfig(bench="", method=m, preset="tiny").resolve()["model"]["crop_steps"]
+             for m in ("nerfloc", "nerfloc-paper", "3detr", "cdpn", "detr3d")}
+    assert steps == {"nerfloc": 3, "nerfloc-paper": 1, "3detr": 4, "cdpn": 4, "detr3d": 4}
+    over = TrainConfig(bench="", method="nerfloc", preset="tiny",
+                       model_overrides={"crop_steps": 4}).resolve()["model"]
+    assert over["crop_steps"] == 4
+    assert tiny.method_model("nerfloc")["crop_min_next"] == tiny.model["crop_min_next"]
+    with pytest.raises(TypeError):
+        tiny.methods["nerfloc"]["crop_steps"] = 2         # read-only like the rest
+    for name, preset in PRESETS.items():                 # only options the method reads
+        for method, opts in preset.methods.items():
+            assert set(opts) <= set(METHOD_OPTIONS[method]), (name, method)
+
+
+def test_each_selections_first_variant_is_the_current_default():
+    """benchmarks/selections.yaml: the first variant of every selection is the method's
+    default (no overrides), and the nerfloc-crop selection's chosen count is the preset's."""
+    import importlib.util
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("selection", root / "benchmarks/selection.py")
+    selection = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(selection)
+    doc = selection.load_selections()
+    for name, sel in doc.items():
+        first = sel["variants"][0]
+        assert not first.get("model") and not first.get("train"), name
+    crop = doc["nerfloc-crop"]["variants"]
+    assert "chosen" in crop[0]["name"]
+    assert all(v["model"]["crop_steps"] != PRESETS["tiny"].methods["nerfloc"]["crop_steps"]
+               for v in crop[1:])
 
 
 def test_training_presets_are_one_preset_table():

@@ -156,9 +156,20 @@ class TrainPreset:
     baseline_sizes: str
     #: Optimisation, data and loss options.
     train: TrainOptions
+    #: Model options of one method in this preset, on top of ``model`` and the method's
+    #: :data:`METHOD_PRESETS` (a value chosen for that method alone, e.g. on val); method
+    #: name -> options it reads; read-only.
+    methods: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
 
     def __post_init__(self):
         object.__setattr__(self, "model", MappingProxyType(dict(self.model)))
+        object.__setattr__(self, "methods", MappingProxyType(
+            {m: MappingProxyType(dict(o)) for m, o in self.methods.items()}))
+
+    def method_model(self, method: str) -> dict:
+        """The model options a run of ``method`` starts from: ``model``, then
+        :data:`METHOD_PRESETS`, then this preset's ``methods[method]``."""
+        return {**self.model, **METHOD_PRESETS.get(method, {}), **self.methods.get(method, {})}
 
 
 #: The training presets, a :class:`~nerflocbench.presets.PresetTable` of :class:`TrainPreset`
@@ -181,7 +192,9 @@ PRESETS: PresetTable[TrainPreset] = PresetTable("training preset", TrainPreset, 
     # per cell), upright boxes with per-class sizes in metres, then four crop refinement steps
     # (8^3 opacity grid around each of the 32 likeliest boxes, a cube of half side >= 0.15 m in
     # the first step and >= 0.10 m after it; classes corrected too), which the baselines
-    # share; the criterion's rotation and size terms (weight 1 each) for every method trained
+    # share; NeRF-Loc alone runs three of the steps, the count chosen on val
+    # (benchmarks/selection.py --selection nerfloc-crop: val Average 41.9 against 41.5 for
+    # four; docs/MEASUREMENTS.md); the criterion's rotation and size terms (weight 1 each) for every method trained
     # with the set criterion; the baselines' own options at their small sizes.
     "tiny": TrainPreset(
         name="tiny",
@@ -196,7 +209,8 @@ PRESETS: PresetTable[TrainPreset] = PresetTable("training preset", TrainPreset, 
         train=TrainOptions(epochs=200, batch_size=4, lr=1e-3, warmup_epochs=2,
                            warmup_lr=1e-6, min_lr=1e-5, weight_decay=1e-4, clip_norm=1.0,
                            val_every=20, downsample=1, num_workers=0, augment=True,
-                           weight_rot=1.0, weight_size=1.0)),
+                           weight_rot=1.0, weight_size=1.0),
+        methods={"nerfloc": {"crop_steps": 3}}),
 })
 
 
@@ -298,7 +312,7 @@ class TrainConfig:
             raise NerfLocBenchError(f"streams must be both, fine or coarse, got {self.streams!r}")
         modality = "+".join(parse_modality(self.modality or default_modality(self.method)))
         check_model_overrides(self.method, self.model_overrides)
-        base = {**preset.model, **METHOD_PRESETS.get(self.method, {})}
+        base = preset.method_model(self.method)
         if "baseline_sizes" in (registry.METHOD_OPTIONS.get(self.method) or ()):
             base["baseline_sizes"] = preset.baseline_sizes   # only a method reading it
         model = {**base, **self.model_overrides,
