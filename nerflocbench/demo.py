@@ -224,7 +224,7 @@ def _train_and_score(bench, run_dir: str, method: str, seed: int, device: str,
 
     from .evaluation.scoring import save_result, score_checkpoint
     from .evaluation.validation import validation_callback
-    from .training.checkpoint import Checkpoint
+    from .training.checkpoint import Checkpoint, config_differences
     from .training.config import TrainConfig
     from .training.trainer import train
     if threads:
@@ -233,11 +233,19 @@ def _train_and_score(bench, run_dir: str, method: str, seed: int, device: str,
     ckpt = run / "last.pt"
     # an earlier last.pt is read once: for the finished check, the resume and the score
     loaded = Checkpoint.load(ckpt) if ckpt.is_file() else None
-    if not (loaded is not None and _finished(loaded)):
+    cfg = TrainConfig(bench=bench, out=run_dir, method=method, preset="tiny", seed=seed,
+                      device=device, epochs=epochs, resume=ckpt.is_file(), progress=progress)
+    if loaded is not None and _finished(loaded):
+        # a finished run is reused only if it is the run this toolkit would train now (one
+        # left by an older version with other preset options would enter the leaderboard)
+        differ = config_differences(loaded.config, cfg)
+        if differ:
+            raise NerfLocBenchError(f"{ckpt}: a finished run of another configuration than "
+                                    f"this demo's: {differ}; remove {run} to train it anew, "
+                                    f"or choose another --out")
+    else:
         was = loaded
-        train(TrainConfig(bench=bench, out=run_dir, method=method, preset="tiny", seed=seed,
-                          device=device, epochs=epochs, resume=ckpt.is_file(),
-                          progress=progress), log=lambda s: None,
+        train(cfg, log=lambda s: None,
               score_val=validation_callback(),
               open_checkpoint=lambda p: was if was is not None and Path(p) == ckpt
               else Checkpoint.load(p))

@@ -8,6 +8,7 @@ import torch
 from click.testing import CliRunner
 
 import nerflocbench.atomic as atomic
+from nerflocbench.errors import NerfLocBenchError
 from nerflocbench.cli import main
 from nerflocbench.evaluation.scoring import predict_split
 from nerflocbench.training.checkpoint import Checkpoint
@@ -92,6 +93,25 @@ def test_a_demo_job_reads_an_unfinished_last_pt_once(bench, tmp_path, torch_load
     assert calls.count(str(out / "last.pt")) == 1, calls
     assert Checkpoint.load(out / "last.pt").epoch == 2
     assert (out / "metrics.json").is_file()
+
+
+def test_a_demo_job_refuses_a_finished_run_of_another_configuration(bench, tmp_path):
+    # a run left by an older toolkit (here: 4 crop steps, the tiny NeRF-Loc's before val
+    # chose 3) must not enter the demo's leaderboard as if it were today's; today's is reused
+    from nerflocbench.demo import _train_and_score
+    old, same = tmp_path / "old", tmp_path / "same"
+    train(TrainConfig(bench=str(bench), out=str(old), preset="tiny", epochs=1, progress=False,
+                      device="cpu", model_overrides={"crop_steps": 4}), log=lambda *_: None)
+    with pytest.raises(NerfLocBenchError, match=r"finished run of another configuration than "
+                       r"this demo's: model\.crop_steps \(4 in the run, 3 asked\); remove"):
+        _train_and_score(bench, str(old), "nerfloc", seed=0, device="cpu", epochs=1,
+                         threads=None)
+    assert not (old / "metrics.json").exists()
+    train(TrainConfig(bench=str(bench), out=str(same), preset="tiny", epochs=1, progress=False,
+                      device="cpu"), log=lambda *_: None)
+    before = (same / "last.pt").read_bytes()
+    _train_and_score(bench, str(same), "nerfloc", seed=0, device="cpu", epochs=1, threads=None)
+    assert (same / "last.pt").read_bytes() == before and (same / "metrics.json").is_file()
 
 
 def test_a_loaded_checkpoint_predicts_as_its_path(run, bench):

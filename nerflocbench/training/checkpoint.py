@@ -202,6 +202,26 @@ def _as_read(config: dict) -> dict:
     return {**config, "model": {k: v for k, v in model.items() if k in read or k in RUN_OPTIONS}}
 
 
+def config_differences(config: dict, cfg: TrainConfig) -> str:
+    """Where a run's stored ``config`` (a checkpoint's ``config``) and the configuration
+    ``cfg`` asks for differ, as one phrase (``"model.crop_steps (4 in the run, 3 asked)"``,
+    the first four keys, method, preset and seed first), or ``""`` when they agree. The
+    epochs are left out (a run may be continued for more), and of the model options only
+    those the method reads count."""
+    ran, asked = _canonical(_as_read(config)), _canonical(_as_read(cfg.resolve()))
+    absent = object()
+    differ = sorted((k for k in set(ran) | set(asked)
+                     if k != "train.epochs" and ran.get(k, absent) != asked.get(k, absent)),
+                    key=lambda k: (k.count("."), k))
+
+    def shown(d, k):
+        return repr(d[k]) if k in d else "unset"
+
+    listed = ", ".join(f"{k} ({shown(ran, k)} in the run, {shown(asked, k)} asked)"
+                       for k in differ[:4])
+    return listed + (f" and {', '.join(differ[4:])}" if len(differ) > 4 else "")
+
+
 def resumed_or_new(cfg: TrainConfig, ckpt_path: Path, bench_hash: str,
                    say: Callable[[str], None], bench=None,
                    open_checkpoint: Callable[[Path], Checkpoint] | None = None
@@ -227,21 +247,10 @@ def resumed_or_new(cfg: TrainConfig, ckpt_path: Path, bench_hash: str,
         raise NerfLocBenchError(f"{ckpt_path} was trained on a benchmark with another "
                                 f"manifest (hash {state['manifest_hash'][:12]}...)")
     config = state["config"]
-    ran, asked = _canonical(_as_read(config)), _canonical(_as_read(cfg.resolve()))
-    absent = object()
-    differ = sorted((k for k in set(ran) | set(asked)
-                     if k != "train.epochs" and ran.get(k, absent) != asked.get(k, absent)),
-                    key=lambda k: (k.count("."), k))  # method, preset, seed first
-
-    def shown_value(d, k):
-        return repr(d[k]) if k in d else "unset"
-
+    differ = config_differences(config, cfg)
     if differ:
-        shown = ", ".join(f"{k} ({shown_value(ran, k)} in the run, {shown_value(asked, k)} "
-                          f"asked)" for k in differ[:4])
-        more = f" and {', '.join(differ[4:])}" if len(differ) > 4 else ""
         raise NerfLocBenchError(f"{ckpt_path}: --resume asks for another configuration "
-                                f"than the run's: {shown}{more}; resume with the run's "
+                                f"than the run's: {differ}; resume with the run's "
                                 f"options (see {ckpt_path.parent / 'config.json'}) or choose "
                                 f"another --out")
     config = _as_read(config)   # a checkpoint written before it stored only the method's
