@@ -259,18 +259,25 @@ def ensure_trained(bench: Path, run_dir: Path, method: str, seed: int, epochs: i
     from nerflocbench.dataset.manifest import manifest_hash
     from nerflocbench.errors import NerfLocBenchError
     from nerflocbench.evaluation.validation import validation_callback
-    from nerflocbench.training.checkpoint import load_checkpoint
+    from nerflocbench.training.checkpoint import config_differences, load_checkpoint
     from nerflocbench.training.config import TrainConfig
     from nerflocbench.training.trainer import train
 
     last = run_dir / "last.pt"
     status = "trained"
     earlier = 0.0
+    cfg = TrainConfig(bench=str(bench), out=str(run_dir), method=method, preset="tiny",
+                      seed=seed, epochs=epochs, device=device, resume=last.is_file(),
+                      progress=False)
     if last.is_file():
         state = load_checkpoint(last)
         if state["manifest_hash"] != manifest_hash(bench):
             raise NerfLocBenchError(f"{last} was trained on a benchmark with another manifest; "
                                     f"choose another --out or remove {run_dir}")
+        differ = config_differences(state["config"], cfg)
+        if differ:   # e.g. a run of an older preset: it would be reported as today's
+            raise NerfLocBenchError(f"{last} was trained with another configuration: "
+                                    f"{differ}; choose another --out or remove {run_dir}")
         done, planned = int(state["epoch"]), int(state["config"]["train"]["epochs"])
         del state
         if done >= planned and planned == epochs:
@@ -281,9 +288,7 @@ def ensure_trained(bench: Path, run_dir: Path, method: str, seed: int, epochs: i
             earlier = 0.0 if math.isnan(prev) else prev
     if status != "done earlier":
         t0 = time.perf_counter()
-        train(TrainConfig(bench=str(bench), out=str(run_dir), method=method, preset="tiny",
-                          seed=seed, epochs=epochs, device=device, resume=last.is_file(),
-                          progress=False), log=lambda *_: None, score_val=validation_callback())
+        train(cfg, log=lambda *_: None, score_val=validation_callback())
         seconds = earlier + time.perf_counter() - t0
         (run_dir / TIME_FILE).write_text(json.dumps({"train_seconds": round(seconds, 3)}) + "\n")
     else:

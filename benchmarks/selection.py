@@ -69,25 +69,29 @@ def run_variant(bench: str, run_dir: str, sel: dict, variant: dict, device: str)
 
     from nerflocbench.evaluation.scoring import score_checkpoint
     from nerflocbench.evaluation.validation import validation_callback
-    from nerflocbench.training.checkpoint import load_checkpoint
+    from nerflocbench.training.checkpoint import config_differences, load_checkpoint
     from nerflocbench.training.config import TrainConfig
     from nerflocbench.training.trainer import train
     torch.set_num_threads(1)
     run = Path(run_dir)
     last = run / "last.pt"
     t0 = time.perf_counter()
+    cfg = TrainConfig(bench=bench, out=run_dir, method=sel["method"],
+                      preset=sel.get("preset", "tiny"), seed=int(sel.get("seed", 0)),
+                      device=device, epochs=variant.get("epochs", sel.get("epochs")),
+                      resume=last.is_file(), model_overrides=dict(variant.get("model") or {}),
+                      train_overrides=dict(variant.get("train") or {}), progress=False)
     done = False
     if last.is_file():
         state = load_checkpoint(last)
         done = int(state["epoch"]) >= int(state["config"]["train"]["epochs"])
+        differ = config_differences(state["config"], cfg) if done else ""
+        if differ:   # a finished run of another variant (or an older default): not its row
+            raise SystemExit(f"{last}: a finished run of another configuration than variant "
+                             f"{variant['name']!r}: {differ}; remove {run} or choose another "
+                             f"--out")
     if not done:
-        train(TrainConfig(bench=bench, out=run_dir, method=sel["method"],
-                          preset=sel.get("preset", "tiny"), seed=int(sel.get("seed", 0)),
-                          device=device, epochs=variant.get("epochs", sel.get("epochs")),
-                          resume=last.is_file(),
-                          model_overrides=dict(variant.get("model") or {}),
-                          train_overrides=dict(variant.get("train") or {}), progress=False),
-              log=lambda s: None, score_val=validation_callback())
+        train(cfg, log=lambda s: None, score_val=validation_callback())
     seconds = time.perf_counter() - t0
     ckpt = run / "best.pt" if (run / "best.pt").is_file() else last
     out = {"name": variant["name"], "run": run_dir, "train_seconds": seconds,

@@ -42,3 +42,32 @@ baselines-crop:
   variants:
     - {name: "DETR3D-style with the crop stage (the default)"}
     - {name: "DETR3D-style without it", model: {crop_refine: 0}}
+
+# The baselines' crop cascade: the preset's shared 4 steps came from NeRF-Loc's test-chosen
+# tuning; each baseline chooses its own count on val.
+3detr-crop:
+  about: 3DETR-style's crop cascade steps (the tiny preset's shared crop_steps)
+  method: 3detr
+  epochs: 60
+  seed: 0
+  variants:
+    - {name: "4 steps (the tiny default)"}
+    - {name: "3 steps", model: {crop_steps: 3}}
+
+cdpn-crop:
+  about: CDPN-style's crop cascade steps (the tiny preset's shared crop_steps)
+  method: cdpn
+  epochs: 60
+  seed: 0
+  variants:
+    - {name: "4 steps (the tiny default)"}
+    - {name: "3 steps", model: {crop_steps: 3}}
+
+detr3d-crop:
+  about: DETR3D-style's crop cascade steps (the tiny preset's shared crop_steps)
+  method: detr3d
+  epochs: 60
+  seed: 0
+  variants:
+    - {name: "4 steps (the tiny default)"}
+    - {name: "3 steps", model: {crop_steps: 3}}

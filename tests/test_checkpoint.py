@@ -2,6 +2,7 @@
 trainer's outputs written atomically."""
 
 import json
+from pathlib import Path
 
 import pytest
 import torch
@@ -95,6 +96,16 @@ def test_a_demo_job_reads_an_unfinished_last_pt_once(bench, tmp_path, torch_load
     assert (out / "metrics.json").is_file()
 
 
+def _benchmark(name: str):
+    """benchmarks/NAME.py as a module (the benchmarks are programs, not a package)."""
+    import importlib.util
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(f"benchmark_{name}", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 def test_a_demo_job_refuses_a_finished_run_of_another_configuration(bench, tmp_path):
     # a run left by an older toolkit (here: 4 crop steps, the tiny NeRF-Loc's before val
     # chose 3) must not enter the demo's leaderboard as if it were today's; today's is reused
@@ -106,6 +117,17 @@ def test_a_demo_job_refuses_a_finished_run_of_another_configuration(bench, tmp_p
                        r"this demo's: model\.crop_steps \(4 in the run, 3 asked\); remove"):
         _train_and_score(bench, str(old), "nerfloc", seed=0, device="cpu", epochs=1,
                          threads=None)
+    assert not (old / "metrics.json").exists()
+    # the benchmarks that reuse finished runs (their --out folders) check the same way
+    generalisation, selection = _benchmark("generalisation"), _benchmark("selection")
+    with pytest.raises(NerfLocBenchError, match=r"trained with another configuration: "
+                       r"model\.crop_steps \(4 in the run, 3 asked\)"):
+        generalisation.ensure_trained(Path(bench), old, "nerfloc", 0, 1, "cpu")
+    sel = {"method": "nerfloc", "epochs": 1, "seed": 0}
+    with pytest.raises(SystemExit, match=r"another configuration than variant '3 steps': "
+                       r"model\.crop_steps \(4 in the run, 3 asked\)"):
+        selection.run_variant(str(bench), str(old), sel,
+                              {"name": "3 steps", "model": {"crop_steps": 3}}, "cpu")
     assert not (old / "metrics.json").exists()
     train(TrainConfig(bench=str(bench), out=str(same), preset="tiny", epochs=1, progress=False,
                       device="cpu"), log=lambda *_: None)
