@@ -20,6 +20,20 @@ nerfloc-crop:
     - {name: "2 steps", model: {crop_steps: 2}}
     - {name: "4 steps, cubes >= 0.15 m throughout", model: {crop_steps: 4, crop_min_next: 0.15}}
 
+nerfloc-design:
+  about: NeRF-Loc's main design choices (made on test-scenes before issue 26), each variant
+    one choice of the tiny default undone or changed, chosen again on val
+  method: nerfloc
+  epochs: 60
+  seed: 0
+  variants:
+    - {name: "the tiny default (dense decoder, metric upright boxes, depth groups of 16, 3 crop steps, size term)"}
+    - {name: "12 learned queries instead of the dense decoder", model: {decoder: queries}}
+    - {name: "depth groups of 8 samples", model: {depth_group: 8}}
+    - {name: "no size term in the criterion", train: {weight_size: 0.0}}
+    - {name: "the crop steps keep the first stage's classes", model: {crop_classify: false}}
+    - {name: "cubes >= 0.15 m after the first crop step", model: {crop_min_next: 0.15}}
+
 nerfloc-paper:
   about: the paper's design at the tiny size (learned queries, Hungarian matching, corner
     head, depth slices, no crop cascade), its loss and its number of queries
