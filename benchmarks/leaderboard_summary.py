@@ -7,9 +7,17 @@ then per class AP@0.1 and AP@0.5 with theirs. Runs scored before the per-class i
 existed are scored again from their ``predictions.json`` (``--bench`` needed; the same
 numbers, the same seeded bootstrap).
 
+With ``--paired-against ROW`` (e.g. ``geometric``) it also prints every other row's difference
+to that row, ``A - ROW`` for mAP@0.1, mAP@0.5 and the Average, with the 95 % interval of a
+paired bootstrap (the same resampled clips score both rows,
+:func:`nerflocbench.evaluation.bootstrap.paired_intervals`) and the share of replicates in
+which the row is above ROW: two rows' own intervals overlap far more often than their
+paired difference includes 0.
+
 Usage::
 
-    python benchmarks/leaderboard_summary.py --runs demo_out/runs --bench demo_out/bench
+    python benchmarks/leaderboard_summary.py --runs demo_out/runs --bench demo_out/bench \
+        [--paired-against geometric]
 """
 
 from __future__ import annotations
@@ -44,8 +52,56 @@ def load_runs(runs: Path, bench: str | None) -> list[dict]:
             if again["mAP"] != m["mAP"]:
                 raise SystemExit(f"{path}: scoring its predictions again gives other numbers")
             m["intervals"] = again["intervals"]
+        m["_dir"] = str(path.parent)
         out.append(m)
     return out
+
+
+def signed(x) -> str:
+    return "-" if x is None else f"{100 * x:+.1f}"
+
+
+def paired_table(runs: list[dict], bench: str, against: str) -> list[str]:
+    """Each row's difference to the row of method ``against``, with paired intervals."""
+    from nerflocbench.evaluation.bootstrap import paired_intervals
+    from nerflocbench.evaluation.scoring import score_predictions
+    refs = [m for m in runs if m.get("method") == against]
+    if len(refs) != 1:
+        raise SystemExit(f"--paired-against {against}: {len(refs)} scored runs of that method "
+                         f"under --runs (need exactly one)")
+    ref = refs[0]
+
+    def records(m):
+        res = score_predictions(Path(m["_dir"]) / "predictions.json", bench, m["split"],
+                                m["protocol"], intervals=False)
+        if res.metrics["mAP"] != m["mAP"]:
+            raise SystemExit(f"{m['_dir']}: scoring its predictions again gives other numbers")
+        return res.records
+
+    ref_records = records(ref)
+    lines = [f"| method | mAP@0.1 - {against} | above in | mAP@0.5 - {against} | above in | "
+             f"Average - {against} | above in |", "|---|---|---:|---|---:|---|---:|"]
+    for m in runs:
+        if m is ref:
+            continue
+        if (m.get("split"), m.get("protocol")) != (ref.get("split"), ref.get("protocol")):
+            raise SystemExit(f"{m['_dir']}: scored on {m.get('split')} / {m.get('protocol')}, "
+                             f"{against} on {ref.get('split')} / {ref.get('protocol')}")
+        pi = paired_intervals(records(m), ref_records, m["protocol"])
+        row = [str(m.get("method"))]
+        for key, a, b, iv, share in (
+                ("0.1", m["mAP"].get("0.1"), ref["mAP"].get("0.1"), pi["mAP"].get("0.1"),
+                 pi["share_above"]["mAP"].get("0.1")),
+                ("0.5", m["mAP"].get("0.5"), ref["mAP"].get("0.5"), pi["mAP"].get("0.5"),
+                 pi["share_above"]["mAP"].get("0.5")),
+                ("average", m.get("average"), ref.get("average"), pi["average"],
+                 pi["share_above"]["average"])):
+            diff = None if a is None or b is None else a - b
+            cell_ = signed(diff) if iv is None else \
+                f"{signed(diff)} [{signed(iv[0])} to {signed(iv[1])}]"
+            row += [cell_, "-" if share is None else f"{100 * share:.1f} %"]
+        lines.append("| " + " | ".join(row) + " |")
+    return lines
 
 
 def main(argv=None) -> int:
@@ -53,7 +109,11 @@ def main(argv=None) -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--runs", required=True)
     ap.add_argument("--bench", default=None)
+    ap.add_argument("--paired-against", default=None, metavar="ROW",
+                    help="also each row minus this row's (e.g. geometric), paired intervals")
     args = ap.parse_args(argv)
+    if args.paired_against and not args.bench:
+        ap.error("--paired-against needs --bench (the rows' predictions are scored again)")
     runs = sorted(load_runs(Path(args.runs), args.bench),
                   key=lambda m: -(m.get("average") or -1))
     classes = sorted({c for m in runs for c in m.get("classes_in_mean", [])})
@@ -74,6 +134,12 @@ def main(argv=None) -> int:
     split = {m.get("split") for m in runs}
     print(f"\nsplit {', '.join(sorted(map(str, split)))}; percent; [95 % interval, bootstrap "
           f"over clips]")
+    if args.paired_against:
+        print()
+        print("\n".join(paired_table(runs, args.bench, args.paired_against)))
+        print(f"\npercentage points; [95 % interval of the difference, a paired bootstrap over "
+              f"clips]; above in: the share of replicates in which the row is above "
+              f"{args.paired_against}")
     return 0
 
 

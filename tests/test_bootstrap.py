@@ -103,3 +103,50 @@ def test_per_class_intervals():
     assert set(iv["per_class"]) == {"cup"}
     # one class: its AP is the mAP in every replicate
     assert iv["per_class"]["cup"]["0.5"] == iv["mAP"]["0.5"]
+
+
+def _without_predictions(recs):
+    out = []
+    for r in recs:
+        e = {**r, "pred_corners": np.zeros((0, 8, 3)), "pred_categories": [],
+             "pred_scores": np.zeros(0)}
+        out.append(e)
+    score_records(out, "ranked")
+    return out
+
+
+def test_paired_intervals_use_each_sides_own_draws():
+    # against a method that predicts nothing (AP 0 in every replicate) the paired difference
+    # is A's own replicates: its interval is A's bootstrap interval, to the digit
+    from nerflocbench.evaluation.bootstrap import paired_intervals
+    recs = _records({"A": [True, True, False], "B": [True, False, False],
+                     "C": [True, True, True], "D": [False, False, True]})
+    own = bootstrap_intervals(recs, "ranked", replicates=300)
+    paired = paired_intervals(recs, _without_predictions(recs), "ranked", replicates=300)
+    assert paired["mAP"] == own["mAP"] and paired["average"] == own["average"]
+    assert paired["num_clips"] == 4 and paired["unit"] == "clip"
+    same = paired_intervals(recs, recs, "ranked", replicates=300)
+    assert same["mAP"]["0.5"] == [0.0, 0.0] and same["share_above"]["mAP"]["0.5"] == 0.0
+
+
+def test_a_paired_difference_sees_what_overlapping_intervals_hide():
+    # clips differ a lot in difficulty, and in every clip A finds one cup more than B: the
+    # two rows' own intervals overlap, the paired difference lies wholly above 0
+    from nerflocbench.evaluation.bootstrap import paired_intervals
+    found = {"A": 9, "B": 6, "C": 3, "D": 7, "E": 4, "F": 8}
+    a = _records({c: [True] * (n + 1) + [False] * (9 - n) for c, n in found.items()})
+    b = _records({c: [True] * n + [False] * (10 - n) for c, n in found.items()})
+    ia, ib = (bootstrap_intervals(r, "ranked", replicates=400)["mAP"]["0.5"] for r in (a, b))
+    assert ia[0] < ib[1]                                  # the rows' intervals overlap
+    paired = paired_intervals(a, b, "ranked", replicates=400)
+    assert paired["mAP"]["0.5"][0] > 0 and paired["share_above"]["mAP"]["0.5"] == 1.0
+    point = evaluate(a, "ranked")["mAP"]["0.5"] - evaluate(b, "ranked")["mAP"]["0.5"]
+    assert paired["mAP"]["0.5"][0] <= point <= paired["mAP"]["0.5"][1]
+
+
+def test_paired_intervals_need_the_same_clips():
+    from nerflocbench.evaluation.bootstrap import paired_intervals
+    a = _records({"A": [True], "B": [False]})
+    b = _records({"A": [True], "C": [False]})
+    with pytest.raises(ValueError, match="other clips"):
+        paired_intervals(a, b, "ranked", replicates=10)

@@ -9,6 +9,10 @@ as the score itself (``records[i]["ious"]``, computed once). The interval of a f
 interpolation between order statistics). The draws come from a fixed seed, so an interval
 depends on the records only, never on the machine or its load.
 
+Two methods are compared by a paired bootstrap (:func:`paired_intervals`): the same draws
+score both on the same clips, and the interval is that of the replicates' differences (two
+rows' own intervals may overlap while the paired difference lies wholly above 0).
+
 Within a replicate, drawn clips keep the order they were drawn in and each clip its views'
 dataset order (the protocols break score ties by view order). A class without counted ground
 truth in a replicate is left out of that replicate's mean, as the protocols do for a split.
@@ -22,7 +26,8 @@ import numpy as np
 
 from .protocols import threshold_key
 
-__all__ = ["BOOTSTRAP_REPLICATES", "BOOTSTRAP_SEED", "BOOTSTRAP_LEVEL", "bootstrap_intervals"]
+__all__ = ["BOOTSTRAP_REPLICATES", "BOOTSTRAP_SEED", "BOOTSTRAP_LEVEL", "bootstrap_intervals",
+           "paired_intervals"]
 
 #: Replicates of every interval: the percentiles' own sampling error is then about a
 #: percentage point or less for these figures.
@@ -92,6 +97,64 @@ def _replicate_ap(tables: list[dict], cls: str, n_thr: int) -> np.ndarray | None
     return np.sum(np.diff(mrec, axis=0) * mpre[1:], axis=0)
 
 
+def _replicates(records: Sequence[Mapping], protocol: str, thresholds, replicates: int,
+                seed: int, ious_key: str, clips: Sequence[str] | None = None) -> dict:
+    """The bootstrap replicates of one split's records: ``clips`` (their order: the records'
+    unless given, the draws index it), ``keys`` (threshold keys), ``maps`` (R, T) mAP per
+    replicate and threshold (NaN: no counted ground truth), ``class_aps`` (C, R, T),
+    ``classes`` and each clip's ``tables``. The draws depend on ``seed`` and the number of
+    clips only, so two record lists of the same clips in the same order get the same draws."""
+    from .protocols import _thresholds, get_protocol
+
+    proto = get_protocol(protocol)
+    thr = _thresholds(proto, thresholds)
+    keys = [threshold_key(t) for t in thr]
+    groups: dict[str, list[dict]] = {}
+    for r in records:
+        rec = {k: v for k, v in r.items() if k not in ("ious", "ious_symmetric")}
+        rec["ious"] = r[ious_key]
+        groups.setdefault(str(r["shard"]), []).append(rec)
+    if clips is None:
+        clips = list(groups)
+    elif set(clips) != set(groups):
+        raise ValueError(f"the records hold other clips than the ones to pair them with "
+                         f"({len(groups)} against {len(clips)})")
+    classes = sorted({str(c) for r in records for c in list(r["gt_categories"])
+                      + list(r["pred_categories"])})
+    tables = [_clip_tables(groups[c], protocol, thr, classes) for c in clips]
+    maps = np.full((int(replicates), len(keys)), np.nan)
+    class_aps = np.full((len(classes), int(replicates), len(keys)), np.nan)
+    if clips:
+        rng = np.random.default_rng(seed)
+        draws = rng.integers(0, len(clips), size=(int(replicates), len(clips)))
+        for b, row in enumerate(draws):
+            drawn = [tables[i] for i in row]
+            aps = []
+            for c, cls in enumerate(classes):
+                ap = _replicate_ap(drawn, cls, len(thr))
+                if ap is not None:      # the classes with counted ground truth in the replicate
+                    class_aps[c, b] = ap
+                    aps.append(ap)
+            if aps:
+                maps[b] = np.mean(np.stack(aps), axis=0)
+    return {"clips": list(clips), "keys": keys, "maps": maps, "class_aps": class_aps,
+            "classes": classes, "tables": tables}
+
+
+def _percentiles(level: float):
+    if not 0.0 < level < 1.0:
+        raise ValueError(f"level must be in (0, 1), got {level}")
+    lo_q, hi_q = 50.0 * (1.0 - level), 100.0 - 50.0 * (1.0 - level)
+
+    def interval(values: np.ndarray) -> list[float] | None:
+        if not np.all(np.isfinite(values)):
+            return None
+        lo, hi = np.percentile(values, [lo_q, hi_q])
+        return [float(lo), float(hi)]
+
+    return interval
+
+
 def bootstrap_intervals(records: Sequence[Mapping], protocol: str,
                         thresholds: Sequence[float] | None = None, *,
                         replicates: int = BOOTSTRAP_REPLICATES, seed: int = BOOTSTRAP_SEED,
@@ -111,50 +174,16 @@ def bootstrap_intervals(records: Sequence[Mapping], protocol: str,
         [lo, hi]}``; fractions; ``None`` for a figure some replicate leaves undefined (no
         counted ground truth at all).
     """
-    from .protocols import _thresholds, get_protocol
-
-    if not 0.0 < level < 1.0:
-        raise ValueError(f"level must be in (0, 1), got {level}")
-    proto = get_protocol(protocol)
-    thr = _thresholds(proto, thresholds)
-    keys = [threshold_key(t) for t in thr]
-    groups: dict[str, list[dict]] = {}
-    for r in records:
-        rec = {k: v for k, v in r.items() if k not in ("ious", "ious_symmetric")}
-        rec["ious"] = r[ious_key]
-        groups.setdefault(str(r["shard"]), []).append(rec)
-    clips = list(groups)
+    interval = _percentiles(level)
+    rep = _replicates(records, protocol, thresholds, replicates, seed, ious_key)
+    clips, keys, maps = rep["clips"], rep["keys"], rep["maps"]
+    classes, class_aps, tables = rep["classes"], rep["class_aps"], rep["tables"]
     out = {"method": "bootstrap over clips, percentile", "unit": "clip", "level": level,
            "replicates": int(replicates), "seed": int(seed), "num_clips": len(clips),
            "mAP": {}, "average": None, "per_class": {}}
     if not clips:
         return out
-    classes = sorted({str(c) for r in records for c in list(r["gt_categories"])
-                      + list(r["pred_categories"])})
-    tables = [_clip_tables(groups[c], protocol, thr, classes) for c in clips]
-    rng = np.random.default_rng(seed)
-    draws = rng.integers(0, len(clips), size=(int(replicates), len(clips)))
-    maps = np.full((int(replicates), len(keys)), np.nan)
-    class_aps = np.full((len(classes), int(replicates), len(keys)), np.nan)
-    for b, row in enumerate(draws):
-        drawn = [tables[i] for i in row]
-        aps = []
-        for c, cls in enumerate(classes):
-            ap = _replicate_ap(drawn, cls, len(thr))
-            if ap is not None:          # the classes with counted ground truth in the replicate
-                class_aps[c, b] = ap
-                aps.append(ap)
-        if aps:
-            maps[b] = np.mean(np.stack(aps), axis=0)
     averages = maps.mean(axis=1)
-    lo_q, hi_q = 50.0 * (1.0 - level), 100.0 - 50.0 * (1.0 - level)
-
-    def interval(values: np.ndarray) -> list[float] | None:
-        if not np.all(np.isfinite(values)):
-            return None
-        lo, hi = np.percentile(values, [lo_q, hi_q])
-        return [float(lo), float(hi)]
-
     out["mAP"] = {k: interval(maps[:, j]) for j, k in enumerate(keys)}
     out["average"] = interval(averages)
     # a class no drawn clip holds is left out of a replicate: its interval is over the
@@ -164,3 +193,44 @@ def bootstrap_intervals(records: Sequence[Mapping], protocol: str,
                         for c, cls in enumerate(classes)
                         if any(t[cls][3] > 0 for t in tables)}
     return out
+
+
+def paired_intervals(records_a: Sequence[Mapping], records_b: Sequence[Mapping], protocol: str,
+                     thresholds: Sequence[float] | None = None, *,
+                     replicates: int = BOOTSTRAP_REPLICATES, seed: int = BOOTSTRAP_SEED,
+                     level: float = BOOTSTRAP_LEVEL, ious_key: str = "ious") -> dict:
+    """Percentile intervals of the difference A - B of mAP at every threshold and of the
+    Average, by a paired bootstrap: each replicate draws clips once and scores both methods
+    on them (the draws of :func:`bootstrap_intervals`, so each side's replicates are those
+    of its own interval). A difference whose interval lies above 0 says A is above B on
+    resamples of these clips; two overlapping per-row intervals do not say the opposite.
+
+    Args:
+        records_a, records_b: two methods' per-view records of the same split (the same
+            clips; ``ValueError`` otherwise), each with ``shard`` and ``ious_key`` IoUs.
+        protocol, thresholds, replicates, seed, level: as :func:`bootstrap_intervals`.
+
+    Returns:
+        ``{"method": "paired bootstrap over clips, percentile", "unit": "clip", "level",
+        "replicates", "seed", "num_clips", "mAP": {threshold key: [lo, hi]}, "average":
+        [lo, hi], "share_above": {"mAP": {threshold key: share}, "average": share}}``:
+        fractions; ``share_above`` the share of replicates in which A's figure is above B's.
+    """
+    interval = _percentiles(level)
+    rep_a = _replicates(records_a, protocol, thresholds, replicates, seed, ious_key)
+    rep_b = _replicates(records_b, protocol, thresholds, replicates, seed, ious_key,
+                        clips=rep_a["clips"])
+    keys = rep_a["keys"]
+    diff = rep_a["maps"] - rep_b["maps"]
+    avg = rep_a["maps"].mean(axis=1) - rep_b["maps"].mean(axis=1)
+
+    def share(d: np.ndarray) -> float | None:
+        return float(np.mean(d > 0)) if np.all(np.isfinite(d)) else None
+
+    return {"method": "paired bootstrap over clips, percentile", "unit": "clip",
+            "level": level, "replicates": int(replicates), "seed": int(seed),
+            "num_clips": len(rep_a["clips"]),
+            "mAP": {k: interval(diff[:, j]) for j, k in enumerate(keys)},
+            "average": interval(avg),
+            "share_above": {"mAP": {k: share(diff[:, j]) for j, k in enumerate(keys)},
+                            "average": share(avg)}}
