@@ -58,7 +58,10 @@ def load_runs(runs: Path, bench: str | None) -> list[dict]:
 
 
 def signed(x) -> str:
-    return "-" if x is None else f"{100 * x:+.1f}"
+    if x is None:
+        return "-"
+    text = f"{100 * x:+.1f}"
+    return "0.0" if text in ("+0.0", "-0.0") else text
 
 
 def paired_table(runs: list[dict], bench: str, against: str) -> list[str]:
