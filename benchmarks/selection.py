@@ -1,7 +1,8 @@
 """Rerun a named selection of variants and print val and test-scenes side by side.
 
 A *selection* (``benchmarks/selections.yaml``, each variant's ``model`` and ``train`` overrides
-and optionally its own ``epochs``; ``--selection geometric`` is the geometric
+and optionally its own ``epochs``, on top of the selection's own ``model`` and ``train``
+overrides, which keep the defaults it was made with where they have changed since; ``--selection geometric`` is the geometric
 reference row's own threshold search) is a list of variants of one method, each given by its
 overrides as data. Every variant is trained on the bench (``train(TrainConfig(bench,
 method=..., preset=..., epochs=..., seed=..., model_overrides=..., train_overrides=...))``,
@@ -45,6 +46,10 @@ def load_selections(path: Path = SELECTIONS) -> dict:
     for name, sel in doc.items():
         if not isinstance(sel, dict) or "method" not in sel or not sel.get("variants"):
             raise SystemExit(f"{path}: selection {name!r} needs a method and variants")
+        bad = set(sel) - {"about", "method", "epochs", "seed", "preset", "model", "train",
+                          "variants"}
+        if bad:
+            raise SystemExit(f"{path}: {name}: unknown key(s) {sorted(bad)}")
         for v in sel["variants"]:
             bad = set(v) - {"name", "model", "train", "epochs"}
             if "name" not in v or bad:
@@ -60,6 +65,12 @@ def slug(text: str) -> str:
 def figures(metrics: dict) -> dict:
     m = metrics["mAP"]
     return {"mAP@0.1": m.get("0.1"), "mAP@0.5": m.get("0.5"), "Average": metrics["average"]}
+
+
+def overrides(sel: dict, variant: dict, part: str) -> dict:
+    """A variant's ``part`` (``model`` or ``train``) overrides: the selection's own (the
+    defaults of the time it was made, where they have changed since), then the variant's."""
+    return {**(sel.get(part) or {}), **(variant.get(part) or {})}
 
 
 def run_variant(bench: str, run_dir: str, sel: dict, variant: dict, device: str) -> dict:
@@ -79,8 +90,8 @@ def run_variant(bench: str, run_dir: str, sel: dict, variant: dict, device: str)
     cfg = TrainConfig(bench=bench, out=run_dir, method=sel["method"],
                       preset=sel.get("preset", "tiny"), seed=int(sel.get("seed", 0)),
                       device=device, epochs=variant.get("epochs", sel.get("epochs")),
-                      resume=last.is_file(), model_overrides=dict(variant.get("model") or {}),
-                      train_overrides=dict(variant.get("train") or {}), progress=False)
+                      resume=last.is_file(), model_overrides=overrides(sel, variant, "model"),
+                      train_overrides=overrides(sel, variant, "train"), progress=False)
     done = False
     if last.is_file():
         state = load_checkpoint(last)
@@ -95,7 +106,7 @@ def run_variant(bench: str, run_dir: str, sel: dict, variant: dict, device: str)
     seconds = time.perf_counter() - t0
     ckpt = run / "best.pt" if (run / "best.pt").is_file() else last
     out = {"name": variant["name"], "run": run_dir, "train_seconds": seconds,
-           "model": variant.get("model") or {}, "train": variant.get("train") or {},
+           "model": overrides(sel, variant, "model"), "train": overrides(sel, variant, "train"),
            "epochs": variant.get("epochs", sel.get("epochs"))}
     for split in ("val", "test-scenes"):
         out[split] = figures(score_checkpoint(ckpt, bench, split, "ranked",

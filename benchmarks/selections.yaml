@@ -4,15 +4,18 @@
 # VAL AVERAGE; test-scenes is printed beside it for the record, never used to choose.
 # A variant is a name and the overrides that make it: `model` (options the method reads,
 # TrainConfig.model_overrides), `train` (TrainOptions fields, TrainConfig.train_overrides),
-# and optionally its own `epochs`.
-# The first variant of a selection is the current default.
+# and optionally its own `epochs`. A selection's own `model` / `train` overrides apply to each
+# of its variants first: the defaults it was made with, where a later selection changed them.
+# The first variant of a selection is the default of the time it was made.
 
 nerfloc-crop:
   about: NeRF-Loc's crop cascade (its crop_steps in the tiny preset, and crop_min_next); this
-    selection chose 3 steps, the tiny preset's NeRF-Loc value since (4 before)
+    selection chose 3 steps, the tiny preset's NeRF-Loc value since (4 before); made with
+    depth groups of 16 samples, before nerfloc-design chose 8
   method: nerfloc
   epochs: 60
   seed: 0
+  model: {depth_group: 16}
   variants:
     - {name: "3 steps (the tiny default, chosen here)"}
     - {name: "4 steps, cubes >= 0.10 m after the first (the default before)",
@@ -22,14 +25,17 @@ nerfloc-crop:
 
 nerfloc-design:
   about: NeRF-Loc's main design choices (made on test-scenes before issue 26), each variant
-    one choice of the tiny default undone or changed, chosen again on val
+    one choice of the tiny default undone or changed, chosen again on val (after nerfloc-crop);
+    this selection chose depth groups of 8 samples, the tiny preset's NeRF-Loc value since
+    (16 before, kept below as the selection's own override)
   method: nerfloc
   epochs: 60
   seed: 0
+  model: {depth_group: 16}
   variants:
-    - {name: "the tiny default (dense decoder, metric upright boxes, depth groups of 16, 3 crop steps, size term)"}
+    - {name: "the tiny default then (dense decoder, metric upright boxes, depth groups of 16, 3 crop steps, size term)"}
     - {name: "12 learned queries instead of the dense decoder", model: {decoder: queries}}
-    - {name: "depth groups of 8 samples", model: {depth_group: 8}}
+    - {name: "depth groups of 8 samples (chosen here)", model: {depth_group: 8}}
     - {name: "no size term in the criterion", train: {weight_size: 0.0}}
     - {name: "the crop steps keep the first stage's classes", model: {crop_classify: false}}
     - {name: "cubes >= 0.15 m after the first crop step", model: {crop_min_next: 0.15}}

@@ -61,12 +61,14 @@ def test_presets_hold_options_some_method_reads():
 
 
 def test_a_presets_method_options_apply_to_that_method_only():
-    """The tiny preset's NeRF-Loc runs 3 crop steps (chosen on val, selections.yaml's
-    nerfloc-crop); the baselines keep the preset's shared 4, nerfloc-paper its own design's
-    1, and a run's override wins over all of them."""
+    """The tiny preset's NeRF-Loc runs 3 crop steps over depth groups of 8 samples (chosen
+    on val, selections.yaml's nerfloc-crop then nerfloc-design); the baselines keep the
+    preset's shared 4 steps, nerfloc-paper its own design's 1, and a run's override wins
+    over all of them."""
     tiny = PRESETS["tiny"]
-    assert dict(tiny.methods) == {"nerfloc": {"crop_steps": 3}}
-    assert tiny.model["crop_steps"] == 4
+    assert dict(tiny.methods) == {"nerfloc": {"crop_steps": 3, "depth_group": 8}}
+    assert tiny.model["crop_steps"] == 4 and tiny.model["depth_group"] == 16
+    assert TrainConfig(bench="", preset="tiny").resolve()["model"]["depth_group"] == 8
     steps = {m: TrainConfig(bench="", method=m, preset="tiny").resolve()["model"]["crop_steps"]
              for m in ("nerfloc", "nerfloc-paper", "3detr", "cdpn", "detr3d")}
     assert steps == {"nerfloc": 3, "nerfloc-paper": 1, "3detr": 4, "cdpn": 4, "detr3d": 4}
@@ -81,9 +83,10 @@ def test_a_presets_method_options_apply_to_that_method_only():
             assert set(opts) <= set(METHOD_OPTIONS[method]), (name, method)
 
 
-def test_each_selections_first_variant_is_the_current_default():
-    """benchmarks/selections.yaml: the first variant of every selection is the method's
-    default (no overrides), and the nerfloc-crop selection's chosen count is the preset's."""
+def test_each_selections_first_variant_is_its_default():
+    """benchmarks/selections.yaml: the first variant of every selection is the default of
+    its time (no overrides of its own); NeRF-Loc's preset holds what its selections chose,
+    and a selection's own overrides keep only what a later selection changed."""
     import importlib.util
     root = Path(__file__).resolve().parents[1]
     spec = importlib.util.spec_from_file_location("selection", root / "benchmarks/selection.py")
@@ -93,10 +96,18 @@ def test_each_selections_first_variant_is_the_current_default():
     for name, sel in doc.items():
         first = sel["variants"][0]
         assert not first.get("model") and not first.get("train"), name
+    nerfloc = PRESETS["tiny"].methods["nerfloc"]
     crop = doc["nerfloc-crop"]["variants"]
     assert "chosen" in crop[0]["name"]
-    assert all(v["model"]["crop_steps"] != PRESETS["tiny"].methods["nerfloc"]["crop_steps"]
-               for v in crop[1:])
+    assert all(v["model"]["crop_steps"] != nerfloc["crop_steps"] for v in crop[1:])
+    design = doc["nerfloc-design"]
+    chosen = [v for v in design["variants"] if "chosen" in v["name"]]
+    assert len(chosen) == 1 and chosen[0]["model"] == {"depth_group": nerfloc["depth_group"]}
+    for name in ("nerfloc-crop", "nerfloc-design"):       # made at the groups of 16 then
+        assert doc[name]["model"] == {"depth_group": 16} != {"depth_group":
+                                                              nerfloc["depth_group"]}
+    assert selection.overrides(design, design["variants"][1], "model") == {
+        "depth_group": 16, "decoder": "queries"}
 
 
 def test_training_presets_are_one_preset_table():

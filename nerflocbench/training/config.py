@@ -192,9 +192,10 @@ PRESETS: PresetTable[TrainPreset] = PresetTable("training preset", TrainPreset, 
     # per cell), upright boxes with per-class sizes in metres, then four crop refinement steps
     # (8^3 opacity grid around each of the 32 likeliest boxes, a cube of half side >= 0.15 m in
     # the first step and >= 0.10 m after it; classes corrected too), which the baselines
-    # share; NeRF-Loc alone runs three of the steps, the count chosen on val
-    # (benchmarks/selection.py --selection nerfloc-crop: val Average 41.9 against 41.5 for
-    # four; docs/MEASUREMENTS.md); the criterion's rotation and size terms (weight 1 each) for every method trained
+    # share; NeRF-Loc alone runs three of the steps and reads depth groups of 8 samples, both
+    # chosen on val (benchmarks/selection.py --selection nerfloc-crop: val Average 41.9
+    # against 41.5 for four steps; then --selection nerfloc-design: 42.7 against 41.9 for
+    # groups of 16; docs/MEASUREMENTS.md); the criterion's rotation and size terms (weight 1 each) for every method trained
     # with the set criterion; the baselines' own options at their small sizes.
     "tiny": TrainPreset(
         name="tiny",
@@ -210,7 +211,7 @@ PRESETS: PresetTable[TrainPreset] = PresetTable("training preset", TrainPreset, 
                            warmup_lr=1e-6, min_lr=1e-5, weight_decay=1e-4, clip_norm=1.0,
                            val_every=20, downsample=1, num_workers=0, augment=True,
                            weight_rot=1.0, weight_size=1.0),
-        methods={"nerfloc": {"crop_steps": 3}}),
+        methods={"nerfloc": {"crop_steps": 3, "depth_group": 8}}),
 })
 
 
