@@ -58,8 +58,10 @@ def fake_batch(b: int, h: int, w: int, n: int, modality: tuple[str, ...]) -> dic
 def time_step(size: str, tokens: str, modality: str, head: str, batch_size: int, reps: int):
     from nerflocbench.model import NeRFLoc, NeRFLocConfig
     h, w, n = SHAPES[size]
-    opts = {**PRESETS[size].model, "modality": modality, "num_samples": n, "height": h,
-            "width": w}
+    # the model options a NeRF-Loc run of this preset starts from (the preset's own NeRF-Loc
+    # values, e.g. the tiny preset's crop steps and depth groups, included)
+    opts = {**PRESETS[size].method_model("nerfloc"), "modality": modality, "num_samples": n,
+            "height": h, "width": w}
     if tokens != "preset":
         opts["tokens"] = tokens
     if head != "preset":
