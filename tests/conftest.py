@@ -31,6 +31,17 @@ def data_file(name: str) -> Path:
     return path
 
 
+def benchmark_module(name: str):
+    """``benchmarks/NAME.py`` loaded as a module (the benchmarks are programs, not a package),
+    for the tests that call a benchmark's functions."""
+    import importlib.util
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(f"benchmark_{name}", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 @pytest.fixture(scope="session")
 def iou_cases():
     """The 100 cases of ``iou3d_vectors.json`` (boxes, keypoints, expected IoU)."""

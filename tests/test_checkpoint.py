@@ -15,6 +15,7 @@ from nerflocbench.evaluation.scoring import predict_split
 from nerflocbench.training.checkpoint import Checkpoint
 from nerflocbench.training.config import TrainConfig
 from nerflocbench.training.trainer import train
+from conftest import benchmark_module
 from fixtures.fake_bench import make_fake_bench
 
 torch.set_num_threads(1)
@@ -96,16 +97,6 @@ def test_a_demo_job_reads_an_unfinished_last_pt_once(bench, tmp_path, torch_load
     assert (out / "metrics.json").is_file()
 
 
-def _benchmark(name: str):
-    """benchmarks/NAME.py as a module (the benchmarks are programs, not a package)."""
-    import importlib.util
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py"
-    spec = importlib.util.spec_from_file_location(f"benchmark_{name}", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_a_demo_job_refuses_a_finished_run_of_another_configuration(bench, tmp_path):
     # a run left by an older toolkit (here: 4 crop steps, the tiny NeRF-Loc's before val
     # chose 3) must not enter the demo's leaderboard as if it were today's; today's is reused
@@ -119,7 +110,8 @@ def test_a_demo_job_refuses_a_finished_run_of_another_configuration(bench, tmp_p
                          threads=None)
     assert not (old / "metrics.json").exists()
     # the benchmarks that reuse finished runs (their --out folders) check the same way
-    generalisation, selection = _benchmark("generalisation"), _benchmark("selection")
+    generalisation = benchmark_module("generalisation")
+    selection = benchmark_module("selection")
     with pytest.raises(NerfLocBenchError, match=r"trained with another configuration: "
                        r"model\.crop_steps \(4 in the run, 3 asked\)"):
         generalisation.ensure_trained(Path(bench), old, "nerfloc", 0, 1, "cpu")

@@ -3,7 +3,6 @@ values) and the options each registered method declares (strict overrides)."""
 
 import inspect
 from dataclasses import fields
-from pathlib import Path
 
 import pytest
 import torch
@@ -14,6 +13,8 @@ from nerflocbench.model.crop import crop_cascade
 from nerflocbench.model.nerfloc import INFO_FIELDS
 from nerflocbench.training.config import PRESETS, TrainConfig, build_model, method_options
 from nerflocbench.training.registry import METHOD_OPTIONS, METHODS, RUN_OPTIONS
+
+from conftest import benchmark_module
 
 torch.set_num_threads(1)
 
@@ -87,11 +88,7 @@ def test_each_selections_first_variant_is_its_default():
     """benchmarks/selections.yaml: the first variant of every selection is the default of
     its time (no overrides of its own); NeRF-Loc's preset holds what its selections chose,
     and a selection's own overrides keep only what a later selection changed."""
-    import importlib.util
-    root = Path(__file__).resolve().parents[1]
-    spec = importlib.util.spec_from_file_location("selection", root / "benchmarks/selection.py")
-    selection = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(selection)
+    selection = benchmark_module("selection")
     doc = selection.load_selections()
     for name, sel in doc.items():
         first = sel["variants"][0]
