@@ -30,11 +30,14 @@ import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 from .atomic import write_text_atomic
 from .errors import NerfLocBenchError
 from .presets import PresetTable
+
+if TYPE_CHECKING:
+    from .dataset.bench import Bench
 
 DEMO_METHODS = ("nerfloc", "nerfloc-paper", "3detr", "cdpn", "detr3d")
 #: The demo's reference rows (:mod:`nerflocbench.evaluation.reference`).
@@ -131,6 +134,42 @@ def demo_clip_seeds(config: DemoConfig) -> list[int]:
                             f"among {MAX_SEED_SEARCH} seeds from {config.data_seed}")
 
 
+def prepare_demo(out_dir: str | os.PathLike, config: DemoConfig, *, device: str = "auto",
+                 threads: int = 1, lanes: int = 1, log: Callable[[str], None] = print,
+                 progress: bool = True, stamp: Callable[[], str] = lambda: "",
+                 reuse: str | os.PathLike | None = None) -> Bench:
+    """Steps 1 and 2 of the demo: record ``config`` in ``out_dir/demo_config.json`` (refusing a
+    folder of another configuration), generate the clips under ``out_dir/clips`` and build
+    them into ``out_dir/bench`` (both resumable: what is on disk is skipped). Returns the
+    opened and verified :class:`~.dataset.bench.Bench`. ``threads`` per process, ``lanes``
+    processes (the shards depend on ``threads`` only).
+
+    ``reuse``: another demo folder to start from (:func:`reuse_demo_inputs`): the clips and
+    shards of this demo's seeds that it holds are linked in before the missing ones are made."""
+    from .dataset.bench import Bench
+    from .dataset.build import build
+    from .dataset.layout import BenchLayout
+
+    out = Path(out_dir)
+    bench = BenchLayout(out / "bench")
+    _check_config(out, config)
+    if reuse is not None:
+        reused = reuse_demo_inputs(reuse, out, config)
+        log(f"{stamp()} reused {reused} clip(s) and their shards from {reuse}")
+    log(f"{stamp()} 1/5 synthetic clips -> {out / 'clips'}")
+    clips = _synth_resumable(out / "clips", config, progress, lanes)
+
+    log(f"{stamp()} 2/5 build (NeRF fits and shards) -> {bench.root}")
+    result = build([str(c) for c in clips], bench.root, preset="tiny", seed=config.seed,
+                   device=device, threads=threads, progress=progress, views=config.views,
+                   novel_views=config.novel_views, workers=max(1, lanes),
+                   fractions=tuple(config.fractions))
+    if result["failed"]:
+        raise NerfLocBenchError(f"demo build failed for {', '.join(result['failed'])}")
+    # the one read and verification of the built bench, before any method reads it
+    return Bench.open(bench.root)
+
+
 def run_demo(out_dir: str | os.PathLike = "demo_out", config: DemoConfig = DemoConfig(), *,
              device: str = "auto", threads: int | None = None, lanes: int | None = None,
              log: Callable[[str], None] = print, progress: bool = True) -> dict:
@@ -142,7 +181,6 @@ def run_demo(out_dir: str | os.PathLike = "demo_out", config: DemoConfig = DemoC
     the lanes, only on ``threads`` (torch's sums are split by thread)."""
     import torch
 
-    from .dataset.build import build
     from .dataset.layout import BenchLayout
     from .evaluation.leaderboard import export_leaderboard
     from .evaluation.scoring import save_result
@@ -157,22 +195,10 @@ def run_demo(out_dir: str | os.PathLike = "demo_out", config: DemoConfig = DemoC
     t0 = time.perf_counter()
     stamp = lambda: f"[{time.perf_counter() - t0:6.0f} s]"  # noqa: E731
 
-    _check_config(out, config)
-    log(f"{stamp()} 1/5 synthetic clips -> {out / 'clips'}")
-    clips = _synth_resumable(out / "clips", config, progress, lanes)
-
-    log(f"{stamp()} 2/5 build (NeRF fits and shards) -> {bench.root}")
-    result = build([str(c) for c in clips], bench.root, preset="tiny", seed=config.seed,
-                   device=device, threads=threads, progress=progress, views=config.views,
-                   novel_views=config.novel_views, workers=max(1, lanes),
-                   fractions=tuple(config.fractions))
-    if result["failed"]:
-        raise NerfLocBenchError(f"demo build failed for {', '.join(result['failed'])}")
-    from .dataset.bench import Bench
-    # the one read and verification of the built bench, before any method reads it; the
-    # opened Bench is handed to every training, score and reference row (a lane's process
-    # gets a copy: nothing read again there)
-    opened = Bench.open(bench.root)
+    # the opened Bench is handed to every training, score and reference row (a lane's
+    # process gets a copy: nothing read again there)
+    opened = prepare_demo(out, config, device=device, threads=threads, lanes=lanes, log=log,
+                          progress=progress, stamp=stamp)
 
     runs = out / "runs"
     jobs = [dict(bench=opened, run_dir=str(runs / m), method=m, seed=config.seed,
@@ -257,6 +283,67 @@ def _train_and_score(bench, run_dir: str, method: str, seed: int, device: str,
     return str(chosen)
 
 
+#: The :class:`DemoConfig` fields in which a demo may differ from one whose clips and shards
+#: it reuses (:func:`reuse_demo_inputs`): which seeds it draws and what it trains on them;
+#: every other field changes what a clip or a shard of a seed holds.
+REUSABLE_DIFFERENCES = ("num_clips", "split_clips", "data_seed", "epochs", "methods",
+                        "references")
+
+
+def reuse_demo_inputs(source: str | os.PathLike, out: str | os.PathLike,
+                      config: DemoConfig) -> int:
+    """Link (hard links; copies where the file system refuses them) into demo folder ``out``
+    the clips of ``config``'s seeds that demo folder ``source`` holds, with their shards and
+    fitted fields, where ``out`` lacks them. A clip and its shard depend on the clip's seed,
+    the fields outside :data:`REUSABLE_DIFFERENCES` and the build's torch threads, so a reused
+    one is the file a fresh run with the source's threads would write (the build still
+    refuses a shard of another build configuration). ``source`` must hold a demo whose
+    configuration differs from ``config`` in :data:`REUSABLE_DIFFERENCES` alone, else a
+    one-line :class:`NerfLocBenchError`. The manifest is not copied: the build writes
+    ``out``'s own. Returns the number of clips taken."""
+    import json
+    import shutil
+    from dataclasses import asdict
+
+    src, out = Path(source), Path(out)
+    path = src / "demo_config.json"
+    if not path.is_file():
+        raise NerfLocBenchError(f"{src} holds no demo (no demo_config.json) to reuse")
+    have = json.loads(path.read_text())
+    want = json.loads(json.dumps(asdict(config)))
+    differ = [k for k in sorted(set(have) | set(want))
+              if k not in REUSABLE_DIFFERENCES and have.get(k) != want.get(k)]
+    if differ:
+        raise NerfLocBenchError(f"{src}: its clips are not this demo's ("
+                                + ", ".join(f"{k}: {have.get(k)!r} -> {want.get(k)!r}"
+                                            for k in differ) + ")")
+    def link(a: Path, b: Path) -> None:
+        try:
+            os.link(a, b)
+        except OSError:
+            shutil.copy2(a, b)
+
+    from .dataset.layout import BenchLayout
+    have_bench, out_bench = BenchLayout(src / "bench"), BenchLayout(out / "bench")
+    taken = 0
+    for seed in demo_clip_seeds(config):
+        name = f"synth_{seed:05d}"
+        clip, dst = src / "clips" / name, out / "clips" / name
+        if not _complete_clip(clip) or dst.exists():
+            continue                  # (an unfinished source clip is made anew, not linked)
+        shutil.copytree(clip, dst, copy_function=link)
+        taken += 1
+        shard = have_bench.shard_path(name)
+        if not shard.is_file() or out_bench.shard_path(name).exists():
+            continue
+        out_bench.shard_path(name).parent.mkdir(parents=True, exist_ok=True)
+        if have_bench.field_dir(shard).is_dir():
+            shutil.copytree(have_bench.field_dir(shard), out_bench.field_dir(shard),
+                            copy_function=link, dirs_exist_ok=True)
+        link(shard, out_bench.shard_path(name))
+    return taken
+
+
 def _check_config(out: Path, config: DemoConfig) -> None:
     """Record the configuration in ``out/demo_config.json``; refuse a folder that holds a demo
     of another one (its clips, shards and runs would be reused as if they matched)."""
@@ -285,9 +372,7 @@ def _synth_resumable(root: Path, config: DemoConfig, progress: bool, lanes: int 
     ``lanes`` processes (each clip depends on its seed only: the same files either way)."""
     seeds = demo_clip_seeds(config)
     folders = [root / f"synth_{seed:05d}" for seed in seeds]
-    missing = [seed for seed, folder in zip(seeds, folders)
-               if not all((folder / f).is_file() for f in ("video.MOV", "geometry.pbdata",
-                                                             "annotation.pbdata"))]
+    missing = [seed for seed, folder in zip(seeds, folders) if not _complete_clip(folder)]
     if lanes > 1 and len(missing) > 1:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
@@ -299,6 +384,12 @@ def _synth_resumable(root: Path, config: DemoConfig, progress: bool, lanes: int 
         for seed in missing:
             _synth_one(root, seed, config, progress)
     return folders
+
+
+def _complete_clip(folder: Path) -> bool:
+    """Whether a synthetic clip folder holds every file of a clip."""
+    return all((folder / f).is_file() for f in ("video.MOV", "geometry.pbdata",
+                                                "annotation.pbdata"))
 
 
 def _synth_one(root: Path, seed: int, config: DemoConfig, progress: bool) -> None:

@@ -124,3 +124,40 @@ def test_demo_clips_are_the_same_from_two_processes_and_resume(tmp_path):
     _synth_resumable(tmp_path / "two", cfg, progress=False, lanes=2)
     assert digests(tmp_path / "two") == want
     assert (tmp_path / "two" / "synth_00000" / "video.MOV").stat().st_mtime_ns == stamp
+
+
+def test_a_demo_reuses_the_clips_and_shards_of_another(tmp_path):
+    """reuse_demo_inputs links in the clips of the demo's seeds that another demo folder holds,
+    with their shards and fields (the same files: hard links), and refuses a folder whose clips
+    are drawn otherwise."""
+    from nerflocbench.dataset.layout import BenchLayout
+    from nerflocbench.demo import _check_config, _synth_resumable, reuse_demo_inputs
+    from nerflocbench.errors import NerfLocBenchError
+    small = DemoConfig(num_clips=2, num_frames=6, width=60, height=80)
+    src = tmp_path / "src"
+    _check_config(src, small)
+    _synth_resumable(src / "clips", small, progress=False)
+    layout = BenchLayout(src / "bench")
+    shard = layout.shard_path("synth_00000")          # a stand-in: only its bytes are linked
+    shard.parent.mkdir(parents=True)
+    shard.write_bytes(b"shard")
+    layout.field_dir(shard).mkdir(parents=True)
+    (layout.field_dir(shard) / "field.pt").write_bytes(b"field")
+    (src / "clips" / "synth_00001" / "video.MOV").unlink()      # an unfinished source clip
+
+    larger = DemoConfig(num_clips=3, num_frames=6, width=60, height=80, epochs=5)
+    dst = tmp_path / "dst"
+    _check_config(dst, larger)
+    assert reuse_demo_inputs(src, dst, larger) == 1
+    mine = dst / "clips" / "synth_00000" / "video.MOV"
+    assert mine.stat().st_ino == (src / "clips" / "synth_00000" / "video.MOV").stat().st_ino
+    out = BenchLayout(dst / "bench")
+    assert out.shard_path("synth_00000").read_bytes() == b"shard"
+    assert (out.field_dir(out.shard_path("synth_00000")) / "field.pt").read_bytes() == b"field"
+    assert not (dst / "clips" / "synth_00001").exists()        # made anew by the demo
+    assert reuse_demo_inputs(src, dst, larger) == 0           # nothing taken twice
+    with pytest.raises(NerfLocBenchError, match=r"not this demo's \(num_frames: 6 -> 8\)"):
+        reuse_demo_inputs(src, tmp_path / "x", DemoConfig(num_clips=3, num_frames=8,
+                                                          width=60, height=80))
+    with pytest.raises(NerfLocBenchError, match="no demo"):
+        reuse_demo_inputs(tmp_path / "nothing", dst, larger)
