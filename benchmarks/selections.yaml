@@ -91,3 +91,17 @@ detr3d-crop:
   variants:
     - {name: "4 steps (the tiny default)"}
     - {name: "3 steps", model: {crop_steps: 3}}
+
+# The hard suite (demo --suite hard), on the bench of its chosen train split (27 clips, 20
+# epochs: benchmarks/train_clips.py --suite hard): objects lying on a side are, as point
+# sets, upright boxes with their sizes exchanged, which the criterion's default corner
+# orders (a box's own symmetries) do not let an upright head describe.
+hard-box-orders:
+  about: the set criterion's corner orders on the hard suite (TrainOptions.box_orders) for
+    NeRF-Loc, whose upright head can describe a lying box only in another corner order
+  method: nerfloc
+  epochs: 20
+  seed: 0
+  variants:
+    - {name: "a box's own symmetries (the tiny default)"}
+    - {name: "every labelling of its eight points (rotations)", train: {box_orders: rotations}}

@@ -896,15 +896,15 @@ def ablate(ctx, bench, preset, out_dir, split, protocol, epochs, batch_size, see
               default=Path("demo_out"), show_default=True, help="Folder for everything the demo writes.")
 @click.option("--clips", "num_clips", type=click.IntRange(min=3), default=None,
               help="Synthetic clips to generate, seeds DATA_SEED..DATA_SEED+N-1, split as "
-                   "their ids fall (default: the first seeds that give 9 train, 4 val and 7 "
-                   "test-scenes clips).")
+                   "their ids fall (default: the first seeds that give 9 train (hard "
+                   "suite: 27), 4 val and 7 test-scenes clips).")
 @click.option("--suite", type=click.Choice(["easy", "hard"]), default="easy", show_default=True,
               help="Synthetic scene suite (nerflocbench synth --suite).")
 @click.option("--data-seed", type=click.IntRange(min=0), default=0, show_default=True,
               help="First clip seed: another data seed draws other clips (the training seed "
                    "stays 0).")
 @click.option("--epochs", type=click.IntRange(min=1), default=None,
-              help="Epochs of every method (default 60).")
+              help="Epochs of every method (default: 60; hard suite: 20).")
 @device_option
 @threads_option
 @click.option("--lanes", type=click.IntRange(min=1), default=None,

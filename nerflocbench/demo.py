@@ -5,8 +5,9 @@ default (procedural clips, tiny presets), every stage a real study runs:
 
 1. ``synth``: clips in the Objectron format under ``DIR/clips/``: the first seeds from
    ``data_seed`` on whose clip ids the split hash puts in train, val and test-scenes until
-   each split holds its quota (``split_clips``: 9 train, 4 val, 7 test-scenes clips by
-   default), so that val can choose and test-scenes is not tiny, whatever the data seed;
+   each split holds its quota (``split_clips``: 9 train, 4 val, 7 test-scenes clips on the
+   easy suite, 27 train on the hard one), so that val can choose and test-scenes is not
+   tiny, whatever the data seed;
 2. ``build``: their NeRFs and shards under ``DIR/bench/`` (tiny build preset);
 3. ``train-model``: NeRF-Loc, the paper's NeRF-Loc design (``nerfloc-paper``) and the
    3DETR-, CDPN- and DETR3D-style baselines (tiny presets, ``epochs`` each), each under
@@ -59,8 +60,8 @@ DEMO_CATEGORIES = ("cereal_box", "cup", "laptop")
 class DemoConfig:
     """The embedded default. Clip seeds from ``data_seed`` on, split by the clip-id hash with
     ``fractions`` (55/20/25), the first to fill ``split_clips`` (9 train, 4 val, 7
-    test-scenes; :func:`demo_clip_seeds`; ``num_clips`` instead takes seeds ``data_seed`` ..
-    ``data_seed + num_clips - 1`` as they fall), each holding ``objects`` objects (easy
+    test-scenes; the hard suite 27 train; :func:`demo_clip_seeds`; ``num_clips`` instead
+    takes seeds ``data_seed`` .. ``data_seed + num_clips - 1`` as they fall), each holding ``objects`` objects (easy
     suite: all three classes, balanced); ``views`` observation views and ``novel_views`` novel
     poses rendered from its NeRF per clip (tiny build preset: 48 x 36 rays, 32 samples);
     ``epochs`` per method (None: the tiny presets' 200), scored with the best validation
@@ -94,11 +95,14 @@ class DemoConfig:
 #: objects of all nine classes per clip (:mod:`nerflocbench.io.synth`'s hard suite: several
 #: of a class, lying ones, tables and boxes, walls, coloured lights, partial orbits), of which
 #: the three demo classes are the annotated targets (at least two a clip) and the other six
-#: unannotated distractors.
+#: unannotated distractors. The hard suite trains on 27 clips for 20 epochs (the optimiser
+#: steps of 9 clips for 60), chosen on val among 9, 18, 27 and 36 clips at those steps
+#: (``benchmarks/train_clips.py --suite hard``; docs/MEASUREMENTS.md); a larger train split
+#: only adds train clips, its val and test-scenes seeds are the easy suite's.
 SUITES: PresetTable[DemoConfig] = PresetTable("suite", DemoConfig, {
     "easy": DemoConfig(suite="easy"),
     "hard": DemoConfig(suite="hard", categories=None, objects=None, targets=DEMO_CATEGORIES,
-                       min_targets=2),
+                       min_targets=2, split_clips=(27, 4, 7), epochs=20),
 }, name_field="suite")
 
 
@@ -317,6 +321,7 @@ def reuse_demo_inputs(source: str | os.PathLike, out: str | os.PathLike,
         raise NerfLocBenchError(f"{src}: its clips are not this demo's ("
                                 + ", ".join(f"{k}: {have.get(k)!r} -> {want.get(k)!r}"
                                             for k in differ) + ")")
+
     def link(a: Path, b: Path) -> None:
         try:
             os.link(a, b)

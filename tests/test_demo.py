@@ -94,8 +94,9 @@ def test_suites_are_one_preset_table():
     assert SUITES.names() == ("easy", "hard")
     assert demo_config() == demo_config("easy") == DemoConfig()
     assert demo_config("hard") == DemoConfig(suite="hard", categories=None, objects=None,
-                                             targets=DEMO_CATEGORIES, min_targets=2)
-    assert demo_config("hard", epochs=3).epochs == 3 and SUITES["hard"].epochs == 60
+                                             targets=DEMO_CATEGORIES, min_targets=2,
+                                             split_clips=(27, 4, 7), epochs=20)
+    assert demo_config("hard", epochs=3).epochs == 3 and SUITES["hard"].epochs == 20
     with pytest.raises(NerfLocBenchError, match="^unknown suite 'medium'; choose one of "
                                                 "easy, hard$"):
         demo_config("medium")

@@ -297,3 +297,27 @@ def test_quarter_turns_let_a_box_be_described_with_its_sides_exchanged():
     assert symmetric_l1(tipped[None], box[None], orders="quarter_turns")[0].item() > 0.01
     with pytest.raises(ValueError):
         admissible_orders(box[None], "any")
+
+
+def test_rotations_let_an_upright_box_describe_a_lying_one():
+    """A box lying on a side (a quarter turn about a horizontal axis) is, as a point set, an
+    upright box with its sizes exchanged: ``box_orders="rotations"`` charges nothing for that
+    upright description (every one of the 24 labellings is admissible), the other orders do."""
+    from nerflocbench.geometry.iou import iou_3d
+    from nerflocbench.detection.symmetry import admissible_orders, symmetric_l1
+    rot, c = _yaw(25), np.array([0.1, 0.0, 0.3])
+    tilt = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])          # a quarter turn about x
+    lying = _box(rot @ tilt, c, np.array([0.3, 0.2, 0.1]))         # its y axis horizontal
+    upright = _box(rot, c, np.array([0.3, 0.1, 0.2]))              # the same eight points
+    centre = lambda b: torch.cat([b.mean(0, keepdim=True), b]).double().numpy()
+    assert float(iou_3d(centre(lying), centre(upright))) == pytest.approx(1.0, abs=1e-6)
+    assert int(admissible_orders(lying[None], "rotations").sum()) == 24
+    assert symmetric_l1(upright[None], lying[None], orders="rotations")[0].item() < 1e-6
+    for orders in ("symmetries", "quarter_turns"):
+        assert symmetric_l1(upright[None], lying[None], orders=orders)[0].item() > 0.01
+    tgt = [{"labels": torch.tensor([0]), "corners": lying[None]}]
+    out = {"logits": torch.zeros(1, 1, 10), "corners": upright[None, None]}
+    terms = SetCriterion(box_orders="rotations", weight_rot=1.0, weight_size=1.0)(out, tgt)
+    assert terms["loss_l1"].item() < 1e-6 and terms["loss_rot"].item() < 1e-5
+    assert terms["loss_size"].item() < 1e-5
+    assert SetCriterion(weight_rot=1.0)(out, tgt)["loss_rot"].item() > 0.1

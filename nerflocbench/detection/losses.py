@@ -61,7 +61,9 @@ class SetCriterion:
     ``box_orders`` (:func:`.symmetry.admissible_orders`): ``symmetries`` compares a prediction
     with its box in the nearest of the box's own symmetric orders; ``quarter_turns`` also
     with the box turned by 90 degrees about its y axis and relabelled (x and z sizes
-    exchanged), the same eight points and so the same IoU.
+    exchanged), the same eight points and so the same IoU; ``rotations`` in every one of the
+    24 labellings of its eight points (a box lying on a side is then an upright box with its
+    sizes exchanged).
 
     With ``iou_class_target`` the class term is IoU-aware (as VarifocalNet's): a matched
     prediction's target puts the IoU of its (final) box with its object (the aligned IoU of

@@ -75,7 +75,7 @@ CUBE_PERMS, CUBE_AXES, CUBE_ROTATIONS = _rotation_group()
 Y_TURNS = CUBE_ROTATIONS[:, 1, 1] == 1
 
 #: Which corner orders of a ground-truth box the losses may compare a prediction with.
-ORDERS = ("symmetries", "quarter_turns")
+ORDERS = ("symmetries", "quarter_turns", "rotations")
 
 
 def half_sizes(corners: torch.Tensor) -> torch.Tensor:
@@ -108,10 +108,15 @@ def admissible_orders(gt: torch.Tensor, orders: str = "symmetries",
     the x and z sizes exchanged. An upright box whose footprint is turned by 90 degrees with
     its x and z sizes swapped is the same box (the same IoU with every box); with
     ``symmetries`` the loss still tells the two apart, and a network that cannot tell which
-    horizontal side is the long one hedges with a square footprint.
+    horizontal side is the long one hedges with a square footprint. ``rotations``: all 24,
+    every labelling of the same eight points (the box as the IoU sees it): an object lying on
+    a side (a quarter turn about a horizontal axis: its box's y axis horizontal) is then the
+    upright box with its sizes exchanged, which an upright box head can predict.
     """
     if orders not in ORDERS:
         raise ValueError(f"orders must be one of {', '.join(ORDERS)}, got {orders!r}")
+    if orders == "rotations":
+        return torch.ones(gt.shape[0], len(CUBE_PERMS), dtype=torch.bool, device=gt.device)
     ok = valid_symmetries(gt, rel_tol)
     if orders == "quarter_turns":
         ok = ok | torch.as_tensor(Y_TURNS, device=gt.device)[None, :]

@@ -101,7 +101,8 @@ class TrainOptions:
     weight_size: float = SetCriterion.weight_size
     #: Positives per box of a dense decoder: the anchors nearest its centre.
     anchor_k: int = SetCriterion.anchor_k
-    #: Corner orders a prediction is compared in: ``symmetries`` or ``quarter_turns``
+    #: Corner orders a prediction is compared in: ``symmetries``, ``quarter_turns`` or
+    #: ``rotations``
     #: (:func:`~nerflocbench.detection.symmetry.admissible_orders`).
     box_orders: str = SetCriterion.box_orders
     #: The class term's target of a matched prediction: its box's IoU on its class, the rest
