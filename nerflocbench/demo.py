@@ -61,8 +61,8 @@ class DemoConfig:
     """The embedded default. Clip seeds from ``data_seed`` on, split by the clip-id hash with
     ``fractions`` (55/20/25), the first to fill ``split_clips`` (9 train, 4 val, 7
     test-scenes; the hard suite 27 train; :func:`demo_clip_seeds`; ``num_clips`` instead
-    takes seeds ``data_seed`` .. ``data_seed + num_clips - 1`` as they fall), each holding ``objects`` objects (easy
-    suite: all three classes, balanced); ``views`` observation views and ``novel_views`` novel
+    takes seeds ``data_seed`` .. ``data_seed + num_clips - 1`` as they fall), each holding
+    ``objects`` objects (easy suite: all three classes, balanced); ``views`` observation views and ``novel_views`` novel
     poses rendered from its NeRF per clip (tiny build preset: 48 x 36 rays, 32 samples);
     ``epochs`` per method (None: the tiny presets' 200), scored with the best validation
     checkpoint. ``seed`` seeds the build and the trainings."""
@@ -128,7 +128,7 @@ def demo_clip_seeds(config: DemoConfig) -> list[int]:
     room = dict(zip(CLIP_SPLITS, config.split_clips))
     seeds = []
     for seed in range(config.data_seed, config.data_seed + MAX_SEED_SEARCH):
-        split = split_of_clip(f"synth_{seed:05d}", config.fractions)
+        split = split_of_clip(_clip_name(seed), config.fractions)
         if room[split] > 0:
             room[split] -= 1
             seeds.append(seed)
@@ -307,20 +307,15 @@ def reuse_demo_inputs(source: str | os.PathLike, out: str | os.PathLike,
     ``out``'s own. Returns the number of clips taken."""
     import json
     import shutil
-    from dataclasses import asdict
 
     src, out = Path(source), Path(out)
     path = src / "demo_config.json"
     if not path.is_file():
         raise NerfLocBenchError(f"{src} holds no demo (no demo_config.json) to reuse")
-    have = json.loads(path.read_text())
-    want = json.loads(json.dumps(asdict(config)))
-    differ = [k for k in sorted(set(have) | set(want))
-              if k not in REUSABLE_DIFFERENCES and have.get(k) != want.get(k)]
+    differ = _config_diff(json.loads(path.read_text()), _config_doc(config),
+                          ignore=REUSABLE_DIFFERENCES)
     if differ:
-        raise NerfLocBenchError(f"{src}: its clips are not this demo's ("
-                                + ", ".join(f"{k}: {have.get(k)!r} -> {want.get(k)!r}"
-                                            for k in differ) + ")")
+        raise NerfLocBenchError(f"{src}: its clips are not this demo's ({differ})")
 
     def link(a: Path, b: Path) -> None:
         try:
@@ -332,7 +327,7 @@ def reuse_demo_inputs(source: str | os.PathLike, out: str | os.PathLike,
     have_bench, out_bench = BenchLayout(src / "bench"), BenchLayout(out / "bench")
     taken = 0
     for seed in demo_clip_seeds(config):
-        name = f"synth_{seed:05d}"
+        name = _clip_name(seed)
         clip, dst = src / "clips" / name, out / "clips" / name
         if not _complete_clip(clip) or dst.exists():
             continue                  # (an unfinished source clip is made anew, not linked)
@@ -353,14 +348,12 @@ def _check_config(out: Path, config: DemoConfig) -> None:
     """Record the configuration in ``out/demo_config.json``; refuse a folder that holds a demo
     of another one (its clips, shards and runs would be reused as if they matched)."""
     import json
-    from dataclasses import asdict
-    doc = json.loads(json.dumps(asdict(config)))          # tuples as lists
+    doc = _config_doc(config)
     path = out / "demo_config.json"
     if path.is_file():
         old = json.loads(path.read_text())
         if old != doc:
-            diff = ", ".join(f"{k}: {old.get(k)!r} -> {doc.get(k)!r}"
-                             for k in sorted(set(old) | set(doc)) if old.get(k) != doc.get(k))
+            diff = _config_diff(old, doc)
             raise NerfLocBenchError(f"{out} holds a demo run with another configuration ({diff});"
                                     f" choose another --out or remove it")
         return
@@ -371,12 +364,32 @@ def _check_config(out: Path, config: DemoConfig) -> None:
     write_text_atomic(path, json.dumps(doc, indent=2) + "\n")
 
 
+def _config_doc(config: DemoConfig) -> dict:
+    """A configuration as the JSON dict ``demo_config.json`` holds (tuples as lists)."""
+    import json
+    from dataclasses import asdict
+    return json.loads(json.dumps(asdict(config)))
+
+
+def _config_diff(old: dict, new: dict, ignore: tuple[str, ...] = ()) -> str:
+    """``"key: old -> new, ..."`` for every key (but ``ignore``) whose value differs between
+    two configuration dicts; empty when none does."""
+    return ", ".join(f"{k}: {old.get(k)!r} -> {new.get(k)!r}"
+                     for k in sorted(set(old) | set(new))
+                     if k not in ignore and old.get(k) != new.get(k))
+
+
+def _clip_name(seed: int) -> str:
+    """The folder name and clip id of a demo clip seed."""
+    return f"synth_{seed:05d}"
+
+
 def _synth_resumable(root: Path, config: DemoConfig, progress: bool, lanes: int = 1
                      ) -> list[Path]:
     """Generate the demo clips, skipping the ones already on disk (complete folders), in
     ``lanes`` processes (each clip depends on its seed only: the same files either way)."""
     seeds = demo_clip_seeds(config)
-    folders = [root / f"synth_{seed:05d}" for seed in seeds]
+    folders = [root / _clip_name(seed) for seed in seeds]
     missing = [seed for seed, folder in zip(seeds, folders) if not _complete_clip(folder)]
     if lanes > 1 and len(missing) > 1:
         import multiprocessing as mp
